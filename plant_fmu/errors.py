@@ -1,0 +1,5 @@
+"""The one exception type of plant_fmu."""
+
+
+class FMUError(Exception):
+    """One clear line: names the file and the variable."""
