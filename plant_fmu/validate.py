@@ -115,11 +115,12 @@ def _resolve(path: Path, md: ModelDescription, role: str, name: str,
         return Element(role, name, var, 0, 1)
     if not shape:
         raise FMUError(f"{where}: '{var.name}' is a scalar, not an array")
-    if len(indices) != len(shape) or any(not 1 <= i <= n for i, n in zip(indices, shape)):
+    if len(indices) != len(shape) or any(
+            not 1 <= i <= n for i, n in zip(indices, shape, strict=True)):
         raise FMUError(f"{where}: index out of range; '{var.name}' has shape {shape} "
                        f"(indices are 1-based)")
     offset = 0
-    for i, n in zip(indices, shape):  # row-major, as FMI 3 serialises arrays
+    for i, n in zip(indices, shape, strict=True):  # row-major, as FMI 3 serialises arrays
         offset = offset * n + (i - 1)
     return Element(role, name, var, offset, size)
 
