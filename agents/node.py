@@ -1,0 +1,85 @@
+"""A follower node: its controller, its in-links and the values it holds.
+
+`FollowerNode.step` is the whole of step 3 of DESIGN.md's lockstep for one
+node: decide each in-link's fate for this step, fetch any newly usable value,
+compute u_i and tune Ŵ_i. The agent process fetches from the bus, the
+reference from memory; the arithmetic is this one function for both.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+from agents.controller import ControllerConstants, FollowerController
+from agents.links import LEADER, HeldInput, LinkModel
+from agents.protocol import State, make_basis
+
+Fetch = Callable[[int, int], State]  # (source node, send step) -> state sent then
+
+
+class NumericalFault(RuntimeError):
+    """A NaN or inf in a control; the message names the agent and the step."""
+
+
+class FollowerNode:
+    def __init__(
+        self,
+        controller: FollowerController,
+        in_edges: list[tuple[int, float]],
+        inputs: dict[int, HeldInput],
+    ) -> None:
+        self.controller = controller
+        self.node = controller.constants.node
+        self.in_edges = in_edges  # (j, a_ij)
+        self.inputs = inputs  # source -> receiver-side link, the leader under key 0
+        self.held: dict[int, State] = {}
+
+    def step(self, k: int, t: float, own: State, fetch: Fetch) -> dict[str, Any]:
+        """The control message of step k."""
+        decisions = []
+        for source, held_input in self.inputs.items():
+            fate, age, changed = held_input.advance(k)
+            if changed:
+                self.held[source] = fetch(source, held_input.used_step)  # type: ignore[arg-type]
+            decisions.append({"from": source, "fate": fate, "age": age})
+        # Before a neighbour's first value arrives its term is left out (as if x_j = x_i).
+        neighbours = [(a_ij, self.held[j]) for j, a_ij in self.in_edges if j in self.held]
+        control = self.controller.step(own, neighbours, self.held.get(LEADER))
+        if not math.isfinite(control["u"]):
+            raise NumericalFault(
+                f"agent {self.node}: control u is {control['u']} at step {k} (t = {t:g} s); "
+                "likely cause: gains too high for the control period (sampled loop unstable)"
+            )
+        return {"step": k, "t": t, **control, "links": decisions}
+
+
+def build_node(scenario: Any, i: int) -> FollowerNode:
+    """Node i as the scenario configures it (an `orchestrator.scenario.Scenario`)."""
+    graph = scenario.graph
+    control = scenario.data["control"]
+    lam, c = scenario.gains()
+    constants = ControllerConstants(
+        node=i,
+        c=c,
+        lam=lam,
+        kappa=float(control["kappa"]),
+        adaptation_gain=float(control["adaptation_gain"]),
+        lyapunov_weight=float(scenario.lyapunov_weights()[i - 1]),
+        in_degree=graph.in_degree(i),
+        pinning_gain=graph.pinning_gain(i),
+        h=scenario.h,
+    )
+    basis = make_basis(
+        int(control["neurons"]), float(control["slope"]), scenario.seed, i,
+        float(control["input_scale"]),
+    )
+    in_edges = graph.in_neighbours(i)
+    sources = [j for j, _ in in_edges]
+    if graph.pinning_gain(i) > 0:
+        sources.append(LEADER)
+    inputs = {
+        src: HeldInput(LinkModel(scenario.link(src, i), scenario.seed, src, i)) for src in sources
+    }
+    return FollowerNode(FollowerController(constants, basis), in_edges, inputs)

@@ -1,0 +1,125 @@
+"""`cosim agent --id I`: follower I's controller as its own process.
+
+Per step k (DESIGN.md): receive the own plant's state from the orchestrator,
+forward it to the out-neighbours, take the in-neighbours' (and, if pinned,
+the leader's) states as the links let them through, publish the control.
+Everything that arrives early is buffered by source and step; the wait for a
+message blocks on the inbox, so a waiting agent uses no CPU.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+from agents.links import LEADER
+from agents.node import NumericalFault, build_node
+from agents.protocol import State
+from orchestrator.participant import Participant
+from orchestrator.trace import encode
+from orchestrator.wire import state_message
+
+EXIT_PEER_LOST = 3
+
+
+class RunOver(Exception):
+    """The run ended (normally or not) while this agent was waiting."""
+
+    def __init__(self, reason: str, code: int) -> None:
+        super().__init__(reason)
+        self.code = code
+
+
+class AgentProcess:
+    def __init__(self, scenario: Any, node_id: int, run_id: str, endpoint: str) -> None:
+        self.scenario = scenario
+        self.node = build_node(scenario, node_id)
+        self.id = node_id
+        self.me = Participant(f"agent-{node_id}", run_id, endpoint)
+        self.deadline = float(scenario.data["simulation"]["step_deadline"])
+        topics = self.me.topics
+        self.own_key = topics.plant_state(node_id)
+        self.source_of: dict[str, int] = {topics.agent_state(j): j for j, _ in self.node.in_edges}
+        if LEADER in self.node.inputs:
+            self.source_of[topics.leader_state] = LEADER
+        self.buffer: dict[int, dict[int, State]] = {src: {} for src in self.source_of.values()}
+        self.own: dict[int, tuple[float, State]] = {}
+        horizon = max((hi.model.spec.delay + hi.model.spec.jitter for hi in self.node.inputs.values()),
+                      default=0)
+        self.horizon = horizon + 2
+
+    def _subscribe(self) -> None:
+        inbox, topics = self.me.inbox, self.me.topics
+        inbox.subscribe(self.own_key)
+        for key in self.source_of:
+            inbox.subscribe(key)
+        inbox.subscribe(topics.events)
+        inbox.watch_liveliness(topics.alive("orchestrator"))
+
+    def _receive_one(self) -> None:
+        """File one message from the inbox; raise RunOver when the run is over."""
+        received = self.me.inbox.get(timeout=self.deadline)
+        if received is None:
+            return  # keep waiting: the orchestrator's deadline decides about faults
+        if received.alive is False:
+            event = self.me.end_after_loss()
+            if event is None:
+                raise RunOver("the orchestrator vanished", EXIT_PEER_LOST)
+            raise RunOver("end of run", 0)
+        if received.alive is True:
+            return
+        key = received.key
+        if key == self.me.topics.events:
+            if self.me.is_end(key, received.payload):
+                raise RunOver("end of run", 0)
+            return
+        message = state_message(received.payload)
+        if message is None:
+            self.me.reject(key, "not a state message")
+            return
+        state = (message["q"], message["qd"])
+        if key == self.own_key:
+            self.own[message["step"]] = (message["t"], state)
+        elif key in self.source_of:
+            self.buffer[self.source_of[key]][message["step"]] = state
+
+    def _fetch(self, source: int, step: int) -> State:
+        while step not in self.buffer[source]:
+            self._receive_one()
+        return self.buffer[source][step]
+
+    def _prune(self, k: int) -> None:
+        for sent in self.buffer.values():
+            for step in [s for s in sent if s < k - self.horizon]:
+                del sent[step]
+
+    def run(self) -> int:
+        self._subscribe()
+        self.me.announce()
+        topics = self.me.topics
+        k = 0
+        try:
+            while True:
+                while k not in self.own:
+                    self._receive_one()
+                t, own = self.own.pop(k)
+                self.me.outbox.put(topics.agent_state(self.id),
+                                   encode({"step": k, "t": t, "q": own[0], "qd": own[1]}))
+                control = self.node.step(k, t, own, self._fetch)
+                self.me.outbox.put(topics.agent_control(self.id), encode(control))
+                self._prune(k)
+                for stale in [s for s in self.own if s <= k]:
+                    del self.own[stale]
+                k += 1
+        except RunOver as over:
+            code = over.code
+            if code == EXIT_PEER_LOST:
+                print(f"agent {self.id}: {over}; exiting", file=sys.stderr)
+        except NumericalFault as fault:
+            self.me.event("error", "numerical", str(fault), step=k)
+            print(f"cosim agent: {fault}", file=sys.stderr)
+            code = 1
+        finally:
+            self.me.publish_counts()
+            self.me.close()
+        return code

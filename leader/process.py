@@ -1,0 +1,49 @@
+"""`cosim leader`: the command generator as its own process, stepped by the orchestrator's clock."""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+from leader.generator import build_leader
+from orchestrator.participant import Participant
+from orchestrator.trace import encode
+from orchestrator.wire import clock_message
+
+EXIT_PEER_LOST = 3
+
+
+def run_leader(scenario: Any, run_id: str, endpoint: str) -> int:
+    leader = build_leader(scenario.data["leader"], scenario.h)
+    me = Participant("leader", run_id, endpoint)
+    topics = me.topics
+    me.inbox.subscribe(topics.clock)
+    me.inbox.subscribe(topics.events)
+    me.inbox.watch_liveliness(topics.alive("orchestrator"))
+    me.announce()
+    code = 0
+    try:
+        while True:
+            received = me.inbox.get(timeout=None)
+            if received is None or received.alive is True:
+                continue
+            if received.alive is False:
+                if me.end_after_loss() is None:
+                    print("leader: the orchestrator vanished; exiting", file=sys.stderr)
+                    code = EXIT_PEER_LOST
+                break
+            if received.key == topics.events:
+                if me.is_end(received.key, received.payload):
+                    break
+                continue
+            tick = clock_message(received.payload)
+            if tick is None or tick["step"] != leader.step_index:
+                me.reject(received.key, "not the next clock tick")
+                continue
+            # x_0(t_k) is published at tick k, then the generator moves on to t_k + h.
+            me.outbox.put(topics.leader_state, encode(leader.message()))
+            leader.advance()
+    finally:
+        me.publish_counts()
+        me.close()
+    return code

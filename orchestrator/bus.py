@@ -1,0 +1,129 @@
+"""One Zenoh session per process, explicit endpoints, and an inbox that never stalls Zenoh.
+
+Zenoh callbacks run on Zenoh's threads, so they only append the sample to a
+`queue.SimpleQueue` (non-blocking, unbounded); the process's main loop waits
+on that queue with a timeout, which costs no CPU while it waits. Multicast
+scouting is off: endpoints are always explicit (DESIGN.md).
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import socket
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+def free_loopback_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def port_in_use(host: str, port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind((host, port))
+        except OSError:
+            return True
+    return False
+
+
+def session_config(connect: list[str] | None = None, listen: list[str] | None = None,
+                   mode: str = "client") -> zenoh.Config:
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(mode))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    if mode != "router":
+        config.insert_json5("scouting/gossip/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps(connect or []))
+    config.insert_json5("listen/endpoints", json.dumps(listen or []))
+    return config
+
+
+def open_session(endpoint: str) -> zenoh.Session:
+    """A client session connected to the run's router (or listening peer)."""
+    return zenoh.open(session_config(connect=[endpoint], mode="client"))
+
+
+def open_router(listen: str) -> zenoh.Session:
+    """The run's listening endpoint: a session in router mode."""
+    return zenoh.open(session_config(listen=[listen], mode="router"))
+
+
+@dataclass(frozen=True)
+class Received:
+    """One sample as the main loop sees it; ``alive`` is set for liveliness changes."""
+
+    key: str
+    payload: bytes
+    alive: bool | None = None
+
+
+class Inbox:
+    """All of a process's subscriptions feeding one queue."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self._queue: queue.SimpleQueue[Received] = queue.SimpleQueue()
+        self._subscribers: list[Any] = []
+
+    def subscribe(self, key_expr: str) -> None:
+        put = self._queue.put
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            put(Received(str(sample.key_expr), sample.payload.to_bytes()))
+
+        self._subscribers.append(self.session.declare_subscriber(key_expr, on_sample))
+
+    def watch_liveliness(self, key_expr: str) -> None:
+        """Liveliness tokens appearing (alive=True) and vanishing (alive=False), history included."""
+        put = self._queue.put
+
+        def on_change(sample: zenoh.Sample) -> None:
+            put(Received(str(sample.key_expr), b"", sample.kind == zenoh.SampleKind.PUT))
+
+        self._subscribers.append(
+            self.session.liveliness().declare_subscriber(key_expr, on_change, history=True)
+        )
+
+    def get(self, timeout: float | None) -> Received | None:
+        try:
+            return self._queue.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+        self._subscribers.clear()
+
+
+class Outbox:
+    """Publishers by key, each counting what it sent (for the recorder's check)."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self.counts: dict[str, int] = {}
+
+    def put(self, key: str, payload: bytes) -> None:
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            publisher = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+            )
+            self._publishers[key] = publisher
+            self.counts[key] = 0
+        publisher.put(payload)
+        self.counts[key] += 1
+
+    def close(self) -> None:
+        for publisher in self._publishers.values():
+            publisher.undeclare()
+        self._publishers.clear()

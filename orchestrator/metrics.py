@@ -1,0 +1,122 @@
+"""Synchronisation metrics and per-edge link totals, recomputed from a trace alone.
+
+`cosim reference`, `cosim run` and `cosim inspect` all call `trace_metrics`,
+so summary.json and inspect agree by construction.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from agents.links import LinkStats
+from orchestrator.tracefile import TraceContents, iter_messages
+
+WINDOW_S = 5.0  # the issue's "over the last 5 s"
+_NODE = re.compile(r"/(plant|agent)/(\d+)/(state|truth|control)$")
+
+
+@dataclass
+class _Accumulator:
+    sum_sq: float = 0.0
+    count: int = 0
+    max_abs: float = 0.0
+
+    def add(self, value: float) -> None:
+        self.sum_sq += value * value
+        self.count += 1
+        self.max_abs = max(self.max_abs, abs(value))
+
+    @property
+    def rms(self) -> float | None:
+        return math.sqrt(self.sum_sq / self.count) if self.count else None
+
+
+@dataclass
+class _Series:
+    leader: dict[int, tuple[float, float]] = field(default_factory=dict)
+    plant: dict[int, dict[int, tuple[float, float]]] = field(default_factory=dict)
+    truth: dict[int, dict[int, float]] = field(default_factory=dict)
+    f_hat: dict[int, dict[int, float]] = field(default_factory=dict)
+
+
+def trace_metrics(
+    path: Path, t_from: float | None = None, t_to: float | None = None
+) -> tuple[dict[str, Any], TraceContents]:
+    """Summary metrics of a trace; the sync window is the last 5 s of what it holds."""
+    contents = TraceContents()
+    series = _Series()
+    links: dict[str, LinkStats] = {}
+    u_all, w_all = _Accumulator(), _Accumulator()
+    u_win, w_win = _Accumulator(), _Accumulator()
+    controls: list[tuple[float, float, list[float]]] = []
+    h = None
+    last_step = -1
+    for topic, msg in iter_messages(path, contents):
+        t = msg.get("t")
+        if t is None or (t_from is not None and t < t_from) or (t_to is not None and t > t_to):
+            continue
+        step = msg.get("step")
+        if topic.endswith("/leader/state"):
+            series.leader[step] = (msg["q"], msg["qd"])
+            last_step = max(last_step, step)
+            if step == 1:
+                h = t
+            continue
+        match = _NODE.search(topic)
+        if not match:
+            continue
+        kind, node, what = match.group(1), int(match.group(2)), match.group(3)
+        if kind == "plant" and what == "state":
+            series.plant.setdefault(node, {})[step] = (msg["q"], msg["qd"])
+        elif kind == "plant" and what == "truth":
+            series.truth.setdefault(node, {})[step] = msg["f"]
+        elif kind == "agent" and what == "control":
+            series.f_hat.setdefault(node, {})[step] = msg["f_hat"]
+            controls.append((t, msg["u"], msg["W"]))
+            for decision in msg.get("links", []):
+                edge = f"{decision['from']}->{node}"
+                links.setdefault(edge, LinkStats()).record(decision["fate"], decision["age"])
+    end_t = max((t for t, _u, _w in controls), default=0.0)
+    h = h if h is not None else 0.0
+    window_start = end_t + h - WINDOW_S
+    for t, u, weights in controls:
+        u_all.add(u)
+        w_max = max((abs(w) for w in weights), default=0.0)
+        w_all.add(w_max)
+        if t >= window_start - 1e-12:
+            u_win.add(u)
+            w_win.add(w_max)
+    q_err, qd_err, f_err = _Accumulator(), _Accumulator(), _Accumulator()
+    for node, states in series.plant.items():
+        for step, (q, qd) in states.items():
+            leader = series.leader.get(step)
+            if leader is None or step * h < window_start - 1e-12:
+                continue
+            q_err.add(q - leader[0])
+            qd_err.add(qd - leader[1])
+            f = series.truth.get(node, {}).get(step)
+            f_hat = series.f_hat.get(node, {}).get(step)
+            if f is not None and f_hat is not None:
+                f_err.add(f - f_hat)
+    metrics = {
+        "window_s": [max(window_start, 0.0), end_t + h],
+        "last_5s": {
+            "max_abs_q_error": q_err.max_abs,
+            "rms_q_error": q_err.rms,
+            "max_abs_qd_error": qd_err.max_abs,
+            "rms_qd_error": qd_err.rms,
+            "rms_f_error": f_err.rms,
+            "max_abs_W": w_win.max_abs,
+            "max_abs_u": u_win.max_abs,
+        },
+        "whole_run": {"max_abs_W": w_all.max_abs, "max_abs_u": u_all.max_abs},
+        "steps": last_step + 1,
+        "simulated_time_s": (last_step + 1) * h,
+        "links": {edge: stats.as_dict() for edge, stats in sorted(links.items())},
+    }
+    return metrics, contents
+

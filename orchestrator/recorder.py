@@ -1,0 +1,116 @@
+"""`cosim record`: every message of the run, as it arrived, into one MCAP trace.
+
+It subscribes to cosim/<run>/** and writes each sample with its arrival time.
+At the end of the run every process publishes how many messages it sent per
+topic; the recorder compares them with what it recorded and writes the result
+into the trace (metadata "recording") and into recording.json beside it. On
+SIGTERM/SIGINT it finishes the file (summary and index) before exiting.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from orchestrator.metadata import write_run_metadata
+from orchestrator.participant import Participant
+from orchestrator.trace import TraceWriter
+from orchestrator.wire import decode
+
+COUNTS_TIMEOUT_S = 10.0  # after the end event, how long to wait for every publisher's counts
+ORCHESTRATOR_LOSS_GRACE_S = 2.0  # after its token vanished, how long to wait for its end event
+
+
+def recording_check(published: dict[str, dict[str, int]], recorded: dict[str, int]) -> dict[str, Any]:
+    """Per topic: what publishers say they sent against what was recorded."""
+    totals: dict[str, int] = {}
+    for counts in published.values():
+        for topic, n in counts.items():
+            totals[topic] = totals.get(topic, 0) + n
+    short = {topic: {"published": n, "recorded": recorded.get(topic, 0)}
+             for topic, n in totals.items() if recorded.get(topic, 0) != n}
+    n_published = sum(totals.values())
+    n_recorded = sum(recorded.get(topic, 0) for topic in totals)
+    return {"published": n_published, "recorded": n_recorded,
+            "complete": n_published == n_recorded and not short,
+            "mismatched_topics": short, "publishers": sorted(published)}
+
+
+class Recorder:
+    def __init__(self, scenario: Any, run_id: str, endpoint: str, out: Path) -> None:
+        self.scenario = scenario
+        self.run_id = run_id
+        self.out = out
+        self.me = Participant("recorder", run_id, endpoint)
+        self.writer = TraceWriter(out / "trace.mcap")
+        self.published: dict[str, dict[str, int]] = {}
+        self.participants: dict[str, Any] = {}
+        self.end_event: dict[str, Any] | None = None
+
+    def expected_publishers(self) -> set[str]:
+        return {"orchestrator", "leader", *(f"agent-{i}" for i in self.scenario.followers)}
+
+    def _file(self, key: str, payload: bytes) -> None:
+        topics = self.me.topics
+        if key.startswith(f"{topics.prefix}/count/"):
+            message = decode(payload) or {}
+            counts = message.get("counts")
+            if isinstance(counts, dict):
+                name = str(message.get("process"))
+                self.published[name] = {t: n for t, n in counts.items() if "/count/" not in t}
+                self.participants[name] = {k: v for k, v in message.items() if k != "counts"}
+        elif (event := self.me.is_end(key, payload)) is not None:
+            self.end_event = event
+        self.writer.write(key, payload, time.time_ns())
+
+    def run(self) -> int:
+        me = self.me
+        me.inbox.subscribe(me.topics.all)
+        me.inbox.watch_liveliness(me.topics.alive("orchestrator"))
+        write_run_metadata(self.writer, self.scenario, self.run_id, mode="distributed")
+        me.announce()
+        orchestrator_gone = False
+        try:
+            while not (self.end_event is not None
+                       and self.expected_publishers() <= set(self.published)):
+                # After the end (or the orchestrator's loss) wait only a bounded time for the rest.
+                if self.end_event is not None:
+                    timeout: float | None = COUNTS_TIMEOUT_S
+                else:
+                    timeout = ORCHESTRATOR_LOSS_GRACE_S if orchestrator_gone else None
+                received = me.inbox.get(timeout=timeout)
+                if received is None:
+                    break  # some publisher never reported; the check in finish() says who
+                if received.alive is False:
+                    orchestrator_gone = True
+                elif received.alive is None:
+                    self._file(received.key, received.payload)
+        finally:
+            self.finish()
+        if self.end_event is None:
+            print("recorder: the orchestrator vanished before the end of the run; "
+                  "trace finished", file=sys.stderr)
+            return 3
+        return 0
+
+    def finish(self) -> None:
+        if self.writer.finished:
+            return
+        check = recording_check(self.published, self.writer.counts)
+        missing = sorted(self.expected_publishers() - set(self.published))
+        if missing:
+            check["complete"] = False
+            check["missing_publishers"] = missing
+        self.writer.metadata("recording", check)
+        self.participants["recorder"] = self.me.identity
+        self.writer.metadata("participants", sorted(self.participants.values(),
+                                                    key=lambda p: str(p.get("name"))))
+        if self.end_event is not None:
+            self.writer.metadata("end", self.end_event)
+        self.writer.finish()
+        (self.out / "recording.json").write_text(json.dumps(check, indent=2) + "\n")
+        self.me.publish_counts()
+        self.me.close()

@@ -1,0 +1,214 @@
+"""The trace contract (DESIGN.md): topics, JSON schemas, and the MCAP writer.
+
+Every message is a JSON object published under ``cosim/<run>/...``. The
+recorder and the in-process reference both write through `TraceWriter`, so
+their files share topics, schemas and metadata records.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import re
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.writer import CompressionType, Writer
+
+CHUNK_SIZE = 64 * 1024  # small chunks: a recorder killed mid-run loses at most one
+NUMBER = {"type": "number"}
+INTEGER = {"type": "integer"}
+
+
+def _schema(title: str, properties: dict[str, Any], required: list[str]) -> dict[str, Any]:
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "type": "object",
+        "properties": properties,
+        "required": required,
+    }
+
+
+STEP_FIELDS = {"step": INTEGER, "t": NUMBER}
+STATE = {**STEP_FIELDS, "q": NUMBER, "qd": NUMBER}
+LINK_DECISION = {
+    "type": "object",
+    "properties": {
+        "from": INTEGER,
+        "fate": {"enum": ["delivered", "delayed", "dropped"]},
+        "age": {"type": ["integer", "null"]},
+    },
+    "required": ["from", "fate", "age"],
+}
+
+# kind -> (schema name, JSON schema)
+SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
+    "plant_state": ("cosim.PlantState", _schema("Plant state", STATE, ["step", "t", "q", "qd"])),
+    "plant_truth": (
+        "cosim.PlantTruth",
+        _schema("True nonlinearity f_i (evaluation only)", {**STEP_FIELDS, "f": NUMBER},
+                ["step", "t", "f"]),
+    ),
+    "leader_state": (
+        "cosim.LeaderState",
+        _schema("Leader state", {**STATE, "u0": NUMBER, "reference": NUMBER},
+                ["step", "t", "q", "qd"]),
+    ),
+    "agent_state": ("cosim.AgentState", _schema("Agent state", STATE, ["step", "t", "q", "qd"])),
+    "agent_control": (
+        "cosim.AgentControl",
+        _schema(
+            "Agent control",
+            {
+                **STEP_FIELDS,
+                "u": NUMBER, "e1": NUMBER, "e2": NUMBER, "r": NUMBER, "f_hat": NUMBER,
+                "W": {"type": "array", "items": NUMBER},
+                "links": {"type": "array", "items": LINK_DECISION},
+            },
+            ["step", "t", "u", "e1", "e2", "r", "f_hat", "W"],
+        ),
+    ),
+    "clock": ("cosim.Clock", _schema("Lockstep clock", STEP_FIELDS, ["step", "t"])),
+    "event": (
+        "cosim.Event",
+        _schema(
+            "Fault or lifecycle event",
+            {"t": NUMBER, "step": {"type": ["integer", "null"]}, "level": {"type": "string"},
+             "source": {"type": "string"}, "kind": {"type": "string"},
+             "message": {"type": "string"}},
+            ["level", "source", "kind", "message"],
+        ),
+    ),
+    "count": (
+        "cosim.PublishCount",
+        _schema("Messages a process published, per topic",
+                {"process": {"type": "string"}, "counts": {"type": "object"}},
+                ["process", "counts"]),
+    ),
+}
+
+_KIND_PATTERNS = [
+    (re.compile(r"^cosim/[^/]+/plant/\d+/state$"), "plant_state"),
+    (re.compile(r"^cosim/[^/]+/plant/\d+/truth$"), "plant_truth"),
+    (re.compile(r"^cosim/[^/]+/leader/state$"), "leader_state"),
+    (re.compile(r"^cosim/[^/]+/agent/\d+/state$"), "agent_state"),
+    (re.compile(r"^cosim/[^/]+/agent/\d+/control$"), "agent_control"),
+    (re.compile(r"^cosim/[^/]+/clock$"), "clock"),
+    (re.compile(r"^cosim/[^/]+/events$"), "event"),
+    (re.compile(r"^cosim/[^/]+/count/[^/]+$"), "count"),
+]
+
+
+def topic_kind(topic: str) -> str | None:
+    """The message kind of a topic of the contract, or None for a foreign topic."""
+    for pattern, kind in _KIND_PATTERNS:
+        if pattern.match(topic):
+            return kind
+    return None
+
+
+class Topics:
+    """Key expressions of one run."""
+
+    def __init__(self, run_id: str) -> None:
+        self.run_id = run_id
+        self.prefix = f"cosim/{run_id}"
+        self.all = f"{self.prefix}/**"
+        self.clock = f"{self.prefix}/clock"
+        self.leader_state = f"{self.prefix}/leader/state"
+        self.events = f"{self.prefix}/events"
+
+    def plant_state(self, i: int) -> str:
+        return f"{self.prefix}/plant/{i}/state"
+
+    def plant_truth(self, i: int) -> str:
+        return f"{self.prefix}/plant/{i}/truth"
+
+    def agent_state(self, i: int) -> str:
+        return f"{self.prefix}/agent/{i}/state"
+
+    def agent_control(self, i: int) -> str:
+        return f"{self.prefix}/agent/{i}/control"
+
+    def count(self, process: str) -> str:
+        return f"{self.prefix}/count/{process}"
+
+    def alive(self, process: str) -> str:
+        """Liveliness token of a participant (not a data topic, never recorded)."""
+        return f"cosim-alive/{self.run_id}/{process}"
+
+
+def encode(message: dict[str, Any]) -> bytes:
+    """Compact JSON; Python's float repr round-trips every double exactly."""
+    return json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
+
+
+def software_versions() -> dict[str, str]:
+    versions = {"python": platform.python_version()}
+    for package in ("cosim", "numpy", "fmpy", "eclipse-zenoh", "mcap"):
+        try:
+            versions[package] = importlib_metadata.version(package)
+        except importlib_metadata.PackageNotFoundError:
+            versions[package] = "unknown"
+    return versions
+
+
+class TraceWriter:
+    """An MCAP file of JSON messages with jsonschema schemas, zstd in small chunks."""
+
+    def __init__(self, path: Path, stream: IO[bytes] | None = None) -> None:
+        self.path = path
+        self._file = stream or open(path, "wb")  # noqa: SIM115 - closed in finish()
+        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library="cosim")
+        self._schema_ids: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._sequence: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+        self.finished = False
+
+    def _channel(self, topic: str) -> int:
+        channel = self._channels.get(topic)
+        if channel is not None:
+            return channel
+        kind = topic_kind(topic)
+        schema_id = 0
+        if kind is not None:
+            name, schema = SCHEMAS[kind]
+            if name not in self._schema_ids:
+                self._schema_ids[name] = self._writer.register_schema(
+                    name=name, encoding="jsonschema", data=json.dumps(schema).encode()
+                )
+            schema_id = self._schema_ids[name]
+        channel = self._writer.register_channel(
+            topic=topic, message_encoding="json", schema_id=schema_id
+        )
+        self._channels[topic] = channel
+        self._sequence[topic] = 0
+        self.counts[topic] = 0
+        return channel
+
+    def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
+        channel = self._channel(topic)
+        self._writer.add_message(
+            channel_id=channel,
+            log_time=log_time_ns,
+            data=data,
+            publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
+            sequence=self._sequence[topic],
+        )
+        self._sequence[topic] += 1
+        self.counts[topic] += 1
+
+    def metadata(self, name: str, value: Any) -> None:
+        """A metadata record; values are JSON text so nested data survives."""
+        self._writer.add_metadata(name, {"json": json.dumps(value, sort_keys=True)})
+
+    def finish(self) -> None:
+        if self.finished:
+            return
+        self.finished = True
+        self._writer.finish()
+        self._file.close()
