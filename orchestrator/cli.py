@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import re
 import sys
@@ -10,6 +11,9 @@ from pathlib import Path
 from typing import Any
 
 EXIT_BAD_INPUT = 2
+
+# Modules that add their own subcommands with add_commands(subparsers).
+COMMAND_MODULES = ["orchestrator.processes_cli"]
 
 
 class UsageError(Exception):
@@ -135,9 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True)
     p.set_defaults(func=cmd_plot)
 
-    from orchestrator import processes_cli
-
-    processes_cli.add_commands(sub)
+    for module in COMMAND_MODULES:
+        importlib.import_module(module).add_commands(sub)
     return parser
 
 

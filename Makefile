@@ -1,0 +1,43 @@
+# Quick start: `make run` and `make test`. Both create .venv, install the project
+# with its test extras and build the FMUs when they are missing.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+FMUS := build/fmus/fmi2/Pendulum.fmu build/fmus/fmi3/Pendulum.fmu \
+        build/fmus/fmi2/FrictionPendulum.fmu build/fmus/fmi3/FrictionPendulum.fmu
+
+.PHONY: run test lint fmus reference paper plot soak bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+$(FMUS) &: $(STAMP) $(wildcard plant_fmu/src/*.c plant_fmu/src/*.h plant_fmu/*.py)
+	$(BIN)/cosim build-fmu
+
+fmus: $(FMUS)
+
+run: $(FMUS)
+	$(BIN)/cosim run default --duration 20 --out runs/make-run --force
+
+test: $(FMUS)
+	$(BIN)/ruff check agents leader orchestrator plant_fmu tests
+	$(BIN)/python -m pytest -q
+
+reference: $(FMUS)
+	$(BIN)/cosim reference default --out runs/reference --force
+
+paper: $(FMUS)
+	$(BIN)/cosim reference paper --out runs/paper --force
+
+soak: $(FMUS)
+	$(BIN)/python -m pytest -q -m soak tests
+
+bench: $(FMUS)
+	$(BIN)/cosim bench
+
+clean:
+	rm -rf build runs $(VENV)
