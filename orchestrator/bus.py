@@ -9,6 +9,7 @@ scouting is off: endpoints are always explicit (DESIGN.md).
 from __future__ import annotations
 
 import json
+import os
 import queue
 import socket
 from dataclasses import dataclass
@@ -17,6 +18,7 @@ from typing import Any
 import zenoh
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+EXPRESS = os.environ.get("COSIM_EXPRESS", "1") == "1"
 
 
 def free_loopback_port() -> int:
@@ -116,7 +118,7 @@ class Outbox:
         publisher = self._publishers.get(key)
         if publisher is None:
             publisher = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=EXPRESS
             )
             self._publishers[key] = publisher
             self.counts[key] = 0

@@ -65,7 +65,7 @@ def print_summary(summary: dict[str, Any]) -> None:
           f"wall {summary['wall_time_s']:.2f} s")
     print(f"last 5 s: max|q_i-q_0| = {m['max_abs_q_error']:.3e} rad, "
           f"max|qd_i-qd_0| = {m['max_abs_qd_error']:.3e} rad/s, "
-          f"rms(f-f_hat) = {m['rms_f_error'] if m['rms_f_error'] is None else round(m['rms_f_error'], 4)} N m, "
+          f"rms(f-f_hat) = {m['rms_f_error'] or 0.0:.4g} N m, "
           f"max|W| = {m['max_abs_W']:.3g}, max|u| = {m['max_abs_u']:.3g} N m")
 
 

@@ -79,9 +79,11 @@ class Children:
                 proc.kill()
                 proc.wait()
 
-    def last_line(self, name: str) -> str:
+    def failure(self, name: str) -> str:
+        """One line: who failed, with what code, and the last thing it said."""
         lines = (self.logs / f"{name}.log").read_text(errors="replace").strip().splitlines()
-        return lines[-1] if lines else "(no output)"
+        last = lines[-1] if lines else "(no output)"
+        return f"{name} exited with code {self.procs[name].returncode}: {last}"
 
 
 class Progress:
@@ -149,13 +151,13 @@ def launch(args: argparse.Namespace) -> int:
         while orchestrator.poll() is None:
             failed = [n for n in children.failed() if n != "orchestrator"]
             if failed:
-                problem = f"{failed[0]} exited with code {children.procs[failed[0]].returncode}: {children.last_line(failed[0])}"
+                problem = children.failure(failed[0])
                 break
             progress.update()
             time.sleep(0.2)
         progress.update()
         if problem is None and orchestrator.returncode != 0:
-            problem = f"orchestrator exited with code {orchestrator.returncode}: {children.last_line('orchestrator')}"
+            problem = children.failure("orchestrator")
         children.wait_all(GRACE_S)
     except KeyboardInterrupt as interrupt:
         code = 143 if isinstance(interrupt, Terminated) else 130
@@ -170,7 +172,7 @@ def launch(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - started
     for name in children.failed():
         if problem is None:
-            problem = f"{name} exited with code {children.procs[name].returncode}: {children.last_line(name)}"
+            problem = children.failure(name)
     trace = out / "trace.mcap"
     if not trace.exists():
         print(f"cosim run: no trace was written ({problem})", file=sys.stderr)

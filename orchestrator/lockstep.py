@@ -149,7 +149,8 @@ class Orchestrator:
                 for i, out in outputs.items():
                     state, truth = plant_messages(k, t, out)
                     me.outbox.put(topics.plant_state(i), encode(state))
-                    me.outbox.put(topics.plant_truth(i), encode(truth))
+                    if truth is not None:
+                        me.outbox.put(topics.plant_truth(i), encode(truth))
                 torques = self.gather_controls(k)
                 for i, plant in plants.items():
                     outputs[i] = plant.do_step(torques[i], h)

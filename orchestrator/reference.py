@@ -18,7 +18,7 @@ from leader.generator import build_leader
 from orchestrator.metadata import write_run_metadata
 from orchestrator.scenario import Scenario
 from orchestrator.trace import Topics, TraceWriter, encode
-from plant_fmu.adapter import PlantFMU, PlantOutputs
+from plant_fmu.adapter import FMUError, PlantFMU, PlantOutputs
 
 
 def open_plants(scenario: Scenario) -> dict[int, PlantFMU]:
@@ -38,9 +38,10 @@ def open_plants(scenario: Scenario) -> dict[int, PlantFMU]:
     return plants
 
 
-def plant_messages(k: int, t: float, out: PlantOutputs) -> tuple[dict, dict]:
-    """The state and truth messages of one plant at step k."""
-    return {"step": k, "t": t, "q": out.q, "qd": out.qd}, {"step": k, "t": t, "f": out.f}
+def plant_messages(k: int, t: float, out: PlantOutputs) -> tuple[dict, dict | None]:
+    """The state and truth messages of one plant at step k (no truth if the FMU has none)."""
+    truth = None if out.f is None else {"step": k, "t": t, "f": out.f}
+    return {"step": k, "t": t, "q": out.q, "qd": out.qd}, truth
 
 
 class History:
@@ -75,6 +76,7 @@ def run_reference(scenario: Scenario, out_dir: Path, run_id: str) -> dict:
     outputs = {i: plant.outputs() for i, plant in plants.items()}
     started = time.perf_counter()
     error: str | None = None
+    k = 0
     step_ns = round(h * 1e9)
     try:
         for k in range(steps):
@@ -85,13 +87,15 @@ def run_reference(scenario: Scenario, out_dir: Path, run_id: str) -> dict:
             for i, out in outputs.items():
                 state, truth = plant_messages(k, t, out)
                 writer.write(topics.plant_state(i), encode(state), stamp)
-                writer.write(topics.plant_truth(i), encode(truth), stamp)
+                if truth is not None:
+                    writer.write(topics.plant_truth(i), encode(truth), stamp)
             leader_message = leader.message()
             writer.write(topics.leader_state, encode(leader_message), stamp)
             history.put(LEADER, k, (leader_message["q"], leader_message["qd"]))
             # 2. each agent forwards its own state to its out-neighbours
             for i, out in outputs.items():
-                writer.write(topics.agent_state(i), encode({"step": k, "t": t, "q": out.q, "qd": out.qd}), stamp)
+                forwarded = {"step": k, "t": t, "q": out.q, "qd": out.qd}
+                writer.write(topics.agent_state(i), encode(forwarded), stamp)
                 history.put(i, k, (out.q, out.qd))
             # 3. each agent computes its control from what its links let through
             torques = {}
@@ -105,6 +109,8 @@ def run_reference(scenario: Scenario, out_dir: Path, run_id: str) -> dict:
             leader.advance()
     except NumericalFault as exc:
         error = str(exc)
+    except FMUError as exc:
+        error = f"plant FMU failed at step {k}: {exc}"
     finally:
         for plant in plants.values():
             plant.close()
