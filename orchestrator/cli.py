@@ -13,7 +13,7 @@ from typing import Any
 EXIT_BAD_INPUT = 2
 
 # Modules that add their own subcommands with add_commands(subparsers).
-COMMAND_MODULES = ["orchestrator.processes_cli"]
+COMMAND_MODULES = ["orchestrator.processes_cli", "orchestrator.inspect_cli"]
 
 
 class UsageError(Exception):
