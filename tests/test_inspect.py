@@ -1,0 +1,102 @@
+"""cosim inspect: metadata, topics, links, faults; metrics equal summary.json's."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from orchestrator.cli import main
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def make_trace(out: Path, *args: str) -> Path:
+    done = subprocess.run([sys.executable, "-m", "orchestrator.cli", *args, "--out", str(out),
+                           "--force"], cwd=REPO, capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.fail(f"cosim {' '.join(args)} failed: {done.stderr.strip()[-300:]}")
+    return out / "trace.mcap"
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory: pytest.TempPathFactory, fmus: Path) -> Path:
+    return make_trace(tmp_path_factory.mktemp("ref"), "reference", "--duration", "1")
+
+
+@pytest.fixture(scope="module")
+def distributed(tmp_path_factory: pytest.TempPathFactory, fmus: Path) -> Path:
+    return make_trace(tmp_path_factory.mktemp("dist"), "run", "--duration", "1", "--loss", "0.2")
+
+
+def inspect_json(trace: Path, capsys: pytest.CaptureFixture[str], *extra: str) -> dict:
+    assert main(["inspect", str(trace), "--json", *extra]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+@pytest.mark.parametrize("which", ["reference", "distributed"])
+def test_metrics_equal_summary(which: str, request: pytest.FixtureRequest,
+                               capsys: pytest.CaptureFixture[str]) -> None:
+    trace = request.getfixturevalue(which)
+    report = inspect_json(trace, capsys)
+    summary = json.loads((trace.parent / "summary.json").read_text())
+    for key, value in report["metrics"].items():
+        assert summary[key] == value, key
+    assert report["links"] == summary["links"]
+    assert report["metadata"]["scenario"]["name"] == "default"
+    assert {"graph", "seeds", "versions", "participants"} <= set(report["metadata"])
+    topics = {t["topic"]: t for t in report["topics"]}
+    state = topics["cosim/default/plant/1/state"]
+    assert state["schema"] == "cosim.PlantState" and state["messages"] == 1000
+    assert state["rate_per_s"] == pytest.approx(1000.0)
+    assert report["complete"] and not report["faults"]
+
+
+def test_narrowing(distributed: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    report = inspect_json(distributed, capsys, "--topic", "agent/3/*", "--from", "0.5",
+                          "--to", "0.7")
+    assert {t["topic"] for t in report["topics"]} == {"cosim/default/agent/3/control",
+                                                     "cosim/default/agent/3/state"}
+    assert all(t["messages"] == 201 for t in report["topics"])
+    assert set(report["links"]) == {"0->3", "2->3"}
+    assert report["links"]["0->3"]["sent"] == 201
+
+
+def test_human_report(reference: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["inspect", str(reference)]) == 0
+    text = capsys.readouterr().out
+    assert "scenario default" in text and "sync metrics" in text and "cosim.AgentControl" in text
+
+
+def test_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["inspect", str(tmp_path / "missing.mcap")]) == 2
+    (tmp_path / "x.mcap").write_text("not mcap")
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert main(["inspect", str(tmp_path / "x.mcap")]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def truncate(trace: Path, out: Path, fraction: float = 0.6) -> Path:
+    data = trace.read_bytes()
+    out.write_bytes(data[: int(len(data) * fraction)])
+    return out
+
+
+def test_truncated_inspect(distributed: Path, tmp_path: Path,
+                           capsys: pytest.CaptureFixture[str]) -> None:
+    cut = truncate(distributed, tmp_path / "cut.mcap")
+    report = inspect_json(cut, capsys)
+    assert report["truncated"] and 0 < report["messages_read"] < 22000
+    assert main(["inspect", str(cut)]) == 0
+    assert "CUT SHORT" in capsys.readouterr().out
+
+
+def test_shutil_copy_is_identical(reference: Path, tmp_path: Path,
+                                  capsys: pytest.CaptureFixture[str]) -> None:
+    copy = tmp_path / "copy.mcap"
+    shutil.copy(reference, copy)
+    assert inspect_json(copy, capsys)["metrics"] == inspect_json(reference, capsys)["metrics"]
