@@ -46,20 +46,23 @@ def format_report(r: dict[str, Any]) -> str:
     if "seeds" in meta:
         out.append("seeds: " + ", ".join(f"{k} {v}" for k, v in sorted(meta["seeds"].items())))
     if "versions" in meta:
-        out.append("versions: " + ", ".join(f"{k} {v}" for k, v in sorted(meta["versions"].items())))
+        versions = sorted(meta["versions"].items())
+        out.append("versions: " + ", ".join(f"{k} {v}" for k, v in versions))
     participants = meta.get("participants") or []
     if participants:
         names = [f"{p.get('name') or p.get('role')} (pid {p.get('pid')})" for p in participants]
         out.append(f"participants ({len(names)}): " + ", ".join(names))
     recording = meta.get("recording")
     if recording:
+        state = "complete" if recording.get("complete") else "INCOMPLETE"
         out.append(f"recording: {recording.get('recorded')} of {recording.get('published')} "
-                   f"published messages ({'complete' if recording.get('complete') else 'INCOMPLETE'})")
+                   f"published messages ({state})")
     sel = r["selection"]
     if sel["topic"] or sel["from_s"] is not None or sel["to_s"] is not None:
         out.append(f"selection: topic {sel['topic'] or '*'}, t in [{_g(sel['from_s'])}, "
                    f"{_g(sel['to_s'])}] s")
-    out.append(f"topics ({len(r['topics'])}; rate per simulated second over {_g(sel['span_s'])} s):")
+    out.append(f"topics ({len(r['topics'])}; rate per simulated second over "
+               f"{_g(sel['span_s'])} s):")
     width = max((len(t["topic"]) for t in r["topics"]), default=5)
     for t in r["topics"]:
         out.append(f"  {t['topic']:<{width}}  {t['schema']:<20} {t['messages']:>8}  "

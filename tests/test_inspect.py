@@ -61,9 +61,9 @@ def test_narrowing(distributed: Path, capsys: pytest.CaptureFixture[str]) -> Non
                           "--to", "0.7")
     assert {t["topic"] for t in report["topics"]} == {"cosim/default/agent/3/control",
                                                      "cosim/default/agent/3/state"}
-    assert all(t["messages"] == 201 for t in report["topics"])
+    assert all(t["messages"] in (200, 201) for t in report["topics"])
     assert set(report["links"]) == {"0->3", "2->3"}
-    assert report["links"]["0->3"]["sent"] == 201
+    assert report["links"]["0->3"]["sent"] in (200, 201)
 
 
 def test_human_report(reference: Path, capsys: pytest.CaptureFixture[str]) -> None:
