@@ -16,7 +16,8 @@ from agents.controller import ControllerConstants, FollowerController
 from agents.links import LEADER, HeldInput, LinkModel
 from agents.protocol import State, make_basis
 
-Fetch = Callable[[int, int], State]  # (source node, send step) -> state sent then
+# (source node, send step) -> the state sent then, or None if it will never come (source lost)
+Fetch = Callable[[int, int], State | None]
 
 
 class NumericalFault(RuntimeError):
@@ -35,14 +36,19 @@ class FollowerNode:
         self.in_edges = in_edges  # (j, a_ij)
         self.inputs = inputs  # source -> receiver-side link, the leader under key 0
         self.held: dict[int, State] = {}
+        self.held_step: dict[int, int] = {}  # source -> send step of the value held
 
     def step(self, k: int, t: float, own: State, fetch: Fetch) -> dict[str, Any]:
         """The control message of step k."""
         decisions = []
         for source, held_input in self.inputs.items():
-            fate, age, changed = held_input.advance(k)
-            if changed:
-                self.held[source] = fetch(source, held_input.used_step)  # type: ignore[arg-type]
+            fate, _age, changed = held_input.advance(k)
+            if changed and (value := fetch(source, held_input.used_step)) is not None:  # type: ignore[arg-type]
+                self.held[source] = value
+                self.held_step[source] = held_input.used_step  # type: ignore[assignment]
+            # the age of the value actually held: it differs from the model's once a source is lost
+            held_step = self.held_step.get(source)
+            age = None if held_step is None else k - held_step
             decisions.append({"from": source, "fate": fate, "age": age})
         # Before a neighbour's first value arrives its term is left out (as if x_j = x_i).
         neighbours = [(a_ij, self.held[j]) for j, a_ij in self.in_edges if j in self.held]

@@ -10,6 +10,7 @@ message blocks on the inbox, so a waiting agent uses no CPU.
 from __future__ import annotations
 
 import sys
+import time
 from typing import Any
 
 from agents.links import LEADER
@@ -17,9 +18,10 @@ from agents.node import NumericalFault, build_node
 from agents.protocol import State
 from orchestrator.participant import Participant
 from orchestrator.trace import encode
-from orchestrator.wire import state_message
+from orchestrator.wire import decode, state_message
 
 EXIT_PEER_LOST = 3
+FAULT_LINGER_S = 10.0  # after a numerical fault, how long to wait for the end of the run
 
 
 class RunOver(Exception):
@@ -44,6 +46,7 @@ class AgentProcess:
             self.source_of[topics.leader_state] = LEADER
         self.buffer: dict[int, dict[int, State]] = {src: {} for src in self.source_of.values()}
         self.own: dict[int, tuple[float, State]] = {}
+        self.lost: set[int] = set()  # in-neighbours the orchestrator declared lost
         horizon = max((hi.model.spec.delay + hi.model.spec.jitter for hi in self.node.inputs.values()),
                       default=0)
         self.horizon = horizon + 2
@@ -54,39 +57,64 @@ class AgentProcess:
         for key in self.source_of:
             inbox.subscribe(key)
         inbox.subscribe(topics.events)
-        inbox.watch_liveliness(topics.alive("orchestrator"))
+        self.me.watch_peers()
+
+    def _sender_of(self, key: str) -> str:
+        """The participant that may publish on ``key`` (for the nonce check)."""
+        source = self.source_of.get(key)
+        if source is None:
+            return "orchestrator"  # own plant state and the events we act on
+        return "leader" if source == LEADER else f"agent-{source}"
 
     def _receive_one(self) -> None:
         """File one message from the inbox; raise RunOver when the run is over."""
         received = self.me.inbox.get(timeout=self.deadline)
         if received is None:
             return  # keep waiting: the orchestrator's deadline decides about faults
-        if received.alive is False:
-            event = self.me.end_after_loss()
-            if event is None:
-                raise RunOver("the orchestrator vanished", EXIT_PEER_LOST)
-            raise RunOver("end of run", 0)
-        if received.alive is True:
+        if received.alive is not None:
+            name = self.me.track(received)
+            if received.alive is False and name == "orchestrator":
+                if self.me.end_after_loss() is None:
+                    raise RunOver("the orchestrator vanished", EXIT_PEER_LOST)
+                raise RunOver("end of run", 0)
             return
         key = received.key
+        if not self.me.sent_by(received, self._sender_of(key)):
+            self.me.reject(key, "not sent by the participant that owns this key")
+            return
         if key == self.me.topics.events:
-            if self.me.is_end(key, received.payload):
+            if self.me.is_end(received):
                 raise RunOver("end of run", 0)
+            event = decode(received.payload) or {}
+            if event.get("kind") == "agent_lost" and isinstance(event.get("agent"), int):
+                self.lost.add(event["agent"])
             return
         message = state_message(received.payload)
         if message is None:
             self.me.reject(key, "not a state message")
             return
         state = (message["q"], message["qd"])
+        step = message["step"]
         if key == self.own_key:
-            self.own[message["step"]] = (message["t"], state)
-        elif key in self.source_of:
-            self.buffer[self.source_of[key]][message["step"]] = state
+            self.own.setdefault(step, (message["t"], state))
+        else:
+            self.buffer[self.source_of[key]].setdefault(step, state)
 
-    def _fetch(self, source: int, step: int) -> State:
+    def _fetch(self, source: int, step: int) -> State | None:
+        """The state ``source`` sent at ``step``; None once the source is lost (hold the last)."""
         while step not in self.buffer[source]:
+            if source in self.lost:
+                return None
             self._receive_one()
         return self.buffer[source][step]
+
+    def _wait_for_end(self, seconds: float) -> None:
+        until = time.monotonic() + seconds
+        while time.monotonic() < until:
+            try:
+                self._receive_one()
+            except RunOver:
+                return
 
     def _prune(self, k: int) -> None:
         for sent in self.buffer.values():
@@ -116,8 +144,11 @@ class AgentProcess:
             if code == EXIT_PEER_LOST:
                 print(f"agent {self.id}: {over}; exiting", file=sys.stderr)
         except NumericalFault as fault:
+            # report, then stay until the orchestrator ends the run, so that it stops the
+            # run with this reason rather than with "agent vanished"
             self.me.event("error", "numerical", str(fault), step=k)
             print(f"cosim agent: {fault}", file=sys.stderr)
+            self._wait_for_end(FAULT_LINGER_S)
             code = 1
         finally:
             self.me.publish_counts()

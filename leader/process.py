@@ -19,21 +19,26 @@ def run_leader(scenario: Any, run_id: str, endpoint: str) -> int:
     topics = me.topics
     me.inbox.subscribe(topics.clock)
     me.inbox.subscribe(topics.events)
-    me.inbox.watch_liveliness(topics.alive("orchestrator"))
+    me.watch_peers()
     me.announce()
     code = 0
     try:
         while True:
             received = me.inbox.get(timeout=None)
-            if received is None or received.alive is True:
+            if received is None:
                 continue
-            if received.alive is False:
-                if me.end_after_loss() is None:
-                    print("leader: the orchestrator vanished; exiting", file=sys.stderr)
-                    code = EXIT_PEER_LOST
-                break
+            if received.alive is not None:
+                if me.track(received) == "orchestrator" and received.alive is False:
+                    if me.end_after_loss() is None:
+                        print("leader: the orchestrator vanished; exiting", file=sys.stderr)
+                        code = EXIT_PEER_LOST
+                    break
+                continue
+            if not me.sent_by(received, "orchestrator"):
+                me.reject(received.key, "not sent by the orchestrator")
+                continue
             if received.key == topics.events:
-                if me.is_end(received.key, received.payload):
+                if me.is_end(received):
                     break
                 continue
             tick = clock_message(received.payload)

@@ -58,13 +58,18 @@ def open_router(listen: str) -> zenoh.Session:
     return zenoh.open(session_config(listen=[listen], mode="router"))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Received:
-    """One sample as the main loop sees it; ``alive`` is set for liveliness changes."""
+    """One sample as the main loop sees it; ``alive`` is set for liveliness changes.
+
+    ``sender`` is the attachment the publisher put on it: the nonce of the
+    participant that sent it (see orchestrator/participant.py).
+    """
 
     key: str
     payload: bytes
     alive: bool | None = None
+    sender: bytes = b""
 
 
 class Inbox:
@@ -79,7 +84,9 @@ class Inbox:
         put = self._queue.put
 
         def on_sample(sample: zenoh.Sample) -> None:
-            put(Received(str(sample.key_expr), sample.payload.to_bytes()))
+            attachment = sample.attachment
+            sender = attachment.to_bytes() if attachment is not None else b""
+            put(Received(str(sample.key_expr), sample.payload.to_bytes(), None, sender))
 
         self._subscribers.append(self.session.declare_subscriber(key_expr, on_sample))
 
@@ -109,8 +116,9 @@ class Inbox:
 class Outbox:
     """Publishers by key, each counting what it sent (for the recorder's check)."""
 
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, attachment: bytes = b"") -> None:
         self.session = session
+        self.attachment = attachment or None
         self._publishers: dict[str, zenoh.Publisher] = {}
         self.counts: dict[str, int] = {}
 
@@ -122,7 +130,7 @@ class Outbox:
             )
             self._publishers[key] = publisher
             self.counts[key] = 0
-        publisher.put(payload)
+        publisher.put(payload, attachment=self.attachment)
         self.counts[key] += 1
 
     def close(self) -> None:

@@ -156,8 +156,8 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, ScenarioError, GraphError, FMUError) as exc:
         print(f"cosim {args.command}: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        return 130
+    except KeyboardInterrupt as interrupt:  # Ctrl-C, or SIGTERM via processes_cli.Terminated
+        return 143 if type(interrupt).__name__ == "Terminated" else 130
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ from orchestrator.bus import free_loopback_port, open_router, port_in_use
 from orchestrator.processes_cli import Terminated, _load, exit_cleanly_on_sigterm
 
 GRACE_S = 15.0  # for the others to finish after the orchestrator exits
+ORCHESTRATOR_VERDICT_S = 3.0  # after a child failed, for the orchestrator to say why
 
 
 def _child_arguments(args: argparse.Namespace, scenario: Any, run_id: str, endpoint: str) -> list[str]:
@@ -71,6 +72,7 @@ class Children:
         for proc in chosen:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
+                proc.send_signal(signal.SIGCONT)  # a stopped (hung) process must run to exit
         deadline = time.monotonic() + timeout
         for proc in chosen:
             try:
@@ -148,15 +150,22 @@ def launch(args: argparse.Namespace) -> int:
             children.start(f"agent-{i}", ["agent", *common, "--id", str(i)])
         children.start("orchestrator", ["orchestrator", *common, *(["--realtime"] if args.realtime else [])])
         orchestrator = children.procs["orchestrator"]
+        abort_on_loss = scenario.data["simulation"]["on_agent_loss"] == "abort"
         while orchestrator.poll() is None:
-            failed = [n for n in children.failed() if n != "orchestrator"]
+            # under hold/zero a lost agent is the orchestrator's business, not a failure
+            failed = [n for n in children.failed()
+                      if n != "orchestrator" and (abort_on_loss or not n.startswith("agent-"))]
             if failed:
-                problem = children.failure(failed[0])
+                # the orchestrator notices too and says more (which step, which policy)
+                try:
+                    orchestrator.wait(timeout=ORCHESTRATOR_VERDICT_S)
+                except subprocess.TimeoutExpired:
+                    problem = children.failure(failed[0])
                 break
             progress.update()
             time.sleep(0.2)
         progress.update()
-        if problem is None and orchestrator.returncode != 0:
+        if problem is None and orchestrator.poll() not in (None, 0):
             problem = children.failure("orchestrator")
         children.wait_all(GRACE_S)
     except KeyboardInterrupt as interrupt:
@@ -170,24 +179,29 @@ def launch(args: argparse.Namespace) -> int:
         children.stop(["recorder"], timeout=10.0)
         router.close()
     wall = time.perf_counter() - started
-    for name in children.failed():
-        if problem is None:
-            problem = children.failure(name)
     trace = out / "trace.mcap"
+    meta = read_metadata(trace) if trace.exists() else {}
+    end = meta.get("end") or {}
+    lost = {f"agent-{i}" for i in end.get("lost_agents", [])}
+    for name in children.failed():
+        if problem is None and name not in lost:
+            problem = children.failure(name)
     if not trace.exists():
         print(f"cosim run: no trace was written ({problem})", file=sys.stderr)
         return code or 1
     metrics, _ = trace_metrics(trace)
-    meta = read_metadata(trace)
     recording = meta.get("recording", {"published": None, "recorded": None, "complete": False})
     summary: dict[str, Any] = {"mode": "distributed", "scenario": scenario.name, "run_id": run_id,
                                **metrics, "wall_time_s": wall, "gains": gains_report(scenario),
                                "recording": recording, "processes": len(children.procs) + 1,
                                "pids": {n: p.pid for n, p in children.procs.items()},
                                "error": problem}
-    end = meta.get("end")
     if args.realtime and end:
         summary["realtime"] = end.get("realtime")
+    if lost:
+        summary["lost_agents"] = sorted(lost)
+        print(f"cosim run: warning: {', '.join(sorted(lost))} lost during the run; "
+              f"policy {end.get('policy')} kept the run going", file=sys.stderr)
     write_summary(out, summary)
     print_summary(summary)
     print(f"recording: {recording.get('recorded')} of {recording.get('published')} messages "

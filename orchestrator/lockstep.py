@@ -14,10 +14,11 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from orchestrator.bus import Received
 from orchestrator.participant import END, Participant
 from orchestrator.reference import open_plants, plant_messages
 from orchestrator.trace import encode
-from orchestrator.wire import control_message
+from orchestrator.wire import control_message, decode
 from plant_fmu.adapter import FMUError
 
 STARTUP_TIMEOUT_S = 60.0
@@ -25,6 +26,17 @@ STARTUP_TIMEOUT_S = 60.0
 
 class RunFault(Exception):
     """A fault that ends the run; the message is the one line a user sees."""
+
+
+class PlantFault(Exception):
+    """Follower i's FMU failed (NaN output, doStep error) under torque u."""
+
+    def __init__(self, node: int, torque: float, cause: FMUError) -> None:
+        likely = ("likely cause: the sampled loop is unstable (gains too high for the control period)"
+                  if abs(torque) > 1e6 or "finite" in str(cause) or "NaN" in str(cause).lower()
+                  else "likely cause: the plant model")
+        super().__init__(f"plant of agent {node} failed under u = {torque:g}: {cause}; {likely}")
+        self.node = node
 
 
 @dataclass
@@ -51,20 +63,20 @@ class Orchestrator:
         self.scenario = scenario
         self.me = Participant("orchestrator", run_id, endpoint)
         self.followers = scenario.followers
+        self.graph = scenario.graph
         self.policy = scenario.data["simulation"]["on_agent_loss"]
         self.deadline = float(scenario.data["simulation"]["step_deadline"])
         self.pacing = Pacing(scenario.h) if realtime else None
         self.control_key = {self.me.topics.agent_control(i): i for i in self.followers}
         self.alive: set[str] = set()
         self.lost: set[int] = set()
-        self.early: dict[int, dict[int, float]] = {}  # step -> agent -> u, for controls ahead of time
         self.last_torque = {i: 0.0 for i in self.followers}
 
     def expected_participants(self) -> set[str]:
         return {"recorder", "leader", *(f"agent-{i}" for i in self.followers)}
 
-    def _note_liveliness(self, key: str, alive: bool) -> None:
-        name = key.rsplit("/", 1)[-1]
+    def _note_liveliness(self, received: Received) -> None:
+        name, alive = self.me.track(received), received.alive
         if alive:
             self.alive.add(name)
         else:
@@ -78,7 +90,8 @@ class Orchestrator:
         if i in self.lost:
             return
         message = f"agent {i} lost: {why}"
-        self.me.event("error", "agent_lost", message, step=step, agent=i, policy=self.policy)
+        self.me.event("error", "agent_lost", message, step=step, agent=i, policy=self.policy,
+                      wall_time=time.time())
         if self.policy == "abort":
             raise RunFault(message)
         self.lost.add(i)
@@ -92,11 +105,29 @@ class Orchestrator:
                 missing = ", ".join(sorted(self.expected_participants() - self.alive))
                 raise RunFault(f"startup: no sign of {missing} after {STARTUP_TIMEOUT_S:g} s")
             if received.alive is not None:
-                self._note_liveliness(received.key, received.alive)
+                self._note_liveliness(received)
+
+    def _check_agent_event(self, received: Received) -> None:
+        """An agent's numerical fault stops the run whatever the loss policy."""
+        event = decode(received.payload) or {}
+        source = str(event.get("source", ""))
+        if (event.get("kind") == "numerical" and source.startswith("agent-")
+                and self.me.sent_by(received, source)):
+            raise RunFault(str(event.get("message")))
+
+    def hung_agents(self, missing: list[int]) -> list[int]:
+        """Of the agents late with their control, those not merely waiting on another late one.
+
+        An agent forwards its own state before it waits for its in-neighbours',
+        so when agent j hangs, only j and its out-neighbours miss the step.
+        """
+        blocked = {i for j in missing for i in self.graph.out_neighbours(j) if i in missing}
+        roots = [i for i in missing if i not in blocked]
+        return roots or missing
 
     def gather_controls(self, k: int) -> dict[int, float]:
         """Every live agent's u_i(k); lost agents get the policy's torque."""
-        torques = self.early.pop(k, {})
+        torques: dict[int, float] = {}
         waiting_since = time.monotonic()
         while True:
             missing = [i for i in self.followers if i not in torques and i not in self.lost]
@@ -105,23 +136,31 @@ class Orchestrator:
             timeout = self.deadline - (time.monotonic() - waiting_since)
             received = self.me.inbox.get(timeout=max(0.0, timeout))
             if received is None:
-                for i in missing:
-                    self._agent_lost(i, f"no control for step {k} within the "
-                                        f"{self.deadline:g} s step deadline (hung?)", step=k)
+                for i in self.hung_agents(missing):
+                    waiting = [j for j in missing if j != i and j in self.graph.out_neighbours(i)]
+                    also = f"; agent(s) {', '.join(map(str, waiting))} wait on it" if waiting else ""
+                    self._agent_lost(i, f"no control for step {k} within the {self.deadline:g} s "
+                                        f"step deadline (hung?){also}", step=k)
+                waiting_since = time.monotonic()
                 continue
             if received.alive is not None:
-                self._note_liveliness(received.key, received.alive)
+                self._note_liveliness(received)
+                continue
+            if received.key == self.me.topics.events:
+                self._check_agent_event(received)
                 continue
             i = self.control_key.get(received.key)
             message = control_message(received.payload)
-            if i is None or message is None:
-                self.me.reject(received.key, "not a control message")
+            if i is None or message is None or not self.me.sent_by(received, f"agent-{i}"):
+                self.me.reject(received.key, "not a control message of the agent owning this key")
                 continue
+            if i in self.lost:
+                continue  # a lost agent that comes back (SIGCONT) is not listened to again
             step = message["step"]
             if step == k:
-                torques[i] = message["u"]
+                torques.setdefault(i, message["u"])
             elif step > k:
-                self.early.setdefault(step, {})[i] = message["u"]
+                self.me.reject(received.key, f"control for step {step} while at step {k}")
             else:
                 self.me.reject(received.key, f"stale control for step {step} at step {k}")
         for i in self.lost:
@@ -132,10 +171,11 @@ class Orchestrator:
         topics = self.me.topics
         me = self.me
         me.inbox.subscribe(f"{topics.prefix}/agent/*/control")
-        me.inbox.watch_liveliness(f"cosim-alive/{topics.run_id}/*")
+        me.inbox.subscribe(topics.events)  # agents report their own numerical faults here
+        me.watch_peers()
         plants = open_plants(self.scenario)
         me.announce()
-        code, k, h = 0, 0, self.scenario.h
+        code, k, h = 1, 0, self.scenario.h  # 1 unless the loop runs to its end
         started = time.perf_counter()
         try:
             self.wait_for_participants()
@@ -153,15 +193,19 @@ class Orchestrator:
                         me.outbox.put(topics.plant_truth(i), encode(truth))
                 torques = self.gather_controls(k)
                 for i, plant in plants.items():
-                    outputs[i] = plant.do_step(torques[i], h)
+                    try:
+                        outputs[i] = plant.do_step(torques[i], h)
+                    except FMUError as exc:
+                        raise PlantFault(i, torques[i], exc) from None
                     self.last_torque[i] = torques[i]
             k = self.scenario.steps
+            code = 0
         except RunFault as fault:
             print(f"cosim orchestrator: {fault}", file=sys.stderr)
             code = 1
-        except FMUError as fault:
-            message = f"plant FMU failed at step {k}: {fault}"
-            me.event("error", "numerical", message, step=k, t=k * h)
+        except PlantFault as fault:
+            message = f"{fault} at step {k} (t = {k * h:g} s)"
+            me.event("error", "numerical", message, step=k, t=k * h, agent=fault.node)
             print(f"cosim orchestrator: {message}", file=sys.stderr)
             code = 1
         finally:
@@ -169,7 +213,8 @@ class Orchestrator:
             for plant in plants.values():
                 plant.close()
             me.event("info", END, "run over" if code == 0 else "run aborted", step=k, t=k * h,
-                     ok=code == 0, steps=k, wall_time_s=wall, realtime=self._realtime_report())
+                     ok=code == 0, steps=k, wall_time_s=wall, realtime=self._realtime_report(),
+                     lost_agents=sorted(self.lost), policy=self.policy)
             me.publish_counts()
             me.close()
         return code

@@ -57,14 +57,15 @@ def trace_metrics(
     last_step = -1
     for topic, msg in iter_messages(path, contents):
         t = msg.get("t")
+        step = msg.get("step")
+        is_leader = topic.endswith("/leader/state")
+        if is_leader and step == 1:
+            h = t  # the control period, whatever window is asked for
         if t is None or (t_from is not None and t < t_from) or (t_to is not None and t > t_to):
             continue
-        step = msg.get("step")
-        if topic.endswith("/leader/state"):
+        if is_leader:
             series.leader[step] = (msg["q"], msg["qd"])
             last_step = max(last_step, step)
-            if step == 1:
-                h = t
             continue
         match = _NODE.search(topic)
         if not match:

@@ -3,31 +3,50 @@
 from __future__ import annotations
 
 import os
+import secrets
 import socket
 import sys
 import time
 from typing import Any
 
-from orchestrator.bus import Inbox, Outbox, open_session
+from orchestrator.bus import Inbox, Outbox, Received, open_session
 from orchestrator.trace import Topics, encode
 from orchestrator.wire import decode
 
 END = "end"  # event kind that tells every process the run is over
 
 
+def rss_kb() -> int:
+    """Resident set size of this process now, in KiB (Linux /proc)."""
+    try:
+        pages = int(open("/proc/self/statm").read().split()[1])
+    except (OSError, IndexError, ValueError):
+        return 0
+    return pages * os.sysconf("SC_PAGE_SIZE") // 1024
+
+
 class Participant:
-    """One process of a run: ``name`` is e.g. "orchestrator", "leader", "agent-3", "recorder"."""
+    """One process of a run: ``name`` is e.g. "orchestrator", "leader", "agent-3", "recorder".
+
+    Every message it publishes carries its nonce as attachment, and its
+    liveliness token carries the nonce in its key. A receiver accepts a message
+    as coming from peer P only if the attachment is a nonce that P's token
+    announced: foreign or forged traffic on the run's keys (a message claiming
+    to come from another node) is rejected, whatever its content.
+    """
 
     def __init__(self, name: str, run_id: str, endpoint: str) -> None:
         self.name = name
         self.topics = Topics(run_id)
+        self.nonce = secrets.token_hex(8)
         self.session = open_session(endpoint)
         self.inbox = Inbox(self.session)
-        self.outbox = Outbox(self.session)
+        self.outbox = Outbox(self.session, self.nonce.encode())
+        self.peers: dict[str, set[bytes]] = {}  # name -> every nonce its tokens announced
         self.rejected = 0
         self._token: Any = None
         self.identity = {"name": name, "pid": os.getpid(), "host": socket.gethostname(),
-                         "argv": sys.argv[1:], "started": time.time()}
+                         "argv": sys.argv[1:], "started": time.time(), "rss_start_kb": rss_kb()}
 
     def announce(self) -> None:
         """Declare our liveliness token.
@@ -35,7 +54,23 @@ class Participant:
         Called after every subscription is declared, so that a peer that sees the
         token knows our subscriptions are in place.
         """
-        self._token = self.session.liveliness().declare_token(self.topics.alive(self.name))
+        self._token = self.session.liveliness().declare_token(
+            self.topics.alive(self.name, self.nonce))
+
+    def watch_peers(self) -> None:
+        self.inbox.watch_liveliness(self.topics.alive_all)
+
+    def track(self, received: Received) -> str:
+        """Note a liveliness change; return the name of the participant it is about."""
+        parts = received.key.split("/")
+        name = parts[2] if len(parts) > 2 else ""
+        if received.alive and len(parts) > 3:
+            self.peers.setdefault(name, set()).add(parts[3].encode())
+        return name
+
+    def sent_by(self, received: Received, name: str) -> bool:
+        """Whether this sample was published by participant ``name`` of this run."""
+        return received.sender in self.peers.get(name, ())
 
     def event(self, level: str, kind: str, message: str, step: int | None = None,
               t: float | None = None, **extra: Any) -> None:
@@ -43,11 +78,11 @@ class Participant:
             {"t": t, "step": step, "level": level, "source": self.name, "kind": kind,
              "message": message, **extra}))
 
-    def is_end(self, key: str, payload: bytes) -> dict[str, Any] | None:
+    def is_end(self, received: Received) -> dict[str, Any] | None:
         """The orchestrator's end-of-run event, if this sample is it."""
-        if key != self.topics.events:
+        if received.key != self.topics.events or not self.sent_by(received, "orchestrator"):
             return None
-        event = decode(payload)
+        event = decode(received.payload)
         if event and event.get("kind") == END and event.get("source") == "orchestrator":
             return event
         return None
@@ -63,7 +98,7 @@ class Participant:
             received = self.inbox.get(timeout=left)
             if received is None:
                 return None
-            if received.alive is None and (event := self.is_end(received.key, received.payload)):
+            if received.alive is None and (event := self.is_end(received)):
                 return event
         return None
 
@@ -82,7 +117,7 @@ class Participant:
         """
         self.outbox.put(self.topics.count(self.name), encode(
             {"process": self.name, "counts": dict(self.outbox.counts), "rejected": self.rejected,
-             **self.identity, "ended": time.time()}))
+             **self.identity, "ended": time.time(), "rss_end_kb": rss_kb()}))
 
     def close(self) -> None:
         self.inbox.close()

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from orchestrator.bus import Received
 from orchestrator.metadata import write_run_metadata
 from orchestrator.participant import Participant
 from orchestrator.trace import TraceWriter
@@ -49,33 +50,37 @@ class Recorder:
         self.published: dict[str, dict[str, int]] = {}
         self.participants: dict[str, Any] = {}
         self.end_event: dict[str, Any] | None = None
+        self.received: dict[str, dict[bytes, int]] = {}  # topic -> sender nonce -> messages
+        self.vanished: set[str] = set()  # participants whose liveliness token went away
 
     def expected_publishers(self) -> set[str]:
         return {"orchestrator", "leader", *(f"agent-{i}" for i in self.scenario.followers)}
 
-    def _file(self, key: str, payload: bytes) -> None:
-        topics = self.me.topics
-        if key.startswith(f"{topics.prefix}/count/"):
+    def _file(self, received: Received) -> None:
+        key, payload = received.key, received.payload
+        if key.startswith(f"{self.me.topics.prefix}/count/"):
             message = decode(payload) or {}
             counts = message.get("counts")
-            if isinstance(counts, dict):
-                name = str(message.get("process"))
+            name = str(message.get("process"))
+            if isinstance(counts, dict) and self.me.sent_by(received, name):
                 self.published[name] = {t: n for t, n in counts.items() if "/count/" not in t}
                 self.participants[name] = {k: v for k, v in message.items() if k != "counts"}
-        elif (event := self.me.is_end(key, payload)) is not None:
+        elif (event := self.me.is_end(received)) is not None:
             self.end_event = event
         self.writer.write(key, payload, time.time_ns())
+        by_sender = self.received.setdefault(key, {})
+        by_sender[received.sender] = by_sender.get(received.sender, 0) + 1
 
     def run(self) -> int:
         me = self.me
         me.inbox.subscribe(me.topics.all)
-        me.inbox.watch_liveliness(me.topics.alive("orchestrator"))
+        me.watch_peers()
         write_run_metadata(self.writer, self.scenario, self.run_id, mode="distributed")
         me.announce()
         orchestrator_gone = False
         try:
             while not (self.end_event is not None
-                       and self.expected_publishers() <= set(self.published)):
+                       and self.expected_publishers() - self.vanished <= set(self.published)):
                 # After the end (or the orchestrator's loss) wait only a bounded time for the rest.
                 if self.end_event is not None:
                     timeout: float | None = COUNTS_TIMEOUT_S
@@ -84,10 +89,13 @@ class Recorder:
                 received = me.inbox.get(timeout=timeout)
                 if received is None:
                     break  # some publisher never reported; the check in finish() says who
-                if received.alive is False:
-                    orchestrator_gone = True
-                elif received.alive is None:
-                    self._file(received.key, received.payload)
+                if received.alive is not None:
+                    name = me.track(received)
+                    if received.alive is False:
+                        self.vanished.add(name)  # its counts will never come
+                        orchestrator_gone |= name == "orchestrator"
+                else:
+                    self._file(received)
         finally:
             self.finish()
         if self.end_event is None:
@@ -96,11 +104,32 @@ class Recorder:
             return 3
         return 0
 
+    def recorded_from_participants(self) -> tuple[dict[str, int], int]:
+        """Messages recorded per topic whose sender is a participant of the run, and the rest."""
+        known = set().union(*self.me.peers.values()) if self.me.peers else set()
+        known.add(self.me.nonce.encode())
+        recorded: dict[str, int] = {}
+        foreign = 0
+        for topic, by_sender in self.received.items():
+            for sender, n in by_sender.items():
+                if sender in known:
+                    recorded[topic] = recorded.get(topic, 0) + n
+                else:
+                    foreign += n
+        return recorded, foreign
+
     def finish(self) -> None:
         if self.writer.finished:
             return
-        check = recording_check(self.published, self.writer.counts)
-        missing = sorted(self.expected_publishers() - set(self.published))
+        recorded, foreign = self.recorded_from_participants()
+        check = recording_check(self.published, recorded)
+        check["foreign_messages"] = foreign  # on the run's keys, not from a participant
+        lost = set()
+        if self.end_event is not None:
+            lost = {f"agent-{i}" for i in self.end_event.get("lost_agents", [])}
+        missing = sorted(self.expected_publishers() - set(self.published) - lost)
+        if lost:
+            check["lost_publishers"] = sorted(lost)  # declared lost by the orchestrator
         if missing:
             check["complete"] = False
             check["missing_publishers"] = missing

@@ -137,10 +137,13 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return parts, value
 
 
+REPLACED_WHOLE = {"pinned", "map"}  # tables a scenario states in full, not key by key
+
+
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     out = copy.deepcopy(base)
     for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
+        if isinstance(value, dict) and isinstance(out.get(key), dict) and key not in REPLACED_WHOLE:
             out[key] = _merge(out[key], value)
         else:
             out[key] = copy.deepcopy(value)

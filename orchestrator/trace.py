@@ -135,9 +135,14 @@ class Topics:
     def count(self, process: str) -> str:
         return f"{self.prefix}/count/{process}"
 
-    def alive(self, process: str) -> str:
+    @property
+    def alive_all(self) -> str:
+        """Liveliness tokens of every participant: cosim-alive/<run>/<name>/<nonce>."""
+        return f"cosim-alive/{self.run_id}/**"
+
+    def alive(self, process: str, nonce: str) -> str:
         """Liveliness token of a participant (not a data topic, never recorded)."""
-        return f"cosim-alive/{self.run_id}/{process}"
+        return f"cosim-alive/{self.run_id}/{process}/{nonce}"
 
 
 def encode(message: dict[str, Any]) -> bytes:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,7 +42,7 @@ def iter_records(path: Path, contents: TraceContents) -> Iterator[tuple[str, Mes
                     yield contents.channels[record.channel_id].topic, record
                 elif isinstance(record, Metadata):
                     contents.metadata[record.name] = _metadata_value(record.metadata)
-        except (McapError, EOFError, ValueError, KeyError, OSError) as exc:
+        except (McapError, EOFError, ValueError, KeyError, OSError, struct.error) as exc:
             contents.truncated = True
             contents.error = f"{type(exc).__name__}: {exc}"
 
@@ -62,7 +63,13 @@ def iter_messages(path: Path, contents: TraceContents) -> Iterator[tuple[str, di
 
 
 def read_metadata(path: Path) -> dict[str, Any]:
-    """Metadata records via the summary index when the file has one."""
-    with open(path, "rb") as stream:
-        reader = make_reader(stream)
-        return {m.name: _metadata_value(m.metadata) for m in reader.iter_metadata()}
+    """Metadata records: via the summary index, or by a pass over a file cut short."""
+    try:
+        with open(path, "rb") as stream:
+            reader = make_reader(stream)
+            return {m.name: _metadata_value(m.metadata) for m in reader.iter_metadata()}
+    except (McapError, EOFError, ValueError, KeyError, OSError, struct.error):
+        contents = TraceContents()
+        for _ in iter_records(path, contents):
+            pass
+        return contents.metadata

@@ -121,8 +121,6 @@ def test_unknown_scenario_name() -> None:
         load("nonesuch")
 
 
-@pytest.mark.xfail(strict=True, reason="bug: graph.pinned is merged with the default {3 = 1.0}"
-                   " instead of replacing it (orchestrator/scenario.py _merge)")
 def test_pinned_table_replaces_the_default(tmp_path: Path) -> None:
     path = _write(tmp_path, "[graph]\npinned = { 1 = 1.0 }\n", "pin1.toml")
     assert load(str(path)).graph.pinning == (1.0, 0.0, 0.0, 0.0, 0.0)
