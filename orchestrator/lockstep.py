@@ -100,7 +100,7 @@ class Orchestrator:
     def wait_for_participants(self) -> None:
         deadline = time.monotonic() + STARTUP_TIMEOUT_S
         while not self.expected_participants() <= self.alive:
-            received = self.me.inbox.get(timeout=max(0.0, deadline - time.monotonic()))
+            received = self.me.receive(timeout=max(0.0, deadline - time.monotonic()))
             if received is None:
                 missing = ", ".join(sorted(self.expected_participants() - self.alive))
                 raise RunFault(f"startup: no sign of {missing} after {STARTUP_TIMEOUT_S:g} s")
@@ -134,7 +134,7 @@ class Orchestrator:
             if not missing:
                 break
             timeout = self.deadline - (time.monotonic() - waiting_since)
-            received = self.me.inbox.get(timeout=max(0.0, timeout))
+            received = self.me.receive(timeout=max(0.0, timeout))
             if received is None:
                 for i in self.hung_agents(missing):
                     waiting = [j for j in missing if j != i and j in self.graph.out_neighbours(i)]

@@ -7,6 +7,7 @@ import secrets
 import socket
 import sys
 import time
+from collections import deque
 from typing import Any
 
 from orchestrator.bus import Inbox, Outbox, Received, open_session
@@ -14,6 +15,7 @@ from orchestrator.trace import Topics, encode
 from orchestrator.wire import decode
 
 END = "end"  # event kind that tells every process the run is over
+MAX_PARKED = 10_000  # samples from not-yet-announced senders kept before the oldest are rejected
 
 
 def rss_kb() -> int:
@@ -43,6 +45,10 @@ class Participant:
         self.inbox = Inbox(self.session)
         self.outbox = Outbox(self.session, self.nonce.encode())
         self.peers: dict[str, set[bytes]] = {}  # name -> every nonce its tokens announced
+        self._known: set[bytes] = {self.nonce.encode()}
+        self._parked: dict[bytes, list[Received]] = {}  # sender nonce -> samples, in order
+        self._n_parked = 0
+        self._ready: deque[Received] = deque()
         self.rejected = 0
         self._token: Any = None
         self.identity = {"name": name, "pid": os.getpid(), "host": socket.gethostname(),
@@ -65,8 +71,45 @@ class Participant:
         parts = received.key.split("/")
         name = parts[2] if len(parts) > 2 else ""
         if received.alive and len(parts) > 3:
-            self.peers.setdefault(name, set()).add(parts[3].encode())
+            nonce = parts[3].encode()
+            self.peers.setdefault(name, set()).add(nonce)
+            self._known.add(nonce)
+            # a peer's first messages can overtake its token: release what it sent meanwhile
+            for parked in self._parked.pop(nonce, []):
+                self._ready.append(parked)
         return name
+
+    def receive(self, timeout: float | None) -> Received | None:
+        """The next sample or liveliness change, or None after ``timeout`` seconds.
+
+        Data from a sender whose token we have not seen yet is parked until the
+        token arrives; data from senders that never announce one (foreign or
+        forged traffic) stays parked and is counted as rejected when it overflows.
+        """
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            if self._ready:
+                return self._ready.popleft()
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            received = self.inbox.get(timeout=left)
+            if received is None:
+                return None
+            if received.alive is not None:
+                self.track(received)
+                return received
+            if received.sender in self._known:
+                return received
+            self._park(received)
+
+    def _park(self, received: Received) -> None:
+        self._parked.setdefault(received.sender, []).append(received)
+        self._n_parked += 1
+        if self._n_parked > MAX_PARKED:
+            oldest = next(iter(self._parked))
+            dropped = self._parked.pop(oldest)
+            self._n_parked -= len(dropped)
+            for sample in dropped:
+                self.reject(sample.key, "sender never announced itself")
 
     def sent_by(self, received: Received, name: str) -> bool:
         """Whether this sample was published by participant ``name`` of this run."""
@@ -95,7 +138,7 @@ class Participant:
         """
         until = time.monotonic() + seconds
         while (left := until - time.monotonic()) > 0:
-            received = self.inbox.get(timeout=left)
+            received = self.receive(timeout=left)
             if received is None:
                 return None
             if received.alive is None and (event := self.is_end(received)):

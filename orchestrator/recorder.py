@@ -23,6 +23,7 @@ from orchestrator.wire import decode
 
 COUNTS_TIMEOUT_S = 10.0  # after the end event, how long to wait for every publisher's counts
 ORCHESTRATOR_LOSS_GRACE_S = 2.0  # after its token vanished, how long to wait for its end event
+VANISHED_GRACE_S = 1.0  # after a publisher's token vanished, how long its counts may still take
 
 
 def recording_check(published: dict[str, dict[str, int]], recorded: dict[str, int]) -> dict[str, Any]:
@@ -51,7 +52,8 @@ class Recorder:
         self.participants: dict[str, Any] = {}
         self.end_event: dict[str, Any] | None = None
         self.received: dict[str, dict[bytes, int]] = {}  # topic -> sender nonce -> messages
-        self.vanished: set[str] = set()  # participants whose liveliness token went away
+        self.vanished_at: dict[str, float] = {}  # participant -> when its liveliness token went away
+        self.end_seen = 0.0
 
     def expected_publishers(self) -> set[str]:
         return {"orchestrator", "leader", *(f"agent-{i}" for i in self.scenario.followers)}
@@ -67,6 +69,7 @@ class Recorder:
                 self.participants[name] = {k: v for k, v in message.items() if k != "counts"}
         elif (event := self.me.is_end(received)) is not None:
             self.end_event = event
+            self.end_seen = time.monotonic()
         self.writer.write(key, payload, time.time_ns())
         by_sender = self.received.setdefault(key, {})
         by_sender[received.sender] = by_sender.get(received.sender, 0) + 1
@@ -77,23 +80,17 @@ class Recorder:
         me.watch_peers()
         write_run_metadata(self.writer, self.scenario, self.run_id, mode="distributed")
         me.announce()
-        orchestrator_gone = False
         try:
-            while not (self.end_event is not None
-                       and self.expected_publishers() - self.vanished <= set(self.published)):
-                # After the end (or the orchestrator's loss) wait only a bounded time for the rest.
-                if self.end_event is not None:
-                    timeout: float | None = COUNTS_TIMEOUT_S
-                else:
-                    timeout = ORCHESTRATOR_LOSS_GRACE_S if orchestrator_gone else None
-                received = me.inbox.get(timeout=timeout)
+            while not self._all_reported():
+                received = me.inbox.get(timeout=self._wait_budget())  # every sample, foreign too
                 if received is None:
-                    break  # some publisher never reported; the check in finish() says who
+                    if self._given_up():
+                        break  # some publisher never reported; the check in finish() says who
+                    continue
                 if received.alive is not None:
                     name = me.track(received)
                     if received.alive is False:
-                        self.vanished.add(name)  # its counts will never come
-                        orchestrator_gone |= name == "orchestrator"
+                        self.vanished_at.setdefault(name, time.monotonic())
                 else:
                     self._file(received)
         finally:
@@ -103,6 +100,30 @@ class Recorder:
                   "trace finished", file=sys.stderr)
             return 3
         return 0
+
+    def _gone(self, name: str, grace: float = VANISHED_GRACE_S) -> bool:
+        """Vanished long enough ago that messages it sent before must have arrived.
+
+        A liveliness change can overtake the last data a process published.
+        """
+        vanished = self.vanished_at.get(name)
+        return vanished is not None and time.monotonic() - vanished > grace
+
+    def _all_reported(self) -> bool:
+        if self.end_event is None:
+            return False
+        return all(n in self.published or self._gone(n) for n in self.expected_publishers())
+
+    def _given_up(self) -> bool:
+        if self.end_event is not None:
+            return time.monotonic() - self.end_seen > COUNTS_TIMEOUT_S
+        return self._gone("orchestrator", ORCHESTRATOR_LOSS_GRACE_S)
+
+    def _wait_budget(self) -> float | None:
+        """Block for good while the run is on; poll briefly once it is ending."""
+        if self.end_event is None and "orchestrator" not in self.vanished_at:
+            return None
+        return 0.2
 
     def recorded_from_participants(self) -> tuple[dict[str, int], int]:
         """Messages recorded per topic whose sender is a participant of the run, and the rest."""
