@@ -23,7 +23,13 @@ fmus: $(FMUS)
 run: $(FMUS)
 	$(BIN)/cosim run default --duration 20 --out runs/make-run --force
 
-test: $(FMUS)
+NODE_VALIDATOR := build/node/node_modules/@mcap/core
+
+# Foxglove's TypeScript MCAP reader, the second validator of the trace tests
+$(NODE_VALIDATOR):
+	npm install --prefix build/node --no-audit --no-fund @mcap/core @foxglove/wasm-zstd
+
+test: $(FMUS) $(NODE_VALIDATOR)
 	$(BIN)/ruff check agents leader orchestrator plant_fmu tests
 	$(BIN)/python -m pytest -q
 
