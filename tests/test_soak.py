@@ -1,0 +1,105 @@
+"""Soak: 10 minutes of simulated time under 10 % loss, with every process's memory flat.
+
+Run with `make soak` (or `pytest -m soak tests/test_soak.py`). The run's folder
+is COSIM_SOAK_OUT when set (kept afterwards), else a pytest tmp folder; it is
+printed, and `soak.json` in it holds the measured table.
+
+Memory is judged two ways:
+- from the count messages in the trace: each participant reports its RSS when
+  it started (``rss_start_kb``, after its imports, before the run) and when it
+  ended (``rss_end_kb``);
+- from /proc, sampled by this test every few seconds for every process of the
+  run (the recorder too, which publishes no count message): the growth from
+  the first sample after the run is stepping to the last.
+
+Bounds (from the measured run in docs/BENCHMARKS.md "## Soak"): start→end
+growth below 20 MiB and below 25 % of the start for every participant, and
+the /proc growth while stepping below 10 MiB for every process.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from cosim_helpers import REPO, summary
+from test_faults import pids_of, wait_until_stepping
+
+from orchestrator.tracefile import TraceContents, iter_messages
+
+DURATION_S = 600
+LOSS = 0.1
+MAX_GROWTH_KB = 20 * 1024  # start -> end, per participant
+MAX_GROWTH_FRACTION = 0.25
+MAX_STEPPING_GROWTH_KB = 10 * 1024  # first /proc sample while stepping -> last
+SAMPLE_EVERY_S = 5.0
+
+
+def rss_of(pid: int) -> int | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except (OSError, ValueError):
+        return None
+    return None
+
+
+@pytest.mark.soak
+def test_ten_minutes_with_loss_memory_flat(tmp_path: Path, fmus: Path) -> None:
+    out = Path(os.environ.get("COSIM_SOAK_OUT", tmp_path / "soak"))
+    print(f"soak run folder: {out}", flush=True)
+    run_id = "soak-" + str(os.getpid())
+    started = time.monotonic()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "orchestrator.cli", "run", "default", "--duration", str(DURATION_S),
+         "--loss", str(LOSS), "--run-id", run_id, "--out", str(out), "--force"],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
+    )
+    samples: dict[str, list[tuple[float, int]]] = {}
+    try:
+        wait_until_stepping(out, run_id, timeout=120)
+        while proc.poll() is None:
+            now = time.monotonic() - started
+            for name, pid in pids_of(run_id).items():
+                if (rss := rss_of(pid)) is not None:
+                    samples.setdefault(name, []).append((now, rss))
+            time.sleep(SAMPLE_EVERY_S)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    wall = time.monotonic() - started
+
+    counts = [m for topic, m in iter_messages(out / "trace.mcap", TraceContents()) if "/count/" in topic]
+    result = summary(out)
+    table = {
+        "nproc": os.cpu_count(), "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "exit": proc.returncode,
+        "wall_s": wall, "steps": result.get("steps"), "recording": result["recording"],
+        "count_rss": {m["process"]: {"start_kb": m.get("rss_start_kb"), "end_kb": m.get("rss_end_kb"),
+                                     "rejected": m.get("rejected")} for m in counts},
+        "proc_rss": {name: {"first_kb": s[0][1], "last_kb": s[-1][1], "max_kb": max(r for _, r in s),
+                            "n": len(s)} for name, s in samples.items()},
+    }
+    (out / "soak.json").write_text(json.dumps(table, indent=2, default=str))
+    print(json.dumps(table, indent=2, default=str))
+
+    assert proc.returncode == 0, stderr[-3000:]
+    assert result["steps"] == DURATION_S * 1000
+    assert result["recording"]["complete"] is True
+    expected = {"orchestrator", "leader", *(f"agent-{i}" for i in range(1, 6))}
+    assert set(table["count_rss"]) == expected
+    for name, rss in table["count_rss"].items():
+        start, end = rss["start_kb"], rss["end_kb"]
+        assert start and end, f"{name} reported no RSS"
+        assert end - start < MAX_GROWTH_KB, f"{name}: {start} -> {end} KiB"
+        assert end - start < MAX_GROWTH_FRACTION * start, f"{name}: {start} -> {end} KiB"
+    assert "recorder" in table["proc_rss"]
+    for name, rss in table["proc_rss"].items():
+        assert rss["last_kb"] - rss["first_kb"] < MAX_STEPPING_GROWTH_KB, f"{name}: {rss}"
