@@ -48,8 +48,25 @@ def session_config(connect: list[str] | None = None, listen: list[str] | None = 
     return config
 
 
+def is_loopback(endpoint: str) -> bool:
+    """Whether a Zenoh endpoint such as tcp/127.0.0.1:7447 names this machine's loopback."""
+    host = endpoint.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
+    return host in ("localhost", "::1") or host.startswith("127.")
+
+
 def open_session(endpoint: str) -> zenoh.Session:
-    """A client session connected to the run's router (or listening peer)."""
+    """A session connected to the run's router (or listening peer).
+
+    On loopback every process is a peer listening on its own loopback port:
+    the router's gossip tells peers about each other and they connect
+    directly, so a message takes one hop instead of two through the router
+    (measured: ping-pong round trip 83-87 µs as peers vs 152-177 µs as clients,
+    docs/BENCHMARKS.md). Across machines the processes are clients of the router.
+    """
+    if is_loopback(endpoint):
+        config = session_config(connect=[endpoint], listen=["tcp/127.0.0.1:0"], mode="peer")
+        config.insert_json5("scouting/gossip/enabled", "true")
+        return zenoh.open(config)
     return zenoh.open(session_config(connect=[endpoint], mode="client"))
 
 

@@ -160,7 +160,8 @@ class Participant:
         """
         self.outbox.put(self.topics.count(self.name), encode(
             {"process": self.name, "counts": dict(self.outbox.counts), "rejected": self.rejected,
-             **self.identity, "ended": time.time(), "rss_end_kb": rss_kb()}))
+             **self.identity, "ended": time.time(), "rss_end_kb": rss_kb(),
+             "cpu_s": time.process_time()}))
 
     def close(self) -> None:
         self.inbox.close()
