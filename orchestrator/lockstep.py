@@ -28,6 +28,16 @@ class RunFault(Exception):
     """A fault that ends the run; the message is the one line a user sees."""
 
 
+def percentiles_us(durations: list[float]) -> dict[str, float] | None:
+    """p50, p99 and max of step durations, in microseconds."""
+    if not durations:
+        return None
+    ordered = sorted(durations)
+    n = len(ordered)
+    return {"p50": 1e6 * ordered[n // 2], "p99": 1e6 * ordered[min(n - 1, int(0.99 * n))],
+            "max": 1e6 * ordered[-1], "steps": n}
+
+
 class PlantFault(Exception):
     """Follower i's FMU failed (NaN output, doStep error) under torque u."""
 
@@ -59,7 +69,8 @@ class Pacing:
 
 
 class Orchestrator:
-    def __init__(self, scenario: Any, run_id: str, endpoint: str, realtime: bool = False) -> None:
+    def __init__(self, scenario: Any, run_id: str, endpoint: str, realtime: bool = False,
+                 recorder: bool = True) -> None:
         self.scenario = scenario
         self.me = Participant("orchestrator", run_id, endpoint)
         self.followers = scenario.followers
@@ -67,13 +78,16 @@ class Orchestrator:
         self.policy = scenario.data["simulation"]["on_agent_loss"]
         self.deadline = float(scenario.data["simulation"]["step_deadline"])
         self.pacing = Pacing(scenario.h) if realtime else None
+        self.recorder = recorder  # False only for benchmarks of the bare lockstep
+        self.step_times: list[float] = []  # wall seconds of each whole step
         self.control_key = {self.me.topics.agent_control(i): i for i in self.followers}
         self.alive: set[str] = set()
         self.lost: set[int] = set()
         self.last_torque = {i: 0.0 for i in self.followers}
 
     def expected_participants(self) -> set[str]:
-        return {"recorder", "leader", *(f"agent-{i}" for i in self.followers)}
+        core = {"recorder", "leader"} if self.recorder else {"leader"}
+        return core | {f"agent-{i}" for i in self.followers}
 
     def _note_liveliness(self, received: Received) -> None:
         name, alive = self.me.track(received), received.alive
@@ -185,6 +199,7 @@ class Orchestrator:
                 t = k * h
                 if self.pacing:
                     self.pacing.wait_for(k)
+                step_started = time.perf_counter()
                 me.outbox.put(topics.clock, encode({"step": k, "t": t}))
                 for i, out in outputs.items():
                     state, truth = plant_messages(k, t, out)
@@ -198,6 +213,7 @@ class Orchestrator:
                     except FMUError as exc:
                         raise PlantFault(i, torques[i], exc) from None
                     self.last_torque[i] = torques[i]
+                self.step_times.append(time.perf_counter() - step_started)
             k = self.scenario.steps
             code = 0
         except RunFault as fault:
@@ -214,7 +230,8 @@ class Orchestrator:
                 plant.close()
             me.event("info", END, "run over" if code == 0 else "run aborted", step=k, t=k * h,
                      ok=code == 0, steps=k, wall_time_s=wall, realtime=self._realtime_report(),
-                     lost_agents=sorted(self.lost), policy=self.policy)
+                     lost_agents=sorted(self.lost), policy=self.policy,
+                     step_time_us=percentiles_us(self.step_times))
             me.publish_counts()
             me.close()
         return code

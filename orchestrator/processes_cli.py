@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import signal
 import sys
 import time
@@ -49,7 +50,15 @@ def cmd_orchestrator(args: argparse.Namespace) -> int:
 
     exit_cleanly_on_sigterm()
     scenario, run_id = _load(args)
-    return Orchestrator(scenario, run_id, args.endpoint, realtime=args.realtime).run()
+    orchestrator = Orchestrator(scenario, run_id, args.endpoint, realtime=args.realtime,
+                                recorder=not args.no_recorder)
+    code = orchestrator.run()
+    if args.stats:
+        from orchestrator.lockstep import percentiles_us
+
+        args.stats.write_text(json.dumps({"code": code, "step_time_us": percentiles_us(
+            orchestrator.step_times), "realtime": orchestrator._realtime_report()}))
+    return code
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
@@ -120,6 +129,8 @@ def add_commands(sub: Any) -> None:
     p = sub.add_parser("orchestrator", help="the lockstep master (one process of a run)")
     _process_arguments(p)
     p.add_argument("--realtime", action="store_true")
+    p.add_argument("--no-recorder", action="store_true", help="(benchmarks) run without a recorder")
+    p.add_argument("--stats", type=Path, default=None, help="(benchmarks) write step timings here")
     p.set_defaults(func=cmd_orchestrator)
 
     p = sub.add_parser("agent", help="one follower's controller (one process of a run)")
