@@ -68,7 +68,7 @@ class AgentProcess:
 
     def _receive_one(self) -> None:
         """File one message from the inbox; raise RunOver when the run is over."""
-        received = self.me.inbox.get(timeout=self.deadline)
+        received = self.me.receive(timeout=self.deadline)
         if received is None:
             return  # keep waiting: the orchestrator's deadline decides about faults
         if received.alive is not None:

@@ -24,7 +24,7 @@ def run_leader(scenario: Any, run_id: str, endpoint: str) -> int:
     code = 0
     try:
         while True:
-            received = me.inbox.get(timeout=None)
+            received = me.receive(timeout=None)
             if received is None:
                 continue
             if received.alive is not None:

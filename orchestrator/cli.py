@@ -117,6 +117,12 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    from orchestrator.bench import main as bench_main
+
+    return bench_main(quick=args.quick, as_json=args.json, write=not args.no_write)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cosim", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -133,6 +139,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="check a scenario and its FMUs without running it")
     _scenario_arguments(p)
     p.set_defaults(func=cmd_validate)
+
+    p = sub.add_parser("bench", help="measure the bus floor, the reference and the lockstep")
+    p.add_argument("--quick", action="store_true", help="short runs (under two minutes)")
+    p.add_argument("--json", action="store_true", help="print the figures as one JSON document")
+    p.add_argument("--no-write", action="store_true", help="do not update docs/BENCHMARKS.md")
+    p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("plot", help="draw the chapter's Figs 2-6 from a trace")
     p.add_argument("trace", type=Path)

@@ -35,7 +35,7 @@ def percentiles_us(durations: list[float]) -> dict[str, float] | None:
     ordered = sorted(durations)
     n = len(ordered)
     return {"p50": 1e6 * ordered[n // 2], "p99": 1e6 * ordered[min(n - 1, int(0.99 * n))],
-            "max": 1e6 * ordered[-1], "steps": n}
+            "max": 1e6 * ordered[-1], "steps": n, "total_s": sum(ordered)}
 
 
 class PlantFault(Exception):
