@@ -43,6 +43,7 @@ from orchestrator.bus import free_loopback_port, open_session
 from orchestrator.tracefile import TraceContents, iter_records, read_metadata
 
 N_MESSAGES = 300
+LAST_STEP = 1700  # of the 2000 steps: the batch is out before the run ends
 PARTICIPANTS = ["recorder", "leader", "orchestrator", *(f"agent-{i}" for i in range(1, 6))]
 # key (under cosim/<run>/) -> (owner, the process that receives it)
 TARGETS = {
@@ -291,9 +292,12 @@ def run_with_traffic(tmp_path: Path, run_id: str, batch: list[Bad]) -> tuple[Pat
         while len(bus.nonces) < len(PARTICIPANTS) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert set(bus.nonces) == set(PARTICIPANTS), bus.nonces
-        for message in batch:  # spread over ~1.5 s of the run
+        first = bus.step
+        for j, message in enumerate(batch):  # spread evenly over the steps up to LAST_STEP
+            due = first + j * (LAST_STEP - first) / len(batch)
+            while bus.step < due and proc.poll() is None:
+                time.sleep(0.001)
             bus.publish(message)
-            time.sleep(0.005)
         assert pid_alive(pids["orchestrator"]), "the run ended before the batch was out: inconclusive"
         code, err = finish(proc, timeout=180)
     finally:
