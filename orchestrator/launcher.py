@@ -24,6 +24,7 @@ from orchestrator.processes_cli import Terminated, _load, exit_cleanly_on_sigter
 
 GRACE_S = 15.0  # for the others to finish after the orchestrator exits
 ORCHESTRATOR_VERDICT_S = 3.0  # after a child failed, for the orchestrator to say why
+RECORDER_FINISH_S = 15.0  # for the recorder to record the end of the run and close the file
 
 
 def _child_arguments(args: argparse.Namespace, scenario: Any, run_id: str, endpoint: str) -> list[str]:
@@ -122,10 +123,7 @@ class Progress:
 
 
 def launch(args: argparse.Namespace) -> int:
-    from orchestrator.cli import UsageError, _prepare_out, print_summary, write_summary
-    from orchestrator.metadata import gains_report
-    from orchestrator.metrics import trace_metrics
-    from orchestrator.tracefile import read_metadata
+    from orchestrator.cli import UsageError, _prepare_out
 
     exit_cleanly_on_sigterm()
     scenario, run_id = _load(args)  # every check of the input happens here, before any process
@@ -134,61 +132,74 @@ def launch(args: argparse.Namespace) -> int:
     out = _prepare_out(args.out, scenario.name, args.force)
     for stale in ("summary.json", "recording.json"):
         (out / stale).unlink(missing_ok=True)
-    logs = out / "logs"
-    logs.mkdir(exist_ok=True)
+    (out / "logs").mkdir(exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{args.port or free_loopback_port()}"
     router = open_router(endpoint)
-    children = Children(logs)
-    common = _child_arguments(args, scenario, run_id, endpoint)
+    children = Children(out / "logs")
     progress = Progress(router, f"cosim/{run_id}/clock", scenario.steps, scenario.h)
     started = time.perf_counter()
     code, problem = 0, None
     try:
+        common = _child_arguments(args, scenario, run_id, endpoint)
         children.start("recorder", ["record", *common, "--out", str(out)])
         children.start("leader", ["leader", *common])
         for i in scenario.followers:
             children.start(f"agent-{i}", ["agent", *common, "--id", str(i)])
         children.start("orchestrator", ["orchestrator", *common, *(["--realtime"] if args.realtime else [])])
-        orchestrator = children.procs["orchestrator"]
-        abort_on_loss = scenario.data["simulation"]["on_agent_loss"] == "abort"
-        while orchestrator.poll() is None:
-            # under hold/zero a lost agent is the orchestrator's business, not a failure
-            failed = [n for n in children.failed()
-                      if n != "orchestrator" and (abort_on_loss or not n.startswith("agent-"))]
-            if failed:
-                # the orchestrator notices too and says more (which step, which policy)
-                try:
-                    orchestrator.wait(timeout=ORCHESTRATOR_VERDICT_S)
-                except subprocess.TimeoutExpired:
-                    problem = children.failure(failed[0])
-                break
-            progress.update()
-            time.sleep(0.2)
-        progress.update()
-        if problem is None and orchestrator.poll() not in (None, 0):
-            problem = children.failure("orchestrator")
+        problem = supervise(children, progress, scenario.data["simulation"]["on_agent_loss"] == "abort")
         children.wait_all(GRACE_S)
     except KeyboardInterrupt as interrupt:
         code = 143 if isinstance(interrupt, Terminated) else 130
         problem = "interrupted"
     finally:
         progress.close()
-        # orchestrator first, the recorder last, so that it records the end of the run
-        names = [n for n in children.procs if n != "recorder"]
-        children.stop(names)
+        # everyone but the recorder first; the recorder then finishes by itself once it has
+        # recorded the end of the run, and is only signalled if it does not
+        children.stop([n for n in children.procs if n != "recorder"])
+        children.wait_all(RECORDER_FINISH_S)
         children.stop(["recorder"], timeout=10.0)
         router.close()
-    wall = time.perf_counter() - started
+    return report(args, scenario, run_id, out, children, problem, code, time.perf_counter() - started)
+
+
+def supervise(children: Children, progress: Progress, abort_on_loss: bool) -> str | None:
+    """Wait for the orchestrator, showing progress; return what went wrong, if anything."""
+    orchestrator = children.procs["orchestrator"]
+    while orchestrator.poll() is None:
+        # under hold/zero a lost agent is the orchestrator's business, not a failure
+        failed = [n for n in children.failed()
+                  if n != "orchestrator" and (abort_on_loss or not n.startswith("agent-"))]
+        if failed:
+            # the orchestrator notices too and says more (which step, which policy)
+            try:
+                orchestrator.wait(timeout=ORCHESTRATOR_VERDICT_S)
+            except subprocess.TimeoutExpired:
+                return children.failure(failed[0])
+            break
+        progress.update()
+        time.sleep(0.2)
+    progress.update()
+    return children.failure("orchestrator") if orchestrator.returncode != 0 else None
+
+
+def report(args: argparse.Namespace, scenario: Any, run_id: str, out: Path, children: Children,
+           problem: str | None, code: int, wall: float) -> int:
+    """summary.json from the trace, the summary on the terminal, and the exit code."""
+    from orchestrator.cli import print_summary, write_summary
+    from orchestrator.metadata import gains_report
+    from orchestrator.metrics import trace_metrics
+    from orchestrator.tracefile import read_metadata
+
     trace = out / "trace.mcap"
-    meta = read_metadata(trace) if trace.exists() else {}
+    if not trace.exists():
+        print(f"cosim run: no trace was written ({problem})", file=sys.stderr)
+        return code or 1
+    meta = read_metadata(trace)
     end = meta.get("end") or {}
     lost = {f"agent-{i}" for i in end.get("lost_agents", [])}
     for name in children.failed():
         if problem is None and name not in lost:
             problem = children.failure(name)
-    if not trace.exists():
-        print(f"cosim run: no trace was written ({problem})", file=sys.stderr)
-        return code or 1
     metrics, _ = trace_metrics(trace)
     recording = meta.get("recording", {"published": None, "recorded": None, "complete": False})
     summary: dict[str, Any] = {"mode": "distributed", "scenario": scenario.name, "run_id": run_id,
@@ -214,6 +225,3 @@ def launch(args: argparse.Namespace) -> int:
         print("cosim run: the recording is incomplete (see summary.json 'recording')", file=sys.stderr)
         return 1
     return code
-
-
-
