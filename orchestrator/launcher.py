@@ -206,6 +206,7 @@ def report(args: argparse.Namespace, scenario: Any, run_id: str, out: Path, chil
                                **metrics, "wall_time_s": wall, "gains": gains_report(scenario),
                                "recording": recording, "processes": len(children.procs) + 1,
                                "pids": {n: p.pid for n, p in children.procs.items()},
+                               "launcher_cpu_s": time.process_time(),  # the router lives here
                                "error": problem}
     if args.realtime and end:
         summary["realtime"] = end.get("realtime")

@@ -80,3 +80,13 @@ def test_two_lossy_runs_with_one_seed_are_identical_and_run_at_once(tmp_path: Pa
         # both runs use the same run id: a message of the other run would make the counts differ
         assert recording["complete"] is True
         assert recording["recorded"] == recording["published"]
+
+
+def test_realtime_mode_is_paced_and_reports_lateness(tmp_path: Path, fmus: Path) -> None:
+    cosim("run", "default", "--duration", "0.5", "--realtime", "--out", str(tmp_path / "rt"))
+    realtime = summary(tmp_path / "rt")["realtime"]
+    assert set(realtime) == {"rtf", "deadline_misses", "lateness_p50_ms", "lateness_p99_ms",
+                             "lateness_max_ms"}
+    # paced to the wall clock: never faster than real time
+    assert 0 < realtime["rtf"] <= 1.01
+    assert realtime["lateness_p50_ms"] <= realtime["lateness_p99_ms"] <= realtime["lateness_max_ms"]
