@@ -17,7 +17,7 @@ from typing import Any
 
 from orchestrator.bus import Received
 from orchestrator.metadata import write_run_metadata
-from orchestrator.participant import Participant
+from orchestrator.participant import Participant, rss_kb
 from orchestrator.trace import TraceWriter
 from orchestrator.wire import decode
 
@@ -155,7 +155,8 @@ class Recorder:
             check["complete"] = False
             check["missing_publishers"] = missing
         self.writer.metadata("recording", check)
-        self.participants["recorder"] = self.me.identity
+        self.participants["recorder"] = {**self.me.identity, "ended": time.time(),
+                                         "rss_end_kb": rss_kb(), "cpu_s": time.process_time()}
         self.writer.metadata("participants", sorted(self.participants.values(),
                                                     key=lambda p: str(p.get("name"))))
         if self.end_event is not None:
