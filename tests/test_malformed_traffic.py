@@ -298,7 +298,10 @@ def run_with_traffic(tmp_path: Path, run_id: str, batch: list[Bad]) -> tuple[Pat
             while bus.step < due and proc.poll() is None:
                 time.sleep(0.001)
             bus.publish(message)
-        assert pid_alive(pids["orchestrator"]), "the run ended before the batch was out: inconclusive"
+        if not pid_alive(pids["orchestrator"]):
+            _out, err = proc.communicate(timeout=60)
+            raise AssertionError(f"the run ended (exit {proc.returncode}) before the batch was out: "
+                                 f"inconclusive\n{err[-3000:]}")
         code, err = finish(proc, timeout=180)
     finally:
         if bus is not None:
