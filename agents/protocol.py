@@ -42,28 +42,31 @@ def basis_phi(basis: Basis, x: State) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-basis.slope * s))
 
 
+def _neighbourhood_error(
+    own: State, neighbours: list[tuple[float, State]], leader: State | None, pinning_gain: float,
+    component: int,
+) -> float:
+    """Σ_j a_ij (x_j^k − x_i^k) + b_i (x_0^k − x_i^k) for component k of the state."""
+    error = 0.0
+    for a_ij, x_j in neighbours:
+        error += a_ij * (x_j[component] - own[component])
+    if leader is not None:
+        error += pinning_gain * (leader[component] - own[component])
+    return error
+
+
 def local_position_error(
     own: State, neighbours: list[tuple[float, State]], leader: State | None, pinning_gain: float
 ) -> float:
     """e_i¹ = Σ_j a_ij (x_j¹ − x_i¹) + b_i (x_0¹ − x_i¹)   (4)."""
-    error = 0.0
-    for a_ij, x_j in neighbours:
-        error += a_ij * (x_j[0] - own[0])
-    if leader is not None:
-        error += pinning_gain * (leader[0] - own[0])
-    return error
+    return _neighbourhood_error(own, neighbours, leader, pinning_gain, 0)
 
 
 def local_velocity_error(
     own: State, neighbours: list[tuple[float, State]], leader: State | None, pinning_gain: float
 ) -> float:
     """e_i² = Σ_j a_ij (x_j² − x_i²) + b_i (x_0² − x_i²)   (5)."""
-    error = 0.0
-    for a_ij, x_j in neighbours:
-        error += a_ij * (x_j[1] - own[1])
-    if leader is not None:
-        error += pinning_gain * (leader[1] - own[1])
-    return error
+    return _neighbourhood_error(own, neighbours, leader, pinning_gain, 1)
 
 
 def sliding_mode_error(e1: float, e2: float, lam: float) -> float:
