@@ -9,7 +9,6 @@ scouting is off: endpoints are always explicit (DESIGN.md).
 from __future__ import annotations
 
 import json
-import os
 import queue
 import socket
 from dataclasses import dataclass
@@ -17,8 +16,9 @@ from typing import Any
 
 import zenoh
 
+from orchestrator.netsecurity import TlsFiles
+
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-EXPRESS = os.environ.get("COSIM_EXPRESS", "1") == "1"
 
 
 def free_loopback_port() -> int:
@@ -54,7 +54,53 @@ def is_loopback(endpoint: str) -> bool:
     return host in ("localhost", "::1") or host.startswith("127.")
 
 
-def open_session(endpoint: str) -> zenoh.Session:
+class BusConnectError(zenoh.ZError, ConnectionError):
+    """Zenoh could not reach the endpoint (router down, or the TLS handshake refused)."""
+
+
+_process_tls: TlsFiles | None = None  # this process's identity, set once by its command line
+
+
+def use_tls(tls: TlsFiles | None) -> None:
+    """Make TLS the default of every later `open_session`/`open_router` of this process."""
+    global _process_tls
+    _process_tls = tls
+
+
+def tls_config(tls: TlsFiles) -> dict[str, Any]:
+    """The ``transport/link/tls`` part of a Zenoh 1.x config: mutual TLS, one identity both ways.
+
+    The same certificate serves when this session listens (``listen_*``) and
+    when it connects (``connect_*``); ``enable_mtls`` makes a listener demand
+    the other side's certificate and check it against ``root_ca_certificate``;
+    ``verify_name_on_connect`` makes a connecting side check that the
+    listener's certificate names the host it dialled (SAN IP or DNS entry).
+    """
+    key, cert, ca = str(tls.key.resolve()), str(tls.cert.resolve()), str(tls.ca.resolve())
+    return {"root_ca_certificate": ca,
+            "listen_private_key": key, "listen_certificate": cert,
+            "connect_private_key": key, "connect_certificate": cert,
+            "enable_mtls": True, "verify_name_on_connect": True,
+            "close_link_on_expiration": True}
+
+
+def _with_tls(config: zenoh.Config, tls: TlsFiles | None) -> zenoh.Config:
+    if tls is not None:
+        config.insert_json5("transport/link/tls", json.dumps(tls_config(tls)))
+    return config
+
+
+def _open(config: zenoh.Config, endpoint: str) -> zenoh.Session:
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        hint = " (is the router up, and are the certificates signed by its CA?)" if endpoint.startswith(
+            "tls/") else " (is the router up?)"
+        raise BusConnectError(f"cannot open a Zenoh session on {endpoint}: "
+                              f"{str(exc).split(' at ')[0]}{hint}") from exc
+
+
+def open_session(endpoint: str, tls: TlsFiles | None = None) -> zenoh.Session:
     """A session connected to the run's router (or listening peer).
 
     On loopback every process is a peer listening on its own loopback port:
@@ -63,16 +109,17 @@ def open_session(endpoint: str) -> zenoh.Session:
     (measured: ping-pong round trip 83-87 µs as peers vs 152-177 µs as clients,
     docs/BENCHMARKS.md). Across machines the processes are clients of the router.
     """
+    tls = tls or _process_tls
     if is_loopback(endpoint):
         config = session_config(connect=[endpoint], listen=["tcp/127.0.0.1:0"], mode="peer")
         config.insert_json5("scouting/gossip/enabled", "true")
-        return zenoh.open(config)
-    return zenoh.open(session_config(connect=[endpoint], mode="client"))
+        return _open(_with_tls(config, tls), endpoint)
+    return _open(_with_tls(session_config(connect=[endpoint], mode="client"), tls), endpoint)
 
 
-def open_router(listen: str) -> zenoh.Session:
-    """The run's listening endpoint: a session in router mode."""
-    return zenoh.open(session_config(listen=[listen], mode="router"))
+def open_router(listen: str, tls: TlsFiles | None = None) -> zenoh.Session:
+    """The run's listening endpoint: a session in router mode (mutual TLS when given ``tls``)."""
+    return _open(_with_tls(session_config(listen=[listen], mode="router"), tls or _process_tls), listen)
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,7 +190,9 @@ class Outbox:
         publisher = self._publishers.get(key)
         if publisher is None:
             publisher = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, express=EXPRESS
+                # BLOCK: never drop under congestion (links are modelled, not left to chance);
+                # express: send at once, every lockstep message is on the critical path
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
             )
             self._publishers[key] = publisher
             self.counts[key] = 0

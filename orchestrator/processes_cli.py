@@ -34,6 +34,45 @@ def _process_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT})")
 
 
+def _security_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("bus security (README.md, Several machines)")
+    g.add_argument("--tls-ca", type=Path, default=None, metavar="PEM",
+                   help="the run's CA certificate; required with a tls/ endpoint")
+    g.add_argument("--tls-cert", type=Path, default=None, metavar="PEM",
+                   help="this host's certificate, signed by the CA")
+    g.add_argument("--tls-key", type=Path, default=None, metavar="PEM", help="its private key")
+    g.add_argument("--insecure", action="store_true",
+                   help="allow plain tcp/ off loopback (unauthenticated; a trusted network only)")
+
+
+def _secure_bus(args: argparse.Namespace, endpoint: str, option: str = "--endpoint") -> None:
+    """Apply the bus policy to ENDPOINT before anything opens; the TLS identity becomes the default."""
+    from orchestrator.bus import use_tls
+    from orchestrator.cli import UsageError
+    from orchestrator.netsecurity import EndpointRefused, check_endpoint, tls_files
+
+    try:
+        tls = tls_files(args.tls_ca, args.tls_cert, args.tls_key)
+        check_endpoint(endpoint, tls, insecure=args.insecure, option=option)
+    except EndpointRefused as exc:
+        raise UsageError(str(exc)) from None
+    if args.insecure and tls is None and not _is_local(endpoint):
+        print(f"warning: {endpoint}: unauthenticated bus (--insecure)", file=sys.stderr, flush=True)
+    use_tls(tls)
+
+
+def _is_local(endpoint: str) -> bool:
+    from orchestrator.netsecurity import is_local
+
+    return is_local(endpoint)
+
+
+def _bus_failure(command: str, exc: Exception) -> int:
+    """A session that could not open (router down, TLS refused): one line, exit code 1."""
+    print(f"cosim {command}: {exc}", file=sys.stderr, flush=True)
+    return 1
+
+
 def _load(args: argparse.Namespace) -> tuple[Any, str]:
     from orchestrator.cli import _run_id, load_scenario
 
@@ -50,6 +89,7 @@ def cmd_orchestrator(args: argparse.Namespace) -> int:
 
     exit_cleanly_on_sigterm()
     scenario, run_id = _load(args)
+    _secure_bus(args, args.endpoint)
     orchestrator = Orchestrator(scenario, run_id, args.endpoint, realtime=args.realtime,
                                 recorder=not args.no_recorder)
     code = orchestrator.run()
@@ -67,6 +107,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
 
     exit_cleanly_on_sigterm()
     scenario, run_id = _load(args)
+    _secure_bus(args, args.endpoint)
     if args.id not in scenario.followers:
         raise UsageError(f"--id {args.id}: the scenario's followers are 1..{len(scenario.followers)}")
     return AgentProcess(scenario, args.id, run_id, args.endpoint).run()
@@ -77,6 +118,7 @@ def cmd_leader(args: argparse.Namespace) -> int:
 
     exit_cleanly_on_sigterm()
     scenario, run_id = _load(args)
+    _secure_bus(args, args.endpoint)
     return run_leader(scenario, run_id, args.endpoint)
 
 
@@ -85,6 +127,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
     exit_cleanly_on_sigterm()
     scenario, run_id = _load(args)
+    _secure_bus(args, args.endpoint)
     args.out.mkdir(parents=True, exist_ok=True)
     recorder = Recorder(scenario, run_id, args.endpoint, args.out)
     try:
@@ -98,8 +141,10 @@ def cmd_router(args: argparse.Namespace) -> int:
     from orchestrator.bus import open_router
 
     exit_cleanly_on_sigterm()
+    _secure_bus(args, args.listen, option="--listen")
     session = open_router(args.listen)
-    print(f"zenoh router listening on {args.listen}; Ctrl-C to stop", flush=True)
+    how = "mutual TLS" if args.tls_ca else "no authentication"
+    print(f"zenoh router listening on {args.listen} ({how}); Ctrl-C to stop", flush=True)
     try:
         while True:
             time.sleep(3600)
@@ -116,6 +161,19 @@ def cmd_run(args: argparse.Namespace) -> int:
     return launch(args)
 
 
+def _bus_guarded(func: Any) -> Any:
+    """FUNC, with a session that cannot open (router down, TLS refused) reported in one line, exit 1."""
+    from orchestrator.bus import BusConnectError
+
+    def guarded(args: argparse.Namespace) -> int:
+        try:
+            return func(args)
+        except BusConnectError as exc:
+            return _bus_failure(args.command, exc)
+
+    return guarded
+
+
 def add_commands(sub: Any) -> None:
     from orchestrator.cli import _out_arguments
 
@@ -123,6 +181,9 @@ def add_commands(sub: Any) -> None:
     _process_arguments(p)
     _out_arguments(p)
     p.add_argument("--realtime", action="store_true", help="pace steps to the wall clock")
+    p.add_argument("--live", action="store_true",
+                   help="serve the run over the Foxglove WebSocket protocol on localhost")
+    p.add_argument("--live-port", type=int, default=8765, help="port of --live (default 8765)")
     p.add_argument("--port", type=int, default=None, help="loopback port to listen on (default: free)")
     p.set_defaults(func=cmd_run)
 
@@ -131,22 +192,27 @@ def add_commands(sub: Any) -> None:
     p.add_argument("--realtime", action="store_true")
     p.add_argument("--no-recorder", action="store_true", help="(benchmarks) run without a recorder")
     p.add_argument("--stats", type=Path, default=None, help="(benchmarks) write step timings here")
-    p.set_defaults(func=cmd_orchestrator)
+    _security_arguments(p)
+    p.set_defaults(func=_bus_guarded(cmd_orchestrator))
 
     p = sub.add_parser("agent", help="one follower's controller (one process of a run)")
     _process_arguments(p)
     p.add_argument("--id", type=int, required=True, help="follower number 1..N")
-    p.set_defaults(func=cmd_agent)
+    _security_arguments(p)
+    p.set_defaults(func=_bus_guarded(cmd_agent))
 
     p = sub.add_parser("leader", help="the leader's command generator (one process of a run)")
     _process_arguments(p)
-    p.set_defaults(func=cmd_leader)
+    _security_arguments(p)
+    p.set_defaults(func=_bus_guarded(cmd_leader))
 
     p = sub.add_parser("record", help="the recorder (one process of a run)")
     _process_arguments(p)
     p.add_argument("--out", type=Path, required=True, help="folder for trace.mcap")
-    p.set_defaults(func=cmd_record)
+    _security_arguments(p)
+    p.set_defaults(func=_bus_guarded(cmd_record))
 
     p = sub.add_parser("router", help="a Zenoh router for runs started by hand")
     p.add_argument("--listen", default=DEFAULT_ENDPOINT)
-    p.set_defaults(func=cmd_router)
+    _security_arguments(p)
+    p.set_defaults(func=_bus_guarded(cmd_router))
