@@ -129,6 +129,8 @@ def launch(args: argparse.Namespace) -> int:
     scenario, run_id = _load(args)  # every check of the input happens here, before any process
     if args.port is not None and port_in_use("127.0.0.1", args.port):
         raise UsageError(f"--port {args.port}: port already in use on 127.0.0.1")
+    if args.live and port_in_use("127.0.0.1", args.live_port):
+        raise UsageError(f"--live-port {args.live_port}: port already in use on 127.0.0.1")
     out = _prepare_out(args.out, scenario.name, args.force)
     for stale in ("summary.json", "recording.json"):
         (out / stale).unlink(missing_ok=True)
@@ -137,6 +139,13 @@ def launch(args: argparse.Namespace) -> int:
     router = open_router(endpoint)
     children = Children(out / "logs")
     progress = Progress(router, f"cosim/{run_id}/clock", scenario.steps, scenario.h)
+    live = None
+    if args.live:
+        from orchestrator.live import LiveView
+        from orchestrator.trace import Topics
+
+        live = LiveView(router, Topics(run_id), args.live_port)
+        print(f"live view: Foxglove WebSocket on ws://127.0.0.1:{live.port}", file=sys.stderr, flush=True)
     started = time.perf_counter()
     code, problem = 0, None
     try:
@@ -153,6 +162,8 @@ def launch(args: argparse.Namespace) -> int:
         problem = "interrupted"
     finally:
         progress.close()
+        if live is not None:
+            live.close()
         # everyone but the recorder first; the recorder then finishes by itself once it has
         # recorded the end of the run, and is only signalled if it does not
         children.stop([n for n in children.procs if n != "recorder"])
