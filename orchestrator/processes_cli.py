@@ -88,8 +88,8 @@ def cmd_orchestrator(args: argparse.Namespace) -> int:
     from orchestrator.lockstep import Orchestrator
 
     exit_cleanly_on_sigterm()
+    _secure_bus(args, args.endpoint)  # before anything is loaded or opened
     scenario, run_id = _load(args)
-    _secure_bus(args, args.endpoint)
     orchestrator = Orchestrator(scenario, run_id, args.endpoint, realtime=args.realtime,
                                 recorder=not args.no_recorder)
     code = orchestrator.run()
@@ -106,8 +106,8 @@ def cmd_agent(args: argparse.Namespace) -> int:
     from orchestrator.cli import UsageError
 
     exit_cleanly_on_sigterm()
+    _secure_bus(args, args.endpoint)  # before anything is loaded or opened
     scenario, run_id = _load(args)
-    _secure_bus(args, args.endpoint)
     if args.id not in scenario.followers:
         raise UsageError(f"--id {args.id}: the scenario's followers are 1..{len(scenario.followers)}")
     return AgentProcess(scenario, args.id, run_id, args.endpoint).run()
@@ -117,8 +117,8 @@ def cmd_leader(args: argparse.Namespace) -> int:
     from leader.process import run_leader
 
     exit_cleanly_on_sigterm()
+    _secure_bus(args, args.endpoint)  # before anything is loaded or opened
     scenario, run_id = _load(args)
-    _secure_bus(args, args.endpoint)
     return run_leader(scenario, run_id, args.endpoint)
 
 
@@ -126,8 +126,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     from orchestrator.recorder import Recorder
 
     exit_cleanly_on_sigterm()
+    _secure_bus(args, args.endpoint)  # before anything is loaded or opened
     scenario, run_id = _load(args)
-    _secure_bus(args, args.endpoint)
     args.out.mkdir(parents=True, exist_ok=True)
     recorder = Recorder(scenario, run_id, args.endpoint, args.out)
     try:

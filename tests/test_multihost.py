@@ -233,21 +233,37 @@ def test_tls_run_across_namespaces_equals_reference(network: Network, tmp_path: 
         assert netns_pids(ns) == set(), f"{ns} still holds {netns_pids(ns)}"
 
 
-@pytest.mark.parametrize("argv", [
-    ["leader", "default", "--endpoint", f"tcp/{HUB_IP}:{PORT}"],
-    ["agent", "default", "--id", "2", "--endpoint", f"tcp/{HUB_IP}:{PORT}"],
-    ["router", "--listen", f"tcp/{HUB_IP}:{PORT}"],
-    ["router", "--listen", f"tcp/0.0.0.0:{PORT}"],
-], ids=["leader", "agent", "router", "router-any"])
-def test_plain_tcp_off_loopback_is_refused(argv: list[str]) -> None:
-    # refused before any session opens: nothing is dialled or bound
-    proc = subprocess.run([COSIM_SCRIPT, *argv], cwd=REPO, capture_output=True, text=True, timeout=60,
-                          stdin=subprocess.DEVNULL)
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1, proc.stderr
-    assert f"tcp/{argv[-1].split('/', 1)[1]}" in lines[0] and "--insecure" in lines[0]
-    assert "tls/" in lines[0] and "Traceback" not in proc.stderr
+def refused_line(argv: list[str], capsys: pytest.CaptureFixture[str], *, subprocess_: bool) -> str:
+    """Run `cosim ARGV` (as a subprocess, or in this process); assert exit 2 and one line; return it."""
+    if subprocess_:
+        proc = subprocess.run([COSIM_SCRIPT, *argv], cwd=REPO, capture_output=True, text=True, timeout=60,
+                              stdin=subprocess.DEVNULL)
+        code, stderr = proc.returncode, proc.stderr
+    else:
+        from orchestrator.cli import main
+
+        code = main(argv)
+        stderr = capsys.readouterr().err
+    assert code == 2, stderr
+    assert "Traceback" not in stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize("argv, subprocess_", [
+    (["leader", "default", "--endpoint", f"tcp/{HUB_IP}:{PORT}"], True),
+    (["router", "--listen", f"tcp/{HUB_IP}:{PORT}"], True),
+    (["agent", "default", "--id", "2", "--endpoint", f"tcp/{HUB_IP}:{PORT}"], False),
+    (["orchestrator", "default", "--endpoint", f"tcp/{HUB_IP}:{PORT}"], False),
+    (["record", "default", "--out", "/nonexistent/out", "--endpoint", f"tcp/{HUB_IP}:{PORT}"], False),
+    (["router", "--listen", f"tcp/0.0.0.0:{PORT}"], False),
+], ids=["leader", "router", "agent", "orchestrator", "record", "router-any"])
+def test_plain_tcp_off_loopback_is_refused(argv: list[str], subprocess_: bool,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    # refused before any session opens or anything is loaded: nothing is dialled or bound
+    line = refused_line(argv, capsys, subprocess_=subprocess_)
+    assert f"tcp/{argv[-1].split('/', 1)[1]}" in line and "--insecure" in line and "tls/" in line
 
 
 @pytest.mark.parametrize("argv, problem", [
@@ -257,12 +273,21 @@ def test_plain_tcp_off_loopback_is_refused(argv: list[str]) -> None:
       "--tls-cert", "/nonexistent/c.pem", "--tls-key", "/nonexistent/k.pem"],
      "--tls-ca /nonexistent/ca.pem: cannot read it"),
 ], ids=["no-certs", "some-certs", "unreadable"])
-def test_tls_endpoint_without_usable_certificates_is_refused(argv: list[str], problem: str) -> None:
-    proc = subprocess.run([COSIM_SCRIPT, *argv], cwd=REPO, capture_output=True, text=True, timeout=60,
-                          stdin=subprocess.DEVNULL)
-    assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and problem in lines[0], proc.stderr
+def test_tls_endpoint_without_usable_certificates_is_refused(argv: list[str], problem: str,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    assert problem in refused_line(argv, capsys, subprocess_=False)
+
+
+def test_key_that_does_not_fit_its_certificate_is_refused(tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    if not have_openssl():
+        pytest.skip("the openssl command is not installed")
+    ca = make_ca(tmp_path / "ca")
+    one = make_host_cert(ca, tmp_path, "one", [H1_IP])
+    two = make_host_cert(ca, tmp_path, "two", [H2_IP])
+    line = refused_line(["leader", "default", "--endpoint", f"tls/{HUB_IP}:{PORT}", "--tls-ca", str(one.ca),
+                         "--tls-cert", str(one.cert), "--tls-key", str(two.key)], capsys, subprocess_=False)
+    assert "does not fit" in line
 
 
 @needs_netns
