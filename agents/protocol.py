@@ -39,7 +39,8 @@ def make_basis(neurons: int, slope: float, seed: int, node: int, input_scale: fl
 def basis_phi(basis: Basis, x: State) -> np.ndarray:
     """φ_i(x_i) ∈ R^η, the log-sigmoid activations (SPEC.md §4)."""
     s = basis.input_weights @ np.array(x) + basis.biases
-    return 1.0 / (1.0 + np.exp(-basis.slope * s))
+    with np.errstate(over="ignore"):  # e^{-k s} → inf for a huge state: φ → 0, which is right
+        return 1.0 / (1.0 + np.exp(-basis.slope * s))
 
 
 def _neighbourhood_error(

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from orchestrator.bus import Received
+from orchestrator.faults import PlantFault
 from orchestrator.participant import END, Participant
 from orchestrator.reference import open_plants, plant_messages
 from orchestrator.trace import encode
@@ -36,17 +37,6 @@ def percentiles_us(durations: list[float]) -> dict[str, float] | None:
     n = len(ordered)
     return {"p50": 1e6 * ordered[n // 2], "p99": 1e6 * ordered[min(n - 1, int(0.99 * n))],
             "max": 1e6 * ordered[-1], "steps": n, "total_s": sum(ordered)}
-
-
-class PlantFault(Exception):
-    """Follower i's FMU failed (NaN output, doStep error) under torque u."""
-
-    def __init__(self, node: int, torque: float, cause: FMUError) -> None:
-        likely = ("likely cause: the sampled loop is unstable (gains too high for the control period)"
-                  if abs(torque) > 1e6 or "finite" in str(cause) or "NaN" in str(cause).lower()
-                  else "likely cause: the plant model")
-        super().__init__(f"plant of agent {node} failed under u = {torque:g}: {cause}; {likely}")
-        self.node = node
 
 
 @dataclass

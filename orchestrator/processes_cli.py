@@ -162,12 +162,22 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _bus_guarded(func: Any) -> Any:
-    """FUNC, with a session that cannot open (router down, TLS refused) reported in one line, exit 1."""
+    """FUNC, with a session that cannot open (router down, TLS refused) reported in one line, exit 1.
+
+    A UsageError is reported here too (one line, exit 2): under `python -m
+    orchestrator.cli` the UsageError that main() catches is __main__'s own
+    class, not orchestrator.cli.UsageError (tests/test_bad_input.py,
+    MODULE_USAGE_ERROR), and these are the commands people start by hand.
+    """
     from orchestrator.bus import BusConnectError
+    from orchestrator.cli import EXIT_BAD_INPUT, UsageError
 
     def guarded(args: argparse.Namespace) -> int:
         try:
             return func(args)
+        except UsageError as exc:
+            print(f"cosim {args.command}: {exc}", file=sys.stderr, flush=True)
+            return EXIT_BAD_INPUT
         except BusConnectError as exc:
             return _bus_failure(args.command, exc)
 

@@ -15,6 +15,7 @@ from agents.links import LEADER
 from agents.node import FollowerNode, NumericalFault, build_node
 from agents.protocol import State
 from leader.generator import build_leader
+from orchestrator.faults import PlantFault
 from orchestrator.metadata import write_run_metadata
 from orchestrator.scenario import Scenario
 from orchestrator.trace import Topics, TraceWriter, encode
@@ -105,12 +106,15 @@ def run_reference(scenario: Scenario, out_dir: Path, run_id: str) -> dict:
                 torques[i] = control["u"]
             # 4. zero-order hold over [t_k, t_k + h]
             for i, plant in plants.items():
-                outputs[i] = plant.do_step(torques[i], h)
+                try:
+                    outputs[i] = plant.do_step(torques[i], h)
+                except FMUError as exc:
+                    raise PlantFault(i, torques[i], exc) from None
             leader.advance()
     except NumericalFault as exc:
         error = str(exc)
-    except FMUError as exc:
-        error = f"plant FMU failed at step {k}: {exc}"
+    except PlantFault as exc:
+        error = f"{exc} at step {k} (t = {k * h:g} s)"
     finally:
         for plant in plants.values():
             plant.close()

@@ -14,6 +14,7 @@ from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import IO, Any
 
+import orjson
 from mcap.writer import CompressionType, Writer
 
 CHUNK_SIZE = 64 * 1024  # small chunks: a recorder killed mid-run loses at most one
@@ -146,8 +147,10 @@ class Topics:
 
 
 def encode(message: dict[str, Any]) -> bytes:
-    """Compact JSON; Python's float repr round-trips every double exactly."""
-    return json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
+    """Compact JSON. orjson writes the shortest repr that round-trips every double
+    exactly, and is 14-55x faster than the json module on a control message
+    (docs/BENCHMARKS.md, "Levers"); it is on every step's hot path."""
+    return orjson.dumps(message)
 
 
 def software_versions() -> dict[str, str]:

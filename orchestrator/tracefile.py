@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import orjson
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, Metadata, Schema
@@ -57,8 +58,8 @@ def iter_messages(path: Path, contents: TraceContents) -> Iterator[tuple[str, di
     """(topic, decoded JSON message) for the topics of the contract."""
     for topic, message in iter_records(path, contents):
         try:
-            yield topic, json.loads(message.data)
-        except ValueError:
+            yield topic, orjson.loads(message.data)
+        except orjson.JSONDecodeError:
             continue
 
 

@@ -6,9 +6,10 @@ never raises on foreign traffic.
 
 from __future__ import annotations
 
-import json
 import math
 from typing import Any
+
+import orjson
 
 
 def _number(value: Any) -> bool:
@@ -21,8 +22,8 @@ def _step(value: Any) -> bool:
 
 def decode(payload: bytes) -> dict[str, Any] | None:
     try:
-        message = json.loads(payload)
-    except (ValueError, UnicodeDecodeError, RecursionError):
+        message = orjson.loads(payload)  # rejects NaN/Infinity tokens and >64-bit integers
+    except (orjson.JSONDecodeError, RecursionError):
         return None
     return message if isinstance(message, dict) else None
 
