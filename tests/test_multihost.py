@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -33,7 +34,6 @@ from cosim_helpers import REPO, cosim, plant_states
 from orchestrator.tracefile import read_metadata
 
 PYTHON = sys.executable
-COSIM_SCRIPT = str(Path(sys.executable).parent / "cosim")
 PORT = 7447  # inside the hub namespace: nothing else listens there
 HUB_IP, H1_IP, H2_IP = "10.77.0.1", "10.77.0.2", "10.77.0.3"
 ENDPOINT = f"tls/{HUB_IP}:{PORT}"
@@ -233,16 +233,24 @@ def test_tls_run_across_namespaces_equals_reference(network: Network, tmp_path: 
         assert netns_pids(ns) == set(), f"{ns} still holds {netns_pids(ns)}"
 
 
-def refused_line(argv: list[str], capsys: pytest.CaptureFixture[str], *, subprocess_: bool) -> str:
-    """Run `cosim ARGV` (as a subprocess, or in this process); assert exit 2 and one line; return it."""
-    if subprocess_:
-        proc = subprocess.run([COSIM_SCRIPT, *argv], cwd=REPO, capture_output=True, text=True, timeout=60,
-                              stdin=subprocess.DEVNULL)
+ENTRIES = {"module": [PYTHON, "-m", "orchestrator.cli"],  # as the namespaced processes are started
+           "script": [str(Path(PYTHON).parent / "cosim")]}
+
+
+def refused_line(argv: list[str], capsys: pytest.CaptureFixture[str], entry: str = "in-process") -> str:
+    """Run `cosim ARGV` (a subprocess per ENTRIES, or in this process); assert exit 2 and one line."""
+    if entry in ENTRIES:
+        proc = subprocess.run([*ENTRIES[entry], *argv], cwd=REPO, capture_output=True, text=True,
+                              timeout=60, stdin=subprocess.DEVNULL)
         code, stderr = proc.returncode, proc.stderr
     else:
         from orchestrator.cli import main
 
-        code = main(argv)
+        handler = signal.getsignal(signal.SIGTERM)  # the process commands install their own
+        try:
+            code = main(argv)
+        finally:
+            signal.signal(signal.SIGTERM, handler)
         stderr = capsys.readouterr().err
     assert code == 2, stderr
     assert "Traceback" not in stderr
@@ -251,18 +259,22 @@ def refused_line(argv: list[str], capsys: pytest.CaptureFixture[str], *, subproc
     return lines[0]
 
 
-@pytest.mark.parametrize("argv, subprocess_", [
-    (["leader", "default", "--endpoint", f"tcp/{HUB_IP}:{PORT}"], True),
-    (["router", "--listen", f"tcp/{HUB_IP}:{PORT}"], True),
-    (["agent", "default", "--id", "2", "--endpoint", f"tcp/{HUB_IP}:{PORT}"], False),
-    (["orchestrator", "default", "--endpoint", f"tcp/{HUB_IP}:{PORT}"], False),
-    (["record", "default", "--out", "/nonexistent/out", "--endpoint", f"tcp/{HUB_IP}:{PORT}"], False),
-    (["router", "--listen", f"tcp/0.0.0.0:{PORT}"], False),
-], ids=["leader", "router", "agent", "orchestrator", "record", "router-any"])
-def test_plain_tcp_off_loopback_is_refused(argv: list[str], subprocess_: bool,
+LEADER_TCP = ["leader", "default", "--endpoint", f"tcp/{HUB_IP}:{PORT}"]
+ROUTER_TCP = ["router", "--listen", f"tcp/{HUB_IP}:{PORT}"]
+
+
+@pytest.mark.parametrize("argv, entry", [
+    (LEADER_TCP, "module"), (LEADER_TCP, "script"), (ROUTER_TCP, "module"), (ROUTER_TCP, "script"),
+    (["agent", "default", "--id", "2", "--endpoint", f"tcp/{HUB_IP}:{PORT}"], "in-process"),
+    (["orchestrator", "default", "--endpoint", f"tcp/{HUB_IP}:{PORT}"], "in-process"),
+    (["record", "default", "--out", "/nonexistent/out", "--endpoint", f"tcp/{HUB_IP}:{PORT}"], "in-process"),
+    (["router", "--listen", f"tcp/0.0.0.0:{PORT}"], "in-process"),
+], ids=["leader-module", "leader-script", "router-module", "router-script", "agent", "orchestrator",
+        "record", "router-any"])
+def test_plain_tcp_off_loopback_is_refused(argv: list[str], entry: str,
                                            capsys: pytest.CaptureFixture[str]) -> None:
     # refused before any session opens or anything is loaded: nothing is dialled or bound
-    line = refused_line(argv, capsys, subprocess_=subprocess_)
+    line = refused_line(argv, capsys, entry)
     assert f"tcp/{argv[-1].split('/', 1)[1]}" in line and "--insecure" in line and "tls/" in line
 
 
@@ -275,7 +287,7 @@ def test_plain_tcp_off_loopback_is_refused(argv: list[str], subprocess_: bool,
 ], ids=["no-certs", "some-certs", "unreadable"])
 def test_tls_endpoint_without_usable_certificates_is_refused(argv: list[str], problem: str,
                                                              capsys: pytest.CaptureFixture[str]) -> None:
-    assert problem in refused_line(argv, capsys, subprocess_=False)
+    assert problem in refused_line(argv, capsys)
 
 
 def test_key_that_does_not_fit_its_certificate_is_refused(tmp_path: Path,
@@ -286,7 +298,7 @@ def test_key_that_does_not_fit_its_certificate_is_refused(tmp_path: Path,
     one = make_host_cert(ca, tmp_path, "one", [H1_IP])
     two = make_host_cert(ca, tmp_path, "two", [H2_IP])
     line = refused_line(["leader", "default", "--endpoint", f"tls/{HUB_IP}:{PORT}", "--tls-ca", str(one.ca),
-                         "--tls-cert", str(one.cert), "--tls-key", str(two.key)], capsys, subprocess_=False)
+                         "--tls-cert", str(one.cert), "--tls-key", str(two.key)], capsys)
     assert "does not fit" in line
 
 
