@@ -165,6 +165,15 @@ def network(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Network]:
             subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=30)
 
 
+@pytest.fixture
+def hosts(network: Network) -> Iterator[Network]:
+    """The namespaces, with whatever a test started there stopped after it, even when it failed."""
+    try:
+        yield network
+    finally:
+        network.stop_all()
+
+
 def start_router(net: Network, log: Path) -> subprocess.Popen[bytes]:
     router = net.cosim(net.hub, ["router", "--listen", ENDPOINT, *net.certs["hub"].options()], log)
     for ns in (net.h1, net.h2):
@@ -182,8 +191,8 @@ def wait_for(proc: subprocess.Popen[bytes], timeout: float, log: Path) -> int:
 
 
 @needs_netns
-def test_tls_run_across_namespaces_equals_reference(network: Network, tmp_path: Path) -> None:
-    net, logs, out = network, tmp_path / "logs", tmp_path / "run"
+def test_tls_run_across_namespaces_equals_reference(hosts: Network, tmp_path: Path) -> None:
+    net, logs, out = hosts, tmp_path / "logs", tmp_path / "run"
     logs.mkdir()
     run_id = f"mh{os.getpid()}"
     common = ["default", "--run-id", run_id, "--endpoint", ENDPOINT, "--duration", DURATION]
@@ -303,8 +312,9 @@ def test_key_that_does_not_fit_its_certificate_is_refused(tmp_path: Path,
 
 
 @needs_netns
-def test_insecure_lets_plain_tcp_through(network: Network, tmp_path: Path) -> None:
+def test_insecure_lets_plain_tcp_through(hosts: Network, tmp_path: Path) -> None:
     log = tmp_path / "router.log"
+    network = hosts
     router = network.cosim(network.hub, ["router", "--listen", f"tcp/{HUB_IP}:{PORT + 1}", "--insecure"], log)
     try:
         _wait_reachable(network.h1, HUB_IP, PORT + 1)
@@ -333,8 +343,8 @@ session.close()
 
 
 @needs_netns
-def test_client_with_a_foreign_certificate_cannot_join(network: Network, tmp_path: Path) -> None:
-    net = network
+def test_client_with_a_foreign_certificate_cannot_join(hosts: Network, tmp_path: Path) -> None:
+    net = hosts
     router = start_router(net, tmp_path / "router.log")
     hub = net.certs["hub"]
     watcher = subprocess.Popen(["ip", "netns", "exec", net.hub, PYTHON, "-c", WATCHER, ENDPOINT,
