@@ -173,4 +173,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Run the module's canonical copy: under `python -m`, this file is __main__, and the
+    # exception classes other modules raise (orchestrator.cli.UsageError) would not match.
+    from orchestrator.cli import main as canonical_main
+
+    sys.exit(canonical_main())
