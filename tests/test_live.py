@@ -10,11 +10,13 @@ import time
 from pathlib import Path
 
 import pytest
-
 from cosim_helpers import REPO
+
 from orchestrator.bus import free_loopback_port
 
 websockets_sync = pytest.importorskip("websockets.sync.client")
+# foxglove-sdk 0.30 speaks foxglove.sdk.v1; the older name is offered too
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 pytest.importorskip("foxglove")
 
 
@@ -28,8 +30,8 @@ def test_live_view_streams_plant_states(tmp_path: Path, fmus: Path) -> None:
         deadline = time.monotonic() + 60
         while True:
             try:
-                ws = websockets_sync.connect(f"ws://127.0.0.1:{port}",
-                                             subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=2)
+                ws = websockets_sync.connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS,
+                                             open_timeout=2)
                 break
             except OSError:
                 assert time.monotonic() < deadline, "live view never came up"
