@@ -98,15 +98,17 @@ def lockstep(scenario: Path, steps: int, record: bool, work: Path, realtime: boo
             "realtime": result.get("realtime")}
 
 
-def bus_floor(samples: int, work: Path) -> dict[str, float]:
+def bus_floor(samples: int, work: Path, express: bool = False) -> dict[str, float]:
     """Median and p99 of a 3-hop relay A → B → C → A, three processes."""
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
     router = open_router(endpoint)
-    relays = [subprocess.Popen([sys.executable, "-m", "orchestrator.relay", "relay", endpoint, src, dst])
-              for src, dst in (("b", "c"), ("c", "a"))]
+    flags = ["--express"] if express else []
+    relays = [subprocess.Popen([sys.executable, "-m", "orchestrator.relay", "relay", endpoint, src, dst,
+                                *flags]) for src, dst in (("b", "c"), ("c", "a"))]
     try:
         result = subprocess.run([sys.executable, "-m", "orchestrator.relay", "source", endpoint, "a", "b",
-                                 str(samples)], capture_output=True, text=True, timeout=120, check=True)
+                                 str(samples), *flags], capture_output=True, text=True, timeout=120,
+                                check=True)
     finally:
         for relay in relays:
             relay.terminate()

@@ -180,9 +180,10 @@ class Inbox:
 class Outbox:
     """Publishers by key, each counting what it sent (for the recorder's check)."""
 
-    def __init__(self, session: zenoh.Session, attachment: bytes = b"") -> None:
+    def __init__(self, session: zenoh.Session, attachment: bytes = b"", express: bool = False) -> None:
         self.session = session
         self.attachment = attachment or None
+        self.express = express
         self._publishers: dict[str, zenoh.Publisher] = {}
         self.counts: dict[str, int] = {}
 
@@ -190,9 +191,10 @@ class Outbox:
         publisher = self._publishers.get(key)
         if publisher is None:
             publisher = self.session.declare_publisher(
-                # BLOCK: never drop under congestion (links are modelled, not left to chance);
-                # express: send at once, every lockstep message is on the critical path
-                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+                # BLOCK: never drop under congestion (links are modelled, not left to chance).
+                # express=False: measured no slower on the 3-hop relay (p50 145-150 µs vs
+                # 155-183 µs express) and a put costs 0.6 µs instead of 9 (docs/BENCHMARKS.md)
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=self.express
             )
             self._publishers[key] = publisher
             self.counts[key] = 0

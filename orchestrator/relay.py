@@ -9,9 +9,9 @@ import time
 from orchestrator.bus import Inbox, Outbox, open_session
 
 
-def relay(endpoint: str, listen: str, forward: str) -> None:
+def relay(endpoint: str, listen: str, forward: str, express: bool = False) -> None:
     session = open_session(endpoint)
-    inbox, outbox = Inbox(session), Outbox(session)
+    inbox, outbox = Inbox(session), Outbox(session, express=express)
     inbox.subscribe(f"cosim-bench/{listen}")
     token = session.liveliness().declare_token(f"cosim-bench-alive/{listen}")
     try:
@@ -24,9 +24,9 @@ def relay(endpoint: str, listen: str, forward: str) -> None:
         session.close()
 
 
-def source(endpoint: str, listen: str, forward: str, samples: int) -> None:
+def source(endpoint: str, listen: str, forward: str, samples: int, express: bool = False) -> None:
     session = open_session(endpoint)
-    inbox, outbox = Inbox(session), Outbox(session)
+    inbox, outbox = Inbox(session), Outbox(session, express=express)
     inbox.subscribe(f"cosim-bench/{listen}")
     inbox.watch_liveliness("cosim-bench-alive/*")
     relays: set[str] = set()
@@ -59,7 +59,8 @@ def source(endpoint: str, listen: str, forward: str, samples: int) -> None:
 
 if __name__ == "__main__":
     role, endpoint, listen, forward = sys.argv[1:5]
+    express = "--express" in sys.argv
     if role == "relay":
-        relay(endpoint, listen, forward)
+        relay(endpoint, listen, forward, express)
     else:
-        source(endpoint, listen, forward, int(sys.argv[5]))
+        source(endpoint, listen, forward, int(sys.argv[5]), express)
