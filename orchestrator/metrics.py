@@ -56,31 +56,34 @@ def trace_metrics(
     h = None
     last_step = -1
     for topic, msg in iter_messages(path, contents):
-        t = msg.get("t")
-        step = msg.get("step")
-        is_leader = topic.endswith("/leader/state")
-        if is_leader and step == 1:
-            h = t  # the control period, whatever window is asked for
-        if t is None or (t_from is not None and t < t_from) or (t_to is not None and t > t_to):
+        try:  # a message that does not fit the contract is left out, never trusted
+            t = msg.get("t")
+            step = msg.get("step")
+            is_leader = topic.endswith("/leader/state")
+            if is_leader and step == 1:
+                h = t  # the control period, whatever window is asked for
+            if t is None or (t_from is not None and t < t_from) or (t_to is not None and t > t_to):
+                continue
+            if is_leader:
+                series.leader[step] = (msg["q"], msg["qd"])
+                last_step = max(last_step, step)
+                continue
+            match = _NODE.search(topic)
+            if not match:
+                continue
+            kind, node, what = match.group(1), int(match.group(2)), match.group(3)
+            if kind == "plant" and what == "state":
+                series.plant.setdefault(node, {})[step] = (msg["q"], msg["qd"])
+            elif kind == "plant" and what == "truth":
+                series.truth.setdefault(node, {})[step] = msg["f"]
+            elif kind == "agent" and what == "control":
+                series.f_hat.setdefault(node, {})[step] = msg["f_hat"]
+                controls.append((t, msg["u"], msg["W"]))
+                for decision in msg.get("links", []):
+                    edge = f"{decision['from']}->{node}"
+                    links.setdefault(edge, LinkStats()).record(decision["fate"], decision["age"])
+        except (KeyError, TypeError, ValueError):
             continue
-        if is_leader:
-            series.leader[step] = (msg["q"], msg["qd"])
-            last_step = max(last_step, step)
-            continue
-        match = _NODE.search(topic)
-        if not match:
-            continue
-        kind, node, what = match.group(1), int(match.group(2)), match.group(3)
-        if kind == "plant" and what == "state":
-            series.plant.setdefault(node, {})[step] = (msg["q"], msg["qd"])
-        elif kind == "plant" and what == "truth":
-            series.truth.setdefault(node, {})[step] = msg["f"]
-        elif kind == "agent" and what == "control":
-            series.f_hat.setdefault(node, {})[step] = msg["f_hat"]
-            controls.append((t, msg["u"], msg["W"]))
-            for decision in msg.get("links", []):
-                edge = f"{decision['from']}->{node}"
-                links.setdefault(edge, LinkStats()).record(decision["fate"], decision["age"])
     end_t = max((t for t, _u, _w in controls), default=0.0)
     h = h if h is not None else 0.0
     window_start = end_t + h - WINDOW_S

@@ -46,6 +46,7 @@ class Participant:
         self.outbox = Outbox(self.session, self.nonce.encode())
         self.peers: dict[str, set[bytes]] = {}  # name -> every nonce its tokens announced
         self._known: set[bytes] = {self.nonce.encode()}
+        self.names: dict[bytes, str] = {self.nonce.encode(): name}  # nonce -> participant
         self._parked: dict[bytes, list[Received]] = {}  # sender nonce -> samples, in order
         self._n_parked = 0
         self._ready: deque[Received] = deque()
@@ -74,6 +75,7 @@ class Participant:
             nonce = parts[3].encode()
             self.peers.setdefault(name, set()).add(nonce)
             self._known.add(nonce)
+            self.names[nonce] = name
             # a peer's first messages can overtake its token: release what it sent meanwhile
             for parked in self._parked.pop(nonce, []):
                 self._ready.append(parked)
@@ -159,7 +161,9 @@ class Participant:
         at startup the recorder may not be listening yet, at the end it is.
         """
         self.outbox.put(self.topics.count(self.name), encode(
-            {"process": self.name, "counts": dict(self.outbox.counts), "rejected": self.rejected,
+            {"process": self.name, "counts": dict(self.outbox.counts),
+             # samples still parked were never vouched for by any participant: rejected too
+             "rejected": self.rejected + self._n_parked,
              **self.identity, "ended": time.time(), "rss_end_kb": rss_kb(),
              "cpu_s": time.process_time()}))
 

@@ -18,7 +18,7 @@ from typing import Any
 from orchestrator.bus import Received
 from orchestrator.metadata import write_run_metadata
 from orchestrator.participant import Participant, rss_kb
-from orchestrator.trace import TraceWriter
+from orchestrator.trace import TraceWriter, topic_owner
 from orchestrator.wire import decode
 
 COUNTS_TIMEOUT_S = 10.0  # after the end event, how long to wait for every publisher's counts
@@ -51,28 +51,42 @@ class Recorder:
         self.published: dict[str, dict[str, int]] = {}
         self.participants: dict[str, Any] = {}
         self.end_event: dict[str, Any] | None = None
-        self.received: dict[str, dict[bytes, int]] = {}  # topic -> sender nonce -> messages
+        self.parked: dict[bytes, list[tuple[Received, int]]] = {}  # unknown sender -> (sample, ns)
         self.vanished_at: dict[str, float] = {}  # participant -> when its liveliness token went away
         self.end_seen = 0.0
 
     def expected_publishers(self) -> set[str]:
         return {"orchestrator", "leader", *(f"agent-{i}" for i in self.scenario.followers)}
 
-    def _file(self, received: Received) -> None:
+    def _file(self, received: Received, arrival_ns: int) -> None:
+        """Write one sample, on its topic's channel if its owner sent it, else as foreign.
+
+        A sample whose sender's token has not arrived yet waits (with its arrival
+        time) until the token does, or until the end, when it is written as foreign.
+        """
+        sender = self.me.names.get(received.sender)
+        if sender is None:
+            self.parked.setdefault(received.sender, []).append((received, arrival_ns))
+            return
         key, payload = received.key, received.payload
-        if key.startswith(f"{self.me.topics.prefix}/count/"):
+        owner = topic_owner(key)
+        foreign = owner is not None and owner != sender
+        if not foreign and key.startswith(f"{self.me.topics.prefix}/count/"):
             message = decode(payload) or {}
-            counts = message.get("counts")
-            name = str(message.get("process"))
-            if isinstance(counts, dict) and self.me.sent_by(received, name):
-                self.published[name] = {t: n for t, n in counts.items() if "/count/" not in t}
-                self.participants[name] = {k: v for k, v in message.items() if k != "counts"}
+            if isinstance(message.get("counts"), dict):
+                counts = message["counts"]
+                self.published[sender] = {t: n for t, n in counts.items() if "/count/" not in t}
+                self.participants[sender] = {k: v for k, v in message.items() if k != "counts"}
         elif (event := self.me.is_end(received)) is not None:
             self.end_event = event
             self.end_seen = time.monotonic()
-        self.writer.write(key, payload, time.time_ns())
-        by_sender = self.received.setdefault(key, {})
-        by_sender[received.sender] = by_sender.get(received.sender, 0) + 1
+        self.writer.write(key, payload, arrival_ns, foreign=foreign)
+
+    def _release(self, received: Received) -> None:
+        """A token arrived: file what its sender published before we knew it."""
+        nonce = received.key.split("/")[3].encode() if received.key.count("/") >= 3 else b""
+        for sample, arrival_ns in self.parked.pop(nonce, []):
+            self._file(sample, arrival_ns)
 
     def run(self) -> int:
         me = self.me
@@ -89,10 +103,12 @@ class Recorder:
                     continue
                 if received.alive is not None:
                     name = me.track(received)
-                    if received.alive is False:
+                    if received.alive:
+                        self._release(received)
+                    else:
                         self.vanished_at.setdefault(name, time.monotonic())
                 else:
-                    self._file(received)
+                    self._file(received, time.time_ns())
         finally:
             self.finish()
         if self.end_event is None:
@@ -125,26 +141,16 @@ class Recorder:
             return None
         return 0.2
 
-    def recorded_from_participants(self) -> tuple[dict[str, int], int]:
-        """Messages recorded per topic whose sender is a participant of the run, and the rest."""
-        known = set().union(*self.me.peers.values()) if self.me.peers else set()
-        known.add(self.me.nonce.encode())
-        recorded: dict[str, int] = {}
-        foreign = 0
-        for topic, by_sender in self.received.items():
-            for sender, n in by_sender.items():
-                if sender in known:
-                    recorded[topic] = recorded.get(topic, 0) + n
-                else:
-                    foreign += n
-        return recorded, foreign
-
     def finish(self) -> None:
         if self.writer.finished:
             return
-        recorded, foreign = self.recorded_from_participants()
-        check = recording_check(self.published, recorded)
-        check["foreign_messages"] = foreign  # on the run's keys, not from a participant
+        for samples in self.parked.values():  # senders that never announced themselves
+            for sample, arrival_ns in samples:
+                self.writer.write(sample.key, sample.payload, arrival_ns, foreign=True)
+        self.parked.clear()
+        check = recording_check(self.published, self.writer.counts)
+        # on the run's keys but not from the key's owner; recorded on channels marked foreign
+        check["foreign_messages"] = self.writer.foreign
         lost = set()
         if self.end_event is not None:
             lost = {f"agent-{i}" for i in self.end_event.get("lost_agents", [])}

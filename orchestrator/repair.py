@@ -17,7 +17,7 @@ from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from orchestrator.trace import CHUNK_SIZE
+from orchestrator.trace import CHUNK_SIZE, INDEXES
 
 READ_ERRORS = (McapError, EOFError, ValueError, KeyError, OSError, struct.error)
 
@@ -60,7 +60,8 @@ def repair(source: Path, target: Path) -> RepairResult:
         try:
             for record in reader.records:
                 if isinstance(record, Header):
-                    writer = Writer(out, chunk_size=CHUNK_SIZE, compression=kinds[compression])
+                    writer = Writer(out, chunk_size=CHUNK_SIZE, compression=kinds[compression],
+                                    index_types=INDEXES)
                     writer.start(profile=record.profile, library=record.library)
                 elif writer is None:
                     continue

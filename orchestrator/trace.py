@@ -15,9 +15,15 @@ from pathlib import Path
 from typing import IO, Any
 
 import orjson
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
-CHUNK_SIZE = 64 * 1024  # small chunks: a recorder killed mid-run loses at most one
+# A recorder killed mid-run loses its open chunk, so chunks are not large; but mcap's
+# writer keeps an index entry per chunk until finish(), so the recorder's memory grows
+# with the number of chunks. Measured with the writer alone, per 1000 steps of
+# `default`: 151 KiB at 64 KiB chunks, 19 KiB at 1 MiB (docs/BENCHMARKS.md, "Soak").
+# Message indexes stay: Foxglove's indexed reader refuses chunks without them.
+CHUNK_SIZE = 1024 * 1024
+INDEXES = IndexType.ALL
 NUMBER = {"type": "number"}
 INTEGER = {"type": "integer"}
 
@@ -102,6 +108,26 @@ _KIND_PATTERNS = [
 ]
 
 
+FOREIGN = "cosim.foreign"  # channel metadata key: messages on this channel were not sent by its owner
+
+
+def topic_owner(topic: str) -> str | None:
+    """The participant that alone may publish on a topic; None where any participant may."""
+    parts = topic.split("/")
+    if len(parts) < 3:
+        return None
+    rest = parts[2:]
+    if rest[0] in ("plant", "clock"):
+        return "orchestrator"
+    if rest[0] == "leader":
+        return "leader"
+    if rest[0] == "agent" and len(rest) > 1:
+        return f"agent-{rest[1]}"
+    if rest[0] == "count" and len(rest) > 1:
+        return rest[1]
+    return None
+
+
 def topic_kind(topic: str) -> str | None:
     """The message kind of a topic of the contract, or None for a foreign topic."""
     for pattern, kind in _KIND_PATTERNS:
@@ -169,16 +195,18 @@ class TraceWriter:
     def __init__(self, path: Path, stream: IO[bytes] | None = None) -> None:
         self.path = path
         self._file = stream or open(path, "wb")  # noqa: SIM115 - closed in finish()
-        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
+        self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
+                              index_types=INDEXES)
         self._writer.start(profile="", library="cosim")
         self._schema_ids: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
-        self._sequence: dict[str, int] = {}
-        self.counts: dict[str, int] = {}
+        self._channels: dict[tuple[str, bool], int] = {}
+        self._sequence: dict[tuple[str, bool], int] = {}
+        self.counts: dict[str, int] = {}  # messages per topic from the topic's owner
+        self.foreign = 0
         self.finished = False
 
-    def _channel(self, topic: str) -> int:
-        channel = self._channels.get(topic)
+    def _channel(self, topic: str, foreign: bool) -> int:
+        channel = self._channels.get((topic, foreign))
         if channel is not None:
             return channel
         kind = topic_kind(topic)
@@ -191,24 +219,28 @@ class TraceWriter:
                 )
             schema_id = self._schema_ids[name]
         channel = self._writer.register_channel(
-            topic=topic, message_encoding="json", schema_id=schema_id
+            topic=topic, message_encoding="json", schema_id=schema_id,
+            metadata={FOREIGN: "true"} if foreign else {},
         )
-        self._channels[topic] = channel
-        self._sequence[topic] = 0
-        self.counts[topic] = 0
+        self._channels[(topic, foreign)] = channel
+        self._sequence[(topic, foreign)] = 0
+        if not foreign:
+            self.counts[topic] = 0
         return channel
 
-    def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
-        channel = self._channel(topic)
+    def write(self, topic: str, data: bytes, log_time_ns: int, foreign: bool = False) -> None:
+        """One message; ``foreign`` ones (not sent by the topic's owner) go on a channel of
+        their own, marked in its metadata, so that readers can leave them out."""
+        channel = self._channel(topic, foreign)
         self._writer.add_message(
-            channel_id=channel,
-            log_time=log_time_ns,
-            data=data,
-            publish_time=log_time_ns if publish_time_ns is None else publish_time_ns,
-            sequence=self._sequence[topic],
+            channel_id=channel, log_time=log_time_ns, data=data, publish_time=log_time_ns,
+            sequence=self._sequence[(topic, foreign)],
         )
-        self._sequence[topic] += 1
-        self.counts[topic] += 1
+        self._sequence[(topic, foreign)] += 1
+        if foreign:
+            self.foreign += 1
+        else:
+            self.counts[topic] += 1
 
     def metadata(self, name: str, value: Any) -> None:
         """A metadata record; values are JSON text so nested data survives."""

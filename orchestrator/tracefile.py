@@ -15,6 +15,8 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
+from orchestrator.trace import FOREIGN
+
 
 @dataclass
 class TraceContents:
@@ -28,8 +30,14 @@ class TraceContents:
     messages: int = 0
 
 
-def iter_records(path: Path, contents: TraceContents) -> Iterator[tuple[str, Message]]:
-    """(topic, message) in file order; stops cleanly at the end of the last whole chunk."""
+def iter_records(
+    path: Path, contents: TraceContents, include_foreign: bool = False
+) -> Iterator[tuple[str, Message]]:
+    """(topic, message) in file order; stops cleanly at the end of the last whole chunk.
+
+    Messages the recorder marked foreign (on the run's keys, not sent by the
+    key's owner: forged or stray traffic) are left out unless asked for.
+    """
     with open(path, "rb") as stream:
         reader = StreamReader(stream, skip_magic=False, emit_chunks=False)
         try:
@@ -40,7 +48,9 @@ def iter_records(path: Path, contents: TraceContents) -> Iterator[tuple[str, Mes
                     contents.channels[record.id] = record
                 elif isinstance(record, Message):
                     contents.messages += 1
-                    yield contents.channels[record.channel_id].topic, record
+                    channel = contents.channels[record.channel_id]
+                    if include_foreign or FOREIGN not in channel.metadata:
+                        yield channel.topic, record
                 elif isinstance(record, Metadata):
                     contents.metadata[record.name] = _metadata_value(record.metadata)
         except (McapError, EOFError, ValueError, KeyError, OSError, struct.error) as exc:
@@ -58,9 +68,11 @@ def iter_messages(path: Path, contents: TraceContents) -> Iterator[tuple[str, di
     """(topic, decoded JSON message) for the topics of the contract."""
     for topic, message in iter_records(path, contents):
         try:
-            yield topic, orjson.loads(message.data)
+            decoded = orjson.loads(message.data)
         except orjson.JSONDecodeError:
             continue
+        if isinstance(decoded, dict):
+            yield topic, decoded
 
 
 def read_metadata(path: Path) -> dict[str, Any]:

@@ -26,22 +26,9 @@ from test_fmu_adapter import _me_only_copy
 COSIM_SCRIPT = str(Path(sys.executable).parent / "cosim")
 ENTRIES = {"script": [COSIM_SCRIPT], "module": [sys.executable, "-m", "orchestrator.cli"]}
 
-# python -m orchestrator.cli runs cli.py as __main__, so orchestrator.cli is imported a
-# second time: a UsageError raised by another module (processes_cli._load, launcher.launch,
-# cli._prepare_out called from the launcher) is orchestrator.cli.UsageError, which
-# __main__.main() does not catch -> traceback, exit code 1.
-MODULE_USAGE_ERROR = ("product bug: under `python -m orchestrator.cli` a UsageError raised outside "
-                      "__main__ is a different class from the one main() catches (traceback, exit 1)")
-
-
 @pytest.fixture(params=list(ENTRIES))
 def entry(request: pytest.FixtureRequest) -> str:
     return request.param
-
-
-def module_xfail(entry: str) -> None:
-    if entry == "module":
-        pytest.xfail(MODULE_USAGE_ERROR)  # imperative: only this parameter; see strict ones below
 
 
 def refused(entry: str, *args: str, out: Path | None = None) -> str:
@@ -118,7 +105,6 @@ def test_fmu_lacking_a_mapped_variable(tmp_path: Path, entry: str) -> None:
 
 
 def test_output_folder_already_holding_a_trace(tmp_path: Path, entry: str) -> None:
-    module_xfail(entry)
     out = tmp_path / "out"
     out.mkdir()
     (out / "trace.mcap").write_bytes(b"an earlier run")
@@ -146,7 +132,6 @@ def test_output_folder_with_a_trace_and_force_proceeds(tmp_path: Path) -> None:
 
 
 def test_port_already_in_use(tmp_path: Path, entry: str) -> None:
-    module_xfail(entry)
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
@@ -157,7 +142,6 @@ def test_port_already_in_use(tmp_path: Path, entry: str) -> None:
 
 
 def test_loss_outside_zero_one(tmp_path: Path, entry: str) -> None:
-    module_xfail(entry)
     line = refused(entry, "run", "default", "--duration", "0.05", "--loss", "1.5", out=tmp_path / "out")
     assert "--loss 1.5" in line and "probability outside [0, 1]" in line
 
@@ -194,29 +178,3 @@ def test_unreachable_follower_is_named(tmp_path: Path, entry: str) -> None:
     for line in run_and_validate(tmp_path, entry, "graph.edges=[[1, 2], [2, 3], [3, 1], [4, 5], [5, 4]]"):
         assert "scenarios/default.toml" in line and "graph" in line
         assert "4, 5 cannot be reached from the leader" in line
-
-
-# --------------------------------------------------------------------------- the known bug, strictly
-
-
-@pytest.mark.xfail(strict=True, reason=MODULE_USAGE_ERROR)
-@pytest.mark.parametrize("args", [
-    ["run", "default", "--duration", "0.05", "--loss", "1.5"],
-    ["run", "default", "--duration", "0.05", "--port", "BUSY"],
-    ["run", "default", "--duration", "0.05", "--out", "HOLDS_TRACE"],
-], ids=["loss", "port", "out-with-trace"])
-def test_usage_errors_under_python_dash_m(tmp_path: Path, args: list[str]) -> None:
-    out = tmp_path / "out"
-    out.mkdir()
-    (out / "trace.mcap").write_bytes(b"an earlier run")
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as busy:
-        busy.bind(("127.0.0.1", 0))
-        busy.listen()
-        args = [a.replace("BUSY", str(busy.getsockname()[1])).replace("HOLDS_TRACE", str(out))
-                for a in args]
-        if "--out" not in args:
-            args += ["--out", str(tmp_path / "fresh")]
-        proc = subprocess.run([*ENTRIES["module"], *args], cwd=REPO, capture_output=True, text=True,
-                              timeout=120, stdin=subprocess.DEVNULL)
-    assert "Traceback" not in proc.stderr
-    assert proc.returncode == 2
