@@ -77,8 +77,9 @@ class Participant:
             self._known.add(nonce)
             self.names[nonce] = name
             # a peer's first messages can overtake its token: release what it sent meanwhile
-            for parked in self._parked.pop(nonce, []):
-                self._ready.append(parked)
+            released = self._parked.pop(nonce, [])
+            self._n_parked -= len(released)
+            self._ready.extend(released)
         return name
 
     def receive(self, timeout: float | None) -> Received | None:

@@ -40,6 +40,7 @@ from hypothesis import strategies as st
 from test_faults import finish, start_run, wait_until_stepping
 
 from orchestrator.bus import free_loopback_port, open_session
+from orchestrator.trace import FOREIGN
 from orchestrator.tracefile import TraceContents, iter_records, read_metadata
 
 N_MESSAGES = 300
@@ -212,23 +213,20 @@ class Bus:
 
 def genuine_plant_states(trace: Path, published: list[tuple[str, bytes]]
                          ) -> dict[tuple[int, int], tuple[float, float]]:
-    """plant_states of the trace without the messages this test published.
+    """plant_states of the trace as readers see it, after checking where ours went.
 
-    The trace does not say who sent a message (the recorder keeps foreign ones
-    on the same channels), so ours are recognised by their exact bytes.
+    Every message this test published must be in the trace (recognised by its
+    exact bytes), and on a channel the recorder marked foreign; readers leave
+    those out, so the plant states are the participants' alone.
     """
     ours = Counter(published)
-    states = {}
-    for topic, record in iter_records(trace, TraceContents()):
+    contents = TraceContents()
+    for topic, record in iter_records(trace, contents, include_foreign=True):
         if ours[(topic, record.data)] > 0:
+            assert FOREIGN in contents.channels[record.channel_id].metadata, topic
             ours[(topic, record.data)] -= 1
-            continue
-        parts = topic.split("/")
-        if len(parts) == 5 and parts[2] == "plant" and parts[4] == "state":
-            message = json.loads(record.data)
-            states[(int(parts[3]), message["step"])] = (message["q"], message["qd"])
     assert sum(ours.values()) == 0, "some of our messages are missing from the trace"
-    return states
+    return plant_states(trace)
 
 
 def counts_in(trace: Path) -> dict[str, dict[str, Any]]:
@@ -242,31 +240,20 @@ def counts_in(trace: Path) -> dict[str, dict[str, Any]]:
 
 
 def expected_rejections(batch: list[Bad]) -> dict[str, int]:
-    """Per receiving process: the messages it must reject (a known nonce on someone else's key).
+    """Per receiving process: the messages it must reject — all of ours that reach it.
 
-    Messages with no or a random attachment come from a sender that never
-    announced itself: receivers park them (never reaching the logic) and count
-    them only if more than 10,000 pile up, which a batch this size does not.
+    A known nonce on someone else's key is rejected at once; a message with no
+    or a random attachment comes from a sender that never announced itself, is
+    parked (never reaching the logic) and counted as rejected at the end.
     """
     expected = dict.fromkeys(("agent-3", "orchestrator", "leader"), 0)
     for m in batch:
-        if m.attach.startswith("copy:"):
-            expected[TARGETS[m.key][1]] += 1
+        expected[TARGETS[m.key][1]] += 1
     return expected
 
 
 BATCH = draw_batch(N_MESSAGES)
 
-METRICS_CRASH = (
-    "product bug: orchestrator/metrics.py trace_metrics trusts every message in the trace; a foreign "
-    "non-object JSON message (or one lacking q/qd/u/W/f_hat) on a contract topic raises "
-    "(AttributeError: 'int' object has no attribute 'get' / KeyError) in launcher.launch: traceback, "
-    "exit 1, no summary.json")
-RECORDER_ATTRIBUTION = (
-    "product bug: orchestrator/recorder.py Recorder.recorded_from_participants counts a message as a "
-    "participant's when its nonce is *any* participant's, not the owner of the topic: a copied nonce "
-    "on another node's key inflates recorded[topic] beyond the owner's count (recording incomplete, "
-    "exit 1) and is missing from foreign_messages")
 
 
 def test_the_batch_covers_every_target_and_kind() -> None:
@@ -325,12 +312,12 @@ CASES = {
                                 None),
     # well-formed messages with another participant's real nonce: rejected by the receiver
     "copied-credential-well-formed": (lambda m: m.kind == "well-formed" and m.attach.startswith("copy:"),
-                                      RECORDER_ATTRIBUTION),
+                                      None),
     # malformed messages from unannounced senders: parked, recorded as foreign, then read by metrics
     "unannounced-malformed": (lambda m: m.kind == "malformed" and not m.attach.startswith("copy:"),
-                              METRICS_CRASH),
+                              None),
     # everything: malformed with copied credentials too
-    "everything": (lambda m: True, f"{METRICS_CRASH}; and {RECORDER_ATTRIBUTION}"),
+    "everything": (lambda m: True, None),
 }
 
 
