@@ -70,6 +70,8 @@ class AgentProcess:
         """File one message from the inbox; raise RunOver when the run is over."""
         received = self.me.receive(timeout=self.deadline)
         if received is None:
+            if self.me.orchestrator_never_came():
+                raise RunOver("no orchestrator appeared", EXIT_PEER_LOST)
             return  # keep waiting: the orchestrator's deadline decides about faults
         if received.alive is not None:
             name = self.me.track(received)

@@ -24,8 +24,12 @@ def run_leader(scenario: Any, run_id: str, endpoint: str) -> int:
     code = 0
     try:
         while True:
-            received = me.receive(timeout=None)
+            received = me.receive(timeout=5.0)
             if received is None:
+                if me.orchestrator_never_came():
+                    print("leader: no orchestrator appeared; exiting", file=sys.stderr)
+                    code = EXIT_PEER_LOST
+                    break
                 continue
             if received.alive is not None:
                 if me.track(received) == "orchestrator" and received.alive is False:

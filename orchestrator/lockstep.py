@@ -23,6 +23,7 @@ from orchestrator.wire import control_message, decode
 from plant_fmu.adapter import FMUError
 
 STARTUP_TIMEOUT_S = 60.0
+LIVELINESS_GRACE_S = 0.3  # a token gone this long means its process is gone
 
 
 class RunFault(Exception):
@@ -72,6 +73,7 @@ class Orchestrator:
         self.step_times: list[float] = []  # wall seconds of each whole step
         self.control_key = {self.me.topics.agent_control(i): i for i in self.followers}
         self.alive: set[str] = set()
+        self.vanishing: dict[str, float] = {}  # participant -> when its token went away
         self.lost: set[int] = set()
         self.last_torque = {i: 0.0 for i in self.followers}
 
@@ -80,15 +82,33 @@ class Orchestrator:
         return core | {f"agent-{i}" for i in self.followers}
 
     def _note_liveliness(self, received: Received) -> None:
+        """A token came or went. A vanished token counts only if it stays away for
+        LIVELINESS_GRACE_S: in a peer mesh a token can be withdrawn and declared
+        again over another link while its process lives on (seen once in a
+        45-minute soak on a machine loaded 10x over its cores)."""
         name, alive = self.me.track(received), received.alive
         if alive:
             self.alive.add(name)
+            self.vanishing.pop(name, None)
         else:
+            self.vanishing.setdefault(name, time.monotonic())
+
+    def _confirm_losses(self) -> None:
+        now = time.monotonic()
+        for name, since in list(self.vanishing.items()):
+            if now - since < LIVELINESS_GRACE_S:
+                continue
+            del self.vanishing[name]
             self.alive.discard(name)
             if name.startswith("agent-"):
                 self._agent_lost(int(name.split("-")[1]), "its liveliness token vanished (process gone)")
             elif name in ("leader", "recorder"):
                 raise RunFault(f"the {name} process vanished")
+
+    def _wait_budget(self, deadline: float) -> float:
+        """Seconds to wait for the next sample: until the deadline or the next loss to confirm."""
+        until = min([deadline, *(since + LIVELINESS_GRACE_S for since in self.vanishing.values())])
+        return max(0.0, until - time.monotonic())
 
     def _agent_lost(self, i: int, why: str, step: int | None = None) -> None:
         if i in self.lost:
@@ -104,7 +124,10 @@ class Orchestrator:
     def wait_for_participants(self) -> None:
         deadline = time.monotonic() + STARTUP_TIMEOUT_S
         while not self.expected_participants() <= self.alive:
-            received = self.me.receive(timeout=max(0.0, deadline - time.monotonic()))
+            received = self.me.receive(timeout=self._wait_budget(deadline))
+            self._confirm_losses()
+            if received is None and time.monotonic() < deadline:
+                continue
             if received is None:
                 missing = ", ".join(sorted(self.expected_participants() - self.alive))
                 raise RunFault(f"startup: no sign of {missing} after {STARTUP_TIMEOUT_S:g} s")
@@ -137,8 +160,11 @@ class Orchestrator:
             missing = [i for i in self.followers if i not in torques and i not in self.lost]
             if not missing:
                 break
-            timeout = self.deadline - (time.monotonic() - waiting_since)
-            received = self.me.receive(timeout=max(0.0, timeout))
+            step_deadline = waiting_since + self.deadline
+            received = self.me.receive(timeout=self._wait_budget(step_deadline))
+            self._confirm_losses()
+            if received is None and time.monotonic() < step_deadline:
+                continue  # woke up to confirm a loss, not at the deadline
             if received is None:
                 for i in self.hung_agents(missing):
                     waiting = [j for j in missing if j != i and j in self.graph.out_neighbours(i)]

@@ -15,6 +15,7 @@ from orchestrator.trace import Topics, encode
 from orchestrator.wire import decode
 
 END = "end"  # event kind that tells every process the run is over
+STARTUP_TIMEOUT_S = 90.0  # longer than the orchestrator's own wait for everyone (60 s)
 MAX_PARKED = 10_000  # samples from not-yet-announced senders kept before the oldest are rejected
 
 
@@ -51,6 +52,7 @@ class Participant:
         self._n_parked = 0
         self._ready: deque[Received] = deque()
         self.rejected = 0
+        self.opened = time.monotonic()
         self._token: Any = None
         self.identity = {"name": name, "pid": os.getpid(), "host": socket.gethostname(),
                          "argv": sys.argv[1:], "started": time.time(), "rss_start_kb": rss_kb()}
@@ -63,6 +65,11 @@ class Participant:
         """
         self._token = self.session.liveliness().declare_token(
             self.topics.alive(self.name, self.nonce))
+
+    def orchestrator_never_came(self) -> bool:
+        """True once STARTUP_TIMEOUT_S has passed without a sign of the orchestrator,
+        so that a process whose run never started does not wait for ever."""
+        return "orchestrator" not in self.peers and time.monotonic() - self.opened > STARTUP_TIMEOUT_S
 
     def watch_peers(self) -> None:
         self.inbox.watch_liveliness(self.topics.alive_all)
