@@ -100,17 +100,18 @@ def _open(config: zenoh.Config, endpoint: str) -> zenoh.Session:
                               f"{str(exc).split(' at ')[0]}{hint}") from exc
 
 
-def open_session(endpoint: str, tls: TlsFiles | None = None) -> zenoh.Session:
-    """A session connected to the run's router (or listening peer).
+def open_session(endpoint: str, tls: TlsFiles | None = None, mesh: bool = False) -> zenoh.Session:
+    """A client session of the run's router (or listening peer).
 
-    On loopback every process is a peer listening on its own loopback port:
-    the router's gossip tells peers about each other and they connect
-    directly, so a message takes one hop instead of two through the router
-    (measured: ping-pong round trip 83-87 µs as peers vs 152-177 µs as clients,
-    docs/BENCHMARKS.md). Across machines the processes are clients of the router.
+    Every message takes two hops, through the router. ``mesh=True`` makes a
+    loopback process a peer with direct links to the others instead: one hop,
+    measured 83-87 µs vs 152-177 µs ping-pong round trip, but runs started with
+    it stalled at step 0 once in about twenty (a neighbour's message or token
+    lost while the mesh formed) and a token flapped once in a 45-minute soak,
+    so runs do not use it (docs/BENCHMARKS.md, "Levers").
     """
     tls = tls or _process_tls
-    if is_loopback(endpoint):
+    if mesh and is_loopback(endpoint):
         config = session_config(connect=[endpoint], listen=["tcp/127.0.0.1:0"], mode="peer")
         config.insert_json5("scouting/gossip/enabled", "true")
         return _open(_with_tls(config, tls), endpoint)
