@@ -7,20 +7,28 @@ their files share topics, schemas and metadata records.
 
 from __future__ import annotations
 
+import io
 import json
 import platform
 import re
+import struct
+import tempfile
+from collections.abc import Iterator
 from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import IO, Any
 
 import orjson
+from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import ChunkIndex
 from mcap.writer import CompressionType, IndexType, Writer
 
-# A recorder killed mid-run loses its open chunk, so chunks are not large; but mcap's
-# writer keeps an index entry per chunk until finish(), so the recorder's memory grows
-# with the number of chunks. Measured with the writer alone, per 1000 steps of
-# `default`: 151 KiB at 64 KiB chunks, 19 KiB at 1 MiB (docs/BENCHMARKS.md, "Soak").
+# A recorder killed mid-run loses its open chunk, so chunks are not large. mcap's
+# writer keeps one ChunkIndex per chunk in memory until finish() (with a per-channel
+# dict of message-index offsets), which made the recorder's RSS grow with the length
+# of the run: 151 KiB per 1000 steps of `default` at 64 KiB chunks, 19 KiB at 1 MiB.
+# `ChunkIndexSpill` moves them to an anonymous temporary file instead.
 # Message indexes stay: Foxglove's indexed reader refuses chunks without them.
 CHUNK_SIZE = 1024 * 1024
 INDEXES = IndexType.ALL
@@ -189,6 +197,40 @@ def software_versions() -> dict[str, str]:
     return versions
 
 
+class ChunkIndexSpill:
+    """The list of ChunkIndex records mcap's Writer keeps until finish(), on disk.
+
+    The Writer only appends to it while writing and iterates it once in finish(),
+    so a file of serialized records (the MCAP encoding itself) serves both and the
+    writer's memory stays flat however long the run. The file is anonymous: a
+    killed recorder leaves nothing behind (``cosim repair`` rebuilds the index).
+    """
+
+    def __init__(self) -> None:
+        self._file = tempfile.TemporaryFile()  # noqa: SIM115 - closed after iteration
+        self._count = 0
+
+    def append(self, index: ChunkIndex) -> None:
+        builder = RecordBuilder()
+        index.write(builder)
+        self._file.write(builder.end())
+        self._count += 1
+
+    def __len__(self) -> int:
+        return self._count
+
+    def __iter__(self) -> Iterator[ChunkIndex]:
+        self._file.seek(0)
+        for _ in range(self._count):
+            opcode, length = struct.unpack("<BQ", self._file.read(9))
+            assert opcode == Opcode.CHUNK_INDEX, opcode
+            yield ChunkIndex.read(ReadDataStream(io.BytesIO(self._file.read(length))))
+        self._file.seek(0, io.SEEK_END)
+
+    def close(self) -> None:
+        self._file.close()
+
+
 class TraceWriter:
     """An MCAP file of JSON messages with jsonschema schemas, zstd in small chunks."""
 
@@ -197,6 +239,12 @@ class TraceWriter:
         self._file = stream or open(path, "wb")  # noqa: SIM115 - closed in finish()
         self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
                               index_types=INDEXES)
+        # mcap.writer.Writer has no hook for where it keeps chunk indexes: swap its private
+        # list for the spill (checked, so that an mcap release that renames it fails loudly).
+        if getattr(self._writer, "_Writer__chunk_indices", None) != []:
+            raise RuntimeError(f"mcap {importlib_metadata.version('mcap')}: Writer keeps no chunk-index list")
+        self._chunk_indexes = ChunkIndexSpill()
+        self._writer._Writer__chunk_indices = self._chunk_indexes  # type: ignore[attr-defined]
         self._writer.start(profile="", library="cosim")
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[tuple[str, bool], int] = {}
@@ -251,4 +299,5 @@ class TraceWriter:
             return
         self.finished = True
         self._writer.finish()
+        self._chunk_indexes.close()
         self._file.close()

@@ -14,8 +14,9 @@ Memory is judged two ways:
 
 Bounds (from the measured run in docs/BENCHMARKS.md "## Soak"): start→end
 growth below 20 MiB and below 25 % of the start for every participant, and
-the /proc growth while stepping below 10 MiB for every process (the
-recorder's is a known bug, xfail: see RECORDER_INDEX).
+the /proc growth while stepping below 10 MiB for every process. The
+recorder's used to grow ~19 KiB per 1000 steps with mcap's in-memory chunk
+index; it keeps that index on disk now (orchestrator/trace.py ChunkIndexSpill).
 """
 
 from __future__ import annotations
@@ -50,14 +51,6 @@ def rss_of(pid: int) -> int | None:
     except (OSError, ValueError):
         return None
     return None
-
-
-RECORDER_INDEX = (
-    "product bug: the recorder's RSS grows ~146 KiB per 1000 steps of `default` (measured; ~85 MiB over "
-    "this soak): mcap.writer.Writer keeps a ChunkIndex with a per-channel message_index_offsets dict for "
-    "every 64 KiB chunk (orchestrator/trace.py TraceWriter, CHUNK_SIZE) until finish(). Fix: "
-    "index_types=IndexType.ALL & ~IndexType.MESSAGE (measured 32 KiB/1000 steps) and/or CHUNK_SIZE = 1 MiB "
-    "(no measurable growth)")
 
 
 @pytest.fixture(scope="module")
@@ -125,7 +118,6 @@ def test_ten_minutes_with_loss_participants_memory_flat(soak: dict[str, Any]) ->
 
 
 @pytest.mark.soak
-@pytest.mark.xfail(strict=True, reason=RECORDER_INDEX)
 def test_ten_minutes_with_loss_recorder_memory_flat(soak: dict[str, Any]) -> None:
     rss = soak["proc_rss"]["recorder"]
     assert rss["last_kb"] - rss["first_kb"] < MAX_STEPPING_GROWTH_KB, rss
