@@ -19,7 +19,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from orchestrator.metrics import trace_metrics
-from orchestrator.trace import topic_kind
+from orchestrator.trace import FOREIGN, topic_kind
 from orchestrator.tracefile import TraceContents, iter_records
 
 METADATA_SHOWN = ("run", "scenario", "graph", "seeds", "versions", "participants",
@@ -42,11 +42,12 @@ def inspect_trace(path: Path, topic: str | None = None, t_from: float | None = N
     """The whole report as one JSON-ready dict."""
     metrics, contents = trace_metrics(path, t_from, t_to)
     filtered = t_from is not None or t_to is not None
-    counts = None if (filtered or contents.truncated) else _summary_counts(path)
+    indexed = None if (filtered or contents.truncated) else _summary_counts(path)
     h = (contents.metadata.get("run") or {}).get("step")
-    if counts is None:
-        counts, events, span = _scan(path, topic, t_from, t_to, h)
+    if indexed is None:
+        counts, foreign, events, span = _scan(path, topic, t_from, t_to, h)
     else:
+        counts, foreign = indexed
         events = _events_indexed(path, topic, counts)
         span = metrics["simulated_time_s"]
     schemas = {s.id: s.name for s in contents.schemas.values()}
@@ -69,6 +70,10 @@ def inspect_trace(path: Path, topic: str | None = None, t_from: float | None = N
         "metadata": {name: contents.metadata[name] for name in METADATA_SHOWN
                      if name in contents.metadata},
         "topics": topics,
+        # on the run's keys but not sent by the key's owner (forged or stray): left out
+        # of the topics above and of every metric
+        "foreign": [{"topic": name, "messages": n} for name, n in sorted(foreign.items())
+                    if topic_matches(name, topic)],
         "links": links,
         "faults": events,
         "metrics": metrics,
@@ -83,8 +88,9 @@ def _edge_selected(edge: str, topic: str | None, counts: dict[str, int]) -> bool
                if (m := _CONTROL.search(name)) and m.group(1) == receiver)
 
 
-def _summary_counts(path: Path) -> dict[str, int] | None:
-    """Messages per topic from the Statistics record, or None if the file has none."""
+def _summary_counts(path: Path) -> tuple[dict[str, int], dict[str, int]] | None:
+    """Messages per topic, the owners' and the foreign, from the Statistics record;
+    None if the file has none."""
     try:
         with open(path, "rb") as stream:
             summary = make_reader(stream).get_summary()
@@ -93,11 +99,13 @@ def _summary_counts(path: Path) -> dict[str, int] | None:
     if summary is None or summary.statistics is None:
         return None
     counts: dict[str, int] = {}
+    foreign: dict[str, int] = {}
     for channel_id, n in summary.statistics.channel_message_counts.items():
         channel = summary.channels.get(channel_id)
         if channel is not None:
-            counts[channel.topic] = counts.get(channel.topic, 0) + n
-    return counts
+            into = foreign if FOREIGN in channel.metadata else counts
+            into[channel.topic] = into.get(channel.topic, 0) + n
+    return counts, foreign
 
 
 def _events_indexed(path: Path, topic: str | None, counts: dict[str, int]) -> list[dict]:
@@ -112,13 +120,19 @@ def _events_indexed(path: Path, topic: str | None, counts: dict[str, int]) -> li
 
 
 def _scan(path: Path, topic: str | None, t_from: float | None, t_to: float | None,
-          h: float | None) -> tuple[dict[str, int], list[dict], float | None]:
-    """Counts per topic, faults and the simulated span, by reading every message."""
+          h: float | None) -> tuple[dict[str, int], dict[str, int], list[dict], float | None]:
+    """Counts per topic (owners', foreign), faults and the simulated span, by reading
+    every message."""
     counts: dict[str, int] = {}
+    foreign: dict[str, int] = {}
     events: list[dict] = []
     t_min = t_max = None
     timed = t_from is not None or t_to is not None
-    for name, record in iter_records(path, TraceContents()):
+    contents = TraceContents()
+    for name, record in iter_records(path, contents, include_foreign=True):
+        if FOREIGN in contents.channels[record.channel_id].metadata:
+            foreign[name] = foreign.get(name, 0) + 1
+            continue
         kind = topic_kind(name)
         if timed or kind in ("event", "clock"):
             try:
@@ -136,7 +150,7 @@ def _scan(path: Path, topic: str | None, t_from: float | None, t_to: float | Non
                 t_max = t if t_max is None else max(t_max, t)
         counts[name] = counts.get(name, 0) + 1
     span = None if t_max is None else t_max - t_min + (h or 0.0)
-    return counts, events, span
+    return counts, foreign, events, span
 
 
 def _is_fault(event: Any) -> bool:

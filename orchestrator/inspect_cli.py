@@ -74,6 +74,11 @@ def format_report(r: dict[str, Any]) -> str:
             out.append(f"  {edge:>6}  {s['sent']:>7} {s['delivered']:>7} {s['dropped']:>7}  "
                        f"{s['drop_rate']:6.1%}  {s['longest_drop_burst']:>4}  "
                        f"{_g(s['mean_age_steps'], '.3f')}")
+    if r["foreign"]:
+        out.append(f"foreign messages (on the run's keys, not from the key's owner; left out above): "
+                   f"{sum(f['messages'] for f in r['foreign'])}")
+        for f in r["foreign"]:
+            out.append(f"  {f['topic']:<{width}}  {f['messages']:>8}")
     faults = r["faults"]
     out.append(f"faults and errors: {len(faults) or 'none'}")
     for f in faults:

@@ -40,6 +40,7 @@ from hypothesis import strategies as st
 from test_faults import finish, start_run, wait_until_stepping
 
 from orchestrator.bus import free_loopback_port, open_session
+from orchestrator.inspect import inspect_trace
 from orchestrator.trace import FOREIGN
 from orchestrator.tracefile import TraceContents, iter_records, read_metadata
 
@@ -343,3 +344,6 @@ def test_bad_traffic_changes_nothing(tmp_path: Path, fmus: Path, case: str,
     assert recording["complete"] is True, recording
     assert code == 0, err[-3000:]
     assert summary(out)["recording"]["foreign_messages"] == len(batch)
+    # what `cosim inspect` shows: ours apart, by the index and by a full pass alike
+    for report in (inspect_trace(trace), inspect_trace(trace, t_from=0.0)):
+        assert sum(f["messages"] for f in report["foreign"]) == len(batch), report["foreign"]
