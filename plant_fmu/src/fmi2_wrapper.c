@@ -19,13 +19,6 @@ typedef struct {
     Model *model;
 } Instance;
 
-typedef struct {
-    Mode mode;
-    double time;
-    size_t size;
-    unsigned char data[];
-} Snapshot;
-
 #define INST ((Instance *)c)
 
 static fmi2Status fail(Instance *inst, fmi2Status status, const char *msg) {
@@ -214,23 +207,15 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 /* ------------------------------------------------------------- FMU state */
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state) {
-    size_t size = model_size();
-    Snapshot *s = *state ? (Snapshot *)*state : malloc(sizeof(Snapshot) + size);
+    Snapshot *s = snapshot_save(*state, INST->mode, INST->time, INST->model);
     if (!s) return fail(INST, fmi2Error, "fmi2GetFMUstate: out of memory");
-    s->mode = INST->mode;
-    s->time = INST->time;
-    s->size = size;
-    memcpy(s->data, INST->model, size);
     *state = s;
     return fmi2OK;
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate state) {
-    const Snapshot *s = (const Snapshot *)state;
-    if (!s || s->size != model_size()) return fail(INST, fmi2Error, "fmi2SetFMUstate: bad state");
-    INST->mode = s->mode;
-    INST->time = s->time;
-    memcpy(INST->model, s->data, s->size);
+    if (!snapshot_restore(state, &INST->mode, &INST->time, INST->model))
+        return fail(INST, fmi2Error, "fmi2SetFMUstate: bad state");
     return fmi2OK;
 }
 
@@ -245,25 +230,22 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *state) {
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate state, size_t *size) {
     (void)c; (void)state;
-    *size = sizeof(Snapshot) + model_size();
+    *size = snapshot_bytes();
     return fmi2OK;
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi2Byte bytes[],
                                  size_t size) {
-    if (size != sizeof(Snapshot) + model_size())
-        return fail(INST, fmi2Error, "fmi2SerializeFMUstate: wrong size");
+    if (size != snapshot_bytes()) return fail(INST, fmi2Error, "fmi2SerializeFMUstate: wrong size");
     memcpy(bytes, state, size);
     return fmi2OK;
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size_t size,
                                    fmi2FMUstate *state) {
-    if (size != sizeof(Snapshot) + model_size())
-        return fail(INST, fmi2Error, "fmi2DeSerializeFMUstate: wrong size");
-    Snapshot *s = malloc(size);
+    if (size != snapshot_bytes()) return fail(INST, fmi2Error, "fmi2DeSerializeFMUstate: wrong size");
+    Snapshot *s = snapshot_copy(bytes);
     if (!s) return fail(INST, fmi2Error, "fmi2DeSerializeFMUstate: out of memory");
-    memcpy(s, bytes, size);
     if (*state) free(*state);
     *state = s;
     return fmi2OK;

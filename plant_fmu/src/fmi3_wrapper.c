@@ -23,13 +23,6 @@ typedef struct {
 } Instance;
 
 /* FMU state: everything that evolves, as one flat block (model is POD). */
-typedef struct {
-    Mode mode;
-    double time;
-    size_t size;
-    unsigned char data[];
-} Snapshot;
-
 static fmi3Status fail(Instance *inst, fmi3Status status, const char *fmt, ...) {
     if (inst && inst->log) {
         char buf[2 * MODEL_MSG_LEN];
@@ -296,23 +289,15 @@ fmi3Status fmi3SetClock(fmi3Instance instance, const fmi3ValueReference vr[], si
 /* ------------------------------------------------------------- FMU state */
 
 fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *state) {
-    size_t size = model_size();
-    Snapshot *s = *state ? (Snapshot *)*state : malloc(sizeof(Snapshot) + size);
+    Snapshot *s = snapshot_save(*state, INST->mode, INST->time, INST->model);
     if (!s) return fail(INST, fmi3Error, "fmi3GetFMUState: out of memory");
-    s->mode = INST->mode;
-    s->time = INST->time;
-    s->size = size;
-    memcpy(s->data, INST->model, size);
     *state = s;
     return fmi3OK;
 }
 
 fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState state) {
-    const Snapshot *s = (const Snapshot *)state;
-    if (!s || s->size != model_size()) return fail(INST, fmi3Error, "fmi3SetFMUState: bad state");
-    INST->mode = s->mode;
-    INST->time = s->time;
-    memcpy(INST->model, s->data, s->size);
+    if (!snapshot_restore(state, &INST->mode, &INST->time, INST->model))
+        return fail(INST, fmi3Error, "fmi3SetFMUState: bad state");
     return fmi3OK;
 }
 
@@ -327,25 +312,22 @@ fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *state) {
 
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState state, size_t *size) {
     (void)instance; (void)state;
-    *size = sizeof(Snapshot) + model_size();
+    *size = snapshot_bytes();
     return fmi3OK;
 }
 
 fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState state, fmi3Byte bytes[],
                                  size_t size) {
-    if (size != sizeof(Snapshot) + model_size())
-        return fail(INST, fmi3Error, "fmi3SerializeFMUState: wrong size");
+    if (size != snapshot_bytes()) return fail(INST, fmi3Error, "fmi3SerializeFMUState: wrong size");
     memcpy(bytes, state, size);
     return fmi3OK;
 }
 
 fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte bytes[], size_t size,
                                    fmi3FMUState *state) {
-    if (size != sizeof(Snapshot) + model_size())
-        return fail(INST, fmi3Error, "fmi3DeserializeFMUState: wrong size");
-    Snapshot *s = malloc(size);
+    if (size != snapshot_bytes()) return fail(INST, fmi3Error, "fmi3DeserializeFMUState: wrong size");
+    Snapshot *s = snapshot_copy(bytes);
     if (!s) return fail(INST, fmi3Error, "fmi3DeserializeFMUState: out of memory");
-    memcpy(s, bytes, size);
     if (*state) free(*state);
     *state = s;
     return fmi3OK;

@@ -10,6 +10,8 @@
 
 #include <stddef.h>
 #include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
 
 /* Status values are numerically identical to fmi2Status and fmi3Status. */
 enum { M_OK = 0, M_WARNING = 1, M_DISCARD = 2, M_ERROR = 3, M_FATAL = 4 };
@@ -48,5 +50,47 @@ int model_initialize(Model *m, double start_time, char *msg);
 
 /* Advance from t to t + h with the inputs held constant. */
 int model_do_step(Model *m, double t, double h, char *msg);
+
+/*
+ * FMU state, the same for both wrappers: the wrapper's mode and time and a
+ * copy of the Model.  Serialized, it is these bytes as they are (the FMU
+ * state is only restored into the same binary).
+ */
+typedef struct {
+    Mode mode;
+    double time;
+    size_t size;
+    unsigned char data[];
+} Snapshot;
+
+static inline size_t snapshot_bytes(void) { return sizeof(Snapshot) + model_size(); }
+
+/* Saves into `reuse` when given, else into a new allocation; NULL when out of memory. */
+static inline Snapshot *snapshot_save(void *reuse, Mode mode, double time, const Model *m) {
+    Snapshot *s = reuse ? (Snapshot *)reuse : malloc(snapshot_bytes());
+    if (!s) return NULL;
+    s->mode = mode;
+    s->time = time;
+    s->size = model_size();
+    memcpy(s->data, m, s->size);
+    return s;
+}
+
+/* 0 if `state` is no snapshot of this model. */
+static inline int snapshot_restore(const void *state, Mode *mode, double *time, Model *m) {
+    const Snapshot *s = (const Snapshot *)state;
+    if (!s || s->size != model_size()) return 0;
+    *mode = s->mode;
+    *time = s->time;
+    memcpy(m, s->data, s->size);
+    return 1;
+}
+
+/* A snapshot from serialized bytes of snapshot_bytes() length; NULL when out of memory. */
+static inline Snapshot *snapshot_copy(const void *bytes) {
+    Snapshot *s = malloc(snapshot_bytes());
+    if (s) memcpy(s, bytes, snapshot_bytes());
+    return s;
+}
 
 #endif
