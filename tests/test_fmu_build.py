@@ -92,3 +92,42 @@ def test_skips_rebuild_unless_forced() -> None:
     build_all(out, force=True)
     assert path.stat().st_mtime_ns > before - 10**9
     assert validate_fmu(str(path)) == []
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_serialized_state_restores_bit_identically(version: int, tmp_path: Path) -> None:
+    """FMU state through bytes (serialize, deserialize, set), as a checkpoint on disk would go."""
+    from fmpy import extract, instantiate_fmu
+    from fmpy.fmi1 import FMICallException
+
+    path = str(fmu_path("Pendulum", version))
+    md = read_model_description(path)
+    fmu = instantiate_fmu(extract(path, unzipdir=str(tmp_path)), md, fmi_type="CoSimulation")
+    refs = {v.name: v.valueReference for v in md.modelVariables}
+    if version == 2:
+        fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    get, put = (fmu.getReal, fmu.setReal) if version == 2 else (fmu.getFloat64, fmu.setFloat64)
+    serialize = fmu.serializeFMUstate if version == 2 else fmu.serializeFMUState
+    deserialize = fmu.deSerializeFMUstate if version == 2 else fmu.deserializeFMUState
+    set_state = fmu.setFMUstate if version == 2 else fmu.setFMUState
+    get_state = fmu.getFMUstate if version == 2 else fmu.getFMUState
+
+    def run(steps: int, t0: float) -> list[list[float]]:
+        out = []
+        for k in range(steps):
+            put([refs["u"]], [0.2 * k % 1.3])
+            fmu.doStep(t0 + k * 1e-3, 1e-3)
+            out.append(get([refs["q"], refs["qd"], refs["f"]]))
+        return out
+
+    run(100, 0.0)
+    saved = serialize(get_state())
+    first = run(200, 0.1)
+    set_state(deserialize(saved))
+    assert run(200, 0.1) == first
+    with pytest.raises(FMICallException):
+        deserialize(saved[:-1])  # wrong size: refused, not read past the end
+    fmu.terminate()
+    fmu.freeInstance()
