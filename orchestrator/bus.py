@@ -166,6 +166,10 @@ class Inbox:
             self.session.liveliness().declare_subscriber(key_expr, on_change, history=True)
         )
 
+    def backlog(self) -> int:
+        """Samples received but not yet taken: how far the main loop is behind."""
+        return self._queue.qsize()
+
     def get(self, timeout: float | None) -> Received | None:
         try:
             return self._queue.get(timeout=timeout)

@@ -18,6 +18,7 @@ from orchestrator.bus import Received
 from orchestrator.faults import PlantFault
 from orchestrator.participant import END, Participant
 from orchestrator.reference import open_plants, plant_messages
+from orchestrator.timing import DurationHistogram
 from orchestrator.trace import encode
 from orchestrator.wire import control_message, decode
 from plant_fmu.adapter import FMUError
@@ -30,14 +31,12 @@ class RunFault(Exception):
     """A fault that ends the run; the message is the one line a user sees."""
 
 
-def percentiles_us(durations: list[float]) -> dict[str, float] | None:
+def percentiles_us(durations: DurationHistogram) -> dict[str, float] | None:
     """p50, p99 and max of step durations, in microseconds."""
-    if not durations:
+    if not durations.n:
         return None
-    ordered = sorted(durations)
-    n = len(ordered)
-    return {"p50": 1e6 * ordered[n // 2], "p99": 1e6 * ordered[min(n - 1, int(0.99 * n))],
-            "max": 1e6 * ordered[-1], "steps": n, "total_s": sum(ordered)}
+    return {"p50": 1e6 * durations.quantile(0.5), "p99": 1e6 * durations.quantile(0.99),
+            "max": 1e6 * durations.max_s, "steps": durations.n, "total_s": durations.total_s}
 
 
 @dataclass
@@ -46,7 +45,8 @@ class Pacing:
 
     h: float
     start: float = 0.0
-    lateness: list[float] = field(default_factory=list)
+    lateness: DurationHistogram = field(default_factory=DurationHistogram)
+    deadline_misses: int = 0
 
     def wait_for(self, k: int) -> None:
         if k == 0:
@@ -56,7 +56,9 @@ class Pacing:
         if target > now:
             time.sleep(target - now)
             now = time.perf_counter()
-        self.lateness.append(max(0.0, now - target))
+        late = max(0.0, now - target)
+        self.lateness.add(late)
+        self.deadline_misses += late > self.h
 
 
 class Orchestrator:
@@ -70,7 +72,7 @@ class Orchestrator:
         self.deadline = float(scenario.data["simulation"]["step_deadline"])
         self.pacing = Pacing(scenario.h) if realtime else None
         self.recorder = recorder  # False only for benchmarks of the bare lockstep
-        self.step_times: list[float] = []  # wall seconds of each whole step
+        self.step_times = DurationHistogram()  # wall seconds of each whole step
         self.control_key = {self.me.topics.agent_control(i): i for i in self.followers}
         self.alive: set[str] = set()
         self.vanishing: dict[str, float] = {}  # participant -> when its token went away
@@ -229,7 +231,7 @@ class Orchestrator:
                     except FMUError as exc:
                         raise PlantFault(i, torques[i], exc) from None
                     self.last_torque[i] = torques[i]
-                self.step_times.append(time.perf_counter() - step_started)
+                self.step_times.add(time.perf_counter() - step_started)
             k = self.scenario.steps
             code = 0
         except RunFault as fault:
@@ -253,16 +255,14 @@ class Orchestrator:
         return code
 
     def _realtime_report(self) -> dict[str, float] | None:
-        if not self.pacing or not self.pacing.lateness:
+        if not self.pacing or not self.pacing.lateness.n:
             return None
-        lateness = sorted(self.pacing.lateness)
-        n = len(lateness)
-        h = self.scenario.h
+        lateness = self.pacing.lateness
         wall = self.pacing.start and (time.perf_counter() - self.pacing.start)
         return {
-            "rtf": (n * h) / wall if wall else None,
-            "deadline_misses": sum(1 for x in lateness if x > h),
-            "lateness_p50_ms": 1e3 * lateness[n // 2],
-            "lateness_p99_ms": 1e3 * lateness[min(n - 1, int(0.99 * n))],
-            "lateness_max_ms": 1e3 * lateness[-1],
+            "rtf": (lateness.n * self.scenario.h) / wall if wall else None,
+            "deadline_misses": self.pacing.deadline_misses,
+            "lateness_p50_ms": 1e3 * lateness.quantile(0.5),
+            "lateness_p99_ms": 1e3 * lateness.quantile(0.99),
+            "lateness_max_ms": 1e3 * lateness.max_s,
         }

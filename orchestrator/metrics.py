@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -16,6 +17,10 @@ from agents.links import LinkStats
 from orchestrator.tracefile import TraceContents, iter_messages
 
 WINDOW_S = 5.0  # the issue's "over the last 5 s"
+# Per-step series are kept only for the last WINDOW_S + FORGET_MARGIN_S seconds seen so
+# far, so memory stays bounded however long the trace (a 10-minute soak held 3 GB when
+# they were kept whole). The margin covers messages recorded a little out of step order.
+FORGET_MARGIN_S = 0.5
 _NODE = re.compile(r"/(plant|agent)/(\d+)/(state|truth|control)$")
 
 
@@ -42,6 +47,16 @@ class _Series:
     truth: dict[int, dict[int, float]] = field(default_factory=dict)
     f_hat: dict[int, dict[int, float]] = field(default_factory=dict)
 
+    def forget_before(self, step: int) -> None:
+        """Drop the steps before ``step`` (they are recorded in step order, nearly, so
+        from the front of each dict until the first step that is kept)."""
+        for by_step in (self.leader, *self.plant.values(), *self.truth.values(), *self.f_hat.values()):
+            while by_step:
+                first = next(iter(by_step))
+                if first >= step:
+                    break
+                del by_step[first]
+
 
 def trace_metrics(
     path: Path, t_from: float | None = None, t_to: float | None = None
@@ -52,9 +67,11 @@ def trace_metrics(
     links: dict[str, LinkStats] = {}
     u_all, w_all = _Accumulator(), _Accumulator()
     u_win, w_win = _Accumulator(), _Accumulator()
-    controls: list[tuple[float, float, list[float]]] = []
+    recent_controls: deque[tuple[float, float, float]] = deque()  # (t, u, max|W|)
     h = None
     last_step = -1
+    end_t = 0.0
+    forgotten_until = 0.0
     for topic, msg in iter_messages(path, contents):
         try:  # a message that does not fit the contract is left out, never trusted
             t = msg.get("t")
@@ -78,19 +95,24 @@ def trace_metrics(
                 series.truth.setdefault(node, {})[step] = msg["f"]
             elif kind == "agent" and what == "control":
                 series.f_hat.setdefault(node, {})[step] = msg["f_hat"]
-                controls.append((t, msg["u"], msg["W"]))
+                u, w_max = msg["u"], max((abs(w) for w in msg["W"]), default=0.0)
+                u_all.add(u)
+                w_all.add(w_max)
+                recent_controls.append((t, u, w_max))
+                end_t = max(end_t, t)
                 for decision in msg.get("links", []):
                     edge = f"{decision['from']}->{node}"
                     links.setdefault(edge, LinkStats()).record(decision["fate"], decision["age"])
         except (KeyError, TypeError, ValueError):
             continue
-    end_t = max((t for t, _u, _w in controls), default=0.0)
+        if h and end_t - forgotten_until > 1.0:  # at most once per simulated second
+            forgotten_until = end_t - WINDOW_S - FORGET_MARGIN_S
+            series.forget_before(math.floor(forgotten_until / h))
+            while recent_controls and recent_controls[0][0] < forgotten_until:
+                recent_controls.popleft()
     h = h if h is not None else 0.0
     window_start = end_t + h - WINDOW_S
-    for t, u, weights in controls:
-        u_all.add(u)
-        w_max = max((abs(w) for w in weights), default=0.0)
-        w_all.add(w_max)
+    for t, u, w_max in recent_controls:
         if t >= window_start - 1e-12:
             u_win.add(u)
             w_win.add(w_max)

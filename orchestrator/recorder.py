@@ -54,6 +54,7 @@ class Recorder:
         self.parked: dict[bytes, list[tuple[Received, int]]] = {}  # unknown sender -> (sample, ns)
         self.vanished_at: dict[str, float] = {}  # participant -> when its liveliness token went away
         self.end_seen = 0.0
+        self.backlog_max = 0  # the most samples waiting in the inbox, sampled every 1000
 
     def expected_publishers(self) -> set[str]:
         return {"orchestrator", "leader", *(f"agent-{i}" for i in self.scenario.followers)}
@@ -109,6 +110,8 @@ class Recorder:
                         self.vanished_at.setdefault(name, time.monotonic())
                 else:
                     self._file(received, time.time_ns())
+                    if self.writer.messages % 1000 == 0:
+                        self.backlog_max = max(self.backlog_max, me.inbox.backlog())
         finally:
             self.finish()
         if self.end_event is None:
@@ -162,7 +165,8 @@ class Recorder:
             check["missing_publishers"] = missing
         self.writer.metadata("recording", check)
         self.participants["recorder"] = {**self.me.identity, "ended": time.time(),
-                                         "rss_end_kb": rss_kb(), "cpu_s": time.process_time()}
+                                         "rss_end_kb": rss_kb(), "cpu_s": time.process_time(),
+                                         "inbox_backlog_max": self.backlog_max}
         self.writer.metadata("participants", sorted(self.participants.values(),
                                                     key=lambda p: str(p.get("name"))))
         if self.end_event is not None:

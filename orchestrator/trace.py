@@ -251,6 +251,7 @@ class TraceWriter:
         self._sequence: dict[tuple[str, bool], int] = {}
         self.counts: dict[str, int] = {}  # messages per topic from the topic's owner
         self.foreign = 0
+        self.messages = 0
         self.finished = False
 
     def _channel(self, topic: str, foreign: bool) -> int:
@@ -285,6 +286,7 @@ class TraceWriter:
             sequence=self._sequence[(topic, foreign)],
         )
         self._sequence[(topic, foreign)] += 1
+        self.messages += 1
         if foreign:
             self.foreign += 1
         else:

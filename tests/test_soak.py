@@ -33,7 +33,7 @@ import pytest
 from cosim_helpers import REPO, summary
 from test_faults import pids_of, wait_until_stepping
 
-from orchestrator.tracefile import TraceContents, iter_messages
+from orchestrator.tracefile import TraceContents, iter_messages, read_metadata
 
 DURATION_S = 600
 LOSS = 0.1
@@ -88,8 +88,11 @@ def soak(tmp_path_factory: pytest.TempPathFactory, fmus: Path) -> dict[str, Any]
         "steps_per_s": (result.get("steps") or 0) / wall, "recording": result["recording"],
         "count_rss": {m["process"]: {"start_kb": m.get("rss_start_kb"), "end_kb": m.get("rss_end_kb"),
                                      "rejected": m.get("rejected")} for m in counts},
+        "recorder": next((p for p in read_metadata(out / "trace.mcap").get("participants", [])
+                          if p.get("name") == "recorder"), None),
         "proc_rss": {name: {"first_kb": s[0][1], "last_kb": s[-1][1], "max_kb": max(r for _, r in s),
-                            "n": len(s)} for name, s in samples.items()},
+                            "n": len(s), "every_minute_kb": [r for _, r in s[::12]]}
+                     for name, s in samples.items()},
     }
     (out / "soak.json").write_text(json.dumps(table, indent=2, default=str))
     print(json.dumps(table, indent=2, default=str))
