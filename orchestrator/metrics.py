@@ -48,14 +48,17 @@ class _Series:
     f_hat: dict[int, dict[int, float]] = field(default_factory=dict)
 
     def forget_before(self, step: int) -> None:
-        """Drop the steps before ``step`` (they are recorded in step order, nearly, so
-        from the front of each dict until the first step that is kept)."""
-        for by_step in (self.leader, *self.plant.values(), *self.truth.values(), *self.f_hat.values()):
-            while by_step:
-                first = next(iter(by_step))
-                if first >= step:
-                    break
-                del by_step[first]
+        """Drop the steps before ``step``; what is kept keeps its order (so the sums of
+        the metrics are the same as with nothing dropped). Rebuilt rather than deleted
+        from the front: a dict's first key is found by scanning past deleted slots."""
+        self.leader = _since(self.leader, step)
+        for by_node in (self.plant, self.truth, self.f_hat):
+            for node, by_step in by_node.items():
+                by_node[node] = _since(by_step, step)
+
+
+def _since(by_step: dict[int, Any], step: int) -> dict[int, Any]:
+    return {k: v for k, v in by_step.items() if k >= step}
 
 
 def trace_metrics(
@@ -71,7 +74,7 @@ def trace_metrics(
     h = None
     last_step = -1
     end_t = 0.0
-    forgotten_until = 0.0
+    pruned_at = 0.0  # end_t when the series were last pruned
     for topic, msg in iter_messages(path, contents):
         try:  # a message that does not fit the contract is left out, never trusted
             t = msg.get("t")
@@ -105,10 +108,11 @@ def trace_metrics(
                     links.setdefault(edge, LinkStats()).record(decision["fate"], decision["age"])
         except (KeyError, TypeError, ValueError):
             continue
-        if h and end_t - forgotten_until > 1.0:  # at most once per simulated second
-            forgotten_until = end_t - WINDOW_S - FORGET_MARGIN_S
-            series.forget_before(math.floor(forgotten_until / h))
-            while recent_controls and recent_controls[0][0] < forgotten_until:
+        if h and end_t - pruned_at > 1.0:  # once per simulated second
+            pruned_at = end_t
+            forget_until = end_t - WINDOW_S - FORGET_MARGIN_S
+            series.forget_before(math.floor(forget_until / h))
+            while recent_controls and recent_controls[0][0] < forget_until:
                 recent_controls.popleft()
     h = h if h is not None else 0.0
     window_start = end_t + h - WINDOW_S
