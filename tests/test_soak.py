@@ -14,7 +14,8 @@ Memory is judged two ways:
 
 Bounds (from the measured run in docs/BENCHMARKS.md "## Soak"): start→end
 growth below 20 MiB and below 25 % of the start for every participant, and
-the /proc growth while stepping below 10 MiB for every process. The
+the /proc growth while stepping below 10 MiB for every process (the launcher
+then computes summary.json: its peak after the run is reported, not bounded). The
 recorder's used to grow ~19 KiB per 1000 steps with mcap's in-memory chunk
 index; it keeps that index on disk now (orchestrator/trace.py ChunkIndexSpill).
 """
@@ -53,6 +54,15 @@ def rss_of(pid: int) -> int | None:
     return None
 
 
+def stepping_rss(samples: list[tuple[float, int]], stepping_until: float) -> dict[str, Any]:
+    """First, last and max RSS while the run stepped; the max after it (the launcher's summary)."""
+    stepping = [r for t, r in samples if t <= stepping_until] or [samples[0][1]]
+    after = [r for t, r in samples if t > stepping_until]
+    return {"first_kb": stepping[0], "last_kb": stepping[-1], "max_kb": max(stepping),
+            "after_run_max_kb": max(after, default=None), "n": len(stepping),
+            "every_minute_kb": stepping[::round(60 / SAMPLE_EVERY_S)]}
+
+
 @pytest.fixture(scope="module")
 def soak(tmp_path_factory: pytest.TempPathFactory, fmus: Path) -> dict[str, Any]:
     """One soak run, measured; its table is also written to OUT/soak.json."""
@@ -80,6 +90,8 @@ def soak(tmp_path_factory: pytest.TempPathFactory, fmus: Path) -> dict[str, Any]
             proc.kill()
             proc.communicate()
     wall = time.monotonic() - started
+    # the run steps while the orchestrator lives; the launcher goes on to compute summary.json
+    stepping_until = max(t for t, _ in samples.get("orchestrator", [(wall, 0)]))
     counts = [m for topic, m in iter_messages(out / "trace.mcap", TraceContents()) if "/count/" in topic]
     result = summary(out)
     table = {
@@ -90,9 +102,7 @@ def soak(tmp_path_factory: pytest.TempPathFactory, fmus: Path) -> dict[str, Any]
                                      "rejected": m.get("rejected")} for m in counts},
         "recorder": next((p for p in read_metadata(out / "trace.mcap").get("participants", [])
                           if p.get("name") == "recorder"), None),
-        "proc_rss": {name: {"first_kb": s[0][1], "last_kb": s[-1][1], "max_kb": max(r for _, r in s),
-                            "n": len(s), "every_minute_kb": [r for _, r in s[::12]]}
-                     for name, s in samples.items()},
+        "proc_rss": {name: stepping_rss(s, stepping_until) for name, s in samples.items()},
     }
     (out / "soak.json").write_text(json.dumps(table, indent=2, default=str))
     print(json.dumps(table, indent=2, default=str))
