@@ -102,7 +102,9 @@ def test_serialized_state_restores_bit_identically(version: int, tmp_path: Path)
 
     path = str(fmu_path("Pendulum", version))
     md = read_model_description(path)
-    fmu = instantiate_fmu(extract(path, unzipdir=str(tmp_path)), md, fmi_type="CoSimulation")
+    log: list[bytes] = []
+    fmu = instantiate_fmu(extract(path, unzipdir=str(tmp_path)), md, fmi_type="CoSimulation",
+                          logger=lambda *args: log.append(args[-1]))
     refs = {v.name: v.valueReference for v in md.modelVariables}
     if version == 2:
         fmu.setupExperiment(startTime=0.0)
@@ -129,5 +131,6 @@ def test_serialized_state_restores_bit_identically(version: int, tmp_path: Path)
     assert run(200, 0.1) == first
     with pytest.raises(FMICallException):
         deserialize(saved[:-1])  # wrong size: refused, not read past the end
+    assert any(b"wrong size" in message for message in log), log
     fmu.terminate()
     fmu.freeInstance()

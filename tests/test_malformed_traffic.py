@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import json
 import secrets
+import subprocess
+import sys
 import threading
 import time
 from collections import Counter
@@ -259,7 +261,13 @@ BATCH = draw_batch(N_MESSAGES)
 
 def test_the_batch_covers_every_target_and_kind() -> None:
     assert len(BATCH) == N_MESSAGES
-    assert draw_batch(N_MESSAGES) == BATCH  # deterministic
+    # Deterministic from one process to the next (derandomized). Not compared with a second draw
+    # in this process: Hypothesis also draws constants from the modules loaded so far, so a draw
+    # after other test modules were imported differs from the one made at import.
+    draw = [sys.executable, "-c", "import test_malformed_traffic as t; print(repr(t.BATCH))"]
+    draws = [subprocess.run(draw, cwd=Path(__file__).parent, capture_output=True, text=True,
+                            check=True).stdout for _ in range(2)]
+    assert draws[0] == draws[1] and draws[0].count("Bad(") == N_MESSAGES
     assert {m.key for m in BATCH} == set(TARGETS)
     assert {m.attach.split(":")[0] for m in BATCH} == {"none", "random", "copy"}
     assert all(n > 0 for n in expected_rejections(BATCH).values())
