@@ -14,7 +14,8 @@ Memory is judged two ways:
 
 Bounds (from the measured run in docs/BENCHMARKS.md "## Soak"): start→end
 growth below 20 MiB and below 25 % of the start for every participant, and
-the /proc growth while stepping below 10 MiB for every process (the launcher
+the /proc growth while stepping, after a minute of warm-up, below 10 MiB for
+every process (the launcher
 then computes summary.json: its peak after the run is reported, not bounded). The
 recorder's used to grow ~19 KiB per 1000 steps with mcap's in-memory chunk
 index; it keeps that index on disk now (orchestrator/trace.py ChunkIndexSpill).
@@ -42,6 +43,10 @@ MAX_GROWTH_KB = 20 * 1024  # start -> end, per participant
 MAX_GROWTH_FRACTION = 0.25
 MAX_STEPPING_GROWTH_KB = 10 * 1024  # first /proc sample while stepping -> last
 SAMPLE_EVERY_S = 5.0
+# Growth is judged from the first sample this long after stepping began: the recorder's
+# chunk and compression buffers and inbox fill in the first minute (measured: 67 -> 84 MiB,
+# then 82-89 MiB for the remaining 32 minutes, docs/BENCHMARKS.md "## Soak").
+WARM_UP_S = 60.0
 
 
 def rss_of(pid: int) -> int | None:
@@ -55,12 +60,14 @@ def rss_of(pid: int) -> int | None:
 
 
 def stepping_rss(samples: list[tuple[float, int]], stepping_until: float) -> dict[str, Any]:
-    """First, last and max RSS while the run stepped; the max after it (the launcher's summary)."""
-    stepping = [r for t, r in samples if t <= stepping_until] or [samples[0][1]]
+    """RSS while the run stepped: first, after the warm-up, last, max; and the max after the
+    run (the launcher computing summary.json)."""
+    stepping = [(t, r) for t, r in samples if t <= stepping_until] or samples[:1]
+    warm = [r for t, r in stepping if t >= stepping[0][0] + WARM_UP_S] or [stepping[-1][1]]
     after = [r for t, r in samples if t > stepping_until]
-    return {"first_kb": stepping[0], "last_kb": stepping[-1], "max_kb": max(stepping),
-            "after_run_max_kb": max(after, default=None), "n": len(stepping),
-            "every_minute_kb": stepping[::round(60 / SAMPLE_EVERY_S)]}
+    return {"first_kb": stepping[0][1], "warm_kb": warm[0], "last_kb": stepping[-1][1],
+            "max_kb": max(r for _, r in stepping), "after_run_max_kb": max(after, default=None),
+            "n": len(stepping), "every_minute_kb": [r for _, r in stepping[::round(60 / SAMPLE_EVERY_S)]]}
 
 
 @pytest.fixture(scope="module")
@@ -127,10 +134,10 @@ def test_ten_minutes_with_loss_participants_memory_flat(soak: dict[str, Any]) ->
         assert end - start < MAX_GROWTH_FRACTION * start, f"{name}: {start} -> {end} KiB"
     for name, rss in soak["proc_rss"].items():
         if name != "recorder":
-            assert rss["last_kb"] - rss["first_kb"] < MAX_STEPPING_GROWTH_KB, f"{name}: {rss}"
+            assert rss["last_kb"] - rss["warm_kb"] < MAX_STEPPING_GROWTH_KB, f"{name}: {rss}"
 
 
 @pytest.mark.soak
 def test_ten_minutes_with_loss_recorder_memory_flat(soak: dict[str, Any]) -> None:
     rss = soak["proc_rss"]["recorder"]
-    assert rss["last_kb"] - rss["first_kb"] < MAX_STEPPING_GROWTH_KB, rss
+    assert rss["last_kb"] - rss["warm_kb"] < MAX_STEPPING_GROWTH_KB, rss
