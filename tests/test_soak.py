@@ -15,8 +15,8 @@ Memory is judged two ways:
 Bounds (from the measured run in docs/BENCHMARKS.md "## Soak"): start→end
 growth below 20 MiB and below 25 % of the start for every participant, and
 the /proc growth while stepping, after a minute of warm-up, below 10 MiB for
-every process (the launcher
-then computes summary.json: its peak after the run is reported, not bounded). The
+every process (the launcher then computes summary.json: its peak after the run
+is reported, not bounded). The
 recorder's used to grow ~19 KiB per 1000 steps with mcap's in-memory chunk
 index; it keeps that index on disk now (orchestrator/trace.py ChunkIndexSpill).
 """
@@ -41,7 +41,7 @@ DURATION_S = 600
 LOSS = 0.1
 MAX_GROWTH_KB = 20 * 1024  # start -> end, per participant
 MAX_GROWTH_FRACTION = 0.25
-MAX_STEPPING_GROWTH_KB = 10 * 1024  # first /proc sample while stepping -> last
+MAX_STEPPING_GROWTH_KB = 10 * 1024  # /proc sample after WARM_UP_S of stepping -> last while stepping
 SAMPLE_EVERY_S = 5.0
 # Growth is judged from the first sample this long after stepping began: the recorder's
 # chunk and compression buffers and inbox fill in the first minute (measured: 67 -> 84 MiB,
