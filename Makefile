@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 FMUS := build/fmus/fmi2/Pendulum.fmu build/fmus/fmi3/Pendulum.fmu \
         build/fmus/fmi2/FrictionPendulum.fmu build/fmus/fmi3/FrictionPendulum.fmu
 
-.PHONY: run test lint fmus reference paper plot soak bench clean
+.PHONY: run test lint fmus reference paper soak bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -29,8 +29,13 @@ NODE_VALIDATOR := build/node/node_modules/@mcap/core
 $(NODE_VALIDATOR):
 	npm install --prefix build/node --no-audit --no-fund @mcap/core @foxglove/wasm-zstd
 
-test: $(FMUS) $(NODE_VALIDATOR)
-	$(BIN)/ruff check agents leader orchestrator plant_fmu tests
+# ruff, and the layer contracts of pyproject.toml (docs/ARCHITECTURE.md)
+lint: $(STAMP)
+	$(BIN)/ruff check agents leader orchestrator plant_fmu tests scripts
+	$(BIN)/lint-imports --no-cache
+
+# tests/unit (pure functions, FMUs in-process) and tests/system (processes, the bus, traces)
+test: lint $(FMUS) $(NODE_VALIDATOR)
 	$(BIN)/python -m pytest -q
 
 reference: $(FMUS)

@@ -1,9 +1,10 @@
 """A follower node: its controller, its in-links and the values it holds.
 
-`FollowerNode.step` is the whole of step 3 of DESIGN.md's lockstep for one
+`FollowerNode.step` is the whole of step 3 of the lockstep (docs/ARCHITECTURE.md) for one
 node: decide each in-link's fate for this step, fetch any newly usable value,
 compute u_i and tune Ŵ_i. The agent process fetches from the bus, the
-reference from memory; the arithmetic is this one function for both.
+reference from memory; the arithmetic is this one function for both. The
+scenario builds nodes (`orchestrator.scenario.model.Scenario.follower_node`).
 """
 
 from __future__ import annotations
@@ -12,9 +13,9 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from agents.controller import ControllerConstants, FollowerController
-from agents.links import LEADER, HeldInput, LinkModel
-from agents.protocol import State, make_basis
+from agents.controller import FollowerController
+from agents.links import LEADER, HeldInput
+from agents.protocol import State
 
 # (source node, send step) -> the state sent then, or None if it will never come (source lost)
 Fetch = Callable[[int, int], State | None]
@@ -59,33 +60,3 @@ class FollowerNode:
                 "likely cause: gains too high for the control period (sampled loop unstable)"
             )
         return {"step": k, "t": t, **control, "links": decisions}
-
-
-def build_node(scenario: Any, i: int) -> FollowerNode:
-    """Node i as the scenario configures it (an `orchestrator.scenario.Scenario`)."""
-    graph = scenario.graph
-    control = scenario.data["control"]
-    lam, c = scenario.gains()
-    constants = ControllerConstants(
-        node=i,
-        c=c,
-        lam=lam,
-        kappa=float(control["kappa"]),
-        adaptation_gain=float(control["adaptation_gain"]),
-        lyapunov_weight=float(scenario.lyapunov_weights()[i - 1]),
-        in_degree=graph.in_degree(i),
-        pinning_gain=graph.pinning_gain(i),
-        h=scenario.h,
-    )
-    basis = make_basis(
-        int(control["neurons"]), float(control["slope"]), scenario.seed, i,
-        float(control["input_scale"]),
-    )
-    in_edges = graph.in_neighbours(i)
-    sources = [j for j, _ in in_edges]
-    if graph.pinning_gain(i) > 0:
-        sources.append(LEADER)
-    inputs = {
-        src: HeldInput(LinkModel(scenario.link(src, i), scenario.seed, src, i)) for src in sources
-    }
-    return FollowerNode(FollowerController(constants, basis), in_edges, inputs)

@@ -1,6 +1,6 @@
 """`cosim agent --id I`: follower I's controller as its own process.
 
-Per step k (DESIGN.md): receive the own plant's state from the orchestrator,
+Per step k (docs/ARCHITECTURE.md, "One step"): receive the own plant's state from the orchestrator,
 forward it to the out-neighbours, take the in-neighbours' (and, if pinned,
 the leader's) states as the links let them through, publish the control.
 Everything that arrives early is buffered by source and step; the wait for a
@@ -11,16 +11,17 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Any
+from typing import TYPE_CHECKING
 
 from agents.links import LEADER
-from agents.node import NumericalFault, build_node
+from agents.node import NumericalFault
 from agents.protocol import State
-from orchestrator.participant import Participant
-from orchestrator.trace import encode
-from orchestrator.wire import decode, state_message
+from orchestrator.bus.codec import decode, encode, state_message
+from orchestrator.bus.participant import Participant
+from orchestrator.errors import EXIT_PEER_LOST
 
-EXIT_PEER_LOST = 3
+if TYPE_CHECKING:
+    from orchestrator.scenario import Scenario
 FAULT_LINGER_S = 10.0  # after a numerical fault, how long to wait for the end of the run
 
 
@@ -33,12 +34,12 @@ class RunOver(Exception):
 
 
 class AgentProcess:
-    def __init__(self, scenario: Any, node_id: int, run_id: str, endpoint: str) -> None:
+    def __init__(self, scenario: Scenario, node_id: int, run_id: str, endpoint: str) -> None:
         self.scenario = scenario
-        self.node = build_node(scenario, node_id)
+        self.node = scenario.follower_node(node_id)
         self.id = node_id
         self.me = Participant(f"agent-{node_id}", run_id, endpoint)
-        self.deadline = float(scenario.data["simulation"]["step_deadline"])
+        self.deadline = scenario.simulation.step_deadline
         topics = self.me.topics
         self.own_key = topics.plant_state(node_id)
         self.source_of: dict[str, int] = {topics.agent_state(j): j for j, _ in self.node.in_edges}

@@ -1,4 +1,4 @@
-"""The leader's command generator, SPEC.md §5 eqs. (64)-(65).
+"""The leader's command generator, docs/PROTOCOL.md eqs. (64)-(65).
 
     m_0 q̈_0 + d_0 q̇_0 + k_0 q_0 = u_0                                     (64)
     u_0 = −[K_1 (q_0 − ρ) + K_2 (q̇_0 − ρ̇)] + d_0 q̇_0 + k_0 q_0 + m_0 ρ̈       (65)
@@ -137,28 +137,60 @@ class CommandGenerator:
         self.step_index += 1
 
 
-def reference_from_config(config: dict) -> Reference:
+@dataclass(frozen=True)
+class LeaderSettings:
+    """A scenario's [leader] table: the reference signal and the leader's dynamics (64)-(65).
+
+    Keys, defaults and units are listed once, in `orchestrator.scenario.defaults.DEFAULTS`.
+    """
+
+    signal: str
+    beta: float
+    amplitude: float
+    step_time: float
+    period: float
+    sharpness: float
+    amplitudes: tuple[float, ...]
+    frequencies: tuple[float, ...]
+    phases: tuple[float, ...]
+    m0: float
+    d0: float
+    k0: float
+    K1: float
+    K2: float
+
+    @classmethod
+    def from_table(cls, table: dict) -> LeaderSettings:
+        """From a checked [leader] table (numbers as floats, lists as tuples)."""
+        values = {}
+        for name, value in table.items():
+            values[name] = tuple(value) if isinstance(value, list) else value
+        return cls(**values)
+
+    @property
+    def parameters(self) -> LeaderParameters:
+        return LeaderParameters(m0=float(self.m0), d0=float(self.d0), k0=float(self.k0),
+                                K1=float(self.K1), K2=float(self.K2))
+
+
+def reference_from_settings(settings: LeaderSettings) -> Reference:
     """The reference signal a scenario's [leader] table selects."""
-    signal = config["signal"]
+    signal = settings.signal
     if signal == "sine":
-        return sine_reference(float(config["beta"]), float(config["amplitude"]))
+        return sine_reference(float(settings.beta), float(settings.amplitude))
     if signal == "step":
-        return step_reference(float(config["amplitude"]), float(config["step_time"]))
+        return step_reference(float(settings.amplitude), float(settings.step_time))
     if signal == "square":
         return smooth_square_reference(
-            float(config["amplitude"]), float(config["period"]), float(config["sharpness"])
+            float(settings.amplitude), float(settings.period), float(settings.sharpness)
         )
     if signal == "sines":
         return sum_of_sines_reference(
-            list(config["amplitudes"]), list(config["frequencies"]), list(config["phases"])
+            list(settings.amplitudes), list(settings.frequencies), list(settings.phases)
         )
     raise ValueError(f"unknown leader signal {signal!r}")
 
 
-def build_leader(config: dict, h: float) -> CommandGenerator:
+def build_leader(settings: LeaderSettings, h: float) -> CommandGenerator:
     """The leader a scenario's [leader] table configures."""
-    params = LeaderParameters(
-        m0=float(config["m0"]), d0=float(config["d0"]), k0=float(config["k0"]),
-        K1=float(config["K1"]), K2=float(config["K2"]),
-    )
-    return CommandGenerator(params, reference_from_config(config), h)
+    return CommandGenerator(settings.parameters, reference_from_settings(settings), h)

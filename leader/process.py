@@ -3,18 +3,18 @@
 from __future__ import annotations
 
 import sys
-from typing import Any
+from typing import TYPE_CHECKING
 
-from leader.generator import build_leader
-from orchestrator.participant import Participant
-from orchestrator.trace import encode
-from orchestrator.wire import clock_message
+from orchestrator.bus.codec import clock_message, encode
+from orchestrator.bus.participant import Participant
+from orchestrator.errors import EXIT_PEER_LOST
 
-EXIT_PEER_LOST = 3
+if TYPE_CHECKING:
+    from orchestrator.scenario import Scenario
 
 
-def run_leader(scenario: Any, run_id: str, endpoint: str) -> int:
-    leader = build_leader(scenario.data["leader"], scenario.h)
+def run_leader(scenario: Scenario, run_id: str, endpoint: str) -> int:
+    leader = scenario.leader_generator()
     me = Participant("leader", run_id, endpoint)
     topics = me.topics
     me.inbox.subscribe(topics.clock)

@@ -4,7 +4,7 @@
     .venv/bin/python scripts/ablation.py --out /tmp/abl --only default,paper
 
 Each run is `cosim reference` into <out>/<name>; the numbers are read back from
-its summary.json (computed from the trace by orchestrator.metrics).
+its summary.json (computed from the trace by orchestrator.trace.metrics).
 """
 
 from __future__ import annotations

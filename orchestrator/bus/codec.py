@@ -1,0 +1,63 @@
+"""The codec of the wire: compact JSON out, checked decoders in.
+
+Encoding uses orjson, which writes the shortest repr that round-trips every
+double exactly and is much faster than the json module on the per-step hot
+path (docs/BENCHMARKS.md, "Levers"). Decoding never trusts: a process that
+receives a message it cannot use counts it and goes on; it never raises on
+foreign traffic. The trace tools decode with the same `decode`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import orjson
+
+
+def encode(message: dict[str, Any]) -> bytes:
+    """A message as compact JSON bytes (NaN and infinities become null)."""
+    return orjson.dumps(message)
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _step(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def decode(payload: bytes) -> dict[str, Any] | None:
+    """A JSON object, or None for anything else."""
+    try:
+        message = orjson.loads(payload)  # rejects NaN/Infinity tokens and >64-bit integers
+    except (orjson.JSONDecodeError, RecursionError):
+        return None
+    return message if isinstance(message, dict) else None
+
+
+def state_message(payload: bytes) -> dict[str, Any] | None:
+    """A {step, t, q, qd} message with finite numbers, else None."""
+    message = decode(payload)
+    if message is None or not _step(message.get("step")):
+        return None
+    if not all(_number(message.get(key)) for key in ("t", "q", "qd")):
+        return None
+    return message
+
+
+def control_message(payload: bytes) -> dict[str, Any] | None:
+    """An agent's control with a finite u, else None."""
+    message = decode(payload)
+    if message is None or not _step(message.get("step")) or not _number(message.get("u")):
+        return None
+    return message
+
+
+def clock_message(payload: bytes) -> dict[str, Any] | None:
+    """A clock tick {step, t}, else None."""
+    message = decode(payload)
+    if message is None or not _step(message.get("step")) or not _number(message.get("t")):
+        return None
+    return message

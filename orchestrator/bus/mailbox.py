@@ -1,0 +1,104 @@
+"""Inbox and outbox: a process's subscriptions and publishers.
+
+Zenoh callbacks run on Zenoh's threads, so they only append the sample to a
+`queue.SimpleQueue` (non-blocking, unbounded); the process's main loop waits
+on that queue with a timeout, which costs no CPU while it waits. Blocking or
+calling Zenoh inside a callback would stall the session.
+"""
+
+from __future__ import annotations
+
+import queue
+from dataclasses import dataclass
+from typing import Any
+
+import zenoh
+
+
+@dataclass(frozen=True, slots=True)
+class Received:
+    """One sample as the main loop sees it; ``alive`` is set for liveliness changes.
+
+    ``sender`` is the attachment the publisher put on it: the nonce of the
+    participant that sent it (see orchestrator/bus/participant.py).
+    """
+
+    key: str
+    payload: bytes
+    alive: bool | None = None
+    sender: bytes = b""
+
+
+class Inbox:
+    """All of a process's subscriptions feeding one queue."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self._queue: queue.SimpleQueue[Received] = queue.SimpleQueue()
+        self._subscribers: list[Any] = []
+
+    def subscribe(self, key_expr: str) -> None:
+        put = self._queue.put
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            attachment = sample.attachment
+            sender = attachment.to_bytes() if attachment is not None else b""
+            put(Received(str(sample.key_expr), sample.payload.to_bytes(), None, sender))
+
+        self._subscribers.append(self.session.declare_subscriber(key_expr, on_sample))
+
+    def watch_liveliness(self, key_expr: str) -> None:
+        """Liveliness tokens appearing (alive=True) and vanishing (alive=False), history included."""
+        put = self._queue.put
+
+        def on_change(sample: zenoh.Sample) -> None:
+            put(Received(str(sample.key_expr), b"", sample.kind == zenoh.SampleKind.PUT))
+
+        self._subscribers.append(
+            self.session.liveliness().declare_subscriber(key_expr, on_change, history=True)
+        )
+
+    def backlog(self) -> int:
+        """Samples received but not yet taken: how far the main loop is behind."""
+        return self._queue.qsize()
+
+    def get(self, timeout: float | None) -> Received | None:
+        try:
+            return self._queue.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+        self._subscribers.clear()
+
+
+class Outbox:
+    """Publishers by key, each counting what it sent (for the recorder's check)."""
+
+    def __init__(self, session: zenoh.Session, attachment: bytes = b"", express: bool = False) -> None:
+        self.session = session
+        self.attachment = attachment or None
+        self.express = express
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self.counts: dict[str, int] = {}
+
+    def put(self, key: str, payload: bytes) -> None:
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            publisher = self.session.declare_publisher(
+                # BLOCK: never drop under congestion (links are modelled, not left to chance).
+                # express=False: measured no slower on the 3-hop relay (p50 145-150 µs vs
+                # 155-183 µs express) and a put costs 0.6 µs instead of 9 (docs/BENCHMARKS.md)
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=self.express
+            )
+            self._publishers[key] = publisher
+            self.counts[key] = 0
+        publisher.put(payload, attachment=self.attachment)
+        self.counts[key] += 1
+
+    def close(self) -> None:
+        for publisher in self._publishers.values():
+            publisher.undeclare()
+        self._publishers.clear()

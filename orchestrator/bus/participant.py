@@ -1,0 +1,183 @@
+"""What every process of a run shares: its session, inbox, outbox, liveliness and end-of-run handshake."""
+
+from __future__ import annotations
+
+import os
+import secrets
+import socket
+import sys
+import time
+from collections import deque
+from typing import Any
+
+from orchestrator.bus.codec import decode, encode
+from orchestrator.bus.mailbox import Inbox, Outbox, Received
+from orchestrator.bus.session import open_session
+from orchestrator.bus.topics import Topics, participant_of_token
+
+END = "end"  # event kind that tells every process the run is over
+STARTUP_TIMEOUT_S = 90.0  # longer than the orchestrator's own wait for everyone (60 s)
+MAX_PARKED = 10_000  # samples from not-yet-announced senders kept before the oldest are rejected
+
+
+def rss_kb() -> int:
+    """Resident set size of this process now, in KiB (Linux /proc)."""
+    try:
+        pages = int(open("/proc/self/statm").read().split()[1])
+    except (OSError, IndexError, ValueError):
+        return 0
+    return pages * os.sysconf("SC_PAGE_SIZE") // 1024
+
+
+class Participant:
+    """One process of a run: ``name`` is e.g. "orchestrator", "leader", "agent-3", "recorder".
+
+    Every message it publishes carries its nonce as attachment, and its
+    liveliness token carries the nonce in its key. A receiver accepts a message
+    as coming from peer P only if the attachment is a nonce that P's token
+    announced: foreign or forged traffic on the run's keys (a message claiming
+    to come from another node) is rejected, whatever its content.
+    """
+
+    def __init__(self, name: str, run_id: str, endpoint: str) -> None:
+        self.name = name
+        self.topics = Topics(run_id)
+        self.nonce = secrets.token_hex(8)
+        self.session = open_session(endpoint)
+        self.inbox = Inbox(self.session)
+        self.outbox = Outbox(self.session, self.nonce.encode())
+        self.peers: dict[str, set[bytes]] = {}  # name -> every nonce its tokens announced
+        self._known: set[bytes] = {self.nonce.encode()}
+        self.names: dict[bytes, str] = {self.nonce.encode(): name}  # nonce -> participant
+        self._parked: dict[bytes, list[Received]] = {}  # sender nonce -> samples, in order
+        self._n_parked = 0
+        self._ready: deque[Received] = deque()
+        self.rejected = 0
+        self.opened = time.monotonic()
+        self._token: Any = None
+        self.identity = {"name": name, "pid": os.getpid(), "host": socket.gethostname(),
+                         "argv": sys.argv[1:], "started": time.time(), "rss_start_kb": rss_kb()}
+
+    def announce(self) -> None:
+        """Declare our liveliness token.
+
+        Called after every subscription is declared, so that a peer that sees the
+        token knows our subscriptions are in place.
+        """
+        self._token = self.session.liveliness().declare_token(
+            self.topics.alive(self.name, self.nonce))
+
+    def orchestrator_never_came(self) -> bool:
+        """True once STARTUP_TIMEOUT_S has passed without a sign of the orchestrator,
+        so that a process whose run never started does not wait for ever."""
+        return "orchestrator" not in self.peers and time.monotonic() - self.opened > STARTUP_TIMEOUT_S
+
+    def watch_peers(self) -> None:
+        self.inbox.watch_liveliness(self.topics.alive_all)
+
+    def track(self, received: Received) -> str:
+        """Note a liveliness change; return the name of the participant it is about."""
+        name, nonce = participant_of_token(received.key)
+        if received.alive and nonce is not None:
+            self.peers.setdefault(name, set()).add(nonce)
+            self._known.add(nonce)
+            self.names[nonce] = name
+            # a peer's first messages can overtake its token: release what it sent meanwhile
+            released = self._parked.pop(nonce, [])
+            self._n_parked -= len(released)
+            self._ready.extend(released)
+        return name
+
+    def receive(self, timeout: float | None) -> Received | None:
+        """The next sample or liveliness change, or None after ``timeout`` seconds.
+
+        Data from a sender whose token we have not seen yet is parked until the
+        token arrives; data from senders that never announce one (foreign or
+        forged traffic) stays parked and is counted as rejected when it overflows.
+        """
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            if self._ready:
+                return self._ready.popleft()
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            received = self.inbox.get(timeout=left)
+            if received is None:
+                return None
+            if received.alive is not None:
+                self.track(received)
+                return received
+            if received.sender in self._known:
+                return received
+            self._park(received)
+
+    def _park(self, received: Received) -> None:
+        self._parked.setdefault(received.sender, []).append(received)
+        self._n_parked += 1
+        if self._n_parked > MAX_PARKED:
+            oldest = next(iter(self._parked))
+            dropped = self._parked.pop(oldest)
+            self._n_parked -= len(dropped)
+            for sample in dropped:
+                self.reject(sample.key, "sender never announced itself")
+
+    def sent_by(self, received: Received, name: str) -> bool:
+        """Whether this sample was published by participant ``name`` of this run."""
+        return received.sender in self.peers.get(name, ())
+
+    def event(self, level: str, kind: str, message: str, step: int | None = None,
+              t: float | None = None, **extra: Any) -> None:
+        self.outbox.put(self.topics.events, encode(
+            {"t": t, "step": step, "level": level, "source": self.name, "kind": kind,
+             "message": message, **extra}))
+
+    def is_end(self, received: Received) -> dict[str, Any] | None:
+        """The orchestrator's end-of-run event, if this sample is it."""
+        if received.key != self.topics.events or not self.sent_by(received, "orchestrator"):
+            return None
+        event = decode(received.payload)
+        if event and event.get("kind") == END and event.get("source") == "orchestrator":
+            return event
+        return None
+
+    def end_after_loss(self, seconds: float = 2.0) -> dict[str, Any] | None:
+        """After the orchestrator's token vanished: its end event, if it is still in flight.
+
+        A liveliness change can overtake the data published just before it, so
+        a vanished orchestrator is only a fault if no end event follows.
+        """
+        until = time.monotonic() + seconds
+        while (left := until - time.monotonic()) > 0:
+            received = self.receive(timeout=left)
+            if received is None:
+                return None
+            if received.alive is None and (event := self.is_end(received)):
+                return event
+        return None
+
+    def reject(self, key: str, why: str) -> None:
+        """Count and log a message we cannot use; never raise."""
+        self.rejected += 1
+        if self.rejected <= 20 or self.rejected % 1000 == 0:
+            print(f"{self.name}: rejected message on {key}: {why} ({self.rejected} so far)",
+                  file=sys.stderr)
+
+    def publish_counts(self) -> None:
+        """The per-topic totals the recorder checks its own counts against, and who we were.
+
+        Sent last, so it also carries this process's row of the process table:
+        at startup the recorder may not be listening yet, at the end it is.
+        """
+        self.outbox.put(self.topics.count(self.name), encode(
+            {"process": self.name, "counts": dict(self.outbox.counts),
+             # samples still parked were never vouched for by any participant: rejected too
+             "rejected": self.rejected + self._n_parked,
+             **self.identity, "ended": time.time(), "rss_end_kb": rss_kb(),
+             "cpu_s": time.process_time()}))
+
+    def close(self) -> None:
+        self.inbox.close()
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        self.outbox.close()
+        self.session.close()

@@ -1,0 +1,114 @@
+"""One Zenoh session per process, on explicit endpoints.
+
+Multicast scouting is off (it finds nothing on this kind of machine):
+endpoints are always explicit. Off loopback the session is mutual TLS
+(`tls_config`), as `orchestrator.bus.policy` requires.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+from typing import Any
+
+import zenoh
+
+from orchestrator.bus.policy import TlsFiles, is_loopback
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+def free_loopback_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def port_in_use(host: str, port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind((host, port))
+        except OSError:
+            return True
+    return False
+
+
+def session_config(connect: list[str] | None = None, listen: list[str] | None = None,
+                   mode: str = "client") -> zenoh.Config:
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(mode))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    if mode != "router":
+        config.insert_json5("scouting/gossip/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps(connect or []))
+    config.insert_json5("listen/endpoints", json.dumps(listen or []))
+    return config
+
+
+class BusConnectError(zenoh.ZError, ConnectionError):
+    """Zenoh could not reach the endpoint (router down, or the TLS handshake refused)."""
+
+
+_process_tls: TlsFiles | None = None  # this process's identity, set once by its command line
+
+
+def use_tls(tls: TlsFiles | None) -> None:
+    """Make TLS the default of every later `open_session`/`open_router` of this process."""
+    global _process_tls
+    _process_tls = tls
+
+
+def tls_config(tls: TlsFiles) -> dict[str, Any]:
+    """The ``transport/link/tls`` part of a Zenoh 1.x config: mutual TLS, one identity both ways.
+
+    The same certificate serves when this session listens (``listen_*``) and
+    when it connects (``connect_*``); ``enable_mtls`` makes a listener demand
+    the other side's certificate and check it against ``root_ca_certificate``;
+    ``verify_name_on_connect`` makes a connecting side check that the
+    listener's certificate names the host it dialled (SAN IP or DNS entry).
+    """
+    key, cert, ca = str(tls.key.resolve()), str(tls.cert.resolve()), str(tls.ca.resolve())
+    return {"root_ca_certificate": ca,
+            "listen_private_key": key, "listen_certificate": cert,
+            "connect_private_key": key, "connect_certificate": cert,
+            "enable_mtls": True, "verify_name_on_connect": True,
+            "close_link_on_expiration": True}
+
+
+def _with_tls(config: zenoh.Config, tls: TlsFiles | None) -> zenoh.Config:
+    if tls is not None:
+        config.insert_json5("transport/link/tls", json.dumps(tls_config(tls)))
+    return config
+
+
+def _open(config: zenoh.Config, endpoint: str) -> zenoh.Session:
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        hint = " (is the router up, and are the certificates signed by its CA?)" if endpoint.startswith(
+            "tls/") else " (is the router up?)"
+        raise BusConnectError(f"cannot open a Zenoh session on {endpoint}: "
+                              f"{str(exc).split(' at ')[0]}{hint}") from exc
+
+
+def open_session(endpoint: str, tls: TlsFiles | None = None, mesh: bool = False) -> zenoh.Session:
+    """A client session of the run's router (or listening peer).
+
+    Every message takes two hops, through the router. ``mesh=True`` makes a
+    loopback process a peer with direct links to the others instead: one hop,
+    measured 83-87 µs vs 152-177 µs ping-pong round trip, but runs started with
+    it stalled at step 0 once in about twenty (a neighbour's message or token
+    lost while the mesh formed) and a token flapped once in a 45-minute soak,
+    so runs do not use it (docs/BENCHMARKS.md, "Levers").
+    """
+    tls = tls or _process_tls
+    if mesh and is_loopback(endpoint):
+        config = session_config(connect=[endpoint], listen=["tcp/127.0.0.1:0"], mode="peer")
+        config.insert_json5("scouting/gossip/enabled", "true")
+        return _open(_with_tls(config, tls), endpoint)
+    return _open(_with_tls(session_config(connect=[endpoint], mode="client"), tls), endpoint)
+
+
+def open_router(listen: str, tls: TlsFiles | None = None) -> zenoh.Session:
+    """The run's listening endpoint: a session in router mode (mutual TLS when given ``tls``)."""
+    return _open(_with_tls(session_config(listen=[listen], mode="router"), tls or _process_tls), listen)

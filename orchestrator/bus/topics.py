@@ -1,0 +1,140 @@
+"""The topic contract: the only place a key of the bus is built or parsed.
+
+Every message of run R is published under ``cosim/R/...``:
+
+| key                          | kind            | owner (the only one who may publish it) |
+|------------------------------|-----------------|------------------------------------------|
+| ``cosim/R/clock``            | `clock`         | orchestrator |
+| ``cosim/R/plant/<i>/state``  | `plant_state`   | orchestrator |
+| ``cosim/R/plant/<i>/truth``  | `plant_truth`   | orchestrator |
+| ``cosim/R/leader/state``     | `leader_state`  | leader |
+| ``cosim/R/agent/<i>/state``  | `agent_state`   | agent-<i> |
+| ``cosim/R/agent/<i>/control``| `agent_control` | agent-<i> |
+| ``cosim/R/events``           | `event`         | anyone of the run |
+| ``cosim/R/count/<process>``  | `count`         | <process> |
+
+Liveliness tokens live apart, under ``cosim-alive/R/<process>/<nonce>``, and
+are never recorded. docs/ARCHITECTURE.md shows the step sequence.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+ROOT = "cosim"
+ALIVE_ROOT = "cosim-alive"
+
+# (first part, last part) of a per-node key -> kind
+_NODE_KINDS = {("plant", "state"): "plant_state", ("plant", "truth"): "plant_truth",
+               ("agent", "state"): "agent_state", ("agent", "control"): "agent_control"}
+_RUN_KINDS = {("clock",): "clock", ("events",): "event", ("leader", "state"): "leader_state"}
+
+
+@dataclass(frozen=True, slots=True)
+class TopicRef:
+    """A parsed key of the contract."""
+
+    run_id: str
+    kind: str  # one of the kinds in the table above
+    short: str  # the key without ``cosim/<run>/``, e.g. "agent/3/control"
+    node: int | None = None  # the follower a per-node key is about
+    process: str | None = None  # the publisher of a count key
+
+
+@lru_cache(maxsize=8192)
+def parse_topic(topic: str) -> TopicRef | None:
+    """The contract's reading of ``topic``, or None for a key outside the contract."""
+    parts = topic.split("/")
+    if len(parts) < 3 or parts[0] != ROOT or not parts[1]:
+        return None
+    run_id, rest = parts[1], tuple(parts[2:])
+    short = "/".join(rest)
+    kind = _RUN_KINDS.get(rest)
+    if kind is not None:
+        return TopicRef(run_id, kind, short)
+    if len(rest) == 3 and rest[1].isdecimal() and (rest[0], rest[2]) in _NODE_KINDS:
+        return TopicRef(run_id, _NODE_KINDS[(rest[0], rest[2])], short, node=int(rest[1]))
+    if len(rest) == 2 and rest[0] == "count" and rest[1]:
+        return TopicRef(run_id, "count", short, process=rest[1])
+    return None
+
+
+def topic_kind(topic: str) -> str | None:
+    """The message kind of a topic of the contract, or None for a foreign topic."""
+    ref = parse_topic(topic)
+    return None if ref is None else ref.kind
+
+
+def short_topic(topic: str) -> str:
+    """``topic`` without its ``cosim/<run>/`` prefix (unchanged if it has none)."""
+    parts = topic.split("/", 2)
+    return parts[2] if len(parts) == 3 and parts[0] == ROOT and parts[1] else topic
+
+
+def topic_owner(topic: str) -> str | None:
+    """The participant that alone may publish on a topic; None where any participant may.
+
+    Decided from the key's first part alone, so that a malformed key under a
+    participant's part (``plant/x/...``) still belongs to that participant.
+    """
+    parts = topic.split("/")
+    if len(parts) < 3:
+        return None
+    rest = parts[2:]
+    if rest[0] in ("plant", "clock"):
+        return "orchestrator"
+    if rest[0] == "leader":
+        return "leader"
+    if rest[0] == "agent" and len(rest) > 1:
+        return f"agent-{rest[1]}"
+    if rest[0] == "count" and len(rest) > 1:
+        return rest[1]
+    return None
+
+
+def participant_of_token(key: str) -> tuple[str, bytes | None]:
+    """(name, nonce) of a liveliness key ``cosim-alive/<run>/<name>/<nonce>``."""
+    parts = key.split("/")
+    name = parts[2] if len(parts) > 2 else ""
+    return name, (parts[3].encode() if len(parts) > 3 else None)
+
+
+class Topics:
+    """Key expressions of one run."""
+
+    def __init__(self, run_id: str) -> None:
+        self.run_id = run_id
+        self.prefix = f"{ROOT}/{run_id}"
+        self.all = f"{self.prefix}/**"
+        self.clock = f"{self.prefix}/clock"
+        self.leader_state = f"{self.prefix}/leader/state"
+        self.events = f"{self.prefix}/events"
+        self.all_controls = f"{self.prefix}/agent/*/control"
+
+    def plant_state(self, i: int) -> str:
+        return f"{self.prefix}/plant/{i}/state"
+
+    def plant_truth(self, i: int) -> str:
+        return f"{self.prefix}/plant/{i}/truth"
+
+    def agent_state(self, i: int) -> str:
+        return f"{self.prefix}/agent/{i}/state"
+
+    def agent_control(self, i: int) -> str:
+        return f"{self.prefix}/agent/{i}/control"
+
+    def count(self, process: str) -> str:
+        return f"{self.prefix}/count/{process}"
+
+    def is_count(self, topic: str) -> bool:
+        return topic.startswith(f"{self.prefix}/count/")
+
+    @property
+    def alive_all(self) -> str:
+        """Liveliness tokens of every participant: cosim-alive/<run>/<name>/<nonce>."""
+        return f"{ALIVE_ROOT}/{self.run_id}/**"
+
+    def alive(self, process: str, nonce: str) -> str:
+        """Liveliness token of a participant (not a data topic, never recorded)."""
+        return f"{ALIVE_ROOT}/{self.run_id}/{process}/{nonce}"

@@ -1,0 +1,7 @@
+"""`python -m orchestrator.cli`: how `cosim run` starts its children."""
+
+import sys
+
+from orchestrator.cli.main import main
+
+sys.exit(main())

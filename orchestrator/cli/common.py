@@ -1,0 +1,48 @@
+"""What several commands share: the scenario and output arguments, and loading a scenario."""
+
+from __future__ import annotations
+
+import argparse
+import re
+from pathlib import Path
+
+from orchestrator.errors import TRACE_FILE, UsageError
+from orchestrator.scenario import Scenario, load
+
+
+def scenario_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", nargs="?", default=None,
+                   help="a scenario file, or the name of one in scenarios/ (default: default)")
+    p.add_argument("--duration", type=float, default=None, help="simulated seconds")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one scenario key, e.g. control.c=200 (repeatable)")
+
+
+def out_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, default=None, help="output folder (default: runs/<name>)")
+    p.add_argument("--force", action="store_true", help=f"overwrite a trace already in --out ({TRACE_FILE})")
+
+
+def run_id_of(name: str) -> str:
+    """A scenario name made safe for a Zenoh key (one chunk of cosim/<run>/...)."""
+    return re.sub(r"[^A-Za-z0-9_-]", "_", name) or "run"
+
+
+def prepare_out(out: Path | None, name: str, force: bool) -> Path:
+    out = out or Path("runs") / name
+    if (out / TRACE_FILE).exists() and not force:
+        raise UsageError(f"{out}: already holds a trace ({TRACE_FILE}); use --force to overwrite")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def load_scenario(args: argparse.Namespace, loss: float | None = None) -> Scenario:
+    """The scenario of the command's arguments, with every check of it and its FMUs done."""
+    if loss is not None and not 0.0 <= loss <= 1.0:
+        raise UsageError(f"--loss {loss}: probability outside [0, 1]")
+    from orchestrator.scenario.plants import check_plants  # loads fmpy: only for commands that run
+
+    scenario = load(args.scenario, args.overrides, args.duration, args.seed, loss)
+    check_plants(scenario)
+    return scenario

@@ -1,0 +1,220 @@
+"""Command-line entries of the run's processes: run, orchestrator, agent, leader, record, router."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from orchestrator.bus.session import DEFAULT_ENDPOINT
+from orchestrator.cli.common import load_scenario, out_arguments, prepare_out, run_id_of, scenario_arguments
+from orchestrator.cli.report import print_error, print_recording, print_summary, write_summary
+from orchestrator.errors import EXIT_FAILED, UsageError, exit_cleanly_on_sigterm, interrupted_exit_code
+from orchestrator.scenario import Scenario
+
+
+def _process_arguments(p: argparse.ArgumentParser) -> None:
+    scenario_arguments(p)
+    p.add_argument("--loss", type=float, default=None, help="Bernoulli loss on every link")
+    p.add_argument("--run-id", default=None, help="run id (default: the scenario's name)")
+    p.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
+                   help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT})")
+
+
+def _security_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("bus security (README.md, Several machines)")
+    g.add_argument("--tls-ca", type=Path, default=None, metavar="PEM",
+                   help="the run's CA certificate; required with a tls/ endpoint")
+    g.add_argument("--tls-cert", type=Path, default=None, metavar="PEM",
+                   help="this host's certificate, signed by the CA")
+    g.add_argument("--tls-key", type=Path, default=None, metavar="PEM", help="its private key")
+    g.add_argument("--insecure", action="store_true",
+                   help="allow plain tcp/ off loopback (unauthenticated; a trusted network only)")
+
+
+def _secure_bus(args: argparse.Namespace, endpoint: str, option: str = "--endpoint") -> None:
+    """Apply the bus policy to ENDPOINT before anything opens; the TLS identity becomes the default."""
+    from orchestrator.bus.policy import EndpointRefused, check_endpoint, is_local, tls_files
+    from orchestrator.bus.session import use_tls
+
+    try:
+        tls = tls_files(args.tls_ca, args.tls_cert, args.tls_key)
+        check_endpoint(endpoint, tls, insecure=args.insecure, option=option)
+    except EndpointRefused as exc:
+        raise UsageError(str(exc)) from None
+    if args.insecure and tls is None and not is_local(endpoint):
+        print(f"warning: {endpoint}: unauthenticated bus (--insecure)", file=sys.stderr, flush=True)
+    use_tls(tls)
+
+
+def _load(args: argparse.Namespace) -> tuple[Scenario, str]:
+    scenario = load_scenario(args, loss=args.loss)
+    return scenario, args.run_id or run_id_of(scenario.name)
+
+
+def _start_process(args: argparse.Namespace) -> tuple[Scenario, str]:
+    """What every process of a run does first: SIGTERM as an exception, the bus policy, the scenario."""
+    exit_cleanly_on_sigterm()
+    _secure_bus(args, args.endpoint)  # before anything is loaded or opened
+    return _load(args)
+
+
+def cmd_orchestrator(args: argparse.Namespace) -> int:
+    from orchestrator.run.lockstep import Orchestrator
+    from orchestrator.run.pacing import percentiles_us
+
+    scenario, run_id = _start_process(args)
+    orchestrator = Orchestrator(scenario, run_id, args.endpoint, realtime=args.realtime,
+                                recorder=not args.no_recorder)
+    code = orchestrator.run()
+    if args.stats:
+        args.stats.write_text(json.dumps({"code": code, "step_time_us": percentiles_us(
+            orchestrator.step_times), "realtime": orchestrator.realtime_report()}))
+    return code
+
+
+def cmd_agent(args: argparse.Namespace) -> int:
+    from agents.process import AgentProcess
+
+    scenario, run_id = _start_process(args)
+    if args.id not in scenario.followers:
+        raise UsageError(f"--id {args.id}: the scenario's followers are 1..{len(scenario.followers)}")
+    return AgentProcess(scenario, args.id, run_id, args.endpoint).run()
+
+
+def cmd_leader(args: argparse.Namespace) -> int:
+    from leader.process import run_leader
+
+    scenario, run_id = _start_process(args)
+    return run_leader(scenario, run_id, args.endpoint)
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from orchestrator.run.recorder import Recorder
+
+    scenario, run_id = _start_process(args)
+    args.out.mkdir(parents=True, exist_ok=True)
+    recorder = Recorder(scenario, run_id, args.endpoint, args.out)
+    try:
+        return recorder.run()
+    except KeyboardInterrupt as interrupt:
+        recorder.finish()
+        return interrupted_exit_code(interrupt)
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from orchestrator.bus.session import open_router
+
+    exit_cleanly_on_sigterm()
+    _secure_bus(args, args.listen, option="--listen")
+    session = open_router(args.listen)
+    how = "mutual TLS" if args.tls_ca else "no authentication"
+    print(f"zenoh router listening on {args.listen} ({how}); Ctrl-C to stop", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        session.close()
+    return 0
+
+
+def _child_arguments(args: argparse.Namespace, scenario: Scenario, run_id: str, endpoint: str) -> list[str]:
+    """The arguments every child of `cosim run` gets, so that each loads the same scenario."""
+    common = [scenario.source, "--run-id", run_id, "--endpoint", endpoint]
+    for override in args.overrides:
+        common += ["--set", override]
+    if args.duration is not None:
+        common += ["--duration", repr(args.duration)]
+    if args.seed is not None:
+        common += ["--seed", str(args.seed)]
+    if args.loss is not None:
+        common += ["--loss", repr(args.loss)]
+    return common
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from orchestrator.bus.session import free_loopback_port, port_in_use
+    from orchestrator.run.launcher import RunRequest, launch
+
+    exit_cleanly_on_sigterm()
+    scenario, run_id = _load(args)  # every check of the input happens here, before any process
+    if args.port is not None and port_in_use("127.0.0.1", args.port):
+        raise UsageError(f"--port {args.port}: port already in use on 127.0.0.1")
+    if args.live and port_in_use("127.0.0.1", args.live_port):
+        raise UsageError(f"--live-port {args.live_port}: port already in use on 127.0.0.1")
+    out = prepare_out(args.out, scenario.name, args.force)
+    endpoint = f"tcp/127.0.0.1:{args.port or free_loopback_port()}"
+    outcome = launch(RunRequest(scenario, run_id, out, endpoint,
+                                _child_arguments(args, scenario, run_id, endpoint),
+                                realtime=args.realtime, live_port=args.live_port if args.live else None))
+    for warning in outcome.warnings:
+        print_error("run", warning)
+    if outcome.summary is not None:
+        summary_path = write_summary(out, outcome.summary)
+        print_summary(outcome.summary)
+        print_recording(outcome.summary["recording"])
+        print(f"trace: {outcome.trace}\nsummary: {summary_path}")
+    if outcome.problem:
+        print_error("run", outcome.problem)
+    return outcome.code
+
+
+def _bus_guarded(func: Any) -> Any:
+    """FUNC, with a session that cannot open (router down, TLS refused) reported in one line, exit 1."""
+    from orchestrator.bus.session import BusConnectError
+
+    def guarded(args: argparse.Namespace) -> int:
+        try:
+            return func(args)
+        except BusConnectError as exc:
+            print_error(args.command, str(exc))
+            return EXIT_FAILED
+
+    return guarded
+
+
+def add_commands(sub: Any) -> None:
+    p = sub.add_parser("run", help="the distributed co-simulation: every node its own process")
+    _process_arguments(p)
+    out_arguments(p)
+    p.add_argument("--realtime", action="store_true", help="pace steps to the wall clock")
+    p.add_argument("--live", action="store_true",
+                   help="serve the run over the Foxglove WebSocket protocol on localhost")
+    p.add_argument("--live-port", type=int, default=8765, help="port of --live (default 8765)")
+    p.add_argument("--port", type=int, default=None, help="loopback port to listen on (default: free)")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("orchestrator", help="the lockstep master (one process of a run)")
+    _process_arguments(p)
+    p.add_argument("--realtime", action="store_true")
+    p.add_argument("--no-recorder", action="store_true", help="(benchmarks) run without a recorder")
+    p.add_argument("--stats", type=Path, default=None, help="(benchmarks) write step timings here")
+    _security_arguments(p)
+    p.set_defaults(func=_bus_guarded(cmd_orchestrator))
+
+    p = sub.add_parser("agent", help="one follower's controller (one process of a run)")
+    _process_arguments(p)
+    p.add_argument("--id", type=int, required=True, help="follower number 1..N")
+    _security_arguments(p)
+    p.set_defaults(func=_bus_guarded(cmd_agent))
+
+    p = sub.add_parser("leader", help="the leader's command generator (one process of a run)")
+    _process_arguments(p)
+    _security_arguments(p)
+    p.set_defaults(func=_bus_guarded(cmd_leader))
+
+    p = sub.add_parser("record", help="the recorder (one process of a run)")
+    _process_arguments(p)
+    p.add_argument("--out", type=Path, required=True, help="folder for trace.mcap")
+    _security_arguments(p)
+    p.set_defaults(func=_bus_guarded(cmd_record))
+
+    p = sub.add_parser("router", help="a Zenoh router for runs started by hand")
+    p.add_argument("--listen", default=DEFAULT_ENDPOINT)
+    _security_arguments(p)
+    p.set_defaults(func=_bus_guarded(cmd_router))

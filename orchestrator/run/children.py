@@ -1,0 +1,98 @@
+"""The child processes of `cosim run`, and the progress line that follows the run's clock."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import zenoh
+
+from orchestrator.bus.codec import clock_message
+
+
+class Children:
+    """The processes of the run, their logs and their fate."""
+
+    def __init__(self, logs: Path) -> None:
+        self.logs = logs
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+
+    def start(self, name: str, argv: list[str]) -> None:
+        log = open(self.logs / f"{name}.log", "wb")  # noqa: SIM115 - owned by the child
+        self.procs[name] = subprocess.Popen(
+            [sys.executable, "-m", "orchestrator.cli", *argv],
+            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            start_new_session=True,  # Ctrl-C reaches us only; we stop them in order
+        )
+        log.close()
+
+    def failed(self) -> list[str]:
+        return [n for n, p in self.procs.items() if p.poll() is not None and p.returncode != 0]
+
+    def wait_all(self, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+
+    def stop(self, names: list[str] | None = None, timeout: float = 5.0) -> None:
+        """SIGTERM (they finish cleanly), then SIGKILL for any that does not."""
+        chosen = [p for n, p in self.procs.items() if names is None or n in names]
+        for proc in chosen:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                proc.send_signal(signal.SIGCONT)  # a stopped (hung) process must run to exit
+        deadline = time.monotonic() + timeout
+        for proc in chosen:
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+    def failure(self, name: str) -> str:
+        """One line: who failed, with what code, and the last thing it said."""
+        lines = (self.logs / f"{name}.log").read_text(errors="replace").strip().splitlines()
+        last = lines[-1] if lines else "(no output)"
+        return f"{name} exited with code {self.procs[name].returncode}: {last}"
+
+
+class Progress:
+    """Simulated time, steps/s and ETA on one terminal line, from the run's clock topic."""
+
+    def __init__(self, session: zenoh.Session, clock_key: str, steps: int, h: float) -> None:
+        self.subscriber = session.declare_subscriber(clock_key, zenoh.handlers.RingChannel(1))
+        self.steps, self.h = steps, h
+        self.started = time.monotonic()
+        self.last_step = -1
+        self.tty = sys.stderr.isatty()
+        self.last_print = 0.0
+
+    def update(self) -> None:
+        sample = self.subscriber.try_recv()
+        if sample is not None and (tick := clock_message(sample.payload.to_bytes())) is not None:
+            self.last_step = tick["step"]
+        now = time.monotonic()
+        if not self.tty and now - self.last_print < 5.0:
+            return
+        self.last_print = now
+        done = self.last_step + 1
+        rate = done / max(1e-9, now - self.started)
+        eta = (self.steps - done) / rate if rate > 0 else float("inf")
+        line = (f"t = {done * self.h:8.3f} s / {self.steps * self.h:g} s  "
+                f"{rate:7.0f} steps/s  ETA {eta:6.1f} s")
+        print(("\r" + line) if self.tty else line, end="" if self.tty else "\n",
+              file=sys.stderr, flush=True)
+
+    def say(self, line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.tty:
+            print(file=sys.stderr)
+        self.subscriber.undeclare()

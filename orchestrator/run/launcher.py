@@ -1,0 +1,153 @@
+"""`cosim run`: start the listening endpoint and every process of a run, watch them, clean up.
+
+Order: router (in this process), recorder, leader, agents, orchestrator. The
+orchestrator waits for everyone's liveliness token before step 0. When it
+exits, the others finish by themselves (the end-of-run event); whatever is
+still running after a grace period is terminated, so no process is left.
+The command line prints what `launch` returns (`Outcome`).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from orchestrator.bus.session import open_router
+from orchestrator.bus.topics import Topics
+from orchestrator.errors import TRACE_FILE, interrupted_exit_code
+from orchestrator.run.children import Children, Progress
+from orchestrator.scenario import Scenario
+from orchestrator.trace.metadata import gains_report
+from orchestrator.trace.metrics import trace_metrics
+from orchestrator.trace.reader import read_metadata
+
+GRACE_S = 15.0  # for the others to finish after the orchestrator exits
+ORCHESTRATOR_VERDICT_S = 3.0  # after a child failed, for the orchestrator to say why
+RECORDER_FINISH_S = 15.0  # for the recorder to record the end of the run and close the file
+
+
+@dataclass(frozen=True)
+class RunRequest:
+    """What `cosim run` was asked for, checked by the command line."""
+
+    scenario: Scenario
+    run_id: str
+    out: Path
+    endpoint: str  # the loopback endpoint the router listens on
+    child_arguments: list[str]  # what every child gets: scenario, run id, endpoint, overrides...
+    realtime: bool = False
+    live_port: int | None = None  # serve --live on this port
+
+
+@dataclass
+class Outcome:
+    """How a run ended: the exit code, the summary (None if no trace was written), and what to say."""
+
+    code: int
+    trace: Path
+    summary: dict[str, Any] | None = None
+    problem: str | None = None
+    warnings: list[str] = field(default_factory=list)
+
+
+def launch(request: RunRequest) -> Outcome:
+    scenario, out = request.scenario, request.out
+    for stale in ("summary.json", "recording.json"):
+        (out / stale).unlink(missing_ok=True)
+    (out / "logs").mkdir(exist_ok=True)
+    router = open_router(request.endpoint)
+    children = Children(out / "logs")
+    progress = Progress(router, Topics(request.run_id).clock, scenario.steps, scenario.h)
+    live = None
+    if request.live_port is not None:
+        from orchestrator.run.live import LiveView
+
+        live = LiveView(router, Topics(request.run_id), request.live_port)
+        progress.say(f"live view: Foxglove WebSocket on ws://127.0.0.1:{live.port}")
+    started = time.perf_counter()
+    code, problem = 0, None
+    try:
+        start_children(children, request)
+        problem = supervise(children, progress, scenario.simulation.on_agent_loss == "abort")
+        children.wait_all(GRACE_S)
+    except KeyboardInterrupt as interrupt:
+        code = interrupted_exit_code(interrupt)
+        problem = "interrupted"
+    finally:
+        progress.close()
+        if live is not None:
+            live.close()
+        # everyone but the recorder first; the recorder then finishes by itself once it has
+        # recorded the end of the run, and is only signalled if it does not
+        children.stop([n for n in children.procs if n != "recorder"])
+        children.wait_all(RECORDER_FINISH_S)
+        children.stop(["recorder"], timeout=10.0)
+        router.close()
+    return report(request, children, problem, code, time.perf_counter() - started)
+
+
+def start_children(children: Children, request: RunRequest) -> None:
+    common = request.child_arguments
+    children.start("recorder", ["record", *common, "--out", str(request.out)])
+    children.start("leader", ["leader", *common])
+    for i in request.scenario.followers:
+        children.start(f"agent-{i}", ["agent", *common, "--id", str(i)])
+    children.start("orchestrator", ["orchestrator", *common, *(["--realtime"] if request.realtime else [])])
+
+
+def supervise(children: Children, progress: Progress, abort_on_loss: bool) -> str | None:
+    """Wait for the orchestrator, showing progress; return what went wrong, if anything."""
+    orchestrator = children.procs["orchestrator"]
+    while orchestrator.poll() is None:
+        # under hold/zero a lost agent is the orchestrator's business, not a failure
+        failed = [n for n in children.failed()
+                  if n != "orchestrator" and (abort_on_loss or not n.startswith("agent-"))]
+        if failed:
+            # the orchestrator notices too and says more (which step, which policy)
+            try:
+                orchestrator.wait(timeout=ORCHESTRATOR_VERDICT_S)
+            except subprocess.TimeoutExpired:
+                return children.failure(failed[0])
+            break
+        progress.update()
+        time.sleep(0.2)
+    progress.update()
+    return children.failure("orchestrator") if orchestrator.returncode != 0 else None
+
+
+def report(request: RunRequest, children: Children, problem: str | None, code: int,
+           wall: float) -> Outcome:
+    """summary.json's content from the trace, and the exit code."""
+    scenario, trace = request.scenario, request.out / TRACE_FILE
+    if not trace.exists():
+        return Outcome(code or 1, trace, problem=f"no trace was written ({problem})")
+    meta = read_metadata(trace)
+    end = meta.get("end") or {}
+    lost = {f"agent-{i}" for i in end.get("lost_agents", [])}
+    for name in children.failed():
+        if problem is None and name not in lost:
+            problem = children.failure(name)
+    metrics, _ = trace_metrics(trace)
+    recording = meta.get("recording", {"published": None, "recorded": None, "complete": False})
+    summary: dict[str, Any] = {"mode": "distributed", "scenario": scenario.name, "run_id": request.run_id,
+                               **metrics, "wall_time_s": wall, "gains": gains_report(scenario),
+                               "recording": recording, "processes": len(children.procs) + 1,
+                               "pids": {n: p.pid for n, p in children.procs.items()},
+                               "launcher_cpu_s": time.process_time(),  # the router lives here
+                               "error": problem}
+    outcome = Outcome(code, trace, summary, problem)
+    if request.realtime and end:
+        summary["realtime"] = end.get("realtime")
+    if lost:
+        summary["lost_agents"] = sorted(lost)
+        outcome.warnings.append(f"warning: {', '.join(sorted(lost))} lost during the run; "
+                                f"policy {end.get('policy')} kept the run going")
+    if problem:
+        outcome.code = code or 1
+    elif not recording.get("complete"):
+        outcome.problem = "the recording is incomplete (see summary.json 'recording')"
+        outcome.code = 1
+    return outcome

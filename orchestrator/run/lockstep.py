@@ -1,0 +1,236 @@
+"""`cosim orchestrator`: the lockstep master. It owns the FMUs and the clock.
+
+Step k (docs/ARCHITECTURE.md, "One step"): publish the clock tick and each plant's measured state at
+t_k, wait until every agent's control for step k has arrived, then step every
+FMU over [t_k, t_k + h] with those torques held. Waiting blocks on the inbox
+with the step deadline as timeout; an agent whose liveliness token vanishes
+or that misses the deadline is a fault, handled by `on_agent_loss`.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from orchestrator.bus.codec import control_message, decode, encode
+from orchestrator.bus.mailbox import Received
+from orchestrator.bus.participant import END, Participant
+from orchestrator.run.pacing import Pacing, percentiles_us
+from orchestrator.run.plants import PlantFault, open_plants, plant_messages
+from orchestrator.run.timing import DurationHistogram
+from orchestrator.scenario import Scenario
+from plant_fmu.adapter import FMUError
+
+STARTUP_TIMEOUT_S = 60.0
+LIVELINESS_GRACE_S = 0.3  # a token gone this long means its process is gone
+
+
+class RunFault(Exception):
+    """A fault that ends the run; the message is the one line a user sees."""
+
+
+class Orchestrator:
+    def __init__(self, scenario: Scenario, run_id: str, endpoint: str, realtime: bool = False,
+                 recorder: bool = True) -> None:
+        self.scenario = scenario
+        self.me = Participant("orchestrator", run_id, endpoint)
+        self.followers = scenario.followers
+        self.graph = scenario.graph
+        self.policy = scenario.simulation.on_agent_loss
+        self.deadline = scenario.simulation.step_deadline
+        self.pacing = Pacing(scenario.h) if realtime else None
+        self.recorder = recorder  # False only for benchmarks of the bare lockstep
+        self.step_times = DurationHistogram()  # wall seconds of each whole step
+        self.control_key = {self.me.topics.agent_control(i): i for i in self.followers}
+        self.alive: set[str] = set()
+        self.vanishing: dict[str, float] = {}  # participant -> when its token went away
+        self.lost: set[int] = set()
+        self.last_torque = {i: 0.0 for i in self.followers}
+
+    def expected_participants(self) -> set[str]:
+        core = {"recorder", "leader"} if self.recorder else {"leader"}
+        return core | {f"agent-{i}" for i in self.followers}
+
+    def _note_liveliness(self, received: Received) -> None:
+        """A token came or went. A vanished token counts only if it stays away for
+        LIVELINESS_GRACE_S: in a peer mesh a token can be withdrawn and declared
+        again over another link while its process lives on (seen once in a
+        45-minute soak on a machine loaded 10x over its cores)."""
+        name, alive = self.me.track(received), received.alive
+        if alive:
+            self.alive.add(name)
+            self.vanishing.pop(name, None)
+        else:
+            self.vanishing.setdefault(name, time.monotonic())
+
+    def _confirm_losses(self) -> None:
+        now = time.monotonic()
+        for name, since in list(self.vanishing.items()):
+            if now - since < LIVELINESS_GRACE_S:
+                continue
+            del self.vanishing[name]
+            self.alive.discard(name)
+            if name.startswith("agent-"):
+                self._agent_lost(int(name.split("-")[1]), "its liveliness token vanished (process gone)")
+            elif name in ("leader", "recorder"):
+                raise RunFault(f"the {name} process vanished")
+
+    def _wait_budget(self, deadline: float) -> float:
+        """Seconds to wait for the next sample: until the deadline or the next loss to confirm."""
+        until = min([deadline, *(since + LIVELINESS_GRACE_S for since in self.vanishing.values())])
+        return max(0.0, until - time.monotonic())
+
+    def _agent_lost(self, i: int, why: str, step: int | None = None) -> None:
+        if i in self.lost:
+            return
+        message = f"agent {i} lost: {why}"
+        self.me.event("error", "agent_lost", message, step=step, agent=i, policy=self.policy,
+                      wall_time=time.time())
+        if self.policy == "abort":
+            raise RunFault(message)
+        self.lost.add(i)
+        print(f"orchestrator: {message}; policy {self.policy}: continuing", file=sys.stderr)
+
+    def wait_for_participants(self) -> None:
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        while not self.expected_participants() <= self.alive:
+            received = self.me.receive(timeout=self._wait_budget(deadline))
+            self._confirm_losses()
+            if received is None and time.monotonic() < deadline:
+                continue
+            if received is None:
+                missing = ", ".join(sorted(self.expected_participants() - self.alive))
+                raise RunFault(f"startup: no sign of {missing} after {STARTUP_TIMEOUT_S:g} s")
+            if received.alive is not None:
+                self._note_liveliness(received)
+
+    def _check_agent_event(self, received: Received) -> None:
+        """An agent's numerical fault stops the run whatever the loss policy."""
+        event = decode(received.payload) or {}
+        source = str(event.get("source", ""))
+        if (event.get("kind") == "numerical" and source.startswith("agent-")
+                and self.me.sent_by(received, source)):
+            raise RunFault(str(event.get("message")))
+
+    def hung_agents(self, missing: list[int]) -> list[int]:
+        """Of the agents late with their control, those not merely waiting on another late one.
+
+        An agent forwards its own state before it waits for its in-neighbours',
+        so when agent j hangs, only j and its out-neighbours miss the step.
+        """
+        blocked = {i for j in missing for i in self.graph.out_neighbours(j) if i in missing}
+        roots = [i for i in missing if i not in blocked]
+        return roots or missing
+
+    def gather_controls(self, k: int) -> dict[int, float]:
+        """Every live agent's u_i(k); lost agents get the policy's torque."""
+        torques: dict[int, float] = {}
+        waiting_since = time.monotonic()
+        while True:
+            missing = [i for i in self.followers if i not in torques and i not in self.lost]
+            if not missing:
+                break
+            step_deadline = waiting_since + self.deadline
+            received = self.me.receive(timeout=self._wait_budget(step_deadline))
+            self._confirm_losses()
+            if received is None and time.monotonic() < step_deadline:
+                continue  # woke up to confirm a loss, not at the deadline
+            if received is None:
+                for i in self.hung_agents(missing):
+                    waiting = [j for j in missing if j != i and j in self.graph.out_neighbours(i)]
+                    also = f"; agent(s) {', '.join(map(str, waiting))} wait on it" if waiting else ""
+                    self._agent_lost(i, f"no control for step {k} within the {self.deadline:g} s "
+                                        f"step deadline (hung?){also}", step=k)
+                waiting_since = time.monotonic()
+                continue
+            if received.alive is not None:
+                self._note_liveliness(received)
+                continue
+            if received.key == self.me.topics.events:
+                self._check_agent_event(received)
+                continue
+            i = self.control_key.get(received.key)
+            message = control_message(received.payload)
+            if i is None or message is None or not self.me.sent_by(received, f"agent-{i}"):
+                self.me.reject(received.key, "not a control message of the agent owning this key")
+                continue
+            if i in self.lost:
+                continue  # a lost agent that comes back (SIGCONT) is not listened to again
+            step = message["step"]
+            if step == k:
+                torques.setdefault(i, message["u"])
+            elif step > k:
+                self.me.reject(received.key, f"control for step {step} while at step {k}")
+            else:
+                self.me.reject(received.key, f"stale control for step {step} at step {k}")
+        for i in self.lost:
+            torques[i] = self.last_torque[i] if self.policy == "hold" else 0.0
+        return torques
+
+    def run(self) -> int:
+        topics = self.me.topics
+        me = self.me
+        me.inbox.subscribe(topics.all_controls)
+        me.inbox.subscribe(topics.events)  # agents report their own numerical faults here
+        me.watch_peers()
+        plants = open_plants(self.scenario)
+        me.announce()
+        code, k, h = 1, 0, self.scenario.h  # 1 unless the loop runs to its end
+        started = time.perf_counter()
+        try:
+            self.wait_for_participants()
+            me.event("info", "start", f"lockstep of {self.scenario.steps} steps", step=0, t=0.0)
+            outputs = {i: plant.outputs() for i, plant in plants.items()}
+            for k in range(self.scenario.steps):
+                t = k * h
+                if self.pacing:
+                    self.pacing.wait_for(k)
+                step_started = time.perf_counter()
+                me.outbox.put(topics.clock, encode({"step": k, "t": t}))
+                for i, out in outputs.items():
+                    state, truth = plant_messages(k, t, out)
+                    me.outbox.put(topics.plant_state(i), encode(state))
+                    if truth is not None:
+                        me.outbox.put(topics.plant_truth(i), encode(truth))
+                torques = self.gather_controls(k)
+                for i, plant in plants.items():
+                    try:
+                        outputs[i] = plant.do_step(torques[i], h)
+                    except FMUError as exc:
+                        raise PlantFault(i, torques[i], exc) from None
+                    self.last_torque[i] = torques[i]
+                self.step_times.add(time.perf_counter() - step_started)
+            k = self.scenario.steps
+            code = 0
+        except RunFault as fault:
+            print(f"cosim orchestrator: {fault}", file=sys.stderr)
+            code = 1
+        except PlantFault as fault:
+            message = f"{fault} at step {k} (t = {k * h:g} s)"
+            me.event("error", "numerical", message, step=k, t=k * h, agent=fault.node)
+            print(f"cosim orchestrator: {message}", file=sys.stderr)
+            code = 1
+        finally:
+            wall = time.perf_counter() - started
+            for plant in plants.values():
+                plant.close()
+            me.event("info", END, "run over" if code == 0 else "run aborted", step=k, t=k * h,
+                     ok=code == 0, steps=k, wall_time_s=wall, realtime=self.realtime_report(),
+                     lost_agents=sorted(self.lost), policy=self.policy,
+                     step_time_us=percentiles_us(self.step_times))
+            me.publish_counts()
+            me.close()
+        return code
+
+    def realtime_report(self) -> dict[str, float] | None:
+        if not self.pacing or not self.pacing.lateness.n:
+            return None
+        lateness = self.pacing.lateness
+        wall = self.pacing.start and (time.perf_counter() - self.pacing.start)
+        return {
+            "rtf": (lateness.n * self.scenario.h) / wall if wall else None,
+            "deadline_misses": self.pacing.deadline_misses,
+            "lateness_p50_ms": 1e3 * lateness.quantile(0.5),
+            "lateness_p99_ms": 1e3 * lateness.quantile(0.99),
+            "lateness_max_ms": 1e3 * lateness.max_s,
+        }

@@ -1,0 +1,180 @@
+"""`cosim record`: every message of the run, as it arrived, into one MCAP trace.
+
+It subscribes to cosim/<run>/** and writes each sample with its arrival time.
+At the end of the run every process publishes how many messages it sent per
+topic; the recorder compares them with what it recorded and writes the result
+into the trace (metadata "recording") and into recording.json beside it. On
+SIGTERM/SIGINT it finishes the file (summary and index) before exiting.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from orchestrator.bus.codec import decode
+from orchestrator.bus.mailbox import Received
+from orchestrator.bus.participant import Participant, rss_kb
+from orchestrator.bus.topics import participant_of_token, topic_owner
+from orchestrator.errors import TRACE_FILE
+from orchestrator.scenario import Scenario
+from orchestrator.trace.metadata import write_run_metadata
+from orchestrator.trace.writer import TraceWriter
+
+COUNTS_TIMEOUT_S = 10.0  # after the end event, how long to wait for every publisher's counts
+ORCHESTRATOR_LOSS_GRACE_S = 2.0  # after its token vanished, how long to wait for its end event
+VANISHED_GRACE_S = 1.0  # after a publisher's token vanished, how long its counts may still take
+
+
+def recording_check(published: dict[str, dict[str, int]], recorded: dict[str, int]) -> dict[str, Any]:
+    """Per topic: what publishers say they sent against what was recorded."""
+    totals: dict[str, int] = {}
+    for counts in published.values():
+        for topic, n in counts.items():
+            totals[topic] = totals.get(topic, 0) + n
+    short = {topic: {"published": n, "recorded": recorded.get(topic, 0)}
+             for topic, n in totals.items() if recorded.get(topic, 0) != n}
+    n_published = sum(totals.values())
+    n_recorded = sum(recorded.get(topic, 0) for topic in totals)
+    return {"published": n_published, "recorded": n_recorded,
+            "complete": n_published == n_recorded and not short,
+            "mismatched_topics": short, "publishers": sorted(published)}
+
+
+class Recorder:
+    def __init__(self, scenario: Scenario, run_id: str, endpoint: str, out: Path) -> None:
+        self.scenario = scenario
+        self.run_id = run_id
+        self.out = out
+        self.me = Participant("recorder", run_id, endpoint)
+        self.writer = TraceWriter(out / TRACE_FILE)
+        self.published: dict[str, dict[str, int]] = {}
+        self.participants: dict[str, Any] = {}
+        self.end_event: dict[str, Any] | None = None
+        self.parked: dict[bytes, list[tuple[Received, int]]] = {}  # unknown sender -> (sample, ns)
+        self.vanished_at: dict[str, float] = {}  # participant -> when its liveliness token went away
+        self.end_seen = 0.0
+        self.backlog_max = 0  # the most samples waiting in the inbox, sampled every 1000
+
+    def expected_publishers(self) -> set[str]:
+        return {"orchestrator", "leader", *(f"agent-{i}" for i in self.scenario.followers)}
+
+    def _file(self, received: Received, arrival_ns: int) -> None:
+        """Write one sample, on its topic's channel if its owner sent it, else as foreign.
+
+        A sample whose sender's token has not arrived yet waits (with its arrival
+        time) until the token does, or until the end, when it is written as foreign.
+        """
+        sender = self.me.names.get(received.sender)
+        if sender is None:
+            self.parked.setdefault(received.sender, []).append((received, arrival_ns))
+            return
+        key, payload = received.key, received.payload
+        owner = topic_owner(key)
+        foreign = owner is not None and owner != sender
+        if not foreign and self.me.topics.is_count(key):
+            message = decode(payload) or {}
+            if isinstance(message.get("counts"), dict):
+                counts = message["counts"]
+                self.published[sender] = {t: n for t, n in counts.items() if "/count/" not in t}
+                self.participants[sender] = {k: v for k, v in message.items() if k != "counts"}
+        elif (event := self.me.is_end(received)) is not None:
+            self.end_event = event
+            self.end_seen = time.monotonic()
+        self.writer.write(key, payload, arrival_ns, foreign=foreign)
+
+    def _release(self, received: Received) -> None:
+        """A token arrived: file what its sender published before we knew it."""
+        nonce = participant_of_token(received.key)[1] or b""
+        for sample, arrival_ns in self.parked.pop(nonce, []):
+            self._file(sample, arrival_ns)
+
+    def run(self) -> int:
+        me = self.me
+        me.inbox.subscribe(me.topics.all)
+        me.watch_peers()
+        write_run_metadata(self.writer, self.scenario, self.run_id, mode="distributed")
+        me.announce()
+        try:
+            while not self._all_reported():
+                received = me.inbox.get(timeout=self._wait_budget())  # every sample, foreign too
+                if received is None:
+                    if self._given_up():
+                        break  # some publisher never reported; the check in finish() says who
+                    continue
+                if received.alive is not None:
+                    name = me.track(received)
+                    if received.alive:
+                        self._release(received)
+                    else:
+                        self.vanished_at.setdefault(name, time.monotonic())
+                else:
+                    self._file(received, time.time_ns())
+                    if self.writer.messages % 1000 == 0:
+                        self.backlog_max = max(self.backlog_max, me.inbox.backlog())
+        finally:
+            self.finish()
+        if self.end_event is None:
+            print("recorder: the orchestrator vanished before the end of the run; "
+                  "trace finished", file=sys.stderr)
+            return 3
+        return 0
+
+    def _gone(self, name: str, grace: float = VANISHED_GRACE_S) -> bool:
+        """Vanished long enough ago that messages it sent before must have arrived.
+
+        A liveliness change can overtake the last data a process published.
+        """
+        vanished = self.vanished_at.get(name)
+        return vanished is not None and time.monotonic() - vanished > grace
+
+    def _all_reported(self) -> bool:
+        if self.end_event is None:
+            return False
+        return all(n in self.published or self._gone(n) for n in self.expected_publishers())
+
+    def _given_up(self) -> bool:
+        if self.end_event is not None:
+            return time.monotonic() - self.end_seen > COUNTS_TIMEOUT_S
+        return self._gone("orchestrator", ORCHESTRATOR_LOSS_GRACE_S)
+
+    def _wait_budget(self) -> float | None:
+        """Block for good while the run is on; poll briefly once it is ending."""
+        if self.end_event is None and "orchestrator" not in self.vanished_at:
+            return None
+        return 0.2
+
+    def finish(self) -> None:
+        if self.writer.finished:
+            return
+        for samples in self.parked.values():  # senders that never announced themselves
+            for sample, arrival_ns in samples:
+                self.writer.write(sample.key, sample.payload, arrival_ns, foreign=True)
+        self.parked.clear()
+        check = recording_check(self.published, self.writer.counts)
+        # on the run's keys but not from the key's owner; recorded on channels marked foreign
+        check["foreign_messages"] = self.writer.foreign
+        lost = set()
+        if self.end_event is not None:
+            lost = {f"agent-{i}" for i in self.end_event.get("lost_agents", [])}
+        missing = sorted(self.expected_publishers() - set(self.published) - lost)
+        if lost:
+            check["lost_publishers"] = sorted(lost)  # declared lost by the orchestrator
+        if missing:
+            check["complete"] = False
+            check["missing_publishers"] = missing
+        self.writer.metadata("recording", check)
+        self.participants["recorder"] = {**self.me.identity, "ended": time.time(),
+                                         "rss_end_kb": rss_kb(), "cpu_s": time.process_time(),
+                                         "inbox_backlog_max": self.backlog_max}
+        self.writer.metadata("participants", sorted(self.participants.values(),
+                                                    key=lambda p: str(p.get("name"))))
+        if self.end_event is not None:
+            self.writer.metadata("end", self.end_event)
+        self.writer.finish()
+        (self.out / "recording.json").write_text(json.dumps(check, indent=2) + "\n")
+        self.me.publish_counts()
+        self.me.close()

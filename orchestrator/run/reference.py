@@ -1,0 +1,135 @@
+"""`cosim reference`: the whole network in one process, no bus — the oracle.
+
+The loop is the lockstep of docs/ARCHITECTURE.md step by step, with messages
+handed over in memory instead of over Zenoh. It builds every message exactly
+as the agent, leader and orchestrator processes do and writes them to the
+same trace contract, so a lossless distributed run must reproduce it bit for
+bit, and a lossy one too: the links are modelled by the receivers from the
+same seeds (`agents.links`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from agents.links import LEADER
+from agents.node import FollowerNode, NumericalFault
+from agents.protocol import State
+from leader.generator import CommandGenerator
+from orchestrator.bus.codec import encode
+from orchestrator.bus.topics import Topics
+from orchestrator.errors import TRACE_FILE
+from orchestrator.run.plants import PlantFault, open_plants, plant_messages
+from orchestrator.scenario import Scenario
+from orchestrator.trace.metadata import write_run_metadata
+from orchestrator.trace.writer import TraceWriter
+from plant_fmu.adapter import FMUError, PlantFMU, PlantOutputs
+
+
+class History:
+    """What each node has sent, by send step: the reference's stand-in for the bus."""
+
+    def __init__(self, horizon: int) -> None:
+        self.horizon = horizon
+        self._sent: dict[tuple[int, int], State] = {}
+
+    def put(self, source: int, step: int, state: State) -> None:
+        self._sent[(source, step)] = state
+        self._sent.pop((source, step - self.horizon), None)
+
+    def fetch(self, source: int, step: int) -> State:
+        return self._sent[(source, step)]
+
+
+@dataclass
+class Network:
+    """Everything the reference steps: nodes, leader, plants, what was sent, and the trace."""
+
+    scenario: Scenario
+    topics: Topics
+    writer: TraceWriter
+    nodes: dict[int, FollowerNode]
+    leader: CommandGenerator
+    plants: dict[int, PlantFMU]
+    history: History
+    outputs: dict[int, PlantOutputs]
+    step_ns: int
+
+    def write(self, topic: str, message: dict, k: int) -> None:
+        self.writer.write(topic, encode(message), k * self.step_ns)  # log time = simulated time
+
+
+def link_horizon(nodes: dict[int, FollowerNode]) -> int:
+    """How many steps back a receiver may still ask for: the longest delay plus jitter, plus 2."""
+    return 2 + max((held.model.spec.delay + held.model.spec.jitter
+                    for node in nodes.values() for held in node.inputs.values()), default=0)
+
+
+def run_reference(scenario: Scenario, out_dir: Path, run_id: str) -> dict:
+    """Run the scenario in-process; write trace.mcap; return wall time and the error, if any."""
+    network = open_network(scenario, out_dir, run_id)
+    started = time.perf_counter()
+    error: str | None = None
+    k = 0
+    try:
+        for k in range(scenario.steps):
+            step(network, k)
+    except NumericalFault as exc:
+        error = str(exc)
+    except PlantFault as exc:
+        error = f"{exc} at step {k} (t = {k * scenario.h:g} s)"
+    finally:
+        for plant in network.plants.values():
+            plant.close()
+        wall = time.perf_counter() - started
+        if error:
+            network.write(network.topics.events, {"t": k * scenario.h, "step": k, "level": "error",
+                                                  "source": "reference", "kind": "numerical",
+                                                  "message": error}, k)
+        network.writer.finish()
+    return {"wall_time_s": wall, "error": error}
+
+
+def open_network(scenario: Scenario, out_dir: Path, run_id: str) -> Network:
+    nodes = {i: scenario.follower_node(i) for i in scenario.followers}
+    writer = TraceWriter(out_dir / TRACE_FILE)
+    write_run_metadata(writer, scenario, run_id, mode="reference")
+    plants = open_plants(scenario)
+    return Network(scenario, Topics(run_id), writer, nodes, scenario.leader_generator(), plants,
+                   History(link_horizon(nodes)), {i: plant.outputs() for i, plant in plants.items()},
+                   round(scenario.h * 1e9))
+
+
+def step(net: Network, k: int) -> None:
+    """Step k of the lockstep, in the order the processes do it."""
+    t = k * net.scenario.h
+    topics = net.topics
+    net.write(topics.clock, {"step": k, "t": t}, k)
+    # 1. the plants' measured states and the leader's state at t_k
+    for i, out in net.outputs.items():
+        state, truth = plant_messages(k, t, out)
+        net.write(topics.plant_state(i), state, k)
+        if truth is not None:
+            net.write(topics.plant_truth(i), truth, k)
+    leader_message = net.leader.message()
+    net.write(topics.leader_state, leader_message, k)
+    net.history.put(LEADER, k, (leader_message["q"], leader_message["qd"]))
+    # 2. each agent forwards its own state to its out-neighbours
+    for i, out in net.outputs.items():
+        net.write(topics.agent_state(i), {"step": k, "t": t, "q": out.q, "qd": out.qd}, k)
+        net.history.put(i, k, (out.q, out.qd))
+    # 3. each agent computes its control from what its links let through
+    torques = {}
+    for i, node in net.nodes.items():
+        control = node.step(k, t, (net.outputs[i].q, net.outputs[i].qd), net.history.fetch)
+        net.write(topics.agent_control(i), control, k)
+        torques[i] = control["u"]
+    # 4. zero-order hold over [t_k, t_k + h]
+    for i, plant in net.plants.items():
+        try:
+            net.outputs[i] = plant.do_step(torques[i], net.scenario.h)
+        except FMUError as exc:
+            raise PlantFault(i, torques[i], exc) from None
+    net.leader.advance()

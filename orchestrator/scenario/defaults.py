@@ -1,0 +1,104 @@
+"""Every key a scenario may set, with its default and its meaning.
+
+This table is the single documented list of scenario keys: the loader checks
+types against these defaults, so it is also the schema. `--set KEY=VALUE`
+accepts any key listed here.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+SCENARIO_DIR = REPO_ROOT / "scenarios"
+
+DEFAULTS: dict[str, Any] = {
+    "name": "unnamed",  # run name, used in the run id
+    "description": "",
+    "simulation": {
+        "step": 0.001,  # control period h [s]; FMUs step by it, controllers hold u over it
+        "duration": 20.0,  # [s], a whole number of periods
+        "seed": 1,  # NN input layers and link models derive their seeds from it
+        "on_agent_loss": "abort",  # "abort" | "hold" | "zero"
+        "step_deadline": 5.0,  # [s] wall time a lockstep step may wait for a message
+    },
+    "graph": {
+        "followers": 5,  # N, numbered 1..N; the leader is 0
+        "edges": [[1, 2], [2, 3], [3, 4], [4, 5], [5, 1], [3, 1], [4, 2]],  # [j, i]: i receives from j
+        "weights": 1.0,  # a_ij: one number for all edges or one per edge
+        "pinned": {"3": 1.0},  # follower -> pinning gain b_i
+    },
+    "control": {
+        "c": 100.0,  # coupling gain of (28)
+        "lambda": 10.0,  # λ of (14)
+        "kappa": 0.001,  # κ of (30)
+        "adaptation_gain": 5000.0,  # Π_i, F_i = Π_i I, of (30)
+        "neurons": 10,  # η_i, log-sigmoid units
+        "slope": 1.0,  # k of 1/(1+e^{-k s})
+        "input_scale": 1.0,  # input weights and biases ~ U(-s, s), seeded
+        "gains": "scenario",  # "scenario" or "theorem" (λ, c from (31)-(32))
+        "lyapunov_weights": "corrected",  # p_i: "corrected" (SPEC §1), "chapter", or "local" (p_i = 1)
+    },
+    "leader": {
+        "signal": "sine",  # "sine" | "step" | "square" | "sines"
+        "beta": 1.0,  # [rad/s] sine: ρ = amplitude sin βt
+        "amplitude": 1.0,  # [rad] sine, step, square
+        "step_time": 1.0,  # [s] step
+        "period": 4.0,  # [s] square
+        "sharpness": 5.0,  # square: tanh steepness
+        "amplitudes": [0.6, 0.3],  # [rad] sines
+        "frequencies": [1.0, 2.7],  # [rad/s] sines
+        "phases": [0.0, 0.5],  # [rad] sines
+        "m0": 1.0,  # (64)
+        "d0": 0.5,
+        "k0": 1.0,
+        "K1": 100.0,  # (65)
+        "K2": 20.0,
+    },
+    "plants": {
+        "default": {
+            "fmu": "build/fmus/fmi2/Pendulum.fmu",  # relative to the repository root or absolute
+            "map": {"torque": "u", "position": "q", "velocity": "qd", "truth": "f"},
+            "parameters": {},
+            "structural_parameters": {},
+        }
+    },
+    "links": {
+        "default": {
+            "model": "bernoulli",  # "bernoulli" | "gilbert_elliott"
+            "p": 0.0,
+            "p_good_bad": 0.0,
+            "p_bad_good": 1.0,
+            "loss_good": 0.0,
+            "loss_bad": 1.0,
+            "delay": 0,  # [steps]
+            "jitter": 0,  # [steps], uniform extra delay 0..jitter
+        }
+    },
+}
+
+PLANT_KEYS = DEFAULTS["plants"]["default"]
+LINK_KEYS = DEFAULTS["links"]["default"]
+FREE_TABLES = {"pinned", "map", "parameters", "structural_parameters"}  # keys chosen by the user
+CHOICES = {
+    "simulation.on_agent_loss": ("abort", "hold", "zero"),
+    "control.gains": ("scenario", "theorem"),
+    "control.lyapunov_weights": ("corrected", "chapter", "local"),
+    "leader.signal": ("sine", "step", "square", "sines"),
+    "links.model": ("bernoulli", "gilbert_elliott"),
+}
+
+REPLACED_WHOLE = {"pinned", "map"}  # tables a scenario states in full, not key by key
+
+
+def merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` laid over ``base`` key by key (tables in REPLACED_WHOLE replaced whole)."""
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict) and key not in REPLACED_WHOLE:
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out

@@ -1,0 +1,253 @@
+"""Scenario files: TOML, every key with a documented default, overrides by --set.
+
+`load` reads a file, merges it over `DEFAULTS`, applies the overrides, checks
+every key, type and value, and returns the typed `Scenario` every process
+builds its part from. Errors are one line naming the file, the key and the
+problem (`ScenarioError`); the command line turns them into exit code 2.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from agents.graph import Graph, GraphError, check_spanning_tree
+from orchestrator.errors import ScenarioError
+from orchestrator.scenario.defaults import (
+    CHOICES,
+    DEFAULTS,
+    FREE_TABLES,
+    LINK_KEYS,
+    PLANT_KEYS,
+    SCENARIO_DIR,
+    merge,
+)
+from orchestrator.scenario.model import Scenario, build_scenario
+
+
+def resolve_path(name_or_path: str | None) -> Path:
+    """A scenario path, or the name of a file in scenarios/ (default: default)."""
+    name = name_or_path or "default"
+    path = Path(name)
+    if path.suffix == ".toml" or path.exists():
+        if not path.exists():
+            raise ScenarioError(f"{path}: no such scenario file")
+        return path
+    candidate = SCENARIO_DIR / f"{name}.toml"
+    if candidate.exists():
+        return candidate
+    known = sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+    raise ScenarioError(f"{name}: no such scenario (known: {', '.join(known)})")
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """'control.c=200' -> (['control', 'c'], 200); the value is read as TOML, else as a string."""
+    if "=" not in text:
+        raise ScenarioError(f"--set {text}: expected key=value")
+    key, raw = text.split("=", 1)
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    parts = [p for p in key.strip().split(".") if p]
+    if not parts:
+        raise ScenarioError(f"--set {text}: empty key")
+    return parts, value
+
+
+def _did_you_mean(key: str, known: list[str]) -> str:
+    close = difflib.get_close_matches(key, known, n=1)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def _check_keys(source: str, table: dict[str, Any], schema: dict[str, Any], prefix: str) -> None:
+    """Unknown keys and wrong types, against the defaults table."""
+    for key, value in table.items():
+        dotted = f"{prefix}{key}"
+        if prefix == "" and key in ("plants", "links"):
+            if not isinstance(value, dict):
+                raise ScenarioError(f"{source}: {dotted}: expected a table")
+            template = PLANT_KEYS if key == "plants" else LINK_KEYS
+            for entry, sub in value.items():
+                if not isinstance(sub, dict):
+                    raise ScenarioError(f"{source}: {dotted}.{entry}: expected a table")
+                _check_keys(source, sub, template, f"{dotted}.{entry}.")
+            continue
+        if key not in schema:
+            raise ScenarioError(
+                f"{source}: {dotted}: unknown key{_did_you_mean(key, list(schema))}"
+            )
+        expected = schema[key]
+        if isinstance(expected, dict):
+            if not isinstance(value, dict):
+                raise ScenarioError(f"{source}: {dotted}: expected a table, got {value!r}")
+            if key not in FREE_TABLES:
+                _check_keys(source, value, expected, f"{dotted}.")
+            continue
+        _check_type(source, dotted, value, expected)
+
+
+def _check_type(source: str, dotted: str, value: Any, expected: Any) -> None:
+    if isinstance(expected, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(expected, int):
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif isinstance(expected, float):
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        if dotted.endswith("weights") and isinstance(value, list):
+            ok = all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+    elif isinstance(expected, str):
+        ok = isinstance(value, str)
+    elif isinstance(expected, list):
+        ok = isinstance(value, list)
+    else:
+        ok = True
+    if not ok:
+        raise ScenarioError(
+            f"{source}: {dotted}: expected {type(expected).__name__}, got {value!r}"
+        )
+
+
+def _build_graph(source: str, g: dict[str, Any]) -> Graph:
+    n = g["followers"]
+    if n < 1:
+        raise ScenarioError(f"{source}: graph.followers: must be at least 1, got {n}")
+    edges = g["edges"]
+    weights = g["weights"]
+    if isinstance(weights, list):
+        if len(weights) != len(edges):
+            raise ScenarioError(
+                f"{source}: graph.weights: {len(weights)} weights for {len(edges)} edges"
+            )
+    else:
+        weights = [weights] * len(edges)
+    seen: set[tuple[int, int]] = set()
+    triples = []
+    for edge, weight in zip(edges, weights, strict=True):
+        if (not isinstance(edge, list) or len(edge) != 2
+                or not all(isinstance(v, int) and not isinstance(v, bool) for v in edge)):
+            raise ScenarioError(f"{source}: graph.edges: {edge!r} is not a pair [j, i] of nodes")
+        j, i = edge
+        for node in (j, i):
+            if not 1 <= node <= n:
+                raise ScenarioError(
+                    f"{source}: graph.edges: edge [{j}, {i}] names node {node}, "
+                    f"but the followers are 1..{n}"
+                )
+        if j == i:
+            raise ScenarioError(f"{source}: graph.edges: self loop [{j}, {i}]")
+        if (j, i) in seen:
+            raise ScenarioError(f"{source}: graph.edges: duplicate edge [{j}, {i}]")
+        if weight <= 0:
+            raise ScenarioError(f"{source}: graph.weights: edge [{j}, {i}] has weight {weight} ≤ 0")
+        seen.add((j, i))
+        triples.append((j, i, float(weight)))
+    pinning = [0.0] * n
+    for key, gain in g["pinned"].items():
+        if not str(key).isdigit() or not 1 <= int(key) <= n:
+            raise ScenarioError(f"{source}: graph.pinned: {key!r} is not a follower 1..{n}")
+        if not isinstance(gain, int | float) or isinstance(gain, bool) or gain < 0:
+            raise ScenarioError(f"{source}: graph.pinned.{key}: expected a gain ≥ 0, got {gain!r}")
+        pinning[int(key) - 1] = float(gain)
+    graph = Graph(followers=n, edges=tuple(triples), pinning=tuple(pinning))
+    try:
+        check_spanning_tree(graph)
+    except GraphError as exc:
+        raise ScenarioError(f"{source}: graph: {exc}") from None
+    return graph
+
+
+def _check_values(source: str, data: dict[str, Any], graph: Graph) -> None:
+    sim = data["simulation"]
+    h, duration = sim["step"], sim["duration"]
+    if not h > 0:
+        raise ScenarioError(f"{source}: simulation.step: the control period must be > 0, got {h}")
+    if not duration > 0:
+        raise ScenarioError(f"{source}: simulation.duration: must be > 0, got {duration}")
+    periods = duration / h
+    if abs(periods - round(periods)) > 1e-9 * max(1.0, periods):
+        raise ScenarioError(
+            f"{source}: simulation.duration: {duration} s is not a whole number of "
+            f"{h} s periods ({periods:.6g})"
+        )
+    if sim["step_deadline"] <= 0:
+        raise ScenarioError(f"{source}: simulation.step_deadline: must be > 0")
+    for dotted, allowed in CHOICES.items():
+        section, key = dotted.split(".")
+        tables = (
+            [(f"links.{name}", t) for name, t in data["links"].items()]
+            if section == "links" else [(section, data[section])]
+        )
+        for where, table in tables:
+            if key in table and table[key] not in allowed:
+                raise ScenarioError(
+                    f"{source}: {where}.{key}: {table[key]!r} is not one of {', '.join(allowed)}"
+                )
+    control = data["control"]
+    for key in ("c", "lambda", "adaptation_gain", "kappa", "slope", "input_scale"):
+        if not math.isfinite(control[key]) or control[key] < 0:
+            raise ScenarioError(f"{source}: control.{key}: must be finite and ≥ 0")
+    if control["neurons"] < 1:
+        raise ScenarioError(f"{source}: control.neurons: must be at least 1")
+    known_links = {f"{j}->{i}" for j, i, _ in graph.edges}
+    known_links |= {f"0->{i}" for i in range(1, graph.followers + 1) if graph.pinning_gain(i) > 0}
+    for name, link in data["links"].items():
+        if name != "default" and name not in known_links:
+            raise ScenarioError(
+                f"{source}: links.{name}: no such link{_did_you_mean(name, sorted(known_links))}"
+                " (write 'j->i' for edge [j, i], '0->i' for the leader)"
+            )
+        for key in ("p", "p_good_bad", "p_bad_good", "loss_good", "loss_bad"):
+            if key in link and not 0.0 <= link[key] <= 1.0:
+                raise ScenarioError(
+                    f"{source}: links.{name}.{key}: probability {link[key]} is outside [0, 1]"
+                )
+        for key in ("delay", "jitter"):
+            if key in link and link[key] < 0:
+                raise ScenarioError(f"{source}: links.{name}.{key}: must be ≥ 0, got {link[key]}")
+    for name in data["plants"]:
+        if name != "default" and (not name.isdigit() or not 1 <= int(name) <= graph.followers):
+            raise ScenarioError(
+                f"{source}: plants.{name}: not a follower (use 'default' or 1..{graph.followers})"
+            )
+
+
+def load(
+    name_or_path: str | None = None,
+    overrides: list[str] | None = None,
+    duration: float | None = None,
+    seed: int | None = None,
+    loss: float | None = None,
+) -> Scenario:
+    """Read, merge with the defaults, apply overrides, check, resolve."""
+    path = resolve_path(name_or_path)
+    source = str(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ScenarioError(f"{source}: cannot read: {exc.strerror}") from None
+    _check_keys(source, raw, DEFAULTS, "")
+    data = merge(DEFAULTS, raw)
+    for text in overrides or []:
+        keys, value = parse_override(text)
+        patch: dict[str, Any] = {}
+        cursor = patch
+        for key in keys[:-1]:
+            cursor = cursor.setdefault(key, {})
+        cursor[keys[-1]] = value
+        _check_keys(f"--set {text}", patch, DEFAULTS, "")
+        data = merge(data, patch)
+    if duration is not None:
+        data["simulation"]["duration"] = float(duration)
+    if seed is not None:
+        data["simulation"]["seed"] = int(seed)
+    if loss is not None:
+        data["links"] = {"default": merge(LINK_KEYS, {"model": "bernoulli", "p": float(loss)})}
+    graph = _build_graph(source, data["graph"])
+    _check_values(source, data, graph)
+    return build_scenario(source, data, graph)

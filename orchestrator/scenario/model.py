@@ -1,0 +1,183 @@
+"""The typed scenario every process builds its part from.
+
+`build_scenario` turns a checked, resolved scenario document (defaults,
+file, overrides) into typed settings, once, at load. Nothing outside the
+scenario package reads the document itself; it is kept whole only to be
+written into the trace's metadata.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.controller import ControllerConstants, FollowerController
+from agents.graph import Graph, lyapunov_p, theorem_gains
+from agents.links import LEADER, HeldInput, LinkModel, LinkSpec
+from agents.node import FollowerNode
+from agents.protocol import make_basis
+from leader.generator import CommandGenerator, LeaderSettings, build_leader
+from orchestrator.errors import ScenarioError
+from orchestrator.scenario.defaults import REPO_ROOT, merge
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """One follower's plant: its FMU, the role -> variable map and the values to set."""
+
+    fmu: Path
+    mapping: dict[str, str]
+    parameters: dict[str, float]
+    structural_parameters: dict[str, float]
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """[simulation]: the control period, the length of the run and the fault policy."""
+
+    step: float  # h [s]
+    duration: float  # [s]
+    seed: int
+    on_agent_loss: str  # "abort" | "hold" | "zero"
+    step_deadline: float  # [s] wall time a lockstep step may wait for a message
+
+
+@dataclass(frozen=True)
+class ControlSettings:
+    """[control]: the constants of the distributed adaptive protocol (28)-(30)."""
+
+    c: float
+    lam: float  # "lambda" in the file
+    kappa: float
+    adaptation_gain: float
+    neurons: int
+    slope: float
+    input_scale: float
+    gains: str  # "scenario" | "theorem"
+    lyapunov_weights: str  # "corrected" | "chapter" | "local"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A scenario as resolved and checked."""
+
+    source: str
+    name: str
+    description: str
+    simulation: SimulationSettings
+    control: ControlSettings
+    leader: LeaderSettings
+    graph: Graph
+    plants: dict[int, PlantConfig]
+    links: dict[tuple[int, int], LinkSpec]  # (src, dst) of every link, the leader's as src 0
+    document: dict[str, Any]  # the resolved document, for the trace's metadata only
+
+    @property
+    def h(self) -> float:
+        return self.simulation.step
+
+    @property
+    def steps(self) -> int:
+        return round(self.simulation.duration / self.h)
+
+    @property
+    def seed(self) -> int:
+        return self.simulation.seed
+
+    @property
+    def followers(self) -> list[int]:
+        return list(range(1, self.graph.followers + 1))
+
+    def plant(self, i: int) -> PlantConfig:
+        return self.plants[i]
+
+    def link(self, src: int, dst: int) -> LinkSpec:
+        """Model of link src -> dst (src 0: the leader), the default overridden per edge."""
+        return self.links[(src, dst)]
+
+    def gains(self) -> tuple[float, float]:
+        """(λ, c) in force: the scenario's, or those of Theorem 1 (31)-(32)."""
+        if self.control.gains == "theorem":
+            form = "chapter" if self.control.lyapunov_weights == "chapter" else "corrected"
+            tg = theorem_gains(self.graph, form)
+            return tg.lam, tg.c
+        return self.control.lam, self.control.c
+
+    def lyapunov_weights(self) -> np.ndarray:
+        """p_i for every follower, as the scenario chooses them."""
+        if self.control.lyapunov_weights == "local":
+            return np.ones(self.graph.followers)
+        p = lyapunov_p(self.graph.A, np.asarray(self.graph.pinning), self.control.lyapunov_weights)
+        return np.diag(p).copy()
+
+    def follower_node(self, i: int) -> FollowerNode:
+        """Follower i's controller and in-links, as this scenario configures them."""
+        lam, c = self.gains()
+        constants = ControllerConstants(
+            node=i, c=c, lam=lam, kappa=self.control.kappa,
+            adaptation_gain=self.control.adaptation_gain,
+            lyapunov_weight=float(self.lyapunov_weights()[i - 1]),
+            in_degree=self.graph.in_degree(i), pinning_gain=self.graph.pinning_gain(i), h=self.h,
+        )
+        basis = make_basis(self.control.neurons, self.control.slope, self.seed, i,
+                           self.control.input_scale)
+        in_edges = self.graph.in_neighbours(i)
+        sources = [j for j, _ in in_edges]
+        if self.graph.pinning_gain(i) > 0:
+            sources.append(LEADER)
+        inputs = {src: HeldInput(LinkModel(self.link(src, i), self.seed, src, i)) for src in sources}
+        return FollowerNode(FollowerController(constants, basis), in_edges, inputs)
+
+    def leader_generator(self) -> CommandGenerator:
+        return build_leader(self.leader, self.h)
+
+
+def build_scenario(source: str, document: dict[str, Any], graph: Graph) -> Scenario:
+    """The typed scenario of a checked document."""
+    sim, control = document["simulation"], document["control"]
+    return Scenario(
+        source=source,
+        name=str(document["name"]),
+        description=str(document["description"]),
+        simulation=SimulationSettings(
+            step=float(sim["step"]), duration=sim["duration"], seed=int(sim["seed"]),
+            on_agent_loss=sim["on_agent_loss"], step_deadline=float(sim["step_deadline"]),
+        ),
+        control=ControlSettings(
+            c=float(control["c"]), lam=float(control["lambda"]), kappa=float(control["kappa"]),
+            adaptation_gain=float(control["adaptation_gain"]), neurons=int(control["neurons"]),
+            slope=float(control["slope"]), input_scale=float(control["input_scale"]),
+            gains=control["gains"], lyapunov_weights=control["lyapunov_weights"],
+        ),
+        leader=LeaderSettings.from_table(document["leader"]),
+        graph=graph,
+        plants={i: _plant_config(source, document["plants"], i)
+                for i in range(1, graph.followers + 1)},
+        links=_link_specs(document["links"], graph),
+        document=document,
+    )
+
+
+def _plant_config(source: str, plants: dict[str, Any], i: int) -> PlantConfig:
+    entry = merge(plants["default"], plants.get(str(i), {}))
+    fmu = Path(entry["fmu"])
+    if not fmu.is_absolute():
+        fmu = REPO_ROOT / fmu
+    parameters = {}
+    for name, value in entry["parameters"].items():
+        if not isinstance(value, int | float) or isinstance(value, bool):
+            raise ScenarioError(f"{source}: plants.{i}.parameters.{name}: expected a number, "
+                                f"got {value!r}")
+        parameters[name] = float(value)
+    return PlantConfig(fmu=fmu, mapping=dict(entry["map"]), parameters=parameters,
+                       structural_parameters=dict(entry["structural_parameters"]))
+
+
+def _link_specs(links: dict[str, Any], graph: Graph) -> dict[tuple[int, int], LinkSpec]:
+    pairs = [(j, i) for j, i, _ in graph.edges]
+    pairs += [(LEADER, i) for i in range(1, graph.followers + 1) if graph.pinning_gain(i) > 0]
+    return {(src, dst): LinkSpec(**merge(links["default"], links.get(f"{src}->{dst}", {})))
+            for src, dst in pairs}

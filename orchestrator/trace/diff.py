@@ -1,0 +1,151 @@
+"""`cosim diff`: where two traces first differ, and by how much per signal.
+
+Messages are matched per topic (without the `cosim/<run>/` prefix) and step,
+and compared by their JSON content; log times are ignored, and so are the
+bookkeeping topics (publish counts, lifecycle events) and metadata records.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from itertools import zip_longest
+from pathlib import Path
+from typing import Any
+
+from orchestrator.bus.codec import decode
+from orchestrator.bus.topics import parse_topic, short_topic
+from orchestrator.trace.export import flatten
+from orchestrator.trace.reader import TraceContents, iter_records
+
+IGNORED_KINDS = ("count", "event")
+IGNORED = ["cosim/<run>/count/* (publish counts)", "cosim/<run>/events (lifecycle events)",
+           "metadata records (run, participants, versions, recording, end, ...)", "log times"]
+
+
+@dataclass
+class Difference:
+    identical: bool = True
+    first: tuple[int, str] | None = None  # (step, topic) of the first differing message
+    first_fields: list[str] = field(default_factory=list)
+    compared: int = 0
+    only_in_a: int = 0
+    only_in_b: int = 0
+    first_missing: tuple[int, str, str] | None = None  # (step, topic, "A"/"B" holding it)
+    max_abs: dict[str, float] = field(default_factory=dict)  # "kind.field" -> max |a - b|
+    mismatches: dict[str, int] = field(default_factory=dict)  # non-numeric fields
+    truncated: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "identical": self.identical,
+            "first_difference": None if self.first is None else
+            {"step": self.first[0], "topic": self.first[1], "fields": self.first_fields},
+            "first_missing": None if self.first_missing is None else
+            {"step": self.first_missing[0], "topic": self.first_missing[1],
+             "only_in": self.first_missing[2]},
+            "messages_compared": self.compared, "only_in_a": self.only_in_a,
+            "only_in_b": self.only_in_b, "max_abs_difference": self.max_abs,
+            "non_numeric_mismatches": self.mismatches, "ignored": IGNORED,
+            "truncated": self.truncated,
+        }
+
+
+def _keyed(path: Path, contents: TraceContents) -> Iterator[tuple[tuple[str, Any], Any]]:
+    for topic, record in iter_records(path, contents):
+        ref = parse_topic(topic)
+        if ref is not None and ref.kind in IGNORED_KINDS:
+            continue
+        message = decode(record.data)
+        if message is None:
+            continue
+        yield (short_topic(topic), message.get("step")), message
+
+
+def diff_traces(a: Path, b: Path) -> Difference:
+    """Stream both files side by side; hold only the messages not yet matched."""
+    result = Difference()
+    ca, cb = TraceContents(), TraceContents()
+    pending_a: dict[tuple[str, Any], Any] = {}
+    pending_b: dict[tuple[str, Any], Any] = {}
+    for item_a, item_b in zip_longest(_keyed(a, ca), _keyed(b, cb)):
+        for item, mine, other, swap in ((item_a, pending_a, pending_b, False),
+                                        (item_b, pending_b, pending_a, True)):
+            if item is None:
+                continue
+            key, message = item
+            if key in other:
+                theirs = other.pop(key)
+                pair = (theirs, message) if swap else (message, theirs)
+                _compare(result, key, *pair)
+            else:
+                mine[key] = message
+    for pending, label in ((pending_a, "A"), (pending_b, "B")):
+        for topic, step in pending:
+            result.identical = False
+            candidate = (_order(step), topic, label)
+            if result.first_missing is None or candidate[:2] < (
+                    _order(result.first_missing[0]), result.first_missing[1]):
+                result.first_missing = (step, topic, label)
+        if label == "A":
+            result.only_in_a = len(pending)
+        else:
+            result.only_in_b = len(pending)
+    result.truncated = [str(p) for p, c in ((a, ca), (b, cb)) if c.truncated]
+    return result
+
+
+def _order(step: Any) -> float:
+    return step if isinstance(step, int | float) else math.inf
+
+
+def _compare(result: Difference, key: tuple[str, Any], a: Any, b: Any) -> None:
+    result.compared += 1
+    if a == b:
+        return
+    topic, step = key
+    ref = parse_topic(f"cosim/run/{topic}")
+    kind = topic if ref is None else ref.kind
+    fa = dict(flatten(a)) if isinstance(a, dict) else {"value": a}
+    fb = dict(flatten(b)) if isinstance(b, dict) else {"value": b}
+    differing = []
+    for name in sorted(set(fa) | set(fb)):
+        va, vb = fa.get(name), fb.get(name)
+        if va == vb:
+            continue
+        differing.append(name)
+        signal = f"{kind}.{name}"
+        numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in (va, vb))
+        if numeric:
+            result.max_abs[signal] = max(result.max_abs.get(signal, 0.0), abs(va - vb))
+        else:
+            result.mismatches[signal] = result.mismatches.get(signal, 0) + 1
+    result.identical = False
+    if result.first is None or (_order(step), topic) < (_order(result.first[0]), result.first[1]):
+        result.first = (step, topic)
+        result.first_fields = differing
+
+
+def format_diff(a: Path, b: Path, result: Difference) -> str:
+    lines = [f"A: {a}", f"B: {b}", f"compared {result.compared} messages by topic and step"]
+    if result.identical:
+        lines.append("identical")
+    if result.first is not None:
+        step, topic = result.first
+        lines.append(f"first difference: step {step}, topic {topic} "
+                     f"(fields {', '.join(result.first_fields)})")
+    if result.first_missing is not None:
+        step, topic, label = result.first_missing
+        lines.append(f"first unmatched message: step {step}, topic {topic}, only in {label} "
+                     f"({result.only_in_a} only in A, {result.only_in_b} only in B)")
+    if result.max_abs:
+        lines.append("max |A - B| per signal:")
+        width = max(len(s) for s in result.max_abs)
+        lines += [f"  {s:<{width}}  {v:.6g}" for s, v in sorted(result.max_abs.items())]
+    for signal, n in sorted(result.mismatches.items()):
+        lines.append(f"  {signal}: {n} messages differ (non-numeric)")
+    for path in result.truncated:
+        lines.append(f"note: {path} is cut short; compared what it holds")
+    lines.append("ignored: " + "; ".join(IGNORED))
+    return "\n".join(lines)

@@ -1,0 +1,261 @@
+"""`cosim export`: a trace as one table per message kind (CSV, or Parquet via pyarrow).
+
+Each table has `t` first, then `node` where the topic names one, then one
+column per field: arrays as W_1..W_n, link decisions as link_<from>_fate /
+link_<from>_age. Rows are streamed to disk as they are read; a column first
+seen late (another node's in-neighbour) is added at the end and earlier rows
+are padded with empty cells when the file is closed.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from collections.abc import Iterator
+from dataclasses import dataclass
+from operator import itemgetter
+from pathlib import Path
+from typing import IO, Any
+
+from orchestrator.bus.codec import decode
+from orchestrator.bus.topics import parse_topic, topic_kind
+from orchestrator.trace.reader import TraceContents, iter_records
+
+TABLE_NAMES = {"event": "events", "count": "counts"}
+
+
+def flatten(message: dict[str, Any]) -> Iterator[tuple[str, Any]]:
+    """(column, scalar) pairs of one message, in field order."""
+    for key, value in message.items():
+        if isinstance(value, list):
+            for i, item in enumerate(value, 1):
+                if isinstance(item, dict) and "from" in item:
+                    source = item["from"]
+                    for sub, sub_value in item.items():
+                        if sub != "from":
+                            yield f"link_{source}_{sub}", sub_value
+                elif isinstance(item, dict | list):
+                    yield f"{key}_{i}", json.dumps(item, sort_keys=True)
+                else:
+                    yield f"{key}_{i}", item
+        elif isinstance(value, dict):
+            yield key, json.dumps(value, sort_keys=True)
+        else:
+            yield key, value
+
+
+def node_of(topic: str) -> int | None:
+    ref = parse_topic(topic)
+    return None if ref is None else ref.node
+
+
+class _Plan:
+    """How one topic's messages become a row, learnt from its first message.
+
+    Valid while a message has the same keys, array lengths and link sources;
+    otherwise the row is built field by field by `flatten`.
+    """
+
+    def __init__(self, message: dict[str, Any]) -> None:
+        self.keys = tuple(message)
+        self.scalars = [k for k, v in message.items() if not isinstance(v, list | dict)]
+        self.lists = [(k, len(v)) for k, v in message.items()
+                      if isinstance(v, list) and all(not isinstance(x, list | dict) for x in v)]
+        self.links = [(k, tuple(d["from"] for d in v), tuple(x for x in v[0] if x != "from"))
+                      for k, v in message.items() if isinstance(v, list) and v
+                      and all(isinstance(d, dict) and "from" in d for d in v)]
+        n_parts = len(self.scalars) + len(self.lists) + len(self.links)
+        self.valid = n_parts == len(message) and all(
+            tuple(d) == ("from", *subs) for _k, _f, subs in self.links for d in message[_k])
+        self.names = list(self.scalars)
+        for key, n in self.lists:
+            self.names += [f"{key}_{i}" for i in range(1, n + 1)]
+        for _key, sources, subs in self.links:
+            self.names += [f"link_{s}_{sub}" for s in sources for sub in subs]
+        self.get_scalars = itemgetter(*self.scalars) if len(self.scalars) > 1 else None
+        self.get_subs = [itemgetter(*subs) if len(subs) > 1 else None
+                         for _k, _s, subs in self.links]
+        self.order: Any = None  # itemgetter from plan values to table columns
+        self.width = 0
+
+    def values(self, message: dict[str, Any]) -> list[Any] | None:
+        if tuple(message) != self.keys:
+            return None
+        if self.get_scalars is not None:
+            values = list(self.get_scalars(message))
+        else:
+            values = [message[k] for k in self.scalars]
+        for key, n in self.lists:
+            items = message[key]
+            if len(items) != n:
+                return None
+            values += items
+        for (key, sources, subs), get in zip(self.links, self.get_subs, strict=True):
+            decisions = message[key]
+            if len(decisions) != len(sources):
+                return None
+            for decision, source in zip(decisions, sources, strict=True):
+                if decision.get("from") != source or len(decision) != len(subs) + 1:
+                    return None
+                if get is None:
+                    values.append(decision[subs[0]])
+                else:
+                    values += get(decision)
+        return values
+
+
+class CsvTable:
+    """One kind's CSV file; the header is written last, once every column is known."""
+
+    def __init__(self, path: Path, with_node: bool) -> None:
+        self.path = path
+        self.body_path = path.with_name(f".{path.name}.body")
+        self._body: IO[str] = open(self.body_path, "w", newline="")  # noqa: SIM115
+        self._writer = csv.writer(self._body, lineterminator="\n")
+        self.columns = ["t", "node"] if with_node else ["t"]
+        self.index = {name: i for i, name in enumerate(self.columns)}
+        self.widths: list[tuple[int, int]] = []  # (rows, width) runs, widths only grow
+        self.rows = 0
+        self._plans: dict[str, _Plan] = {}
+
+    def _column(self, name: str) -> int:
+        i = self.index.get(name)
+        if i is None:
+            i = self.index[name] = len(self.columns)
+            self.columns.append(name)
+        return i
+
+    def add(self, topic: str, node: int | None, message: dict[str, Any]) -> None:
+        plan = self._plans.get(topic)
+        if plan is None:
+            plan = self._plans[topic] = _Plan(message)
+        values = plan.values(message) if plan.valid else None
+        if values is None:
+            row = self._generic_row(node, message)
+        else:
+            if plan.order is None or plan.width != len(self.columns):
+                self._order(plan)
+            values.append(node)
+            values.append(None)
+            row = plan.order(values)
+        width = len(row)
+        if self.widths and self.widths[-1][1] == width:
+            self.widths[-1] = (self.widths[-1][0] + 1, width)
+        else:
+            self.widths.append((1, width))
+        self._writer.writerow(row)
+        self.rows += 1
+
+    def _order(self, plan: _Plan) -> None:
+        """Map table columns to the plan's values (then node, then an empty cell)."""
+        for name in plan.names:
+            self._column(name)
+        n = len(plan.names)
+        source = {name: i for i, name in enumerate(plan.names)}
+        source["node"] = n
+        plan.order = itemgetter(*(source.get(c, n + 1) for c in self.columns))
+        plan.width = len(self.columns)
+
+    def _generic_row(self, node: int | None, message: dict[str, Any]) -> list[Any]:
+        row: list[Any] = [None] * len(self.columns)
+        if node is not None:
+            row[1] = node
+        for name, value in flatten(message):
+            i = self._column(name)
+            if i >= len(row):
+                row.extend([None] * (i + 1 - len(row)))
+            row[i] = value
+        return row
+
+    def close(self) -> Path:
+        self._body.close()
+        final = len(self.columns)
+        with open(self.path, "w", newline="") as out:
+            csv.writer(out, lineterminator="\n").writerow(self.columns)
+            with open(self.body_path, newline="") as body:
+                if all(width == final for _rows, width in self.widths):
+                    shutil.copyfileobj(body, out, 1 << 20)
+                else:
+                    self._pad(body, out, final)
+        self.body_path.unlink()
+        return self.path
+
+    def _pad(self, body: IO[str], out: IO[str], final: int) -> None:
+        reader, writer = csv.reader(body), csv.writer(out, lineterminator="\n")
+        for rows, width in self.widths:
+            pad = [""] * (final - width)
+            for _ in range(rows):
+                writer.writerow(next(reader) + pad)
+
+
+@dataclass
+class ExportResult:
+    tables: dict[str, Path]
+    messages: int  # messages read from the trace
+    truncated: bool
+    error: str | None
+
+
+def export_csv(trace: Path, out: Path) -> ExportResult:
+    """Write <kind>.csv files into `out`, streaming, in one pass over the trace."""
+    out.mkdir(parents=True, exist_ok=True)
+    return _export_kinds(trace, out, None, None)
+
+
+def _export_kinds(trace: Path, out: Path, only: set[str] | None,
+                  exclude: set[str] | None) -> ExportResult:
+    contents = TraceContents()
+    tables: dict[str, CsvTable] = {}
+    by_topic: dict[str, tuple[CsvTable, int | None] | None] = {}
+    try:
+        for topic, record in iter_records(trace, contents):
+            target = by_topic.get(topic, False)
+            if target is False:
+                kind = topic_kind(topic)
+                wanted = kind is not None and (only is None or kind in only) and (
+                    exclude is None or kind not in exclude)
+                target = by_topic[topic] = _table_for(topic, out, tables) if wanted else None
+            if target is None:
+                continue
+            message = decode(record.data)
+            if message is not None:
+                target[0].add(topic, target[1], message)
+    finally:
+        paths = {name: table.close() for name, table in tables.items()}
+    return ExportResult(paths, contents.messages, contents.truncated, contents.error)
+
+
+def _table_for(topic: str, out: Path, tables: dict[str, CsvTable]
+               ) -> tuple[CsvTable, int | None] | None:
+    kind = topic_kind(topic)
+    if kind is None:
+        return None
+    name = TABLE_NAMES.get(kind, kind)
+    node = node_of(topic)
+    if name not in tables:
+        tables[name] = CsvTable(out / f"{name}.csv", with_node=node is not None)
+    return tables[name], node
+
+
+def export_parquet(trace: Path, out: Path) -> ExportResult:
+    """Parquet tables: the CSV tables, converted by pyarrow's C++ reader (types inferred
+    over the whole column, empty cells as nulls)."""
+    import pyarrow.csv as pa_csv
+    import pyarrow.parquet as pq
+
+    staging = out / ".csv-staging"
+    try:
+        result = export_csv(trace, staging)
+        paths = {}
+        for name, path in result.tables.items():
+            table = pa_csv.read_csv(
+                path,
+                read_options=pa_csv.ReadOptions(block_size=1 << 30),
+                convert_options=pa_csv.ConvertOptions(strings_can_be_null=True),
+            )
+            paths[name] = out / f"{name}.parquet"
+            pq.write_table(table, paths[name], compression="zstd")
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return ExportResult(paths, result.messages, result.truncated, result.error)

@@ -1,0 +1,92 @@
+"""The co-simulation as users run it: real processes, a real Zenoh bus, real MCAP traces."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from orchestrator.trace.metrics import trace_metrics
+from orchestrator.trace.reader import read_metadata
+from tests.helpers.cosim import THREE_FOLLOWERS, cosim, pid_alive, plant_states, summary, write_scenario
+
+
+@pytest.fixture(scope="module")
+def three_run(tmp_path_factory: pytest.TempPathFactory, fmus: Path) -> Path:
+    tmp = tmp_path_factory.mktemp("three")
+    scenario = write_scenario(tmp / "three.toml", THREE_FOLLOWERS)
+    cosim("run", str(scenario), "--out", str(tmp / "run"))
+    return tmp / "run"
+
+
+def test_three_followers_synchronise_one_process_per_agent(three_run: Path) -> None:
+    result = summary(three_run)
+    assert result["recording"]["complete"] is True
+    participants = read_metadata(three_run / "trace.mcap")["participants"]
+    agents = [p for p in participants if p["name"].startswith("agent-")]
+    assert sorted(p["name"] for p in agents) == ["agent-1", "agent-2", "agent-3"]
+    pids = {p["pid"] for p in participants}
+    assert len(pids) == len(participants) == 6  # 3 agents, leader, orchestrator, recorder
+    metrics, _ = trace_metrics(three_run / "trace.mcap", t_from=2.0)
+    # over t in [2, 3] s, after starting up to 0.3 rad and 1 rad/s away from the leader
+    assert metrics["last_5s"]["max_abs_q_error"] < 0.01
+    assert metrics["last_5s"]["max_abs_qd_error"] < 0.02
+
+
+def test_every_process_is_gone_after_a_run(three_run: Path) -> None:
+    pids = summary(three_run)["pids"]
+    assert len(pids) == 6
+    assert [name for name, pid in pids.items() if pid_alive(pid)] == []
+
+
+@pytest.mark.parametrize("loss", [None, 0.2])
+def test_distributed_run_equals_reference_bit_for_bit(tmp_path: Path, fmus: Path, loss: float | None) -> None:
+    extra = ["--duration", "1", "--seed", "3"]
+    if loss is not None:
+        extra += ["--set", f"links.default.p={loss}"]
+    cosim("reference", "default", *extra, "--out", str(tmp_path / "ref"))
+    cosim("run", "default", *extra, "--out", str(tmp_path / "run"))
+    reference = plant_states(tmp_path / "ref" / "trace.mcap")
+    distributed = plant_states(tmp_path / "run" / "trace.mcap")
+    assert len(reference) == 5 * 1000
+    assert distributed == reference  # exact float equality at every step and node
+    if loss is not None:
+        links = summary(tmp_path / "run")["links"]
+        assert summary(tmp_path / "ref")["links"] == links
+        dropped = sum(edge["dropped"] for edge in links.values())
+        assert dropped > 0
+
+
+def test_two_lossy_runs_with_one_seed_are_identical_and_run_at_once(tmp_path: Path, fmus: Path) -> None:
+    """Two runs started together on one machine: same seed, same trace; no cross-talk."""
+    import subprocess
+    import sys
+
+    from tests.helpers.cosim import REPO
+
+    procs = [
+        subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "run", "default", "--duration", "1",
+                          "--loss", "0.2", "--seed", "5", "--out", str(tmp_path / name)],
+                         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for name in ("a", "b")
+    ]
+    for proc in procs:
+        _out, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err[-2000:]
+    a, b = (plant_states(tmp_path / name / "trace.mcap") for name in ("a", "b"))
+    assert a == b
+    for name in ("a", "b"):
+        recording = summary(tmp_path / name)["recording"]
+        # both runs use the same run id: a message of the other run would make the counts differ
+        assert recording["complete"] is True
+        assert recording["recorded"] == recording["published"]
+
+
+def test_realtime_mode_is_paced_and_reports_lateness(tmp_path: Path, fmus: Path) -> None:
+    cosim("run", "default", "--duration", "0.5", "--realtime", "--out", str(tmp_path / "rt"))
+    realtime = summary(tmp_path / "rt")["realtime"]
+    assert set(realtime) == {"rtf", "deadline_misses", "lateness_p50_ms", "lateness_p99_ms",
+                             "lateness_max_ms"}
+    # paced to the wall clock: never faster than real time
+    assert 0 < realtime["rtf"] <= 1.01
+    assert realtime["lateness_p50_ms"] <= realtime["lateness_p99_ms"] <= realtime["lateness_max_ms"]

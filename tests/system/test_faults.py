@@ -1,0 +1,174 @@
+"""Faults injected into real runs: each ends in one clear sentence, no process left, a readable trace."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from orchestrator.trace.reader import TraceContents, iter_messages, read_metadata
+from tests.helpers.cosim import REPO, pid_alive, plant_states, summary
+
+
+def start_run(out: Path, run_id: str, *extra: str, duration: str = "60") -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "orchestrator.cli", "run", "default", "--duration", duration,
+         "--run-id", run_id, "--out", str(out), *extra],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
+    )
+
+
+def pids_of(run_id: str) -> dict[str, int]:
+    """name -> pid of every process of the run (found by its unique run id)."""
+    found = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            argv = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        args = [a.decode(errors="replace") for a in argv if a]
+        if "orchestrator.cli" not in args or run_id not in args:
+            continue
+        command = args[args.index("orchestrator.cli") + 1]
+        if command == "agent":
+            command = f"agent-{args[args.index('--id') + 1]}"
+        elif command == "record":
+            command = "recorder"
+        found[command] = int(entry.name)
+    return found
+
+
+def wait_until_stepping(out: Path, run_id: str, timeout: float = 60.0) -> dict[str, int]:
+    """Wait until the run's processes are up and the lockstep has run for a while."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        pids = pids_of(run_id)
+        trace = out / "trace.mcap"
+        if "orchestrator" in pids and trace.exists() and trace.stat().st_size > 200_000:
+            return pids
+        time.sleep(0.2)
+    raise AssertionError(f"run {run_id} did not start stepping within {timeout} s")
+
+
+def finish(proc: subprocess.Popen[str], timeout: float = 60.0) -> tuple[int, str]:
+    _out, err = proc.communicate(timeout=timeout)
+    return proc.returncode, err
+
+
+def events(trace: Path) -> list[dict]:
+    return [m for topic, m in iter_messages(trace, TraceContents()) if topic.endswith("/events")]
+
+
+def assert_all_gone(pids: dict[str, int], within: float) -> None:
+    deadline = time.monotonic() + within
+    while time.monotonic() < deadline and any(pid_alive(p) for p in pids.values()):
+        time.sleep(0.1)
+    assert [n for n, p in pids.items() if pid_alive(p)] == []
+
+
+def test_agent_killed_aborts_naming_it_detected_by_liveliness(tmp_path: Path, fmus: Path) -> None:
+    proc = start_run(tmp_path / "run", "fault-kill-abort")
+    pids = wait_until_stepping(tmp_path / "run", "fault-kill-abort")
+    killed_at = time.time()
+    os.kill(pids["agent-3"], signal.SIGKILL)
+    code, err = finish(proc)
+    assert code == 1
+    assert "agent 3 lost" in err.strip().splitlines()[-1]
+    lost = [e for e in events(tmp_path / "run" / "trace.mcap") if e["kind"] == "agent_lost"]
+    assert len(lost) == 1 and lost[0]["agent"] == 3
+    assert "liveliness" in lost[0]["message"]
+    assert lost[0]["wall_time"] - killed_at < 1.0  # noticed within 1 s, not by the 5 s deadline
+    assert_all_gone(pids, within=1.0)
+
+
+@pytest.mark.parametrize("policy", ["hold", "zero"])
+def test_agent_killed_with_policy_continues(tmp_path: Path, fmus: Path, policy: str) -> None:
+    run_id = f"fault-kill-{policy}"
+    proc = start_run(tmp_path / "run", run_id, "--set", f"simulation.on_agent_loss={policy}",
+                     duration="8")
+    pids = wait_until_stepping(tmp_path / "run", run_id)
+    os.kill(pids["agent-2"], signal.SIGKILL)
+    code, err = finish(proc, timeout=120)
+    assert code == 0, err
+    assert "agent-2 lost" in err
+    result = summary(tmp_path / "run")
+    assert result["lost_agents"] == ["agent-2"]
+    assert result["steps"] == 8000  # the run went on to its end
+    assert result["recording"]["complete"] is True
+    assert result["recording"]["lost_publishers"] == ["agent-2"]
+    controls = [m for topic, m in iter_messages(tmp_path / "run" / "trace.mcap", TraceContents())
+                if topic.endswith("/agent/3/control")]
+    # agent 3 receives from agent 2: after the loss it holds 2's last state, so that link's age grows
+    ages = [d["age"] for m in controls for d in m["links"] if d["from"] == 2]
+    assert ages[-1] > 1000
+    assert_all_gone(pids, within=1.0)
+
+
+def test_hung_agent_is_caught_by_the_step_deadline(tmp_path: Path, fmus: Path) -> None:
+    proc = start_run(tmp_path / "run", "fault-stop", "--set", "simulation.step_deadline=1.0")
+    pids = wait_until_stepping(tmp_path / "run", "fault-stop")
+    os.kill(pids["agent-4"], signal.SIGSTOP)
+    code, err = finish(proc)
+    assert code == 1
+    last = err.strip().splitlines()[-1]
+    assert "agent 4" in last and "deadline" in last
+    assert_all_gone(pids, within=6.0)
+
+
+@pytest.mark.parametrize("victim", ["orchestrator", "leader", "recorder"])
+def test_core_process_killed_everyone_exits(tmp_path: Path, fmus: Path, victim: str) -> None:
+    run_id = f"fault-{victim}"
+    proc = start_run(tmp_path / "run", run_id)
+    pids = wait_until_stepping(tmp_path / "run", run_id)
+    os.kill(pids[victim], signal.SIGKILL)
+    others = {n: p for n, p in pids.items() if n != victim and n != "run"}
+    assert_all_gone(others, within=5.0)
+    code, err = finish(proc)
+    assert code == 1
+    assert victim in err.strip().splitlines()[-1]
+    # the trace is readable up to the kill
+    contents = TraceContents()
+    states = plant_states(tmp_path / "run" / "trace.mcap")
+    last = max(step for (_node, step) in states)
+    assert last > 50
+    assert set(states) >= {(i, s) for i in range(1, 6) for s in range(last - 20)}  # no holes
+    list(iter_messages(tmp_path / "run" / "trace.mcap", contents))
+    assert contents.truncated == (victim == "recorder")
+
+
+@pytest.mark.parametrize(("sig", "expected"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_interrupted_run_stops_everything_and_finishes_the_trace(
+    tmp_path: Path, fmus: Path, sig: int, expected: int
+) -> None:
+    run_id = f"fault-sig{sig}"
+    proc = start_run(tmp_path / "run", run_id)
+    pids = wait_until_stepping(tmp_path / "run", run_id)
+    proc.send_signal(sig)
+    code, _err = finish(proc)
+    assert code == expected
+    assert_all_gone(pids, within=1.0)
+    meta = read_metadata(tmp_path / "run" / "trace.mcap")  # via the summary index: file finished
+    assert meta["end"]["ok"] is False
+    assert (tmp_path / "run" / "summary.json").exists()
+
+
+def test_unstable_gains_stop_within_one_step_naming_the_agent(tmp_path: Path, fmus: Path) -> None:
+    proc = start_run(tmp_path / "run", "fault-nan", "--set", "control.c=1e7", duration="5")
+    code, err = finish(proc, timeout=120)
+    assert code == 1
+    last = err.strip().splitlines()[-1]
+    assert "agent" in last and "step" in last and "likely cause" in last
+    errors = [e for e in events(tmp_path / "run" / "trace.mcap") if e["kind"] == "numerical"]
+    assert errors
+    fault_step = errors[0]["step"]
+    # the trace is kept up to that step, and the lockstep did not go past it
+    steps = {step for (_node, step) in plant_states(tmp_path / "run" / "trace.mcap")}
+    assert max(steps) <= fault_step
+    assert max(steps) >= fault_step - 1

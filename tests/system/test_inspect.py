@@ -1,0 +1,77 @@
+"""cosim inspect: metadata, topics, links, faults; metrics equal summary.json's."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from orchestrator.cli import main
+from tests.helpers.cosim import truncate
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def inspect_json(trace: Path, capsys: pytest.CaptureFixture[str], *extra: str) -> dict:
+    assert main(["inspect", str(trace), "--json", *extra]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+@pytest.mark.parametrize("which", ["reference", "distributed"])
+def test_metrics_equal_summary(which: str, request: pytest.FixtureRequest,
+                               capsys: pytest.CaptureFixture[str]) -> None:
+    trace = request.getfixturevalue(which)
+    report = inspect_json(trace, capsys)
+    summary = json.loads((trace.parent / "summary.json").read_text())
+    for key, value in report["metrics"].items():
+        assert summary[key] == value, key
+    assert report["links"] == summary["links"]
+    assert report["metadata"]["scenario"]["name"] == "default"
+    assert {"graph", "seeds", "versions", "participants"} <= set(report["metadata"])
+    topics = {t["topic"]: t for t in report["topics"]}
+    state = topics["cosim/default/plant/1/state"]
+    assert state["schema"] == "cosim.PlantState" and state["messages"] == 1000
+    assert state["rate_per_s"] == pytest.approx(1000.0)
+    assert report["complete"] and not report["faults"]
+
+
+def test_narrowing(distributed: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    report = inspect_json(distributed, capsys, "--topic", "agent/3/*", "--from", "0.5",
+                          "--to", "0.7")
+    assert {t["topic"] for t in report["topics"]} == {"cosim/default/agent/3/control",
+                                                     "cosim/default/agent/3/state"}
+    assert all(t["messages"] in (200, 201) for t in report["topics"])
+    assert set(report["links"]) == {"0->3", "2->3"}
+    assert report["links"]["0->3"]["sent"] in (200, 201)
+
+
+def test_human_report(reference: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["inspect", str(reference)]) == 0
+    text = capsys.readouterr().out
+    assert "scenario default" in text and "sync metrics" in text and "cosim.AgentControl" in text
+
+
+def test_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["inspect", str(tmp_path / "missing.mcap")]) == 2
+    (tmp_path / "x.mcap").write_text("not mcap")
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert main(["inspect", str(tmp_path / "x.mcap")]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_truncated_inspect(distributed: Path, tmp_path: Path,
+                           capsys: pytest.CaptureFixture[str]) -> None:
+    cut = truncate(distributed, tmp_path / "cut.mcap")
+    report = inspect_json(cut, capsys)
+    assert report["truncated"] and 0 < report["messages_read"] < 22000
+    assert main(["inspect", str(cut)]) == 0
+    assert "CUT SHORT" in capsys.readouterr().out
+
+
+def test_shutil_copy_is_identical(reference: Path, tmp_path: Path,
+                                  capsys: pytest.CaptureFixture[str]) -> None:
+    copy = tmp_path / "copy.mcap"
+    shutil.copy(reference, copy)
+    assert inspect_json(copy, capsys)["metrics"] == inspect_json(reference, capsys)["metrics"]
