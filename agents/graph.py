@@ -1,4 +1,4 @@
-"""Graph maths of SPEC.md §1: adjacency, degrees, Laplacian, pinning, Lemma 3.
+"""Graph maths of docs/PROTOCOL.md §1: adjacency, degrees, Laplacian, pinning, Lemma 3.
 
 Nodes are numbered as in the chapter: followers 1..N, the leader 0. Matrices
 are indexed 0..N-1 for followers 1..N. An edge (j, i) means node i receives
@@ -49,7 +49,7 @@ class Graph:
 
 
 def adjacency_matrix(followers: int, edges: tuple[tuple[int, int, float], ...]) -> np.ndarray:
-    """A = [a_ij], a_ij > 0 iff there is an edge j -> i (SPEC.md §1)."""
+    """A = [a_ij], a_ij > 0 iff there is an edge j -> i (docs/PROTOCOL.md §1)."""
     adjacency = np.zeros((followers, followers))
     for j, i, weight in edges:
         adjacency[i - 1, j - 1] = weight
@@ -82,7 +82,7 @@ def lyapunov_p(adjacency: np.ndarray, pinning: np.ndarray, form: str = "correcte
     """P of Lemma 3.
 
     ``form="corrected"``: P = diag(w_i / q_i), the standard M-matrix result
-    (SPEC.md §1). ``form="chapter"``: P = diag(1 / q_i) as the chapter prints
+    (docs/PROTOCOL.md §1). ``form="chapter"``: P = diag(1 / q_i) as the chapter prints
     it, which is not positive definite for every strongly connected graph.
     """
     q = lemma3_q(adjacency, pinning)

@@ -1,4 +1,4 @@
-"""Seeded receiver-side link models (DESIGN.md "Links are modelled, not left to chance").
+"""Seeded receiver-side link models (docs/ARCHITECTURE.md, "Links are modelled, not left to chance").
 
 The transport is reliable; each receiver decides, from a per-edge seeded
 generator, which messages it lets through and when. The model lives with the

@@ -1,4 +1,4 @@
-"""The cooperative tracking protocol of Theorem 1 (SPEC.md §3-§4), one equation per function.
+"""The cooperative tracking protocol of Theorem 1 (docs/PROTOCOL.md §3-§4), one equation per function.
 
 Everything here is what node i can compute from what it receives: its own
 measured state x_i, its in-neighbours' states x_j, the leader's x_0 if it is
@@ -37,7 +37,7 @@ def make_basis(neurons: int, slope: float, seed: int, node: int, input_scale: fl
 
 
 def basis_phi(basis: Basis, x: State) -> np.ndarray:
-    """φ_i(x_i) ∈ R^η, the log-sigmoid activations (SPEC.md §4)."""
+    """φ_i(x_i) ∈ R^η, the log-sigmoid activations (docs/PROTOCOL.md §4)."""
     s = basis.input_weights @ np.array(x) + basis.biases
     with np.errstate(over="ignore"):  # e^{-k s} → inf for a huge state: φ → 0, which is right
         return 1.0 / (1.0 + np.exp(-basis.slope * s))

@@ -89,8 +89,7 @@ class Outbox:
         if publisher is None:
             publisher = self.session.declare_publisher(
                 # BLOCK: never drop under congestion (links are modelled, not left to chance).
-                # express=False: measured no slower on the 3-hop relay (p50 145-150 µs vs
-                # 155-183 µs express) and a put costs 0.6 µs instead of 9 (docs/BENCHMARKS.md)
+                # express=False: docs/BENCHMARKS.md, "Levers"
                 key, congestion_control=zenoh.CongestionControl.BLOCK, express=self.express
             )
             self._publishers[key] = publisher

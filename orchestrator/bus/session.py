@@ -96,10 +96,7 @@ def open_session(endpoint: str, tls: TlsFiles | None = None, mesh: bool = False)
 
     Every message takes two hops, through the router. ``mesh=True`` makes a
     loopback process a peer with direct links to the others instead: one hop,
-    measured 83-87 µs vs 152-177 µs ping-pong round trip, but runs started with
-    it stalled at step 0 once in about twenty (a neighbour's message or token
-    lost while the mesh formed) and a token flapped once in a 45-minute soak,
-    so runs do not use it (docs/BENCHMARKS.md, "Levers").
+    but not used by runs (why: docs/BENCHMARKS.md, "Levers").
     """
     tls = tls or _process_tls
     if mesh and is_loopback(endpoint):

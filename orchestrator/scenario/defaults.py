@@ -39,7 +39,8 @@ DEFAULTS: dict[str, Any] = {
         "slope": 1.0,  # k of 1/(1+e^{-k s})
         "input_scale": 1.0,  # input weights and biases ~ U(-s, s), seeded
         "gains": "scenario",  # "scenario" or "theorem" (λ, c from (31)-(32))
-        "lyapunov_weights": "corrected",  # p_i: "corrected" (SPEC §1), "chapter", or "local" (p_i = 1)
+        # p_i of (30): "corrected" (docs/PROTOCOL.md §1), "chapter", or "local" (p_i = 1)
+        "lyapunov_weights": "corrected",
     },
     "leader": {
         "signal": "sine",  # "sine" | "step" | "square" | "sines"

@@ -13,12 +13,10 @@ from typing import Any
 
 from mcap.writer import IndexType
 
-# A recorder killed mid-run loses its open chunk, so chunks are not large. mcap's
-# writer keeps one ChunkIndex per chunk in memory until finish() (with a per-channel
-# dict of message-index offsets), which made the recorder's RSS grow with the length
-# of the run: 151 KiB per 1000 steps of `default` at 64 KiB chunks, 19 KiB at 1 MiB.
-# `orchestrator.trace.writer.ChunkIndexSpill` moves them to an anonymous temporary file instead.
-# Message indexes stay: Foxglove's indexed reader refuses chunks without them.
+# A recorder killed mid-run loses its open chunk, so chunks are not large; mcap's Writer
+# keeps one ChunkIndex per chunk until finish(), which `orchestrator.trace.writer.ChunkIndexSpill`
+# moves to disk (docs/BENCHMARKS.md, "Recorder"). Message indexes stay: Foxglove's indexed reader
+# refuses chunks without them.
 CHUNK_SIZE = 1024 * 1024
 INDEXES = IndexType.ALL
 NUMBER = {"type": "number"}

@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import atexit
 import functools
+import re
 import shutil
 import tempfile
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -64,3 +66,14 @@ def reference(p: dict[str, float], u: float, q0: float, qd0: float, t_end: float
                     rtol=1e-12, atol=1e-12)
     assert sol.success, sol.message
     return sol.y[0], sol.y[1]
+
+
+def me_only_copy(tmp_path: Path) -> Path:
+    """The FMI 3.0 pendulum re-labelled as model exchange only (a plant `cosim` must refuse)."""
+    src = fmu_path("Pendulum", 3)
+    dst = tmp_path / "me_only.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        xml = zin.read("modelDescription.xml").decode()
+        xml = re.sub(r"<CoSimulation [^>]*/>", '<ModelExchange modelIdentifier="Pendulum"/>', xml)
+        zout.writestr("modelDescription.xml", xml)
+    return dst

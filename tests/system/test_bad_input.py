@@ -7,7 +7,7 @@ nothing written into --out (no trace.mcap, no logs/).
 Each case runs under both ways of starting the command line: the `cosim`
 console script, and `python -m orchestrator.cli` (how tests/cosim_helpers.py
 and the launcher start it). The function-level messages of the scenario loader
-are tests/test_scenario.py's business; here only the end-to-end behaviour.
+are tests/unit/test_scenario.py's business; here only the end-to-end behaviour.
 """
 
 from __future__ import annotations
@@ -20,9 +20,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from test_fmu_adapter import _me_only_copy
 
 from tests.helpers.cosim import REPO, write_scenario
+from tests.helpers.fmus import me_only_copy
 
 COSIM_SCRIPT = str(Path(sys.executable).parent / "cosim")
 ENTRIES = {"script": [COSIM_SCRIPT], "module": [sys.executable, "-m", "orchestrator.cli"]}
@@ -84,7 +84,7 @@ def test_corrupt_fmu(tmp_path: Path, entry: str) -> None:
 
 
 def test_fmu_not_co_simulation(tmp_path: Path, entry: str) -> None:
-    fmu = _me_only_copy(tmp_path)
+    fmu = me_only_copy(tmp_path)
     scenario = scenario_with_plant(tmp_path, fmu)
     for args, out in commands(tmp_path, scenario):
         line = refused(entry, *args, out=out)

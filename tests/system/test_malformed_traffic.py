@@ -38,13 +38,13 @@ import pytest
 import zenoh
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
-from test_faults import finish, start_run, wait_until_stepping
 
 from orchestrator.bus.session import free_loopback_port, open_session
 from orchestrator.trace.contract import FOREIGN
 from orchestrator.trace.inspect import inspect_trace
 from orchestrator.trace.reader import TraceContents, iter_records, read_metadata
 from tests.helpers.cosim import cosim, pid_alive, plant_states, summary
+from tests.helpers.runs import finish, start_run, wait_until_stepping
 
 N_MESSAGES = 300
 LAST_STEP = 1700  # of the 2000 steps: the batch is out before the run ends
@@ -264,8 +264,8 @@ def test_the_batch_covers_every_target_and_kind() -> None:
     # Deterministic from one process to the next (derandomized). Not compared with a second draw
     # in this process: Hypothesis also draws constants from the modules loaded so far, so a draw
     # after other test modules were imported differs from the one made at import.
-    draw = [sys.executable, "-c", "import test_malformed_traffic as t; print(repr(t.BATCH))"]
-    draws = [subprocess.run(draw, cwd=Path(__file__).parent, capture_output=True, text=True,
+    draw = [sys.executable, "-c", "import tests.system.test_malformed_traffic as t; print(repr(t.BATCH))"]
+    draws = [subprocess.run(draw, cwd=Path(__file__).parents[2], capture_output=True, text=True,
                             check=True).stdout for _ in range(2)]
     assert draws[0] == draws[1] and draws[0].count("Bad(") == N_MESSAGES
     assert {m.key for m in BATCH} == set(TARGETS)

@@ -1,6 +1,6 @@
 """Soak: 10 minutes of simulated time under 10 % loss, with every process's memory flat.
 
-Run with `make soak` (or `pytest -m soak tests/test_soak.py`). The run's folder
+Run with `make soak` (or `pytest -m soak tests/system/test_soak.py`). The run's folder
 is COSIM_SOAK_OUT when set (kept afterwards), else a pytest tmp folder; it is
 printed, and `soak.json` in it holds the measured table.
 
@@ -18,7 +18,7 @@ the /proc growth while stepping, after a minute of warm-up, below 10 MiB for
 every process (the launcher then computes summary.json: its peak after the run
 is reported, not bounded). The
 recorder's used to grow ~19 KiB per 1000 steps with mcap's in-memory chunk
-index; it keeps that index on disk now (orchestrator/trace.py ChunkIndexSpill).
+index; it keeps that index on disk now (orchestrator/trace/writer.py ChunkIndexSpill).
 """
 
 from __future__ import annotations
@@ -32,10 +32,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from test_faults import pids_of, wait_until_stepping
 
 from orchestrator.trace.reader import TraceContents, iter_messages, read_metadata
 from tests.helpers.cosim import REPO, summary
+from tests.helpers.runs import pids_of, wait_until_stepping
 
 DURATION_S = 600
 LOSS = 0.1

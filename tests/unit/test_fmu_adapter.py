@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from plant_fmu.adapter import FMUError, PlantFMU, PlantOutputs, check_fmu
-from tests.helpers.fmus import MAPPING, fmu_path
+from tests.helpers.fmus import MAPPING, fmu_path, me_only_copy
 
 ARRAY_MAPPING = {"torque": "tau[1]", "position": "y[1]", "velocity": "y[2]"}
 
@@ -110,16 +110,6 @@ def test_plant_outputs_is_frozen() -> None:
 # ------------------------------------------------------------------ errors
 
 
-def _me_only_copy(tmp_path: Path) -> Path:
-    src = fmu_path("Pendulum", 3)
-    dst = tmp_path / "me_only.fmu"
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
-        xml = zin.read("modelDescription.xml").decode()
-        xml = re.sub(r"<CoSimulation [^>]*/>", '<ModelExchange modelIdentifier="Pendulum"/>', xml)
-        zout.writestr("modelDescription.xml", xml)
-    return dst
-
-
 def test_missing_file(tmp_path: Path) -> None:
     path = tmp_path / "nope.fmu"
     with pytest.raises(FMUError, match=rf"^{re.escape(str(path))}: FMU file not found$"):
@@ -142,7 +132,7 @@ def test_zip_without_model_description(tmp_path: Path) -> None:
 
 
 def test_not_co_simulation(tmp_path: Path) -> None:
-    path = _me_only_copy(tmp_path)
+    path = me_only_copy(tmp_path)
     with pytest.raises(FMUError, match=r"me_only\.fmu: not a co-simulation FMU.*modelExchange"):
         PlantFMU(path, MAPPING)
 

@@ -1,4 +1,4 @@
-"""Graph maths of SPEC.md §1 (agents/graph.py) against hand computations."""
+"""Graph maths of docs/PROTOCOL.md §1 (agents/graph.py) against hand computations."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ PAPER = Graph(
     followers=5, edges=tuple((j, i, 1.0) for j, i in PAPER_EDGES), pinning=(0, 0, 1.0, 0, 0)
 )
 
-# SPEC.md §1's counterexample to the printed Lemma 3 (edges j -> i), pinned to 3.
+# docs/PROTOCOL.md §1's counterexample to the printed Lemma 3 (edges j -> i), pinned to 3.
 COUNTER_EDGES = [(2, 1), (3, 2), (4, 2), (5, 2), (1, 3), (1, 4), (1, 5)]
 COUNTER = Graph(
     followers=5, edges=tuple((j, i, 1.0) for j, i in COUNTER_EDGES), pinning=(0, 0, 1.0, 0, 0)

@@ -1,4 +1,4 @@
-"""The leader's command generator (leader/generator.py, SPEC.md §5 (64)-(65))."""
+"""The leader's command generator (leader/generator.py, docs/PROTOCOL.md §5 (64)-(65))."""
 
 from __future__ import annotations
 

@@ -80,5 +80,5 @@ def test_lost_messages_hold_the_last_value_and_age_grows() -> None:
     assert stats["sent"] == 1000
     assert stats["delivered"] + stats["dropped"] == 1000
     assert stats["longest_drop_burst"] >= 5
-    # mean age of the information for Bernoulli loss p is p/(1-p) steps (SPEC.md §6, in steps)
+    # mean age of the information for Bernoulli loss p is p/(1-p) steps (docs/PROTOCOL.md §6, in steps)
     assert abs(stats["mean_age_steps"] - 1.0) < 0.25

@@ -1,4 +1,4 @@
-"""The protocol of SPEC.md §3-§4 (agents/protocol.py, agents/controller.py) by hand."""
+"""The protocol of docs/PROTOCOL.md §3-§4 (agents/protocol.py, agents/controller.py) by hand."""
 
 from __future__ import annotations
 

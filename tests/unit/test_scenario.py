@@ -1,4 +1,4 @@
-"""Scenario loading (orchestrator/scenario.py): shipped files, --set, one-line errors."""
+"""Scenario loading (orchestrator/scenario/): shipped files, --set, one-line errors."""
 
 from __future__ import annotations
 
@@ -34,14 +34,15 @@ def test_shipped_scenarios_load(name: str) -> None:
 
 
 def test_paper_scenario_is_the_chapters() -> None:
-    control = load("paper").data["control"]
-    assert (control["c"], control["neurons"], control["kappa"]) == (1000.0, 3, 1.5)
+    control = load("paper").control
+    assert (control.c, control.neurons, control.kappa) == (1000.0, 3, 1.5)
     assert load("paper").h == 0.0002
 
 
 def test_overrides() -> None:
     scenario = load("default", ["control.c=200", "plants.3.parameters.J=1.5"])
-    assert scenario.data["control"]["c"] == 200
+    assert scenario.control.c == 200
+    assert scenario.document["control"]["c"] == 200  # what the trace's metadata records
     assert scenario.gains() == (10.0, 200.0)
     parameters = scenario.plant(3).parameters
     assert parameters["J"] == 1.5
