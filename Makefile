@@ -48,7 +48,7 @@ soak: $(FMUS)
 	$(BIN)/python -m pytest -q -m soak tests
 
 bench: $(FMUS)
-	$(BIN)/cosim bench
+	$(BIN)/cosim bench --levers --write-docs
 
 clean:
 	rm -rf build runs $(VENV)

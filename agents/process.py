@@ -14,7 +14,7 @@ import time
 from typing import TYPE_CHECKING
 
 from agents.links import LEADER
-from agents.node import NumericalFault
+from agents.node import FollowerNode, NumericalFault
 from agents.protocol import State
 from orchestrator.bus.codec import decode, encode, state_message
 from orchestrator.bus.participant import Participant
@@ -34,9 +34,11 @@ class RunOver(Exception):
 
 
 class AgentProcess:
-    def __init__(self, scenario: Scenario, node_id: int, run_id: str, endpoint: str) -> None:
+    def __init__(self, scenario: Scenario, node_id: int, run_id: str, endpoint: str,
+                 node: FollowerNode | None = None) -> None:
+        """``node``: a stand-in for the scenario's node, only to measure the bus's ceiling."""
         self.scenario = scenario
-        self.node = scenario.follower_node(node_id)
+        self.node = node or scenario.follower_node(node_id)
         self.id = node_id
         self.me = Participant(f"agent-{node_id}", run_id, endpoint)
         self.deadline = scenario.simulation.step_deadline

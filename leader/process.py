@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from typing import TYPE_CHECKING
 
+from leader.generator import CommandGenerator
 from orchestrator.bus.codec import clock_message, encode
 from orchestrator.bus.participant import Participant
 from orchestrator.errors import EXIT_PEER_LOST
@@ -13,8 +14,10 @@ if TYPE_CHECKING:
     from orchestrator.scenario import Scenario
 
 
-def run_leader(scenario: Scenario, run_id: str, endpoint: str) -> int:
-    leader = scenario.leader_generator()
+def run_leader(scenario: Scenario, run_id: str, endpoint: str,
+               generator: CommandGenerator | None = None) -> int:
+    """``generator``: a stand-in for the scenario's, only to measure the bus's ceiling."""
+    leader = generator or scenario.leader_generator()
     me = Participant("leader", run_id, endpoint)
     topics = me.topics
     me.inbox.subscribe(topics.clock)

@@ -16,6 +16,7 @@ EXIT_BAD_INPUT = 2  # bad input: one line, nothing started
 EXIT_PEER_LOST = 3  # a process whose run ended without it (orchestrator gone, never came)
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
 EXIT_TERMINATED = 143  # SIGTERM (128 + SIGTERM)
+EXIT_BROKEN_PIPE = 141  # stdout closed by its reader (`| head`), as a SIGPIPE death (128 + 13)
 
 TRACE_FILE = "trace.mcap"  # the name of a run's trace in its output folder
 

@@ -1,13 +1,17 @@
 """`cosim bench`: where the time of a step goes, measured in one run on this machine.
 
-(a) the bus floor: a 3-hop relay A → B → C → A between three processes over the
-    Zenoh configuration that runs use (loopback peers around a router);
-(b) the in-process reference's steps/s;
-(c) the distributed lockstep's steps/s and step time p50/p99 for N = 5, 10, 20
-    followers on ring-plus-chords graphs, with and without the recorder;
-(d) the cost per step of the FMU calls;
-and, in the full bench, --realtime at a 1 ms period with N = 5.
-Figures go to stdout (or --json) and into docs/BENCHMARKS.md ("## Lockstep").
+(a) the bus floor: a 3-hop relay A → B → C → A between three processes;
+(b) the in-process reference's steps/s, and the cost of one FMU call;
+(c) for N = 5, 10, 20 and 50 followers on ring-plus-chords graphs, with and
+    without recording: the distributed lockstep's steps/s and step times, and
+    the bus's ceiling measured beside it (`orchestrator.bench.bare`: the same
+    processes and messages without the work), so each row says what fraction
+    of the bus's own speed the run keeps;
+(d) for each N, the fastest --realtime period whose p99 lateness stays under
+    20 % of the period;
+(e) with --levers, each data-plane lever against its alternative, interleaved.
+Figures go to stdout (or --json); `--write-docs` puts them into
+docs/BENCHMARKS.md ("## Lockstep"), and only a full bench may do so.
 """
 
 from __future__ import annotations
@@ -24,14 +28,19 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.bus.session import free_loopback_port, open_router
+from orchestrator.errors import UsageError
 from orchestrator.scenario import REPO_ROOT
 from orchestrator.trace.metadata import software_versions
 
-BENCHMARKS_MD = REPO_ROOT / "docs" / "BENCHMARKS.md"
-SECTION = "## Lockstep"
-TARGET_STEPS_PER_S = 1000.0  # issue: at N = 5 with recording, a 1 ms period at least real time
-TARGET_FLOOR_RATIO = 3.0  # median step within 3x the 3-hop floor
-TARGET_LATENESS_P99_MS = 1.0
+FOLLOWERS = (5, 10, 20, 50)
+# steps per lockstep measurement: fewer for larger N, whose steps are slower
+STEPS = {5: 2000, 10: 1000, 20: 600, 50: 300}
+QUICK_STEPS = {5: 600, 10: 300, 20: 150, 50: 80}
+# the --realtime periods tried, fastest first [s]
+PERIODS = (0.0005, 0.00075, 0.001, 0.0015, 0.002, 0.003, 0.004, 0.005, 0.0075, 0.01, 0.015, 0.02,
+           0.03, 0.05, 0.075, 0.1)
+REALTIME_LATENESS_FRACTION = 0.2  # sustainable: p99 lateness under 20 % of the period
+SLOW_PERIOD_GAINS = ["control.c=5.0", "control.lambda=1.0", "control.adaptation_gain=0.0"]
 
 
 def ring_with_chords(followers: int) -> str:
@@ -55,33 +64,60 @@ def _cosim_process(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
 
 
-def lockstep(scenario: Path, steps: int, record: bool, work: Path, realtime: bool = False) -> dict[str, Any]:
-    """One distributed run; the orchestrator's own step timings."""
+RECORDER_PLACES = ("router", "router-callback", "process", None)  # see `lockstep`
+
+
+def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "router", bare: bool = False,
+             period: float | None = None) -> dict[str, Any]:
+    """One distributed run of ``steps`` steps; the orchestrator's own step timings.
+
+    ``recorder``: where the recorder runs: "router" (in the router's process, on its session,
+    samples taken off Zenoh's threads through a channel), "router-callback" (the same, samples
+    taken in Zenoh's callback), "process" (a client process of its own), None. ``bare``: the same processes
+    and messages without FMUs, controller maths or MCAP writing (`orchestrator.bench.bare`).
+    ``period``: --realtime at this control period [s] (else as fast as the bus allows).
+    """
+    from orchestrator.bench.bare import CountingWriter
+    from orchestrator.run.recorder import RecorderThread
     from orchestrator.scenario import load
 
-    followers = load(str(scenario)).graph.followers
+    h = period or 0.001
+    sets = [f"simulation.step={h!r}"] if period else []
+    if period and period > 0.0015:
+        # the scenario's gains make the sampled loop diverge at slower periods; these keep it
+        # finite (it tracks poorly, which a pacing probe does not mind): same arithmetic per step
+        sets += SLOW_PERIOD_GAINS
+    loaded = load(str(scenario), sets, duration=steps * h)
+    followers = loaded.graph.followers
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
     router = open_router(endpoint)
-    run_id = f"bench{os.getpid()}{followers}{int(record)}"
-    common = [str(scenario), "--run-id", run_id, "--endpoint", endpoint,
-              "--duration", repr(steps * 0.001)]
+    run_id = f"bench{os.getpid()}n{followers}{recorder or 'none'}{'bare' if bare else ''}".replace("-", "")
+    common = [str(scenario), "--run-id", run_id, "--endpoint", endpoint, "--duration", repr(steps * h),
+              *(arg for kv in sets for arg in ("--set", kv)), *(["--bare"] if bare else [])]
     out = work / run_id
     out.mkdir(parents=True, exist_ok=True)
     procs = []
+    in_router = None
     try:
-        if record:
+        if recorder in ("router", "router-callback"):
+            in_router = RecorderThread(loaded, run_id, out, router,
+                                       writer=CountingWriter() if bare else None,  # type: ignore[arg-type]
+                                       off_zenoh_threads=recorder == "router")
+        elif recorder == "process":
             procs.append(_cosim_process(["record", *common, "--out", str(out)], out / "recorder.log"))
         procs.append(_cosim_process(["leader", *common], out / "leader.log"))
         for i in range(1, followers + 1):
             procs.append(_cosim_process(["agent", *common, "--id", str(i)], out / f"agent{i}.log"))
         stats = out / "stats.json"
-        orchestrator = [*common, "--stats", str(stats), *([] if record else ["--no-recorder"]),
-                        *(["--realtime"] if realtime else [])]
+        orchestrator = [*common, "--stats", str(stats), *([] if recorder else ["--no-recorder"]),
+                        *(["--realtime"] if period else [])]
         started = time.perf_counter()
         code = _cosim_process(["orchestrator", *orchestrator], out / "orchestrator.log").wait()
         wall = time.perf_counter() - started
         for proc in procs:
             proc.wait(timeout=30)
+        if in_router is not None:
+            in_router.finish(30.0)
     finally:
         for proc in procs:
             if proc.poll() is None:
@@ -91,11 +127,10 @@ def lockstep(scenario: Path, steps: int, record: bool, work: Path, realtime: boo
         raise RuntimeError(f"bench run failed: {(out / 'orchestrator.log').read_text()[-500:]}")
     result = json.loads(stats.read_text())
     timing = result["step_time_us"]
-    return {"followers": followers, "record": record, "steps": steps,
-            "steps_per_s": steps / timing["total_s"],  # lockstep only, start-up excluded
-            "wall_s": wall,
-            "step_p50_us": timing["p50"], "step_p99_us": timing["p99"],
-            "realtime": result.get("realtime")}
+    return {"followers": followers, "record": recorder is not None, "recorder": recorder, "bare": bare,
+            "steps": steps, "steps_per_s": steps / timing["total_s"],  # lockstep only, start-up excluded
+            "wall_s": wall, "step_p50_us": timing["p50"], "step_p99_us": timing["p99"],
+            "period_s": period, "realtime": result.get("realtime")}
 
 
 def bus_floor(samples: int, work: Path, express: bool = False) -> dict[str, float]:
@@ -141,8 +176,72 @@ def fmu_cost(steps: int) -> dict[str, float]:
     return costs
 
 
-def run_bench(quick: bool) -> dict[str, Any]:
-    steps = 1000 if quick else 5000
+def interleaved(runs: dict[str, Any], rounds: int) -> dict[str, list[dict[str, Any]]]:
+    """Each named run, in turn, ``rounds`` times (A B A B ...): drifts of a shared machine's
+    speed hit every variant alike, and ratios are taken pair by pair."""
+    results: dict[str, list[dict[str, Any]]] = {name: [] for name in runs}
+    for _ in range(rounds):
+        for name, run in runs.items():
+            results[name].append(run())
+    return results
+
+
+def median(values: list[float]) -> float:
+    ordered = sorted(values)
+    mid = len(ordered) // 2
+    return ordered[mid] if len(ordered) % 2 else 0.5 * (ordered[mid - 1] + ordered[mid])
+
+
+def lockstep_rows(scenario: Path, steps: int, work: Path, record: bool, rounds: int) -> dict[str, Any]:
+    """The full run and its ceiling (the bare run), interleaved; the row of the table."""
+    recorder = "router" if record else None
+    runs = interleaved({"full": lambda: lockstep(scenario, steps, work, recorder),
+                        "bare": lambda: lockstep(scenario, steps, work, recorder, bare=True)}, rounds)
+    full, bare = runs["full"], runs["bare"]
+    ratios = [f["steps_per_s"] / b["steps_per_s"] for f, b in zip(full, bare, strict=True)]
+    row = dict(full[len(full) // 2])
+    row.update({"steps_per_s": median([r["steps_per_s"] for r in full]),
+                "step_p50_us": median([r["step_p50_us"] for r in full]),
+                "step_p99_us": median([r["step_p99_us"] for r in full]),
+                "ceiling_steps_per_s": median([r["steps_per_s"] for r in bare]),
+                "ratio_to_ceiling": median(ratios), "rounds": rounds})
+    return row
+
+
+def sustainable_period(scenario: Path, steps_per_s: float, seconds: float, work: Path,
+                       max_probes: int = 3) -> dict[str, Any]:
+    """The fastest period of PERIODS whose --realtime run keeps p99 lateness under 20 % of it.
+
+    A paced step is slower than a free-running one (every process wakes from idle at each
+    step), so the search starts at twice the free-running step time, goes slower until a
+    period holds, then tries the next faster one; at most ``max_probes`` runs of ``seconds``.
+    """
+    start = next((i for i, p in enumerate(PERIODS) if p >= 2.0 / steps_per_s), len(PERIODS) - 1)
+    probes: list[dict[str, Any]] = []
+
+    def probe(i: int) -> bool:
+        period = PERIODS[i]
+        run = lockstep(scenario, max(50, round(seconds / period)), work, "router", period=period)
+        rt = run["realtime"] or {}
+        held = rt.get("lateness_p99_ms", float("inf")) < REALTIME_LATENESS_FRACTION * 1e3 * period
+        probes.append({"period_s": period, "held": held, "overruns": rt.get("overruns"),
+                       "lateness_p99_ms": rt.get("lateness_p99_ms"), "rtf": rt.get("rtf")})
+        return held
+
+    best, i = None, start
+    while i < len(PERIODS) and len(probes) < max_probes:
+        if probe(i):
+            best = PERIODS[i]
+            break
+        i += 1
+    if best is not None and i == start and i > 0 and len(probes) < max_probes and probe(i - 1):
+        best = PERIODS[i - 1]
+    return {"realtime_sustainable_period_s": best, "probe_s": seconds, "probes": probes}
+
+
+def run_bench(quick: bool, levers: bool = False) -> dict[str, Any]:
+    steps = QUICK_STEPS if quick else STEPS
+    rounds = 1 if quick else 2
     with tempfile.TemporaryDirectory(prefix="cosim-bench-") as tmp:
         work = Path(tmp)
         floor = bus_floor(1000 if quick else 5000, work)
@@ -152,87 +251,83 @@ def run_bench(quick: bool) -> dict[str, Any]:
             "quick": quick,
             "floor_3hop_us": floor["p50_us"],
             "floor_3hop_p99_us": floor["p99_us"],
-            "reference_steps_per_s": reference_speed(steps, work),
+            "reference_steps_per_s": reference_speed(steps[5], work),
             "fmu_step_us": fmu_cost(5000),
             "lockstep": [],
+            "realtime": [],
         }
-        for followers in (5, 10, 20):
+        for followers in FOLLOWERS:
             scenario = work / f"ring{followers}.toml"
             scenario.write_text(ring_with_chords(followers))
-            for record in (True, False):
-                report["lockstep"].append(lockstep(scenario, steps, record, work))
-        if not quick:
-            scenario = work / "ring5.toml"
-            rt = lockstep(scenario, 20000, True, work, realtime=True)
-            report["realtime_20s_n5"] = rt["realtime"]
-    report["targets"] = check_targets(report)
+            # the large N take minutes per run: one interleaved round, two realtime probes
+            n_rounds = rounds if followers <= 10 else 1
+            rows = [lockstep_rows(scenario, steps[followers], work, record, n_rounds)
+                    for record in (True, False)]
+            realtime = sustainable_period(scenario, rows[0]["steps_per_s"], 10.0 if quick else 60.0, work,
+                                          max_probes=3 if followers <= 10 else 2)
+            rows[0]["realtime_sustainable_period_s"] = realtime["realtime_sustainable_period_s"]
+            report["lockstep"] += rows
+            report["realtime"].append({"followers": followers, **realtime})
+            print(f"bench: N = {followers} done", file=sys.stderr, flush=True)
+        n5 = next(r for r in report["lockstep"] if r["followers"] == 5 and r["record"])
+        for key in ("ceiling_steps_per_s", "ratio_to_ceiling", "realtime_sustainable_period_s"):
+            report[key] = n5[key]  # N = 5 with recording, the headline row
+        if levers:
+            report["levers"] = measure_levers(work / "ring5.toml", steps[5] // 2, work, 3)
     return report
 
 
-def check_targets(report: dict[str, Any]) -> list[dict[str, Any]]:
-    """Each target of the issue with the measured number and whether it is met."""
-    n5 = next(r for r in report["lockstep"] if r["followers"] == 5 and r["record"])
-    targets = [
-        {"target": "N=5 with recording: steps/s >= 1000", "measured": n5["steps_per_s"],
-         "met": n5["steps_per_s"] >= TARGET_STEPS_PER_S},
-        {"target": "N=5 median step <= 3 x 3-hop floor",
-         "measured": n5["step_p50_us"] / report["floor_3hop_us"],
-         "met": n5["step_p50_us"] <= TARGET_FLOOR_RATIO * report["floor_3hop_us"]},
-    ]
-    by_n = {r["followers"]: r["step_p50_us"] for r in report["lockstep"] if r["record"]}
-    growth = (by_n[20] / by_n[5]) / (20 / 5)
-    targets.append({"target": "step time grows no worse than linearly in N (p50(20)/p50(5) <= 4)",
-                    "measured": by_n[20] / by_n[5], "met": growth <= 1.0})
-    realtime = report.get("realtime_20s_n5")
-    if realtime:
-        targets.append({"target": "--realtime 1 ms, N=5, 20 s: p99 lateness < 1 ms",
-                        "measured": realtime["lateness_p99_ms"],
-                        "met": realtime["lateness_p99_ms"] < TARGET_LATENESS_P99_MS})
-    return targets
+LEVERS: list[tuple[str, dict[str, Any], dict[str, Any], str]] = [
+    # (name, kept variant, its alternative, what differs); N = 5, with recording
+    ("recorder in the router's process, on its session", {"recorder": "router"}, {"recorder": "process"},
+     "the recorder as a client process of its own, each message crossing one more socket"),
+    ("router-side recorder takes samples off Zenoh's threads", {"recorder": "router"},
+     {"recorder": "router-callback"}, "samples taken in the Zenoh callback, on the router's threads"),
+    ("Zenoh runtime: one thread per process (ZENOH_RUNTIME handover)",
+     {"recorder": "router", "env": {"ZENOH_RUNTIME": "(rx: (handover: app), tx: (handover: app), "
+                                                     "acc: (handover: app), net: (handover: app))"}},
+     {"recorder": "router"}, "zenoh's default runtimes (6 worker threads per process)"),
+]
 
 
-def markdown(report: dict[str, Any]) -> str:
-    m = report["machine"]
-    lines = [
-        SECTION, "",
-        f"Measured by `cosim bench{' --quick' if report['quick'] else ''}` on {report['date']}: "
-        f"{m['cores']} cores, {m['platform']}, Python {m['python']}, eclipse-zenoh {m['eclipse-zenoh']}, "
-        f"fmpy {m['fmpy']}, numpy {m['numpy']}, mcap {m['mcap']}. Shared machine: figures are medians.", "",
-        f"- bus floor, 3-hop relay between three processes: p50 {report['floor_3hop_us']:.0f} µs, "
-        f"p99 {report['floor_3hop_p99_us']:.0f} µs",
-        f"- in-process reference (`default`, 5 followers): {report['reference_steps_per_s']:.0f} steps/s",
-        "- FMU call per step (set u, doStep over 1 ms, read q, qd, f): "
-        + ", ".join(f"{k} {v:.1f} µs" for k, v in report["fmu_step_us"].items()), "",
-        "| followers | recording | steps/s | step p50 [µs] | step p99 [µs] |",
-        "|---|---|---|---|---|",
-    ]
-    for r in report["lockstep"]:
-        lines.append(f"| {r['followers']} | {'yes' if r['record'] else 'no'} | {r['steps_per_s']:.0f} | "
-                     f"{r['step_p50_us']:.0f} | {r['step_p99_us']:.0f} |")
-    lines += ["", "| target | measured | met |", "|---|---|---|"]
-    for t in report["targets"]:
-        lines.append(f"| {t['target']} | {t['measured']:.3g} | {'yes' if t['met'] else 'NO'} |")
-    return "\n".join(lines) + "\n"
+def measure_levers(scenario: Path, steps: int, work: Path, rounds: int) -> list[dict[str, Any]]:
+    """Each lever against its alternative, interleaved, ``rounds`` pairs; ratio = with / without."""
+
+    def run(variant: dict[str, Any]) -> Any:
+        def go() -> dict[str, Any]:
+            saved = {k: os.environ.get(k) for k in variant.get("env", {})}
+            os.environ.update(variant.get("env", {}))  # the children inherit it
+            try:
+                return lockstep(scenario, steps, work, variant["recorder"])
+            finally:
+                for k, v in saved.items():
+                    if v is None:
+                        os.environ.pop(k, None)
+                    else:
+                        os.environ[k] = v
+        return go
+
+    results = []
+    for name, kept, alternative, against in LEVERS:
+        pairs = interleaved({"with": run(kept), "without": run(alternative)}, rounds)
+        ratios = [a["steps_per_s"] / b["steps_per_s"] for a, b in zip(pairs["with"], pairs["without"],
+                                                                         strict=True)]
+        results.append({"lever": name, "against": against, "rounds": rounds,
+                        "with_steps_per_s": median([r["steps_per_s"] for r in pairs["with"]]),
+                        "without_steps_per_s": median([r["steps_per_s"] for r in pairs["without"]]),
+                        "ratio": median(ratios), "ratios": ratios})
+        print(f"bench: lever {name}: {median(ratios):.3f}", file=sys.stderr, flush=True)
+    return results
 
 
-def write_section(text: str, path: Path = BENCHMARKS_MD) -> None:
-    """Replace the "## Lockstep" section of docs/BENCHMARKS.md, leaving the others."""
-    old = path.read_text() if path.exists() else "# Benchmarks\n\n"
-    start = old.find(SECTION)
-    if start < 0:
-        new = old.rstrip("\n") + "\n\n" + text
-    else:
-        end = old.find("\n## ", start + len(SECTION))
-        new = old[:start] + text + (old[end + 1:] if end >= 0 else "")
-    path.write_text(new)
+def main(quick: bool, as_json: bool, write_docs: bool, levers: bool = False) -> int:
+    from orchestrator.bench.report import markdown, write_section
 
-
-def main(quick: bool, as_json: bool, write: bool) -> int:
-    report = run_bench(quick)
-    if as_json:
-        print(json.dumps(report, indent=2))
-    else:
-        print(markdown(report))
-    if write:
+    if write_docs and quick:
+        raise UsageError("--write-docs needs a full bench: a quick one never replaces it "
+                         "in docs/BENCHMARKS.md")
+    report = run_bench(quick, levers)
+    print(json.dumps(report, indent=2) if as_json else markdown(report))
+    if write_docs:
         write_section(markdown(report))
     return 0

@@ -9,10 +9,13 @@ calling Zenoh inside a callback would stall the session.
 from __future__ import annotations
 
 import queue
+import threading
 from dataclasses import dataclass
 from typing import Any
 
 import zenoh
+
+CHANNEL_CAPACITY = 1 << 16  # samples a channel holds before Zenoh waits for our thread to drain it
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,7 +40,13 @@ class Inbox:
         self._queue: queue.SimpleQueue[Received] = queue.SimpleQueue()
         self._subscribers: list[Any] = []
 
-    def subscribe(self, key_expr: str) -> None:
+    def subscribe(self, key_expr: str, off_zenoh_threads: bool = False) -> None:
+        """Samples on ``key_expr`` into the queue.
+
+        ``off_zenoh_threads``: Zenoh hands each sample to a channel of its own (no Python, no
+        GIL on Zenoh's thread) and a thread of ours moves it into the queue. For a subscriber
+        on a router's own session, whose Zenoh threads also route everyone else's messages.
+        """
         put = self._queue.put
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -45,7 +54,20 @@ class Inbox:
             sender = attachment.to_bytes() if attachment is not None else b""
             put(Received(str(sample.key_expr), sample.payload.to_bytes(), None, sender))
 
-        self._subscribers.append(self.session.declare_subscriber(key_expr, on_sample))
+        if not off_zenoh_threads:
+            self._subscribers.append(self.session.declare_subscriber(key_expr, on_sample))
+            return
+        subscriber = self.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(CHANNEL_CAPACITY))
+
+        def pump() -> None:
+            try:
+                for sample in subscriber.handler:
+                    on_sample(sample)
+            except zenoh.ZError:
+                pass  # undeclared: the channel is closed
+
+        threading.Thread(target=pump, name=f"inbox {key_expr}", daemon=True).start()
+        self._subscribers.append(subscriber)
 
     def watch_liveliness(self, key_expr: str) -> None:
         """Liveliness tokens appearing (alive=True) and vanishing (alive=False), history included."""

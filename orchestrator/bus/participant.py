@@ -10,6 +10,8 @@ import time
 from collections import deque
 from typing import Any
 
+import zenoh
+
 from orchestrator.bus.codec import decode, encode
 from orchestrator.bus.mailbox import Inbox, Outbox, Received
 from orchestrator.bus.session import open_session
@@ -39,11 +41,17 @@ class Participant:
     to come from another node) is rejected, whatever its content.
     """
 
-    def __init__(self, name: str, run_id: str, endpoint: str) -> None:
+    def __init__(self, name: str, run_id: str, endpoint: str | None = None,
+                 session: zenoh.Session | None = None) -> None:
+        """Open a client session of ``endpoint``, or share ``session`` (the router's own, for the
+        recorder inside the router's process: its copies then never cross a socket)."""
         self.name = name
         self.topics = Topics(run_id)
         self.nonce = secrets.token_hex(8)
-        self.session = open_session(endpoint)
+        if session is None and endpoint is None:
+            raise ValueError("a participant needs an endpoint or a session")
+        self._owns_session = session is None
+        self.session = session if session is not None else open_session(endpoint)  # type: ignore[arg-type]
         self.inbox = Inbox(self.session)
         self.outbox = Outbox(self.session, self.nonce.encode())
         self.peers: dict[str, set[bytes]] = {}  # name -> every nonce its tokens announced
@@ -180,4 +188,5 @@ class Participant:
             self._token.undeclare()
             self._token = None
         self.outbox.close()
-        self.session.close()
+        if self._owns_session:
+            self.session.close()

@@ -13,10 +13,22 @@ from orchestrator.scenario import Scenario, load
 def scenario_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", nargs="?", default=None,
                    help="a scenario file, or the name of one in scenarios/ (default: default)")
-    p.add_argument("--duration", type=float, default=None, help="simulated seconds")
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="simulated seconds (simulation.duration)")
+    p.add_argument("--seed", type=int, default=None, metavar="N",
+                   help="seed of the NN input layers and the link models (simulation.seed)")
+    p.add_argument("--metrics-window", type=float, default=None, metavar="S",
+                   help="the summary's sync metrics are over the last S simulated seconds "
+                        "(simulation.metrics_window, default 5)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one scenario key, e.g. control.c=200 (repeatable)")
+
+
+def loss_argument(p: argparse.ArgumentParser) -> None:
+    """--loss, the same for every command that takes a scenario."""
+    p.add_argument("--loss", type=float, default=None, metavar="P",
+                   help="Bernoulli loss probability p of every Bernoulli link; delay, jitter and "
+                        "per-link tables stay (refused if a link is gilbert_elliott)")
 
 
 def out_arguments(p: argparse.ArgumentParser) -> None:
@@ -43,6 +55,7 @@ def load_scenario(args: argparse.Namespace, loss: float | None = None) -> Scenar
         raise UsageError(f"--loss {loss}: probability outside [0, 1]")
     from orchestrator.scenario.plants import check_plants  # loads fmpy: only for commands that run
 
-    scenario = load(args.scenario, args.overrides, args.duration, args.seed, loss)
+    scenario = load(args.scenario, args.overrides, args.duration, args.seed, loss,
+                    args.metrics_window)
     check_plants(scenario)
     return scenario

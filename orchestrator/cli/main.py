@@ -3,13 +3,28 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from typing import NoReturn
 
 from agents.graph import GraphError
 from orchestrator.cli import processes, traces
-from orchestrator.cli.common import load_scenario, out_arguments, prepare_out, run_id_of, scenario_arguments
+from orchestrator.cli.common import (
+    load_scenario,
+    loss_argument,
+    out_arguments,
+    prepare_out,
+    run_id_of,
+    scenario_arguments,
+)
 from orchestrator.cli.report import print_error, print_summary, write_summary
-from orchestrator.errors import EXIT_BAD_INPUT, TRACE_FILE, UsageError, interrupted_exit_code
+from orchestrator.errors import (
+    EXIT_BAD_INPUT,
+    EXIT_BROKEN_PIPE,
+    TRACE_FILE,
+    UsageError,
+    interrupted_exit_code,
+)
 from plant_fmu.errors import FMUError
 
 
@@ -26,10 +41,10 @@ def cmd_reference(args: argparse.Namespace) -> int:
     from orchestrator.trace.metadata import gains_report
     from orchestrator.trace.metrics import trace_metrics
 
-    scenario = load_scenario(args)
+    scenario = load_scenario(args, loss=args.loss)
     out = prepare_out(args.out, scenario.name, args.force)
     result = run_reference(scenario, out, run_id_of(scenario.name))
-    metrics, _ = trace_metrics(out / TRACE_FILE)
+    metrics, _ = trace_metrics(out / TRACE_FILE, window_s=scenario.simulation.metrics_window)
     summary = {"mode": "reference", "scenario": scenario.name, **metrics,
                "wall_time_s": result["wall_time_s"], "gains": gains_report(scenario),
                "error": result["error"]}
@@ -43,7 +58,7 @@ def cmd_reference(args: argparse.Namespace) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args)
+    scenario = load_scenario(args, loss=args.loss)
     lam, c = scenario.gains()
     print(f"{scenario.source}: ok ({scenario.graph.followers} followers, "
           f"{len(scenario.graph.edges)} edges, {scenario.steps} steps of {scenario.h:g} s, "
@@ -54,30 +69,56 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from orchestrator.bench.measure import main as bench_main
 
-    return bench_main(quick=args.quick, as_json=args.json, write=not args.no_write)
+    return bench_main(quick=args.quick, as_json=args.json, write_docs=args.write_docs, levers=args.levers)
+
+
+def package_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("cosim")
+    except PackageNotFoundError:  # run from a checkout that was never installed
+        return "unknown (not installed)"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a bad option reported in one line, like every other bad input
+    (argparse's own error prints the whole usage first; here it is one --help away)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: {message} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="cosim", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="cosim", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}",
+                        help="print the version of cosim and exit")
+    sub = parser.add_subparsers(dest="command", required=True,  # sub-parsers are _Parser too
+                                help="what to do; `cosim COMMAND --help` for its options")
 
     p = sub.add_parser("build-fmu", help="build the plant FMUs (FMI 2.0 and 3.0) and print their paths")
     p.add_argument("--force", action="store_true", help="rebuild even if up to date")
     p.set_defaults(func=cmd_build_fmu)
 
-    p = sub.add_parser("reference", help="run the whole network in one process (the oracle)")
+    p = sub.add_parser("reference", help="run the whole network in one process (the oracle, "
+                       "lossless or lossy)")
     scenario_arguments(p)
+    loss_argument(p)
     out_arguments(p)
     p.set_defaults(func=cmd_reference)
 
     p = sub.add_parser("validate", help="check a scenario and its FMUs without running it")
     scenario_arguments(p)
+    loss_argument(p)
     p.set_defaults(func=cmd_validate)
 
-    p = sub.add_parser("bench", help="measure the bus floor, the reference and the lockstep")
-    p.add_argument("--quick", action="store_true", help="short runs (under two minutes)")
+    p = sub.add_parser("bench", help="the lockstep's speed against the bus's own ceiling, real time, levers")
+    p.add_argument("--quick", action="store_true", help="short runs, one round (about ten minutes here)")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON document")
-    p.add_argument("--no-write", action="store_true", help="do not update docs/BENCHMARKS.md")
+    p.add_argument("--write-docs", action="store_true",
+                   help="replace the Lockstep section of docs/BENCHMARKS.md (a full bench only)")
+    p.add_argument("--levers", action="store_true",
+                   help="also measure each data-plane lever against its alternative, interleaved")
     p.set_defaults(func=cmd_bench)
 
     traces.add_commands(sub)
@@ -85,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+def _run(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -95,6 +136,22 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     except KeyboardInterrupt as interrupt:  # Ctrl-C, or SIGTERM (errors.Terminated)
         return interrupted_exit_code(interrupt)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`cosim ARGS`; stdout closed early (`cosim inspect T | head`) ends it quietly."""
+    try:
+        try:
+            code = _run(argv)
+        finally:  # also after --help's SystemExit: a closed pipe shows here, not at exit
+            sys.stdout.flush()
+    except BrokenPipeError:
+        # The standard remedy (Python docs, "Note on SIGPIPE"): point stdout at devnull so
+        # that the interpreter's own flush at exit does not fail again, and stop quietly.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
+    return code
 
 
 if __name__ == "__main__":

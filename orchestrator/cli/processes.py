@@ -10,18 +10,51 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.bus.session import DEFAULT_ENDPOINT
-from orchestrator.cli.common import load_scenario, out_arguments, prepare_out, run_id_of, scenario_arguments
-from orchestrator.cli.report import print_error, print_recording, print_summary, write_summary
-from orchestrator.errors import EXIT_FAILED, UsageError, exit_cleanly_on_sigterm, interrupted_exit_code
+from orchestrator.cli.common import (
+    load_scenario,
+    loss_argument,
+    out_arguments,
+    prepare_out,
+    run_id_of,
+    scenario_arguments,
+)
+from orchestrator.cli.report import (
+    print_error,
+    print_realtime,
+    print_recording,
+    print_summary,
+    write_summary,
+)
+from orchestrator.errors import (
+    EXIT_FAILED,
+    TRACE_FILE,
+    UsageError,
+    exit_cleanly_on_sigterm,
+    interrupted_exit_code,
+)
 from orchestrator.scenario import Scenario
 
 
-def _process_arguments(p: argparse.ArgumentParser) -> None:
+def _process_arguments(p: argparse.ArgumentParser, bare: bool = True) -> None:
     scenario_arguments(p)
-    p.add_argument("--loss", type=float, default=None, help="Bernoulli loss on every link")
+    if bare:
+        p.add_argument("--bare", action="store_true",
+                       help="(benchmarks) the same messages without the work: no FMU, maths or MCAP")
+    loss_argument(p)
     p.add_argument("--run-id", default=None, help="run id (default: the scenario's name)")
     p.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
                    help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT})")
+
+
+def _realtime_arguments(p: argparse.ArgumentParser) -> None:
+    from orchestrator.run.pacing import POLICIES
+
+    p.add_argument("--realtime", action="store_true",
+                   help="pace step k to start at k x the control period on the wall clock (monotonic)")
+    p.add_argument("--realtime-policy", choices=POLICIES, default="warn",
+                   help="when a step starts more than one period late: warn (keep the schedule and "
+                        "catch up), abort (stop the run), skip (move the schedule on by the lost time); "
+                        "default warn")
 
 
 def _security_arguments(p: argparse.ArgumentParser) -> None:
@@ -67,8 +100,14 @@ def cmd_orchestrator(args: argparse.Namespace) -> int:
     from orchestrator.run.pacing import percentiles_us
 
     scenario, run_id = _start_process(args)
+    extra: dict[str, Any] = {}
+    if args.bare:
+        from orchestrator.bench.bare import bare_plants
+
+        extra["plants"] = bare_plants
     orchestrator = Orchestrator(scenario, run_id, args.endpoint, realtime=args.realtime,
-                                recorder=not args.no_recorder)
+                                recorder=not args.no_recorder, realtime_policy=args.realtime_policy,
+                                **extra)
     code = orchestrator.run()
     if args.stats:
         args.stats.write_text(json.dumps({"code": code, "step_time_us": percentiles_us(
@@ -82,14 +121,24 @@ def cmd_agent(args: argparse.Namespace) -> int:
     scenario, run_id = _start_process(args)
     if args.id not in scenario.followers:
         raise UsageError(f"--id {args.id}: the scenario's followers are 1..{len(scenario.followers)}")
-    return AgentProcess(scenario, args.id, run_id, args.endpoint).run()
+    node = None
+    if args.bare:
+        from orchestrator.bench.bare import BareNode
+
+        node = BareNode(scenario.follower_node(args.id))
+    return AgentProcess(scenario, args.id, run_id, args.endpoint, node=node).run()
 
 
 def cmd_leader(args: argparse.Namespace) -> int:
     from leader.process import run_leader
 
     scenario, run_id = _start_process(args)
-    return run_leader(scenario, run_id, args.endpoint)
+    generator = None
+    if args.bare:
+        from orchestrator.bench.bare import bare_leader
+
+        generator = bare_leader(scenario)
+    return run_leader(scenario, run_id, args.endpoint, generator=generator)
 
 
 def cmd_record(args: argparse.Namespace) -> int:
@@ -97,7 +146,12 @@ def cmd_record(args: argparse.Namespace) -> int:
 
     scenario, run_id = _start_process(args)
     args.out.mkdir(parents=True, exist_ok=True)
-    recorder = Recorder(scenario, run_id, args.endpoint, args.out)
+    writer = None
+    if args.bare:
+        from orchestrator.bench.bare import CountingWriter
+
+        writer = CountingWriter()
+    recorder = Recorder(scenario, run_id, args.out, endpoint=args.endpoint, writer=writer)  # type: ignore[arg-type]
     try:
         return recorder.run()
     except KeyboardInterrupt as interrupt:
@@ -107,18 +161,32 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 def cmd_router(args: argparse.Namespace) -> int:
     from orchestrator.bus.session import open_router
+    from orchestrator.run.recorder import RecorderThread
 
     exit_cleanly_on_sigterm()
     _secure_bus(args, args.listen, option="--listen")
+    recording = None
+    if args.record is not None:
+        scenario, run_id = _load(args)
+        args.record.mkdir(parents=True, exist_ok=True)
     session = open_router(args.listen)
     how = "mutual TLS" if args.tls_ca else "no authentication"
     print(f"zenoh router listening on {args.listen} ({how}); Ctrl-C to stop", flush=True)
+    if args.record is not None:
+        recording = RecorderThread(scenario, run_id, args.record, session)
+        print(f"recording run {run_id} into {args.record / TRACE_FILE}", flush=True)
     try:
+        while recording is None or recording.running():
+            time.sleep(0.2 if recording else 3600)
+        print(f"run {run_id} recorded: {args.record / TRACE_FILE}; still routing, Ctrl-C to stop",
+              flush=True)
         while True:
             time.sleep(3600)
     except KeyboardInterrupt:
         pass
     finally:
+        if recording is not None:
+            recording.finish(timeout=0.0)
         session.close()
     return 0
 
@@ -134,6 +202,8 @@ def _child_arguments(args: argparse.Namespace, scenario: Scenario, run_id: str, 
         common += ["--seed", str(args.seed)]
     if args.loss is not None:
         common += ["--loss", repr(args.loss)]
+    if args.metrics_window is not None:
+        common += ["--metrics-window", repr(args.metrics_window)]
     return common
 
 
@@ -151,13 +221,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     endpoint = f"tcp/127.0.0.1:{args.port or free_loopback_port()}"
     outcome = launch(RunRequest(scenario, run_id, out, endpoint,
                                 _child_arguments(args, scenario, run_id, endpoint),
-                                realtime=args.realtime, live_port=args.live_port if args.live else None))
+                                realtime=args.realtime, realtime_policy=args.realtime_policy,
+                                live_port=args.live_port if args.live else None))
     for warning in outcome.warnings:
         print_error("run", warning)
     if outcome.summary is not None:
         summary_path = write_summary(out, outcome.summary)
         print_summary(outcome.summary)
         print_recording(outcome.summary["recording"])
+        if outcome.summary.get("realtime"):
+            print_realtime(outcome.summary["realtime"])
         print(f"trace: {outcome.trace}\nsummary: {summary_path}")
     if outcome.problem:
         print_error("run", outcome.problem)
@@ -180,9 +253,9 @@ def _bus_guarded(func: Any) -> Any:
 
 def add_commands(sub: Any) -> None:
     p = sub.add_parser("run", help="the distributed co-simulation: every node its own process")
-    _process_arguments(p)
+    _process_arguments(p, bare=False)
     out_arguments(p)
-    p.add_argument("--realtime", action="store_true", help="pace steps to the wall clock")
+    _realtime_arguments(p)
     p.add_argument("--live", action="store_true",
                    help="serve the run over the Foxglove WebSocket protocol on localhost")
     p.add_argument("--live-port", type=int, default=8765, help="port of --live (default 8765)")
@@ -191,7 +264,7 @@ def add_commands(sub: Any) -> None:
 
     p = sub.add_parser("orchestrator", help="the lockstep master (one process of a run)")
     _process_arguments(p)
-    p.add_argument("--realtime", action="store_true")
+    _realtime_arguments(p)
     p.add_argument("--no-recorder", action="store_true", help="(benchmarks) run without a recorder")
     p.add_argument("--stats", type=Path, default=None, help="(benchmarks) write step timings here")
     _security_arguments(p)
@@ -208,13 +281,21 @@ def add_commands(sub: Any) -> None:
     _security_arguments(p)
     p.set_defaults(func=_bus_guarded(cmd_leader))
 
-    p = sub.add_parser("record", help="the recorder (one process of a run)")
+    p = sub.add_parser("record", help="the recorder as a client process of its own (a recorder on "
+                       "another machine; `cosim router --record` saves a socket crossing per message)")
     _process_arguments(p)
     p.add_argument("--out", type=Path, required=True, help="folder for trace.mcap")
     _security_arguments(p)
     p.set_defaults(func=_bus_guarded(cmd_record))
 
-    p = sub.add_parser("router", help="a Zenoh router for runs started by hand")
-    p.add_argument("--listen", default=DEFAULT_ENDPOINT)
+    p = sub.add_parser("router", help="a Zenoh router for runs started by hand, optionally recording one")
+    p.add_argument("--listen", default=DEFAULT_ENDPOINT,
+                   help=f"Zenoh endpoint to listen on (default {DEFAULT_ENDPOINT}; tls/ off loopback)")
+    p.add_argument("--record", type=Path, default=None, metavar="DIR",
+                   help="record the run into DIR/trace.mcap, on the router's own session (give the "
+                        "scenario and --run-id as to the other processes)")
+    scenario_arguments(p)
+    loss_argument(p)
+    p.add_argument("--run-id", default=None, help="run id (default: the scenario's name)")
     _security_arguments(p)
     p.set_defaults(func=_bus_guarded(cmd_router))

@@ -14,19 +14,52 @@ def write_summary(out: Path, summary: dict[str, Any]) -> Path:
     return path
 
 
+def window_label(metrics: dict[str, Any], scope: str = "run") -> str:
+    """What the sync metrics' window really is: the steady state (the last seconds of a
+    longer span), or the whole ``scope`` when it is no longer than the window."""
+    window = metrics.get("window")
+    if window is None:  # a summary written before the window was a setting
+        return "last 5 s"
+    bounds = f"t in [{window['from_s']:g}, {window['to_s']:g}] s"
+    if metrics.get("steady_state"):
+        return f"steady state, {bounds}"
+    span, length = window["to_s"] - window["from_s"], window["length_s"]
+    relation = "shorter than" if span < length - 1e-9 else "no longer than"
+    # only a span from the run's start is known to hold the transient (the initial offset)
+    transient = ": transient, not steady state" if window["from_s"] == 0 else ""
+    return f"whole {scope} {bounds} ({relation} the {length:g} s window{transient})"
+
+
 def print_summary(summary: dict[str, Any]) -> None:
     m = summary["last_5s"]
     print(f"steps {summary['steps']}, simulated {summary['simulated_time_s']:g} s, "
           f"wall {summary['wall_time_s']:.2f} s")
-    print(f"last 5 s: max|q_i-q_0| = {m['max_abs_q_error']:.3e} rad, "
+    if not summary["steps"]:
+        print("no step was recorded: no sync metrics")
+        return
+    # None when the plants publish no truth output: no number rather than a perfect 0
+    f_error = "n/a (no truth output)" if m["rms_f_error"] is None else f"{m['rms_f_error']:.4g} N m"
+    print(f"{window_label(summary)}: max|q_i-q_0| = {m['max_abs_q_error']:.3e} rad, "
           f"max|qd_i-qd_0| = {m['max_abs_qd_error']:.3e} rad/s, "
-          f"rms(f-f_hat) = {m['rms_f_error'] or 0.0:.4g} N m, "
+          f"rms(f-f_hat) = {f_error}, "
           f"max|W| = {m['max_abs_W']:.3g}, max|u| = {m['max_abs_u']:.3g} N m")
 
 
 def print_recording(recording: dict[str, Any]) -> None:
     print(f"recording: {recording.get('recorded')} of {recording.get('published')} messages "
           f"({'complete' if recording.get('complete') else 'INCOMPLETE'})")
+
+
+def print_realtime(realtime: dict[str, Any]) -> None:
+    """Whether a --realtime run kept real time, in one line."""
+    tail = (f"real-time factor {realtime['rtf']:.3f}, lateness p99 {realtime['lateness_p99_ms']:.3g} ms, "
+            f"max {realtime['lateness_max_ms']:.3g} ms, period {realtime['period_ms']:g} ms")
+    if realtime.get("kept"):
+        print(f"real time: kept ({tail})")
+    else:
+        print(f"real time: LOST from step {realtime['first_overrun_step']} "
+              f"({realtime['overruns']} steps started more than one period late, policy "
+              f"{realtime['policy']}; {tail})")
 
 
 def print_error(command: str, message: str) -> None:
@@ -42,7 +75,7 @@ def format_report(r: dict[str, Any]) -> str:
     width = max((len(t["topic"]) for t in r["topics"]), default=5)
     sections = [_header(r), _run_section(r["metadata"]), _selection(r), _topics(r, width),
                 _links(r["links"]), _foreign(r["foreign"], width), _faults(r["faults"]),
-                _sync_metrics(r["metrics"])]
+                _sync_metrics(r)]
     return "\n".join(line for section in sections for line in section)
 
 
@@ -87,8 +120,9 @@ def _run_section(meta: dict[str, Any]) -> list[str]:
 def _selection(r: dict[str, Any]) -> list[str]:
     sel = r["selection"]
     if sel["topic"] or sel["from_s"] is not None or sel["to_s"] is not None:
-        return [f"selection: topic {sel['topic'] or '*'}, t in [{_g(sel['from_s'])}, "
-                f"{_g(sel['to_s'])}] s"]
+        start = "start" if sel["from_s"] is None else _g(sel["from_s"])
+        end = "end" if sel["to_s"] is None else _g(sel["to_s"])
+        return [f"selection: topic {sel['topic'] or '*'}, t in [{start}, {end}] s"]
     return []
 
 
@@ -129,14 +163,21 @@ def _faults(faults: list[dict[str, Any]]) -> list[str]:
     return out
 
 
-def _sync_metrics(m: dict[str, Any]) -> list[str]:
-    w, last = m["window_s"], m["last_5s"]
+def _sync_metrics(r: dict[str, Any]) -> list[str]:
+    m, sel = r["metrics"], r["selection"]
+    timed = sel["from_s"] is not None or sel["to_s"] is not None
+    scope = "selection" if timed else "run"
+    last = m["last_5s"]
+    # the sync metrics need the leader and every plant: --topic does not narrow them
+    followers = "; every follower, whatever --topic" if sel["topic"] else ""
+    steps = m["window"]["steps"]
     return [
-        f"sync metrics (recomputed; window t in [{_g(w[0])}, {_g(w[1])}] s, {m['steps']} steps):",
+        f"sync metrics (recomputed; {window_label(m, scope)}, {steps} step{'' if steps == 1 else 's'}"
+        f"{followers}):",
         f"  max|q_i-q_0| {_g(last['max_abs_q_error'], '.3e')}  "
         f"rms {_g(last['rms_q_error'], '.3e')}  max|qd_i-qd_0| "
         f"{_g(last['max_abs_qd_error'], '.3e')}  rms {_g(last['rms_qd_error'], '.3e')}",
         f"  rms(f-f_hat) {_g(last['rms_f_error'])}  max|W| {_g(last['max_abs_W'])}  "
-        f"max|u| {_g(last['max_abs_u'])}  (whole run: max|W| "
+        f"max|u| {_g(last['max_abs_u'])}  (whole {scope}: max|W| "
         f"{_g(m['whole_run']['max_abs_W'])}, max|u| {_g(m['whole_run']['max_abs_u'])})",
     ]

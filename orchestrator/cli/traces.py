@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -11,6 +12,7 @@ from orchestrator.cli.report import format_report
 from orchestrator.errors import UsageError
 
 MAGIC = b"\x89MCAP0\r\n"
+PLOT_FOLDER = "figures"  # `cosim plot` without --out: next to the trace, in its run folder
 
 
 def check_trace(path: Path) -> None:
@@ -87,24 +89,34 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
     if not args.trace.exists():
         raise UsageError(f"{args.trace}: no such trace")
-    for path in plot_trace(args.trace, args.out):
+    out = args.out if args.out is not None else args.trace.parent / PLOT_FOLDER
+    for path in plot_trace(args.trace, out):
         print(path)
     return 0
 
 
 def _seconds(text: str) -> float:
-    return float(text)
+    """A simulated time; NaN or infinity would select everything or nothing, silently."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number of seconds")
+    return value
 
 
 def add_commands(sub: Any) -> None:
+    trace_help = "an MCAP trace (a run's DIR/trace.mcap)"
     p = sub.add_parser("plot", help="draw the chapter's Figs 2-6 from a trace")
-    p.add_argument("trace", type=Path)
-    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("trace", type=Path, help=trace_help)
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help=f"folder for the PNGs (default: {PLOT_FOLDER}/ next to the trace)")
     p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("inspect", help="what a trace holds: metadata, topics, links, faults, "
                        "sync metrics recomputed from the trace")
-    p.add_argument("trace", type=Path)
+    p.add_argument("trace", type=Path, help=trace_help)
     p.add_argument("--json", action="store_true", help="one JSON document")
     p.add_argument("--topic", default=None, help="only topics matching (glob or exact; with or "
                    "without the cosim/<run>/ prefix)")
@@ -115,19 +127,21 @@ def add_commands(sub: Any) -> None:
     p.set_defaults(func=cmd_inspect)
 
     p = sub.add_parser("export", help="one table per message kind, CSV or Parquet")
-    p.add_argument("trace", type=Path)
-    p.add_argument("--format", choices=["csv", "parquet"], default="csv")
+    p.add_argument("trace", type=Path, help=trace_help)
+    p.add_argument("--format", choices=["csv", "parquet"], default="csv",
+                   help="csv (default) or parquet (needs pyarrow)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("diff", help="first step and topic at which two traces differ")
-    p.add_argument("a", type=Path)
-    p.add_argument("b", type=Path)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("a", type=Path, help="the first trace")
+    p.add_argument("b", type=Path, help="the second trace")
+    p.add_argument("--json", action="store_true", help="one JSON document")
     p.set_defaults(func=cmd_diff)
 
     p = sub.add_parser("repair", help="rewrite a trace cut short as a valid, indexed MCAP")
-    p.add_argument("trace", type=Path)
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--force", action="store_true")
+    p.add_argument("trace", type=Path, help="the trace cut short")
+    p.add_argument("--out", type=Path, required=True, metavar="FIXED",
+                   help="the repaired trace (a new file)")
+    p.add_argument("--force", action="store_true", help="overwrite FIXED if it exists")
     p.set_defaults(func=cmd_repair)

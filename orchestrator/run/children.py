@@ -7,10 +7,12 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
-from orchestrator.bus.codec import clock_message
+from orchestrator.bus.codec import clock_message, decode
+from orchestrator.bus.topics import Topics
 
 
 class Children:
@@ -63,11 +65,14 @@ class Children:
 
 
 class Progress:
-    """Simulated time, steps/s and ETA on one terminal line, from the run's clock topic."""
+    """Simulated time, steps/s, the real-time factor and ETA on one terminal line, from the run's
+    clock; warnings and errors of the run's events on lines of their own."""
 
-    def __init__(self, session: zenoh.Session, clock_key: str, steps: int, h: float) -> None:
-        self.subscriber = session.declare_subscriber(clock_key, zenoh.handlers.RingChannel(1))
-        self.steps, self.h = steps, h
+    def __init__(self, session: zenoh.Session, topics: Topics, steps: int, h: float,
+                 processes: int) -> None:
+        self.subscriber = session.declare_subscriber(topics.clock, zenoh.handlers.RingChannel(1))
+        self.events = session.declare_subscriber(topics.events, zenoh.handlers.FifoChannel(1024))
+        self.steps, self.h, self.processes = steps, h, processes
         self.started = time.monotonic()
         self.last_step = -1
         self.tty = sys.stderr.isatty()
@@ -76,17 +81,34 @@ class Progress:
     def update(self) -> None:
         sample = self.subscriber.try_recv()
         if sample is not None and (tick := clock_message(sample.payload.to_bytes())) is not None:
+            if self.last_step < 0:
+                self.started = time.monotonic()  # rates count from step 0, not from the launch
             self.last_step = tick["step"]
+        while (event := self.events.try_recv()) is not None:
+            self._event(decode(event.payload.to_bytes()))
         now = time.monotonic()
         if not self.tty and now - self.last_print < 5.0:
             return
         self.last_print = now
+        print(("\r" + self._line(now)) if self.tty else self._line(now), end="" if self.tty else "\n",
+              file=sys.stderr, flush=True)
+
+    def _line(self, now: float) -> str:
+        if self.last_step < 0:
+            return f"starting {self.processes} processes..."
         done = self.last_step + 1
-        rate = done / max(1e-9, now - self.started)
-        eta = (self.steps - done) / rate if rate > 0 else float("inf")
-        line = (f"t = {done * self.h:8.3f} s / {self.steps * self.h:g} s  "
-                f"{rate:7.0f} steps/s  ETA {eta:6.1f} s")
-        print(("\r" + line) if self.tty else line, end="" if self.tty else "\n",
+        elapsed = max(1e-9, now - self.started)
+        rate = done / elapsed
+        eta = (self.steps - done) / rate
+        return (f"t = {done * self.h:8.3f} s / {self.steps * self.h:g} s  {rate:7.0f} steps/s  "
+                f"real-time factor {done * self.h / elapsed:5.2f}  ETA {eta:6.1f} s")
+
+    def _event(self, event: dict[str, Any] | None) -> None:
+        """A warning or error of the run, on a line of its own (the progress line then goes on)."""
+        if event is None or event.get("level") not in ("warning", "error"):
+            return
+        prefix = "\n" if self.tty else ""
+        print(f"{prefix}{event.get('source')}: {event.get('level')}: {event.get('message')}",
               file=sys.stderr, flush=True)
 
     def say(self, line: str) -> None:
@@ -96,3 +118,4 @@ class Progress:
         if self.tty:
             print(file=sys.stderr)
         self.subscriber.undeclare()
+        self.events.undeclare()

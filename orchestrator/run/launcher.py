@@ -1,6 +1,8 @@
 """`cosim run`: start the listening endpoint and every process of a run, watch them, clean up.
 
-Order: router (in this process), recorder, leader, agents, orchestrator. The
+Order: router and recorder (both in this process: the recorder subscribes on
+the router's own session, so its copy of each message never crosses a
+socket), then the leader, the agents and the orchestrator as processes. The
 orchestrator waits for everyone's liveliness token before step 0. When it
 exits, the others finish by themselves (the end-of-run event); whatever is
 still running after a grace period is terminated, so no process is left.
@@ -19,6 +21,7 @@ from orchestrator.bus.session import open_router
 from orchestrator.bus.topics import Topics
 from orchestrator.errors import TRACE_FILE, interrupted_exit_code
 from orchestrator.run.children import Children, Progress
+from orchestrator.run.recorder import RecorderThread
 from orchestrator.scenario import Scenario
 from orchestrator.trace.metadata import gains_report
 from orchestrator.trace.metrics import trace_metrics
@@ -39,6 +42,7 @@ class RunRequest:
     endpoint: str  # the loopback endpoint the router listens on
     child_arguments: list[str]  # what every child gets: scenario, run id, endpoint, overrides...
     realtime: bool = False
+    realtime_policy: str = "warn"
     live_port: int | None = None  # serve --live on this port
 
 
@@ -60,7 +64,8 @@ def launch(request: RunRequest) -> Outcome:
     (out / "logs").mkdir(exist_ok=True)
     router = open_router(request.endpoint)
     children = Children(out / "logs")
-    progress = Progress(router, Topics(request.run_id).clock, scenario.steps, scenario.h)
+    progress = Progress(router, Topics(request.run_id), scenario.steps, scenario.h,
+                        processes=len(scenario.followers) + 2)
     live = None
     if request.live_port is not None:
         from orchestrator.run.live import LiveView
@@ -69,6 +74,7 @@ def launch(request: RunRequest) -> Outcome:
         progress.say(f"live view: Foxglove WebSocket on ws://127.0.0.1:{live.port}")
     started = time.perf_counter()
     code, problem = 0, None
+    recorder = RecorderThread(scenario, request.run_id, out, router)
     try:
         start_children(children, request)
         problem = supervise(children, progress, scenario.simulation.on_agent_loss == "abort")
@@ -80,22 +86,21 @@ def launch(request: RunRequest) -> Outcome:
         progress.close()
         if live is not None:
             live.close()
-        # everyone but the recorder first; the recorder then finishes by itself once it has
-        # recorded the end of the run, and is only signalled if it does not
-        children.stop([n for n in children.procs if n != "recorder"])
-        children.wait_all(RECORDER_FINISH_S)
-        children.stop(["recorder"], timeout=10.0)
+        # every process first; the recorder then finishes by itself once it has recorded the
+        # end of the run and everyone's counts, and is only told to if it does not
+        children.stop()
+        recorder.finish(RECORDER_FINISH_S)
         router.close()
     return report(request, children, problem, code, time.perf_counter() - started)
 
 
 def start_children(children: Children, request: RunRequest) -> None:
     common = request.child_arguments
-    children.start("recorder", ["record", *common, "--out", str(request.out)])
     children.start("leader", ["leader", *common])
     for i in request.scenario.followers:
         children.start(f"agent-{i}", ["agent", *common, "--id", str(i)])
-    children.start("orchestrator", ["orchestrator", *common, *(["--realtime"] if request.realtime else [])])
+    pacing = ["--realtime", "--realtime-policy", request.realtime_policy] if request.realtime else []
+    children.start("orchestrator", ["orchestrator", *common, *pacing])
 
 
 def supervise(children: Children, progress: Progress, abort_on_loss: bool) -> str | None:
@@ -130,13 +135,13 @@ def report(request: RunRequest, children: Children, problem: str | None, code: i
     for name in children.failed():
         if problem is None and name not in lost:
             problem = children.failure(name)
-    metrics, _ = trace_metrics(trace)
+    metrics, _ = trace_metrics(trace, window_s=scenario.simulation.metrics_window)
     recording = meta.get("recording", {"published": None, "recorded": None, "complete": False})
     summary: dict[str, Any] = {"mode": "distributed", "scenario": scenario.name, "run_id": request.run_id,
                                **metrics, "wall_time_s": wall, "gains": gains_report(scenario),
                                "recording": recording, "processes": len(children.procs) + 1,
                                "pids": {n: p.pid for n, p in children.procs.items()},
-                               "launcher_cpu_s": time.process_time(),  # the router lives here
+                               "launcher_cpu_s": time.process_time(),  # router and recorder live here
                                "error": problem}
     outcome = Outcome(code, trace, summary, problem)
     if request.realtime and end:

@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
+from typing import Any
 
 from orchestrator.bus.codec import control_message, decode, encode
 from orchestrator.bus.mailbox import Received
 from orchestrator.bus.participant import END, Participant
-from orchestrator.run.pacing import Pacing, percentiles_us
+from orchestrator.run.pacing import Pacing, RealtimeLost, percentiles_us
 from orchestrator.run.plants import PlantFault, open_plants, plant_messages
 from orchestrator.run.timing import DurationHistogram
 from orchestrator.scenario import Scenario
@@ -31,15 +33,17 @@ class RunFault(Exception):
 
 class Orchestrator:
     def __init__(self, scenario: Scenario, run_id: str, endpoint: str, realtime: bool = False,
-                 recorder: bool = True) -> None:
+                 recorder: bool = True, plants: Callable[[Scenario], dict[int, Any]] = open_plants,
+                 realtime_policy: str = "warn") -> None:
         self.scenario = scenario
         self.me = Participant("orchestrator", run_id, endpoint)
         self.followers = scenario.followers
         self.graph = scenario.graph
         self.policy = scenario.simulation.on_agent_loss
         self.deadline = scenario.simulation.step_deadline
-        self.pacing = Pacing(scenario.h) if realtime else None
-        self.recorder = recorder  # False only for benchmarks of the bare lockstep
+        self.pacing = Pacing(scenario.h, realtime_policy) if realtime else None
+        self.recorder = recorder  # False only for benchmarks of the lockstep without recording
+        self.open_plants = plants  # the FMUs; stand-ins only to measure the bus's ceiling (cosim bench)
         self.step_times = DurationHistogram()  # wall seconds of each whole step
         self.control_key = {self.me.topics.agent_control(i): i for i in self.followers}
         self.alive: set[str] = set()
@@ -173,7 +177,7 @@ class Orchestrator:
         me.inbox.subscribe(topics.all_controls)
         me.inbox.subscribe(topics.events)  # agents report their own numerical faults here
         me.watch_peers()
-        plants = open_plants(self.scenario)
+        plants = self.open_plants(self.scenario)
         me.announce()
         code, k, h = 1, 0, self.scenario.h  # 1 unless the loop runs to its end
         started = time.perf_counter()
@@ -183,8 +187,8 @@ class Orchestrator:
             outputs = {i: plant.outputs() for i, plant in plants.items()}
             for k in range(self.scenario.steps):
                 t = k * h
-                if self.pacing:
-                    self.pacing.wait_for(k)
+                if self.pacing and (late := self.pacing.wait_for(k)) is not None:
+                    self._realtime_lost(k, late)
                 step_started = time.perf_counter()
                 me.outbox.put(topics.clock, encode({"step": k, "t": t}))
                 for i, out in outputs.items():
@@ -202,7 +206,9 @@ class Orchestrator:
                 self.step_times.add(time.perf_counter() - step_started)
             k = self.scenario.steps
             code = 0
-        except RunFault as fault:
+        except (RunFault, RealtimeLost) as fault:
+            if isinstance(fault, RealtimeLost):
+                me.event("error", "realtime_lost", str(fault), step=k, t=k * h)
             print(f"cosim orchestrator: {fault}", file=sys.stderr)
             code = 1
         except PlantFault as fault:
@@ -222,15 +228,17 @@ class Orchestrator:
             me.close()
         return code
 
-    def realtime_report(self) -> dict[str, float] | None:
-        if not self.pacing or not self.pacing.lateness.n:
-            return None
-        lateness = self.pacing.lateness
-        wall = self.pacing.start and (time.perf_counter() - self.pacing.start)
-        return {
-            "rtf": (lateness.n * self.scenario.h) / wall if wall else None,
-            "deadline_misses": self.pacing.deadline_misses,
-            "lateness_p50_ms": 1e3 * lateness.quantile(0.5),
-            "lateness_p99_ms": 1e3 * lateness.quantile(0.99),
-            "lateness_max_ms": 1e3 * lateness.max_s,
-        }
+    def realtime_report(self) -> dict[str, float | int | bool | None] | None:
+        return self.pacing.report(self.pacing.lateness.n) if self.pacing else None
+
+    def _realtime_lost(self, k: int, late: float) -> None:
+        """Say when real time is first lost (the launcher prints it on the console)."""
+        assert self.pacing is not None
+        if self.pacing.overruns != 1:
+            return
+        what = ("the schedule moves on by the lost time (skip)" if self.pacing.policy == "skip"
+                else "late steps run at once to catch up (warn)")
+        message = (f"real time lost at step {k} (t = {k * self.scenario.h:g} s): it started "
+                   f"{1e3 * late:.3g} ms late, more than the {1e3 * self.scenario.h:g} ms period; {what}")
+        self.me.event("warning", "realtime_lost", message, step=k, t=k * self.scenario.h)
+        print(f"orchestrator: {message}", file=sys.stderr)

@@ -1,6 +1,10 @@
-"""`cosim record`: every message of the run, as it arrived, into one MCAP trace.
+"""The recorder: every message of the run, as it arrived, into one MCAP trace.
 
 It subscribes to cosim/<run>/** and writes each sample with its arrival time.
+`cosim run` (and `cosim router --record`) run it in the router's own process,
+on the router's own session, so that its copy of each message never crosses a
+socket (`RecorderThread`); `cosim record` runs it as a client process of its
+own, for a recorder on another machine.
 At the end of the run every process publishes how many messages it sent per
 topic; the recorder compares them with what it recorded and writes the result
 into the trace (metadata "recording") and into recording.json beside it. On
@@ -11,9 +15,12 @@ from __future__ import annotations
 
 import json
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
+
+import zenoh
 
 from orchestrator.bus.codec import decode
 from orchestrator.bus.mailbox import Received
@@ -45,18 +52,25 @@ def recording_check(published: dict[str, dict[str, int]], recorded: dict[str, in
 
 
 class Recorder:
-    def __init__(self, scenario: Scenario, run_id: str, endpoint: str, out: Path) -> None:
+    def __init__(self, scenario: Scenario, run_id: str, out: Path, endpoint: str | None = None,
+                 session: zenoh.Session | None = None, writer: TraceWriter | None = None,
+                 off_zenoh_threads: bool = False) -> None:
+        """``writer``: a stand-in for the MCAP writer, only to measure the bus's ceiling.
+        ``off_zenoh_threads``: see `orchestrator.bus.mailbox.Inbox.subscribe`."""
+        self.off_zenoh_threads = off_zenoh_threads
         self.scenario = scenario
         self.run_id = run_id
         self.out = out
-        self.me = Participant("recorder", run_id, endpoint)
-        self.writer = TraceWriter(out / TRACE_FILE)
+        self.me = Participant("recorder", run_id, endpoint, session=session)
+        self._stop = threading.Event()
+        self.writer = writer or TraceWriter(out / TRACE_FILE)
         self.published: dict[str, dict[str, int]] = {}
         self.participants: dict[str, Any] = {}
         self.end_event: dict[str, Any] | None = None
         self.parked: dict[bytes, list[tuple[Received, int]]] = {}  # unknown sender -> (sample, ns)
         self.vanished_at: dict[str, float] = {}  # participant -> when its liveliness token went away
         self.end_seen = 0.0
+        self.last_sample_at = 0.0  # monotonic time of the last data sample taken from the inbox
         self.backlog_max = 0  # the most samples waiting in the inbox, sampled every 1000
 
     def expected_publishers(self) -> set[str]:
@@ -94,12 +108,12 @@ class Recorder:
 
     def run(self) -> int:
         me = self.me
-        me.inbox.subscribe(me.topics.all)
+        me.inbox.subscribe(me.topics.all, off_zenoh_threads=self.off_zenoh_threads)
         me.watch_peers()
         write_run_metadata(self.writer, self.scenario, self.run_id, mode="distributed")
         me.announce()
         try:
-            while not self._all_reported():
+            while not self._all_reported() and not self._stop.is_set():
                 received = me.inbox.get(timeout=self._wait_budget())  # every sample, foreign too
                 if received is None:
                     if self._given_up():
@@ -112,6 +126,7 @@ class Recorder:
                     else:
                         self.vanished_at.setdefault(name, time.monotonic())
                 else:
+                    self.last_sample_at = time.monotonic()
                     self._file(received, time.time_ns())
                     if self.writer.messages % 1000 == 0:
                         self.backlog_max = max(self.backlog_max, me.inbox.backlog())
@@ -124,12 +139,11 @@ class Recorder:
         return 0
 
     def _gone(self, name: str, grace: float = VANISHED_GRACE_S) -> bool:
-        """Vanished long enough ago that messages it sent before must have arrived.
-
-        A liveliness change can overtake the last data a process published.
-        """
+        """Vanished, and the bus silent for ``grace`` since, so that whatever it sent before
+        has been filed: a liveliness change can overtake the last data a process published
+        (and more so when the data waits in a channel behind others)."""
         vanished = self.vanished_at.get(name)
-        return vanished is not None and time.monotonic() - vanished > grace
+        return vanished is not None and time.monotonic() - max(vanished, self.last_sample_at) > grace
 
     def _all_reported(self) -> bool:
         if self.end_event is None:
@@ -141,11 +155,16 @@ class Recorder:
             return time.monotonic() - self.end_seen > COUNTS_TIMEOUT_S
         return self._gone("orchestrator", ORCHESTRATOR_LOSS_GRACE_S)
 
-    def _wait_budget(self) -> float | None:
-        """Block for good while the run is on; poll briefly once it is ending."""
+    def _wait_budget(self) -> float:
+        """Block (waking each second to see if asked to stop) while the run is on; poll
+        briefly once it is ending."""
         if self.end_event is None and "orchestrator" not in self.vanished_at:
-            return None
+            return 1.0
         return 0.2
+
+    def stop(self) -> None:
+        """Finish the trace with what was recorded so far (from another thread)."""
+        self._stop.set()
 
     def finish(self) -> None:
         if self.writer.finished:
@@ -178,3 +197,33 @@ class Recorder:
         (self.out / "recording.json").write_text(json.dumps(check, indent=2) + "\n")
         self.me.publish_counts()
         self.me.close()
+
+
+class RecorderThread:
+    """A recorder on the router's own session, in a thread of the process that hosts the router."""
+
+    def __init__(self, scenario: Scenario, run_id: str, out: Path, session: zenoh.Session,
+                 writer: TraceWriter | None = None, off_zenoh_threads: bool = True) -> None:
+        self.recorder = Recorder(scenario, run_id, out, session=session, writer=writer,
+                                 off_zenoh_threads=off_zenoh_threads)
+        self.code: int | None = None
+        self._thread = threading.Thread(target=self._run, name="cosim-recorder", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            self.code = self.recorder.run()
+        except BaseException as exc:  # a recorder fault must not pass unseen in another thread
+            print(f"recorder: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+            self.code = 1
+
+    def running(self) -> bool:
+        return self._thread.is_alive()
+
+    def finish(self, timeout: float) -> int | None:
+        """Wait up to ``timeout`` for the recorder to finish by itself, then make it finish."""
+        self._thread.join(timeout)
+        if self._thread.is_alive():
+            self.recorder.stop()
+            self._thread.join(10.0)
+        return self.code

@@ -23,6 +23,9 @@ DEFAULTS: dict[str, Any] = {
         "seed": 1,  # NN input layers and link models derive their seeds from it
         "on_agent_loss": "abort",  # "abort" | "hold" | "zero"
         "step_deadline": 5.0,  # [s] wall time a lockstep step may wait for a message
+        # [s] the summary's sync metrics are over the last this many seconds of a run; a run
+        # no longer than this is reported whole, as a transient, never as a steady state
+        "metrics_window": 5.0,
     },
     "graph": {
         "followers": 5,  # N, numbered 1..N; the leader is 0
@@ -60,7 +63,9 @@ DEFAULTS: dict[str, Any] = {
     },
     "plants": {
         "default": {
-            "fmu": "build/fmus/fmi2/Pendulum.fmu",  # relative to the repository root or absolute
+            # absolute, or relative: to the scenario file's folder when a file writes it, to the
+            # current directory when --set gives it, and (this default only) to the repository root
+            "fmu": "build/fmus/fmi2/Pendulum.fmu",
             "map": {"torque": "u", "position": "q", "velocity": "qd", "truth": "f"},
             "parameters": {},
             "structural_parameters": {},

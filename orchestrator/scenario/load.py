@@ -163,17 +163,23 @@ def _build_graph(source: str, g: dict[str, Any]) -> Graph:
 def _check_values(source: str, data: dict[str, Any], graph: Graph) -> None:
     sim = data["simulation"]
     h, duration = sim["step"], sim["duration"]
-    if not h > 0:
-        raise ScenarioError(f"{source}: simulation.step: the control period must be > 0, got {h}")
-    if not duration > 0:
-        raise ScenarioError(f"{source}: simulation.duration: must be > 0, got {duration}")
+    # finite first: an infinite duration would overflow round() below, an infinite step
+    # would make a run of zero steps
+    if not (math.isfinite(h) and h > 0):
+        raise ScenarioError(f"{source}: simulation.step: the control period must be finite "
+                            f"and > 0, got {h}")
+    if not (math.isfinite(duration) and duration > 0):
+        raise ScenarioError(f"{source}: simulation.duration: must be finite and > 0, got {duration}")
+    if not (math.isfinite(sim["metrics_window"]) and sim["metrics_window"] > 0):
+        raise ScenarioError(f"{source}: simulation.metrics_window: must be finite and > 0, "
+                            f"got {sim['metrics_window']}")
     periods = duration / h
     if abs(periods - round(periods)) > 1e-9 * max(1.0, periods):
         raise ScenarioError(
             f"{source}: simulation.duration: {duration} s is not a whole number of "
             f"{h} s periods ({periods:.6g})"
         )
-    if sim["step_deadline"] <= 0:
+    if not sim["step_deadline"] > 0:  # NaN included
         raise ScenarioError(f"{source}: simulation.step_deadline: must be > 0")
     for dotted, allowed in CHOICES.items():
         section, key = dotted.split(".")
@@ -215,14 +221,57 @@ def _check_values(source: str, data: dict[str, Any], graph: Graph) -> None:
             )
 
 
+def _resolve_fmus(table: dict[str, Any], base: Path) -> None:
+    """Make every relative `plants.*.fmu` of ``table`` absolute against ``base``, in place.
+
+    A path is relative to where it was written: a scenario file's folder for the file
+    (so a scenario and its FMU can live together anywhere), the current directory for
+    --set. The built-in default is not passed here and stays relative to the
+    repository (`model._plant_config`).
+    """
+    for entry in (table.get("plants") or {}).values():
+        if isinstance(entry, dict) and isinstance(entry.get("fmu"), str):
+            fmu = Path(entry["fmu"]).expanduser()
+            if not fmu.is_absolute():
+                # the folder resolved as the OS would walk it (so "../build" reads cleanly in
+                # messages and metadata), the file's own name kept as written
+                joined = base / fmu
+                entry["fmu"] = str(joined.parent.resolve() / joined.name)
+
+
+def _apply_loss(source: str, links: dict[str, Any], loss: float) -> None:
+    """--loss P: the Bernoulli probability p of every Bernoulli link, nothing else.
+
+    Delay, jitter and per-link tables stay. A Gilbert-Elliott link has no single
+    loss probability, so --loss is refused rather than silently turning it into a
+    Bernoulli link or leaving it as it was.
+    """
+    default_model = links["default"]["model"]
+    for name, table in links.items():
+        model = table.get("model", default_model)  # a per-link table inherits the default's model
+        if model == "gilbert_elliott":
+            raise ScenarioError(
+                f"{source}: --loss {loss:g}: links.{name} is a gilbert_elliott link, which has no "
+                "single loss probability; set its loss_good/loss_bad with --set instead"
+            )
+    for table in links.values():
+        table["p"] = float(loss)
+
+
 def load(
     name_or_path: str | None = None,
     overrides: list[str] | None = None,
     duration: float | None = None,
     seed: int | None = None,
     loss: float | None = None,
+    metrics_window: float | None = None,
 ) -> Scenario:
-    """Read, merge with the defaults, apply overrides, check, resolve."""
+    """Read, merge with the defaults, apply overrides, check, resolve.
+
+    The shortcut arguments each set one key, over the file and --set: `duration` and
+    `metrics_window` their simulation.* key, `seed` simulation.seed, and `loss` the p of
+    every Bernoulli link (`_apply_loss`).
+    """
     path = resolve_path(name_or_path)
     source = str(path)
     try:
@@ -232,6 +281,7 @@ def load(
     except OSError as exc:
         raise ScenarioError(f"{source}: cannot read: {exc.strerror}") from None
     _check_keys(source, raw, DEFAULTS, "")
+    _resolve_fmus(raw, path.absolute().parent)
     data = merge(DEFAULTS, raw)
     for text in overrides or []:
         keys, value = parse_override(text)
@@ -241,13 +291,18 @@ def load(
             cursor = cursor.setdefault(key, {})
         cursor[keys[-1]] = value
         _check_keys(f"--set {text}", patch, DEFAULTS, "")
+        _resolve_fmus(patch, Path.cwd())
         data = merge(data, patch)
     if duration is not None:
         data["simulation"]["duration"] = float(duration)
     if seed is not None:
         data["simulation"]["seed"] = int(seed)
+    if metrics_window is not None:
+        data["simulation"]["metrics_window"] = float(metrics_window)
     if loss is not None:
-        data["links"] = {"default": merge(LINK_KEYS, {"model": "bernoulli", "p": float(loss)})}
+        if not 0.0 <= loss <= 1.0:  # NaN included
+            raise ScenarioError(f"{source}: --loss {loss}: probability outside [0, 1]")
+        _apply_loss(source, data["links"], loss)
     graph = _build_graph(source, data["graph"])
     _check_values(source, data, graph)
     return build_scenario(source, data, graph)

@@ -43,6 +43,7 @@ class SimulationSettings:
     seed: int
     on_agent_loss: str  # "abort" | "hold" | "zero"
     step_deadline: float  # [s] wall time a lockstep step may wait for a message
+    metrics_window: float = 5.0  # [s] the summary's sync metrics: the last this many seconds
 
 
 @dataclass(frozen=True)
@@ -145,6 +146,7 @@ def build_scenario(source: str, document: dict[str, Any], graph: Graph) -> Scena
         simulation=SimulationSettings(
             step=float(sim["step"]), duration=sim["duration"], seed=int(sim["seed"]),
             on_agent_loss=sim["on_agent_loss"], step_deadline=float(sim["step_deadline"]),
+            metrics_window=float(sim["metrics_window"]),
         ),
         control=ControlSettings(
             c=float(control["c"]), lam=float(control["lambda"]), kappa=float(control["kappa"]),
@@ -164,7 +166,7 @@ def build_scenario(source: str, document: dict[str, Any], graph: Graph) -> Scena
 def _plant_config(source: str, plants: dict[str, Any], i: int) -> PlantConfig:
     entry = merge(plants["default"], plants.get(str(i), {}))
     fmu = Path(entry["fmu"])
-    if not fmu.is_absolute():
+    if not fmu.is_absolute():  # only the built-in default is still relative here (load._resolve_fmus)
         fmu = REPO_ROOT / fmu
     parameters = {}
     for name, value in entry["parameters"].items():

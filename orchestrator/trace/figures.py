@@ -4,7 +4,7 @@ Figures written to ``out``, one function each:
 
 - ``fig2_states.png``: q_i, q̇_i of followers 1..N with the leader's (node 0), and u_i
 - ``fig3_errors.png``: q_i − q_0, q̇_i − q̇_0 and f_i − f̂_i (transient, and |·| on a log scale)
-- ``fig4_f_vs_fhat.png``: f_i and f̂_i over time, and f vs f̂ over the last 5 s
+- ``fig4_f_vs_fhat.png``: f_i and f̂_i over time, and f vs f̂ over the metrics window
 - ``fig5_weights.png``: the NN output weights Ŵ_i over time
 - ``fig6_phase.png``: phase plane q vs q̇ of every node and the leader
 
@@ -23,7 +23,8 @@ import numpy as np
 from orchestrator.trace.series import TraceData, aligned, read_trace
 
 TRANSIENT_S = 2.0  # span of the left-hand "transient" panels
-STEADY_S = 5.0  # the last-5-s window of the f vs f̂ scatter
+# The right-hand "late" panels of Figs 4 and 6 span the trace's sync-metrics window
+# (simulation.metrics_window), the window summary.json's numbers are over.
 
 
 @dataclass
@@ -50,6 +51,22 @@ class Figures:
     @property
     def t_end(self) -> float:
         return float(self.t0[-1])
+
+    @property
+    def steady_from(self) -> float:
+        """Start of the metrics window: the last metrics_window seconds, as trace_metrics
+        takes them (step k covers [t_k, t_k + h)), never before the first sample."""
+        steps, t = self.data.leader[:, 0], self.t0
+        h = float((t[-1] - t[0]) / (steps[-1] - steps[0])) if steps[-1] > steps[0] else 0.0
+        return max(float(t[0]), self.t_end + h - self.data.metrics_window - 1e-9 * max(1.0, self.t_end))
+
+    @property
+    def steady_label(self) -> str:
+        """What the late panels show, truly: the last seconds, or the whole of a short run."""
+        window = self.data.metrics_window
+        if self.steady_from > float(self.t0[0]):
+            return f"last {window:g} s, t ≥ {self.steady_from:.4g} s"
+        return f"whole run: shorter than the {window:g} s window, transient included"
 
     @property
     def leader_style(self) -> dict[str, Any]:
@@ -148,10 +165,10 @@ def _span(*columns: np.ndarray) -> tuple[float, float]:
 
 
 def fig4_f_vs_fhat(f: Figures) -> Any:
-    """Fig. 4: f and f̂ over time (left), f vs f̂ over the last 5 s (right)."""
+    """Fig. 4: f and f̂ over time (left), f vs f̂ over the metrics window (right)."""
     fig, axes = f.plt.subplots(len(f.nodes), 2, figsize=(11, 1.7 * len(f.nodes) + 1.5),
                                sharex="col", squeeze=False)
-    steady_from = f.t_end - STEADY_S
+    steady_from = f.steady_from
     for row, i in enumerate(f.nodes):
         ax_t, ax_s = axes[row]
         if i in f.data.truth and i in f.data.control:
@@ -175,7 +192,7 @@ def fig4_f_vs_fhat(f: Figures) -> Any:
         for ax in (ax_t, ax_s):
             ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("time t [s]")
-    axes[-1, 1].set_xlabel(f"true $f_i$ [N·m] (last {STEADY_S:g} s)")
+    axes[-1, 1].set_xlabel(f"true $f_i$ [N·m] ({f.steady_label})")
     fig.suptitle(r"Fig. 4: true nonlinearity $f_i$ and NN estimate $\hat f_i = \hat W_i^T \phi_i(x_i)$"
                  f" (left: y range of t ≥ {TRANSIENT_S:g} s)")
     return fig
@@ -201,19 +218,19 @@ def fig5_weights(f: Figures) -> Any:
 
 
 def fig6_phase(f: Figures) -> Any:
-    """Fig. 6: phase plane, whole run (left) and the last 5 s (right)."""
+    """Fig. 6: phase plane, whole run (left) and the metrics window (right)."""
     fig, (ax_all, ax_late) = f.plt.subplots(1, 2, figsize=(12, 5.8))
-    late_leader = f.t0 >= f.t_end - STEADY_S
+    late_leader = f.t0 >= f.steady_from
     ax_late.plot(f.q0[late_leader], f.qd0[late_leader], color="0.6", lw=4.0, label="node 0 (leader)")
     for i in f.nodes:
         p = f.data.plant[i]
         ax_all.plot(p[:, 2], p[:, 3], color=f.colour[i], lw=0.8, label=f"node {i}")
         ax_all.plot(p[0, 2], p[0, 3], "o", color=f.colour[i], ms=4)
-        late = p[:, 1] >= f.t_end - STEADY_S
+        late = p[:, 1] >= f.steady_from
         ax_late.plot(p[late, 2], p[late, 3], color=f.colour[i], lw=0.8, label=f"node {i}")
     ax_all.plot(f.q0, f.qd0, **f.leader_style)
     ax_all.set_title("whole run (dots: initial states)", fontsize=9)
-    ax_late.set_title(f"last {STEADY_S:g} s", fontsize=9)
+    ax_late.set_title(f.steady_label, fontsize=9)
     for ax in (ax_all, ax_late):
         ax.set_xlabel("position q [rad]")
         ax.set_ylabel(r"velocity $\dot q$ [rad/s]")

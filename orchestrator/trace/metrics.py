@@ -14,13 +14,34 @@ from typing import Any
 
 from agents.links import LinkStats
 from orchestrator.bus.topics import parse_topic
+from orchestrator.errors import UsageError
 from orchestrator.trace.reader import TraceContents, iter_messages
 
-WINDOW_S = 5.0  # the issue's "over the last 5 s"
-# Per-step series are kept only for the last WINDOW_S + FORGET_MARGIN_S seconds seen so
+# The default of simulation.metrics_window, and the window of traces made before that key
+# existed (their scenario record does not hold it).
+WINDOW_S = 5.0
+# Per-step series are kept only for the last window + FORGET_MARGIN_S seconds seen so
 # far, so memory stays bounded however long the trace (a 10-minute soak held 3 GB when
 # they were kept whole). The margin covers messages recorded a little out of step order.
 FORGET_MARGIN_S = 0.5
+
+
+def metrics_window_of(metadata: dict[str, Any]) -> float:
+    """The sync-metrics window [s] a trace was made with: its scenario record's
+    simulation.metrics_window, or WINDOW_S for a trace from before that key."""
+    scenario = metadata.get("scenario")
+    simulation = scenario.get("simulation") if isinstance(scenario, dict) else None
+    value = simulation.get("metrics_window") if isinstance(simulation, dict) else None
+    if isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value) and value > 0:
+        return float(value)
+    return WINDOW_S
+
+
+def _selection_text(t_from: float | None, t_to: float | None) -> str:
+    """The selection as the user gave it (`cosim inspect --from/--to`)."""
+    parts = ([f"--from {t_from:g}"] if t_from is not None else []) + (
+        [f"--to {t_to:g}"] if t_to is not None else [])
+    return " ".join(parts)
 
 
 @dataclass
@@ -61,34 +82,56 @@ def _since(by_step: dict[int, Any], step: int) -> dict[int, Any]:
 
 
 def trace_metrics(
-    path: Path, t_from: float | None = None, t_to: float | None = None
+    path: Path, t_from: float | None = None, t_to: float | None = None,
+    window_s: float | None = None,
 ) -> tuple[dict[str, Any], TraceContents]:
-    """Summary metrics of a trace; the sync window is the last 5 s of what it holds."""
+    """Summary metrics of a trace, or of the steps with t in [t_from, t_to] (either bound
+    may be open).
+
+    The sync metrics ("last_5s", kept under that name for summary.json's readers) are
+    over the last ``window_s`` seconds of what is selected (default: the trace's own
+    simulation.metrics_window, see `metrics_window_of`), or over all of it if it is no
+    longer than that; "window" gives the bounds and "steady_state" says which. Raises
+    UsageError for a selection that holds no step, rather than reporting zeros that
+    would read as perfect synchronisation.
+    """
+    if t_from is not None and t_to is not None and t_from > t_to:
+        raise UsageError(f"{_selection_text(t_from, t_to)}: the selection is empty "
+                         f"(--from is after --to)")
+    selected = t_from is not None or t_to is not None
     contents = TraceContents()
     series = _Series()
     links: dict[str, LinkStats] = {}
     u_all, w_all = _Accumulator(), _Accumulator()
     u_win, w_win = _Accumulator(), _Accumulator()
-    recent_controls: deque[tuple[float, float, float]] = deque()  # (t, u, max|W|)
+    recent_controls: deque[tuple[int, float, float]] = deque()  # (step, u, max|W|)
+    window = window_s
     h = None
+    first_step: int | None = None  # of the selection, on the leader's steps
     last_step = -1
-    end_t = 0.0
-    pruned_at = 0.0  # end_t when the series were last pruned
+    trace_t: list[float] = []  # [first, last] leader time of the whole trace, for the error
+    pruned_at = 0  # last_step when the series were last pruned
     for topic, msg in iter_messages(path, contents):
+        if window is None:  # the metadata records come before the first message
+            window = metrics_window_of(contents.metadata)
         try:  # a message that does not fit the contract is left out, never trusted
             t = msg.get("t")
             step = msg.get("step")
             ref = parse_topic(topic)
-            if ref is None:
+            # the step keys every series and the window: a message without one is not trusted
+            if ref is None or not isinstance(step, int) or isinstance(step, bool):
                 continue
             is_leader = ref.kind == "leader_state"
             if is_leader and step == 1:
                 h = t  # the control period, whatever window is asked for
+            if is_leader and isinstance(t, int | float):
+                trace_t = [min(trace_t[0], t), max(trace_t[1], t)] if trace_t else [t, t]
             if t is None or (t_from is not None and t < t_from) or (t_to is not None and t > t_to):
                 continue
             if is_leader:
                 series.leader[step] = (msg["q"], msg["qd"])
                 last_step = max(last_step, step)
+                first_step = step if first_step is None else min(first_step, step)
                 continue
             node = ref.node
             if ref.kind == "plant_state":
@@ -100,30 +143,41 @@ def trace_metrics(
                 u, w_max = msg["u"], max((abs(w) for w in msg["W"]), default=0.0)
                 u_all.add(u)
                 w_all.add(w_max)
-                recent_controls.append((t, u, w_max))
-                end_t = max(end_t, t)
+                recent_controls.append((step, u, w_max))
                 for decision in msg.get("links", []):
                     edge = f"{decision['from']}->{node}"
                     links.setdefault(edge, LinkStats()).record(decision["fate"], decision["age"])
         except (KeyError, TypeError, ValueError):
             continue
-        if h and end_t - pruned_at > 1.0:  # once per simulated second
-            pruned_at = end_t
-            forget_until = end_t - WINDOW_S - FORGET_MARGIN_S
-            series.forget_before(math.floor(forget_until / h))
-            while recent_controls and recent_controls[0][0] < forget_until:
+        if h and (last_step - pruned_at) * h > 1.0:  # once per simulated second
+            pruned_at = last_step
+            forget_step = math.floor((last_step * h - window - FORGET_MARGIN_S) / h)
+            series.forget_before(forget_step)
+            while recent_controls and recent_controls[0][0] < forget_step:
                 recent_controls.popleft()
-    h = h if h is not None else 0.0
-    window_start = end_t + h - WINDOW_S
-    for t, u, w_max in recent_controls:
-        if t >= window_start - 1e-12:
+    if window is None:  # a trace without messages
+        window = metrics_window_of(contents.metadata)
+    if h is None:  # a one-step trace: the period from the run record
+        run_step = (contents.metadata.get("run") or {}).get("step")
+        h = float(run_step) if isinstance(run_step, int | float) else 0.0
+    steps = 0 if first_step is None else last_step - first_step + 1
+    if selected and steps == 0:
+        held = (f"its steps are at t in [{trace_t[0]:g}, {trace_t[1]:g}] s" if trace_t
+                else "it holds no steps")
+        raise UsageError(f"{_selection_text(t_from, t_to)}: no step of the trace is in the "
+                         f"selection ({held})")
+    # The window is the last `window` seconds in whole steps, never before the data's start.
+    window_steps = max(1, math.floor(window / h + 1e-9)) if h else steps
+    start = 0 if first_step is None else max(first_step, last_step + 1 - window_steps)
+    for step, u, w_max in recent_controls:
+        if step >= start:
             u_win.add(u)
             w_win.add(w_max)
     q_err, qd_err, f_err = _Accumulator(), _Accumulator(), _Accumulator()
     for node, states in series.plant.items():
         for step, (q, qd) in states.items():
             leader = series.leader.get(step)
-            if leader is None or step * h < window_start - 1e-12:
+            if leader is None or step < start:
                 continue
             q_err.add(q - leader[0])
             qd_err.add(qd - leader[1])
@@ -131,8 +185,14 @@ def trace_metrics(
             f_hat = series.f_hat.get(node, {}).get(step)
             if f is not None and f_hat is not None:
                 f_err.add(f - f_hat)
+    # bounds as the time the window's steps cover: step k holds [t_k, t_k + h)
+    bounds = [start * h, (last_step + 1) * h] if steps else [0.0, 0.0]
     metrics = {
-        "window_s": [max(window_start, 0.0), end_t + h],
+        "window_s": bounds,
+        "window": {"from_s": bounds[0], "to_s": bounds[1], "steps": max(0, last_step + 1 - start),
+                   "length_s": float(window)},
+        # the window is the tail of a longer span, not the whole of it (start included)
+        "steady_state": first_step is not None and start > first_step,
         "last_5s": {
             "max_abs_q_error": q_err.max_abs,
             "rms_q_error": q_err.rms,
@@ -142,10 +202,9 @@ def trace_metrics(
             "max_abs_W": w_win.max_abs,
             "max_abs_u": u_win.max_abs,
         },
-        "whole_run": {"max_abs_W": w_all.max_abs, "max_abs_u": u_all.max_abs},
-        "steps": last_step + 1,
-        "simulated_time_s": (last_step + 1) * h,
+        "whole_run": {"max_abs_W": w_all.max_abs, "max_abs_u": u_all.max_abs},  # of the selection
+        "steps": steps,
+        "simulated_time_s": steps * h,
         "links": {edge: stats.as_dict() for edge, stats in sorted(links.items())},
     }
     return metrics, contents
-

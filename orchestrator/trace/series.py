@@ -18,6 +18,7 @@ import numpy as np
 from orchestrator.bus.codec import decode
 from orchestrator.bus.topics import parse_topic
 from orchestrator.errors import UsageError
+from orchestrator.trace.metrics import metrics_window_of
 from orchestrator.trace.reader import TraceContents, iter_records, read_metadata
 
 MAX_POINTS = 20_000  # samples kept per series
@@ -53,6 +54,7 @@ class TraceData:
     weights: dict[int, np.ndarray]  # step, t, W_1..W_η
     stride: int
     messages: int
+    metrics_window: float  # [s] the trace's simulation.metrics_window: the "late" panels' span
 
 
 def _step_of(data: bytes) -> int | None:
@@ -121,6 +123,7 @@ def read_trace(path: Path, max_points: int = MAX_POINTS) -> TraceData:
         weights=weights.arrays(),
         stride=stride,
         messages=contents.messages,
+        metrics_window=metrics_window_of(contents.metadata),
     )
 
 

@@ -90,6 +90,7 @@ parameters = { J = 1.0, damping = 0.5, m = 1.0, l = 0.5, q_start = 0.3 }
 [plants.2]
 parameters = { J = 0.8, damping = 0.3, m = 1.2, l = 0.4, q_start = -0.2 }
 [plants.3]
-fmu = "build/fmus/fmi3/FrictionPendulum.fmu"
+fmu = "FRICTION_FMU"
 parameters = { J = 1.2, damping = 0.7, m = 0.9, l = 0.6, q_start = 0.1 }
-"""
+""".replace(  # absolute: the file is written outside the checkout, and a relative fmu is the file's
+    "FRICTION_FMU", str(REPO / "build" / "fmus" / "fmi3" / "FrictionPendulum.fmu"))

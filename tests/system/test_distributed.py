@@ -26,7 +26,7 @@ def test_three_followers_synchronise_one_process_per_agent(three_run: Path) -> N
     agents = [p for p in participants if p["name"].startswith("agent-")]
     assert sorted(p["name"] for p in agents) == ["agent-1", "agent-2", "agent-3"]
     pids = {p["pid"] for p in participants}
-    assert len(pids) == len(participants) == 6  # 3 agents, leader, orchestrator, recorder
+    assert len(pids) == len(participants) == 6  # 3 agents, leader, orchestrator, recorder (in the launcher)
     metrics, _ = trace_metrics(three_run / "trace.mcap", t_from=2.0)
     # over t in [2, 3] s, after starting up to 0.3 rad and 1 rad/s away from the leader
     assert metrics["last_5s"]["max_abs_q_error"] < 0.01
@@ -35,7 +35,7 @@ def test_three_followers_synchronise_one_process_per_agent(three_run: Path) -> N
 
 def test_every_process_is_gone_after_a_run(three_run: Path) -> None:
     pids = summary(three_run)["pids"]
-    assert len(pids) == 6
+    assert len(pids) == 5  # 3 agents, leader, orchestrator: the recorder lives in the launcher
     assert [name for name, pid in pids.items() if pid_alive(pid)] == []
 
 
@@ -85,8 +85,40 @@ def test_two_lossy_runs_with_one_seed_are_identical_and_run_at_once(tmp_path: Pa
 def test_realtime_mode_is_paced_and_reports_lateness(tmp_path: Path, fmus: Path) -> None:
     cosim("run", "default", "--duration", "0.5", "--realtime", "--out", str(tmp_path / "rt"))
     realtime = summary(tmp_path / "rt")["realtime"]
-    assert set(realtime) == {"rtf", "deadline_misses", "lateness_p50_ms", "lateness_p99_ms",
-                             "lateness_max_ms"}
+    assert set(realtime) == {"kept", "policy", "period_ms", "rtf", "overruns", "deadline_misses",
+                             "first_overrun_step", "first_overrun_late_ms", "skipped_ms",
+                             "lateness_p50_ms", "lateness_p99_ms", "lateness_max_ms"}
+    assert realtime["policy"] == "warn" and realtime["period_ms"] == 1.0
+    assert realtime["kept"] == (realtime["overruns"] == 0)
     # paced to the wall clock: never faster than real time
     assert 0 < realtime["rtf"] <= 1.01
     assert realtime["lateness_p50_ms"] <= realtime["lateness_p99_ms"] <= realtime["lateness_max_ms"]
+
+
+# 20 kHz: no machine keeps that over a bus whose round trip alone is hundreds of microseconds
+IMPOSSIBLE_PERIOD = ["--set", "simulation.step=5e-05"]
+
+
+def test_realtime_abort_stops_at_the_first_overrun_with_one_line(tmp_path: Path, fmus: Path) -> None:
+    proc = cosim("run", "default", "--duration", "0.5", *IMPOSSIBLE_PERIOD, "--realtime",
+                 "--realtime-policy", "abort", "--out", str(tmp_path / "rt"), check=False)
+    assert proc.returncode == 1, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert "real time lost at step" in last and "--realtime-policy abort" in last, proc.stderr
+    realtime = summary(tmp_path / "rt")["realtime"]
+    assert realtime["kept"] is False and realtime["overruns"] == 1
+    assert summary(tmp_path / "rt")["steps"] < 10_000
+
+
+@pytest.mark.parametrize("policy", ["warn", "skip"])
+def test_realtime_lost_is_said_on_the_console_and_in_the_summary(tmp_path: Path, fmus: Path,
+                                                                 policy: str) -> None:
+    proc = cosim("run", "default", "--duration", "0.02", *IMPOSSIBLE_PERIOD, "--realtime",
+                 "--realtime-policy", policy, "--out", str(tmp_path / "rt"))
+    assert "orchestrator: warning: real time lost at step" in proc.stderr, proc.stderr
+    assert "real time: LOST from step" in proc.stdout, proc.stdout
+    realtime = summary(tmp_path / "rt")["realtime"]
+    assert realtime["kept"] is False and realtime["overruns"] >= 1
+    assert realtime["policy"] == policy
+    # skip moves the schedule on by the time lost; warn keeps it and catches up
+    assert (realtime["skipped_ms"] > 0) == (policy == "skip")

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import json
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 from orchestrator.cli import main
+from orchestrator.errors import EXIT_BROKEN_PIPE
 from tests.helpers.cosim import truncate
 
 REPO = Path(__file__).resolve().parents[2]
@@ -75,3 +78,21 @@ def test_shutil_copy_is_identical(reference: Path, tmp_path: Path,
     copy = tmp_path / "copy.mcap"
     shutil.copy(reference, copy)
     assert inspect_json(copy, capsys)["metrics"] == inspect_json(reference, capsys)["metrics"]
+
+
+@pytest.mark.parametrize("argv", [["inspect", "TRACE"], ["inspect", "TRACE", "--json"],
+                                  ["inspect", "--help"]])
+def test_closed_pipe_ends_quietly(reference: Path, argv: list[str]) -> None:
+    """`cosim inspect TRACE | head`: the reader goes away before cosim has written; no traceback."""
+    command = [sys.executable, "-m", "orchestrator.cli", *[str(reference) if a == "TRACE" else a
+                                                          for a in argv]]
+    proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            stdin=subprocess.DEVNULL)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()  # the only reader: every write of cosim's now fails with EPIPE
+    err = proc.stderr.read().decode()
+    # argparse swallows a failed write of --help itself and exits 0; cosim's own output is 141
+    expected = (0, EXIT_BROKEN_PIPE) if "--help" in argv else (EXIT_BROKEN_PIPE,)
+    assert proc.wait(timeout=120) in expected, err
+    assert err == ""  # neither a traceback nor "Exception ignored ... BrokenPipeError"
+

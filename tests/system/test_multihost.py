@@ -174,8 +174,10 @@ def hosts(network: Network) -> Iterator[Network]:
         network.stop_all()
 
 
-def start_router(net: Network, log: Path) -> subprocess.Popen[bytes]:
-    router = net.cosim(net.hub, ["router", "--listen", ENDPOINT, *net.certs["hub"].options()], log)
+def start_router(net: Network, log: Path, record: list[str] | None = None) -> subprocess.Popen[bytes]:
+    """`cosim router` on the hub; ``record``: the options that make it record a run as well."""
+    router = net.cosim(net.hub, ["router", "--listen", ENDPOINT, *(record or []),
+                                 *net.certs["hub"].options()], log)
     for ns in (net.h1, net.h2):
         _wait_reachable(ns, HUB_IP, PORT)
     assert router.poll() is None, log.read_text()
@@ -196,14 +198,15 @@ def test_tls_run_across_namespaces_equals_reference(hosts: Network, tmp_path: Pa
     logs.mkdir()
     run_id = f"mh{os.getpid()}"
     common = ["default", "--run-id", run_id, "--endpoint", ENDPOINT, "--duration", DURATION]
-    router = start_router(net, logs / "router.log")
-    placement = {"recorder": net.hub, "leader": net.h1, "agent-1": net.h1, "agent-2": net.h1,
+    # the recorder runs in the router's process, on its session (no socket crossing per message)
+    router = start_router(net, logs / "router.log", record=["--record", str(out), "default", "--run-id",
+                                                            run_id, "--duration", DURATION])
+    placement = {"leader": net.h1, "agent-1": net.h1, "agent-2": net.h1,
                  "agent-3": net.h2, "agent-4": net.h2, "agent-5": net.h2, "orchestrator": net.hub}
     host_of = {net.hub: "hub", net.h1: "h1", net.h2: "h2"}
     procs: dict[str, subprocess.Popen[bytes]] = {}
     for name, ns in placement.items():
-        command = {"recorder": ["record", *common, "--out", str(out)], "leader": ["leader", *common],
-                   "orchestrator": ["orchestrator", *common]}.get(
+        command = {"leader": ["leader", *common], "orchestrator": ["orchestrator", *common]}.get(
             name, ["agent", *common, "--id", name.removeprefix("agent-")])
         procs[name] = net.cosim(ns, [*command, *net.certs[host_of[ns]].options()], logs / f"{name}.log")
 
@@ -219,6 +222,9 @@ def test_tls_run_across_namespaces_equals_reference(hosts: Network, tmp_path: Pa
     assert code == 0, (logs / "orchestrator.log").read_text()[-3000:]
     for name, proc in procs.items():  # every process of the run exits by itself
         assert wait_for(proc, 30, logs / f"{name}.log") == 0, (logs / f"{name}.log").read_text()[-3000:]
+    deadline = time.monotonic() + 30  # the recorder finishes once everyone's counts are in
+    while "recorded:" not in (logs / "router.log").read_text() and time.monotonic() < deadline:
+        time.sleep(0.2)
     router.terminate()
     assert wait_for(router, 10, logs / "router.log") in (0, 143)
 
@@ -230,7 +236,8 @@ def test_tls_run_across_namespaces_equals_reference(hosts: Network, tmp_path: Pa
 
     trace = out / "trace.mcap"
     participants = read_metadata(trace)["participants"]
-    assert {p["name"]: p["pid"] for p in participants} == {n: p.pid for n, p in procs.items()}
+    assert {p["name"]: p["pid"] for p in participants} == {**{n: p.pid for n, p in procs.items()},
+                                                            "recorder": router.pid}
     assert json.loads((out / "recording.json").read_text())["complete"] is True
 
     cosim("reference", "default", "--duration", DURATION, "--out", str(tmp_path / "ref"))

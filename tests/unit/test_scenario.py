@@ -142,3 +142,143 @@ def test_cli_bad_scenario_one_line_exit_2(tmp_path: Path, command: str) -> None:
         f"cosim {command}: {path}: control.kapa: unknown key (did you mean 'kappa'?)"
     )
     assert not (tmp_path / "run" / "trace.mcap").exists()
+
+
+# --loss composes with the link settings ("Every figure a user reads is true", item 1)
+
+COMPOSED_LINKS = """
+[links.default]
+delay = 2
+jitter = 1
+[links."3->4"]
+p = 0.5
+delay = 4
+"""
+
+
+def test_loss_sets_only_the_bernoulli_probability(tmp_path: Path) -> None:
+    scenario = load(str(_write(tmp_path, COMPOSED_LINKS, "links.toml")), loss=0.3)
+    default, edge = scenario.link(1, 2), scenario.link(3, 4)
+    assert (default.model, default.p, default.delay, default.jitter) == ("bernoulli", 0.3, 2, 1)
+    assert (edge.model, edge.p, edge.delay, edge.jitter) == ("bernoulli", 0.3, 4, 1)  # its table stays
+    assert scenario.link(0, 3).delay == 2  # the leader's link too
+    assert "3->4" in scenario.document["links"]  # what the trace's metadata records
+
+
+def test_loss_after_set_and_equal_to_setting_p() -> None:
+    """--loss wins over the file and --set for p only, and is exactly `--set links.default.p`."""
+    flag = load("default", ["links.default.delay=3"], loss=0.2)
+    by_hand = load("default", ["links.default.delay=3", "links.default.p=0.2"])
+    assert flag.links == by_hand.links
+    assert flag.link(4, 2).delay == 3
+
+
+@pytest.mark.parametrize(("text", "link"), [
+    ('[links.default]\nmodel = "gilbert_elliott"\n', "links.default"),
+    ('[links."3->4"]\nmodel = "gilbert_elliott"\np_good_bad = 0.1\n', "links.3->4"),
+])
+def test_loss_refused_on_a_gilbert_elliott_link(tmp_path: Path, text: str, link: str) -> None:
+    path = _write(tmp_path, text, "ge.toml")
+    with pytest.raises(ScenarioError) as info:
+        load(str(path), loss=0.1)
+    message = str(info.value)
+    assert message.startswith(f"{path}: --loss 0.1: {link} is a gilbert_elliott link")
+    assert "\n" not in message
+    load(str(path))  # without --loss the scenario is fine
+
+
+def test_loss_refused_through_the_command_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from orchestrator.cli import main
+
+    path = _write(tmp_path, '[links."2->3"]\nmodel = "gilbert_elliott"\n', "ge.toml")
+    assert main(["validate", str(path), "--loss", "0.1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "links.2->3 is a gilbert_elliott link" in err[0]
+
+
+# simulation.metrics_window (item 2)
+
+def test_metrics_window_is_a_documented_setting(tmp_path: Path) -> None:
+    from orchestrator.scenario import DEFAULTS
+
+    assert DEFAULTS["simulation"]["metrics_window"] == 5.0
+    assert load("default").simulation.metrics_window == 5.0
+    assert load("default", ["simulation.metrics_window=2"]).simulation.metrics_window == 2.0
+    flag = load("default", ["simulation.metrics_window=2"], metrics_window=0.5)
+    assert flag.simulation.metrics_window == 0.5  # the flag is applied last, as --duration
+    assert flag.document["simulation"]["metrics_window"] == 0.5  # so the trace records it
+    path = _write(tmp_path, "[simulation]\nmetrics_window = 1.5\n", "w.toml")
+    assert load(str(path)).simulation.metrics_window == 1.5
+
+
+@pytest.mark.parametrize("value", [0.0, -1.0, float("nan"), float("inf")])
+def test_bad_metrics_window_refused(value: float) -> None:
+    with pytest.raises(ScenarioError, match=r"simulation\.metrics_window: must be finite and > 0"):
+        load("default", metrics_window=value)
+
+
+@pytest.mark.parametrize("value", [float("inf"), float("nan")])
+def test_non_finite_duration_refused(value: float) -> None:
+    """inf used to end in an OverflowError traceback."""
+    with pytest.raises(ScenarioError, match=r"simulation\.duration: must be finite and > 0"):
+        load("default", duration=value)
+
+
+# relative FMU paths (item 4)
+
+def test_relative_fmu_is_relative_to_the_scenario_file(tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    path = _write(folder, '[plants.default]\nfmu = "MyArm.fmu"\n[plants.2]\nfmu = "sub/Other.fmu"\n',
+                  "my.toml")
+    monkeypatch.chdir(tmp_path)  # neither the checkout nor the file's folder
+    folder = folder.resolve()  # the loader resolves the folder as the OS walks it
+    scenario = load("mine/my.toml")
+    assert scenario.plant(1).fmu == folder / "MyArm.fmu"
+    assert scenario.plant(2).fmu == folder / "sub" / "Other.fmu"
+    assert load(str(path)).plant(1).fmu == folder / "MyArm.fmu"  # absolute source, same answer
+    assert load("mine/../mine/my.toml").plant(1).fmu == folder / "MyArm.fmu"
+
+
+def test_default_fmu_relative_to_the_repository_and_set_to_the_cwd(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = _write(tmp_path, 'name = "bare"\n', "bare.toml")  # no fmu: the built-in default
+    monkeypatch.chdir(tmp_path)
+    assert load(str(path)).plant(1).fmu == REPO / "build" / "fmus" / "fmi2" / "Pendulum.fmu"
+    scenario = load(str(path), ["plants.2.fmu=here/Arm.fmu"])
+    assert scenario.plant(2).fmu == tmp_path.resolve() / "here" / "Arm.fmu"
+    assert scenario.plant(1).fmu == REPO / "build" / "fmus" / "fmi2" / "Pendulum.fmu"
+    absolute = tmp_path / "abs.fmu"
+    assert load(str(path), [f'plants.3.fmu="{absolute}"']).plant(3).fmu == absolute
+
+
+@pytest.mark.parametrize("name", ["default", "paper"])
+def test_shipped_scenarios_name_the_built_fmu(name: str, fmus: Path) -> None:
+    assert load(name).plant(1).fmu.resolve() == (fmus / "fmi2" / "Pendulum.fmu").resolve()
+
+
+def test_own_fmu_next_to_own_scenario_validates(tmp_path: Path, fmus: Path) -> None:
+    """As the README says: MyArm.fmu next to my.toml, in the user's own folder, from anywhere."""
+    import shutil
+
+    folder = tmp_path / "project"
+    folder.mkdir()
+    shutil.copy(fmus / "fmi2" / "Pendulum.fmu", folder / "MyArm.fmu")
+    _write(folder, 'name = "mine"\n[plants.default]\nfmu = "MyArm.fmu"\n', "my.toml")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    result = subprocess.run([str(COSIM), "validate", "../project/my.toml"], capture_output=True,
+                            text=True, timeout=60, cwd=elsewhere)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith("../project/my.toml: ok")
+
+
+def test_three_follower_helper_scenario_loads(tmp_path: Path, fmus: Path) -> None:
+    """The system tests' scenario is written outside the checkout; its FMU path must hold."""
+    from orchestrator.scenario.plants import check_plants
+    from tests.helpers.cosim import THREE_FOLLOWERS, write_scenario
+
+    scenario = load(str(write_scenario(tmp_path / "three.toml", THREE_FOLLOWERS)))
+    check_plants(scenario)
+    assert scenario.plant(3).fmu.name == "FrictionPendulum.fmu"

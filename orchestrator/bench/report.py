@@ -1,0 +1,109 @@
+"""`cosim bench`'s figures against the data-plane targets, as the "## Lockstep" section of
+docs/BENCHMARKS.md."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from orchestrator.scenario import REPO_ROOT
+
+BENCHMARKS_MD = REPO_ROOT / "docs" / "BENCHMARKS.md"
+SECTION = "## Lockstep"
+TARGET_STEPS_PER_S = 800.0  # N = 5 with recording
+TARGET_CEILING_RATIO = 0.9  # of the bus's ceiling measured in the same run
+TARGET_PERIOD_S = 0.0015  # --realtime at N = 5, p99 lateness under 20 % of it
+GOAL_PERIOD_S = 0.001  # 1 kHz real time at N = 5
+
+
+def _row(report: dict[str, Any], followers: int, record: bool) -> dict[str, Any] | None:
+    return next((r for r in report["lockstep"] if r["followers"] == followers and r["record"] == record),
+                None)
+
+
+def check_targets(report: dict[str, Any]) -> list[dict[str, Any]]:
+    """Each target with the measured number, whether it is met, and by how much it is missed."""
+    n5 = _row(report, 5, True)
+    assert n5 is not None
+    period = n5.get("realtime_sustainable_period_s")
+    targets = [
+        {"target": "N=5 with recording: steps/s >= 800", "measured": n5["steps_per_s"],
+         "met": n5["steps_per_s"] >= TARGET_STEPS_PER_S,
+         "short_by": f"{TARGET_STEPS_PER_S / n5['steps_per_s']:.2f}x"},
+        {"target": "N=5 with recording: >= 0.9 of the ceiling measured in the same run",
+         "measured": n5["ratio_to_ceiling"], "met": n5["ratio_to_ceiling"] >= TARGET_CEILING_RATIO,
+         "short_by": f"{TARGET_CEILING_RATIO - n5['ratio_to_ceiling']:.2f}"},
+    ]
+    biggest = max(r["followers"] for r in report["lockstep"])
+    n_big = _row(report, biggest, True)
+    if n_big is not None and biggest > 5:
+        growth = n_big["step_p50_us"] / n5["step_p50_us"]
+        targets.append({"target": f"step time grows no worse than linearly in N: p50(N={biggest}) / "
+                                  f"p50(N=5) <= {biggest / 5:g}", "measured": growth,
+                        "met": growth <= biggest / 5, "short_by": f"{growth / (biggest / 5):.2f}x"})
+    for goal, limit in (("target", TARGET_PERIOD_S), ("goal", GOAL_PERIOD_S)):
+        targets.append({"target": f"{goal}: --realtime at N=5 sustains a period <= {1e3 * limit:g} ms",
+                        "measured": None if period is None else 1e3 * period,
+                        "met": period is not None and period <= limit,
+                        "short_by": "no period held" if period is None else f"{period / limit:.2f}x"})
+    return targets
+
+
+def _g(value: Any, fmt: str) -> str:
+    return "-" if value is None else format(value, fmt)
+
+
+def markdown(report: dict[str, Any]) -> str:
+    m = report["machine"]
+    lines = [
+        SECTION, "",
+        f"Measured by `cosim bench{' --quick' if report['quick'] else ''}` on {report['date']}: "
+        f"{m['cores']} cores, {m['platform']}, Python {m['python']}, eclipse-zenoh {m['eclipse-zenoh']}, "
+        f"fmpy {m['fmpy']}, numpy {m['numpy']}, mcap {m['mcap']}. Shared machine: figures are medians "
+        "of interleaved runs; the ceiling is the bare lockstep (same processes, topics and message "
+        "sizes; no FMUs, controller maths or MCAP writing) measured beside each full run.", "",
+        f"- bus floor, 3-hop relay between three processes: p50 {report['floor_3hop_us']:.0f} µs, "
+        f"p99 {report['floor_3hop_p99_us']:.0f} µs",
+        f"- in-process reference (`default`, 5 followers): {report['reference_steps_per_s']:.0f} steps/s",
+        "- FMU call per step (set u, doStep over 1 ms, read q, qd, f): "
+        + ", ".join(f"{k} {v:.1f} µs" for k, v in report["fmu_step_us"].items()), "",
+        "| followers | recording | steps/s | ceiling steps/s | ratio to ceiling | step p50 [µs] | "
+        "step p99 [µs] | sustainable --realtime period [ms] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in report["lockstep"]:
+        period = r.get("realtime_sustainable_period_s")
+        lines.append(f"| {r['followers']} | {'yes' if r['record'] else 'no'} | {r['steps_per_s']:.0f} | "
+                     f"{r['ceiling_steps_per_s']:.0f} | {r['ratio_to_ceiling']:.2f} | "
+                     f"{r['step_p50_us']:.0f} | {r['step_p99_us']:.0f} | "
+                     f"{'-' if not r['record'] else _g(None if period is None else 1e3 * period, 'g')} |")
+    lines += ["", "--realtime probes (with recording; held = p99 lateness under 20 % of the period):", ""]
+    for rt in report["realtime"]:
+        probes = ", ".join(f"{1e3 * p['period_s']:g} ms {'held' if p['held'] else 'not held'} "
+                           f"(p99 {_g(p['lateness_p99_ms'], '.3g')} ms, {p['overruns']} overruns)"
+                           for p in rt["probes"])
+        lines.append(f"- N = {rt['followers']}, {rt['probe_s']:g} s each: {probes}")
+    lines += ["", "| target | measured | met | short by |", "|---|---|---|---|"]
+    for t in check_targets(report):
+        lines.append(f"| {t['target']} | {_g(t['measured'], '.3g')} | {'yes' if t['met'] else 'NO'} | "
+                     f"{'' if t['met'] else t['short_by']} |")
+    if report.get("levers"):
+        lines += ["", "| lever (N = 5, recording) | against | with [steps/s] | without [steps/s] | "
+                      "ratio (median of pairs) |", "|---|---|---|---|---|"]
+        for lever in report["levers"]:
+            lines.append(f"| {lever['lever']} | {lever['against']} | {lever['with_steps_per_s']:.0f} | "
+                         f"{lever['without_steps_per_s']:.0f} | {lever['ratio']:.3f} "
+                         f"({', '.join(f'{x:.2f}' for x in lever['ratios'])}) |")
+    return "\n".join(lines) + "\n"
+
+
+def write_section(text: str, path: Path = BENCHMARKS_MD) -> None:
+    """Replace the "## Lockstep" section of docs/BENCHMARKS.md, leaving the others."""
+    old = path.read_text() if path.exists() else "# Benchmarks\n\n"
+    start = old.find(SECTION)
+    if start < 0:
+        new = old.rstrip("\n") + "\n\n" + text
+    else:
+        end = old.find("\n## ", start + len(SECTION))
+        new = old[:start] + text + (old[end + 1:] if end >= 0 else "")
+    path.write_text(new)
