@@ -165,7 +165,7 @@ def test_unknown_key_with_did_you_mean(tmp_path: Path, entry: str) -> None:
 def test_control_period_not_positive(tmp_path: Path, entry: str, period: str) -> None:
     for line in run_and_validate(tmp_path, entry, f"simulation.step={period}"):
         assert "scenarios/default.toml" in line and "simulation.step" in line
-        assert "must be > 0" in line
+        assert "must be finite and > 0" in line
 
 
 def test_duration_not_a_whole_number_of_periods(tmp_path: Path, entry: str) -> None:
