@@ -27,7 +27,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from orchestrator.bus.session import free_loopback_port, open_router
+from orchestrator.bus.session import CLIENT_RUNTIME, free_loopback_port, open_router
 from orchestrator.errors import UsageError
 from orchestrator.scenario import REPO_ROOT
 from orchestrator.trace.metadata import software_versions
@@ -40,6 +40,7 @@ QUICK_STEPS = {5: 600, 10: 300, 20: 150, 50: 80}
 PERIODS = (0.0005, 0.00075, 0.001, 0.0015, 0.002, 0.003, 0.004, 0.005, 0.0075, 0.01, 0.015, 0.02,
            0.03, 0.05, 0.075, 0.1)
 REALTIME_LATENESS_FRACTION = 0.2  # sustainable: p99 lateness under 20 % of the period
+ZENOH_DEFAULT_RUNTIME = "(app: (worker_threads: 1))"  # zenoh's own default, stated (overrides ours)
 SLOW_PERIOD_GAINS = ["control.c=5.0", "control.lambda=1.0", "control.adaptation_gain=0.0"]
 
 
@@ -283,10 +284,10 @@ LEVERS: list[tuple[str, dict[str, Any], dict[str, Any], str]] = [
      "the recorder as a client process of its own, each message crossing one more socket"),
     ("router-side recorder takes samples off Zenoh's threads", {"recorder": "router"},
      {"recorder": "router-callback"}, "samples taken in the Zenoh callback, on the router's threads"),
-    ("Zenoh runtime: one thread per process (ZENOH_RUNTIME handover)",
-     {"recorder": "router", "env": {"ZENOH_RUNTIME": "(rx: (handover: app), tx: (handover: app), "
-                                                     "acc: (handover: app), net: (handover: app))"}},
-     {"recorder": "router"}, "zenoh's default runtimes (6 worker threads per process)"),
+    ("Zenoh runtimes of each client process handed over to one (ZENOH_RUNTIME, 3 threads)",
+     {"recorder": "router", "env": {"ZENOH_RUNTIME": CLIENT_RUNTIME}},
+     {"recorder": "router", "env": {"ZENOH_RUNTIME": ZENOH_DEFAULT_RUNTIME}},
+     "zenoh's default runtimes (7 threads per process)"),
 ]
 
 
