@@ -41,11 +41,15 @@ def run_id_of(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_-]", "_", name) or "run"
 
 
-def prepare_out(out: Path | None, name: str, force: bool) -> Path:
+def prepare_out(out: Path | None, name: str, force: bool, option: str = "--out") -> Path:
+    """The output folder, made; one line if it holds a trace (without --force) or cannot be made."""
     out = out or Path("runs") / name
     if (out / TRACE_FILE).exists() and not force:
         raise UsageError(f"{out}: already holds a trace ({TRACE_FILE}); use --force to overwrite")
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a file in the way, no permission, a name too long
+        raise UsageError(f"{option} {out}: cannot make this folder ({exc.strerror or exc})") from None
     return out
 
 

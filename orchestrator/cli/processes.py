@@ -145,7 +145,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     from orchestrator.run.recorder import Recorder
 
     scenario, run_id = _start_process(args)
-    args.out.mkdir(parents=True, exist_ok=True)
+    prepare_out(args.out, scenario.name, force=True)
     writer = None
     if args.bare:
         from orchestrator.bench.bare import CountingWriter
@@ -168,7 +168,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     recording = None
     if args.record is not None:
         scenario, run_id = _load(args)
-        args.record.mkdir(parents=True, exist_ok=True)
+        prepare_out(args.record, scenario.name, force=True, option="--record")
     session = open_router(args.listen)
     how = "mutual TLS" if args.tls_ca else "no authentication"
     print(f"zenoh router listening on {args.listen} ({how}); Ctrl-C to stop", flush=True)
