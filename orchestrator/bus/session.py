@@ -8,7 +8,6 @@ endpoints are always explicit. Off loopback the session is mutual TLS
 from __future__ import annotations
 
 import json
-import os
 import socket
 from typing import Any
 
@@ -17,10 +16,10 @@ import zenoh
 from orchestrator.bus.policy import TlsFiles, is_loopback
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-# Zenoh's runtimes of a client process all handed over to one ("app"): 3 threads instead of 7,
-# and 1.14x the lockstep's steps/s on a 2-core machine (docs/BENCHMARKS.md, "Lockstep"). Read
-# by Zenoh once, when the first session of the process opens; a value in the environment wins.
-# Not for the router, whose threads route everyone's messages.
+# Zenoh's runtimes of a client process all handed over to one ("app"): 3 threads instead of 7.
+# Measured 1.14x the lockstep's steps/s on a 2-core machine, but not used: with it, runs lost a
+# process's last messages at session close (docs/BENCHMARKS.md, "Levers"). `cosim bench
+# --levers` sets it through the environment, which Zenoh reads when a process's first session opens.
 CLIENT_RUNTIME = "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app))"
 
 
@@ -105,7 +104,6 @@ def open_session(endpoint: str, tls: TlsFiles | None = None, mesh: bool = False)
     but not used by runs (why: docs/BENCHMARKS.md, "Levers").
     """
     tls = tls or _process_tls
-    os.environ.setdefault("ZENOH_RUNTIME", CLIENT_RUNTIME)
     if mesh and is_loopback(endpoint):
         config = session_config(connect=[endpoint], listen=["tcp/127.0.0.1:0"], mode="peer")
         config.insert_json5("scouting/gossip/enabled", "true")
