@@ -65,7 +65,7 @@ def _cosim_process(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
 
 
-RECORDER_PLACES = ("router", "router-channel", "process", None)  # see `lockstep`
+RECORDER_PLACES = ("router", "router-callback", "process", None)  # see `lockstep`
 
 
 def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "router", bare: bool = False,
@@ -73,8 +73,8 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
     """One distributed run of ``steps`` steps; the orchestrator's own step timings.
 
     ``recorder``: where the recorder runs: "router" (in the router's process, on its session,
-    samples taken in Zenoh's callback), "router-channel" (the same, samples taken off Zenoh's
-    threads through a channel), "process" (a client process of its own), None. ``bare``: the same processes
+    samples taken off Zenoh's threads through a channel), "router-callback" (the same, samples
+    taken in Zenoh's callback), "process" (a client process of its own), None. ``bare``: the same processes
     and messages without FMUs, controller maths or MCAP writing (`orchestrator.bench.bare`).
     ``period``: --realtime at this control period [s] (else as fast as the bus allows).
     """
@@ -100,10 +100,10 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
     procs = []
     in_router = None
     try:
-        if recorder in ("router", "router-channel"):
+        if recorder in ("router", "router-callback"):
             in_router = RecorderThread(loaded, run_id, out, router,
                                        writer=CountingWriter() if bare else None,  # type: ignore[arg-type]
-                                       off_zenoh_threads=recorder == "router-channel")
+                                       off_zenoh_threads=recorder == "router")
         elif recorder == "process":
             procs.append(_cosim_process(["record", *common, "--out", str(out)], out / "recorder.log"))
         procs.append(_cosim_process(["leader", *common], out / "leader.log"))
@@ -282,8 +282,8 @@ LEVERS: list[tuple[str, dict[str, Any], dict[str, Any], str]] = [
     # (name, kept variant, its alternative, what differs); N = 5, with recording
     ("recorder in the router's process, on its session", {"recorder": "router"}, {"recorder": "process"},
      "the recorder as a client process of its own, each message crossing one more socket"),
-    ("router-side recorder takes samples off Zenoh's threads (not kept)", {"recorder": "router-channel"},
-     {"recorder": "router"}, "samples taken in the Zenoh callback, on the router's threads"),
+    ("router-side recorder takes samples off Zenoh's threads", {"recorder": "router"},
+     {"recorder": "router-callback"}, "samples taken in the Zenoh callback, on the router's threads"),
     ("Zenoh runtimes of each client process handed over to one (ZENOH_RUNTIME, 3 threads; not kept)",
      {"recorder": "router", "env": {"ZENOH_RUNTIME": CLIENT_RUNTIME}},
      {"recorder": "router", "env": {"ZENOH_RUNTIME": ZENOH_DEFAULT_RUNTIME}},

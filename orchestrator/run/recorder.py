@@ -203,7 +203,7 @@ class RecorderThread:
     """A recorder on the router's own session, in a thread of the process that hosts the router."""
 
     def __init__(self, scenario: Scenario, run_id: str, out: Path, session: zenoh.Session,
-                 writer: TraceWriter | None = None, off_zenoh_threads: bool = False) -> None:
+                 writer: TraceWriter | None = None, off_zenoh_threads: bool = True) -> None:
         self.recorder = Recorder(scenario, run_id, out, session=session, writer=writer,
                                  off_zenoh_threads=off_zenoh_threads)
         self.code: int | None = None
