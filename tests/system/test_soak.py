@@ -133,12 +133,11 @@ def test_ten_minutes_with_loss_participants_memory_flat(soak: dict[str, Any]) ->
         assert end - start < MAX_GROWTH_KB, f"{name}: {start} -> {end} KiB"
         assert end - start < MAX_GROWTH_FRACTION * start, f"{name}: {start} -> {end} KiB"
     for name, rss in soak["proc_rss"].items():
-        if name != "run":
+        if name != "recorder":
             assert rss["last_kb"] - rss["warm_kb"] < MAX_STEPPING_GROWTH_KB, f"{name}: {rss}"
 
 
 @pytest.mark.soak
 def test_ten_minutes_with_loss_recorder_memory_flat(soak: dict[str, Any]) -> None:
-    # the recorder runs in the launcher (`cosim run`), on the router's own session
-    rss = soak["proc_rss"]["run"]
+    rss = soak["proc_rss"]["recorder"]
     assert rss["last_kb"] - rss["warm_kb"] < MAX_STEPPING_GROWTH_KB, rss
