@@ -65,7 +65,6 @@ def _cosim_process(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
 
 
-RECORDER_PLACES = ("router", "router-callback", "process", None)  # see `lockstep`
 
 
 def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "router", bare: bool = False,
