@@ -59,6 +59,11 @@ def cmd_reference(args: argparse.Namespace) -> int:
 
 def cmd_validate(args: argparse.Namespace) -> int:
     scenario = load_scenario(args, loss=args.loss)
+    if args.print_resolved:
+        import tomli_w
+
+        print(tomli_w.dumps(scenario.document), end="")
+        return 0
     lam, c = scenario.gains()
     print(f"{scenario.source}: ok ({scenario.graph.followers} followers, "
           f"{len(scenario.graph.edges)} edges, {scenario.steps} steps of {scenario.h:g} s, "
@@ -110,6 +115,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="check a scenario and its FMUs without running it")
     scenario_arguments(p)
     loss_argument(p)
+    p.add_argument("--print", action="store_true", dest="print_resolved",
+                   help="print the fully resolved scenario (after extends, --set and flags) as TOML")
     p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("bench", help="the lockstep's speed against the bus's own ceiling, real time, levers")

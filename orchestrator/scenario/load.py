@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import os
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -239,6 +240,46 @@ def _resolve_fmus(table: dict[str, Any], base: Path) -> None:
                 entry["fmu"] = str(joined.parent.resolve() / joined.name)
 
 
+def read_document(path: Path, extended_by: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """A scenario file as written, laid over the scenario it `extends`, if any.
+
+    ``extends = "NAME"`` names a scenario of scenarios/; ``extends = "PATH.toml"``
+    (or any value with a "/") is a file, relative to the folder of the file that
+    says it, like an FMU path. The file's own keys win, table by table, as over
+    the defaults (`merge`). The result has no ``extends`` key: it is whole.
+    """
+    source = str(path)
+    if path.resolve() in extended_by:
+        chain = " -> ".join(p.name for p in (*extended_by, path.resolve()))
+        raise ScenarioError(f"{source}: extends itself ({chain})")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ScenarioError(f"{source}: cannot read: {exc.strerror}") from None
+    parent = raw.pop("extends", None)
+    _check_keys(source, raw, DEFAULTS, "")
+    _resolve_fmus(raw, path.absolute().parent)
+    if parent is None:
+        return raw
+    if not isinstance(parent, str) or not parent.strip():
+        raise ScenarioError(f"{source}: extends: expected the name or path of a scenario, "
+                            f"got {parent!r}")
+    if parent.endswith(".toml") or "/" in parent:
+        parent_path = Path(parent).expanduser()
+        if not parent_path.is_absolute():
+            parent_path = Path(os.path.normpath(path.absolute().parent / parent_path))
+        if not parent_path.exists():
+            raise ScenarioError(f"{source}: extends: {parent_path}: no such scenario file")
+    else:
+        try:
+            parent_path = resolve_path(parent)
+        except ScenarioError as exc:
+            raise ScenarioError(f"{source}: extends: {exc}") from None
+    return merge(read_document(parent_path, (*extended_by, path.resolve())), raw)
+
+
 def _apply_loss(source: str, links: dict[str, Any], loss: float) -> None:
     """--loss P: the Bernoulli probability p of every Bernoulli link, nothing else.
 
@@ -274,15 +315,7 @@ def load(
     """
     path = resolve_path(name_or_path)
     source = str(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
-    except OSError as exc:
-        raise ScenarioError(f"{source}: cannot read: {exc.strerror}") from None
-    _check_keys(source, raw, DEFAULTS, "")
-    _resolve_fmus(raw, path.absolute().parent)
-    data = merge(DEFAULTS, raw)
+    data = merge(DEFAULTS, read_document(path))
     for text in overrides or []:
         keys, value = parse_override(text)
         patch: dict[str, Any] = {}

@@ -282,3 +282,55 @@ def test_three_follower_helper_scenario_loads(tmp_path: Path, fmus: Path) -> Non
     scenario = load(str(write_scenario(tmp_path / "three.toml", THREE_FOLLOWERS)))
     check_plants(scenario)
     assert scenario.plant(3).fmu.name == "FrictionPendulum.fmu"
+
+
+def test_extends_changes_only_what_differs(tmp_path: Path) -> None:
+    """A file that extends another (by name, then by a path relative to itself) keeps the rest."""
+    (tmp_path / "sub").mkdir()
+    _write(tmp_path / "sub", 'extends = "default"\nname = "base"\n[control]\nc = 50.0\n', "base.toml")
+    child = _write(tmp_path, 'extends = "sub/base.toml"\nname = "child"\n'
+                              '[simulation]\nduration = 2.0\n[graph.pinned]\n"1" = 2.0\n', "child.toml")
+    scenario, default = load(str(child)), load("default")
+    assert (scenario.name, scenario.control.c, scenario.steps) == ("child", 50.0, 2000)
+    assert scenario.graph.pinning == (2.0, 0.0, 0.0, 0.0, 0.0)  # pinned replaced whole, as over defaults
+    assert scenario.control.adaptation_gain == default.control.adaptation_gain
+    assert scenario.graph.edges == default.graph.edges
+    assert "extends" not in scenario.document  # resolved: whole without its parents
+
+
+@pytest.mark.parametrize(("text", "expected"), [
+    ('extends = "nosuch"', "extends: nosuch: no such scenario"),
+    ('extends = "gone.toml"', "no such scenario file"),
+    ("extends = 3", "extends: expected the name or path of a scenario"),
+    ('extends = "loop.toml"', "extends itself (loop.toml -> loop.toml)"),
+])
+def test_bad_extends_is_one_line(tmp_path: Path, text: str, expected: str) -> None:
+    path = _write(tmp_path, text + "\n", "loop.toml")
+    with pytest.raises(ScenarioError, match=expected.replace("(", r"\(").replace(")", r"\)")):
+        load(str(path))
+
+
+def test_validate_print_is_the_resolved_scenario(tmp_path: Path) -> None:
+    """`validate --print` writes TOML that, read back, is the same scenario: extends, --set and
+    the shortcut flags applied."""
+    child = _write(tmp_path, 'extends = "default"\n[control]\nc = 50.0\n', "child.toml")
+    done = subprocess.run([str(COSIM), "validate", str(child), "--print", "--set", "control.lambda=7",
+                           "--loss", "0.2", "--duration", "3"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    printed = _write(tmp_path, done.stdout, "printed.toml")
+    again = load(str(printed))
+    assert "extends" not in done.stdout
+    assert (again.control.c, again.control.lam, again.steps) == (50.0, 7.0, 3000)
+    assert again.document == load(str(child), overrides=["control.lambda=7"], loss=0.2,
+                                  duration=3).document
+
+
+def test_trace_metadata_holds_the_resolved_scenario(tmp_path: Path) -> None:
+    from orchestrator.trace.reader import read_metadata
+    from tests.helpers.cosim import make_trace
+
+    child = _write(tmp_path, 'extends = "default"\n[control]\nc = 50.0\n', "child.toml")
+    trace = make_trace(tmp_path / "run", "reference", str(child), "--duration", "0.05",
+                       "--set", "control.lambda=7")
+    assert read_metadata(trace)["scenario"] == load(str(child), overrides=["control.lambda=7"],
+                                                    duration=0.05).document
