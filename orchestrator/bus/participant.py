@@ -19,6 +19,8 @@ from orchestrator.bus.topics import Topics, participant_of_token
 
 END = "end"  # event kind that tells every process the run is over
 STARTUP_TIMEOUT_S = 90.0  # longer than the orchestrator's own wait for everyone (60 s)
+COUNTS_ACK_TIMEOUT_S = 3.0  # how long a process waits for the recorder's receipt of its counts
+COUNTS_RESEND_S = 0.5  # and how often it sends them again meanwhile
 MAX_PARKED = 10_000  # samples from not-yet-announced senders kept before the oldest are rejected
 
 
@@ -174,13 +176,48 @@ class Participant:
 
         Sent last, so it also carries this process's row of the process table:
         at startup the recorder may not be listening yet, at the end it is.
+        If a recorder is part of the run, we wait for its receipt (sending again
+        meanwhile) before closing: a process's last message, put just before its
+        session closed, has been seen not to reach a recorder on the router's session.
         """
-        self.outbox.put(self.topics.count(self.name), encode(
+        receipts = None
+        if self.name != "recorder" and self.peers.get("recorder"):
+            # declared before the counts leave, on the same link: the router knows it first
+            receipts = self.session.declare_subscriber(self.topics.counts_ack(self.name),
+                                                       zenoh.handlers.FifoChannel(64))
+        counts = encode(
             {"process": self.name, "counts": dict(self.outbox.counts),
              # samples still parked were never vouched for by any participant: rejected too
              "rejected": self.rejected + self._n_parked,
              **self.identity, "ended": time.time(), "rss_end_kb": rss_kb(),
-             "cpu_s": time.process_time()}))
+             "cpu_s": time.process_time()})
+        self.outbox.put(self.topics.count(self.name), counts)
+        if receipts is None:
+            return
+        try:
+            self._await_receipt(receipts, lambda: self.outbox.put(self.topics.count(self.name), counts))
+        finally:
+            receipts.undeclare()
+
+    def _await_receipt(self, receipts: Any, send_again: Any) -> None:
+        """Until the recorder acknowledges our counts, or COUNTS_ACK_TIMEOUT_S (it may be gone)."""
+        recorder = self.peers.get("recorder", set())
+        now = time.monotonic()
+        deadline, resend_at = now + COUNTS_ACK_TIMEOUT_S, now + COUNTS_RESEND_S
+        while now < deadline:
+            while (sample := receipts.try_recv()) is not None:
+                attachment = sample.attachment
+                if attachment is not None and attachment.to_bytes() in recorder:
+                    return
+            if now >= resend_at:
+                send_again()
+                resend_at = now + COUNTS_RESEND_S
+            time.sleep(0.002)
+            now = time.monotonic()
+
+    def acknowledge_counts(self, process: str) -> None:
+        """The recorder's receipt of ``process``'s counts (see `publish_counts`)."""
+        self.session.put(self.topics.counts_ack(process), b"", attachment=self.nonce.encode())
 
     def close(self) -> None:
         self.inbox.close()

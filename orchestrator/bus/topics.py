@@ -13,8 +13,9 @@ Every message of run R is published under ``cosim/R/...``:
 | ``cosim/R/events``           | `event`         | anyone of the run |
 | ``cosim/R/count/<process>``  | `count`         | <process> |
 
-Liveliness tokens live apart, under ``cosim-alive/R/<process>/<nonce>``, and
-are never recorded. docs/ARCHITECTURE.md shows the step sequence.
+Liveliness tokens live apart, under ``cosim-alive/R/<process>/<nonce>``, and so
+do the recorder's receipts of each process's counts, ``cosim-ack/R/<process>``
+(owner: recorder); neither is ever recorded. docs/ARCHITECTURE.md shows the step sequence.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from functools import lru_cache
 
 ROOT = "cosim"
 ALIVE_ROOT = "cosim-alive"
+ACK_ROOT = "cosim-ack"  # the recorder's receipts of each publisher's counts (never recorded)
 
 # (first part, last part) of a per-node key -> kind
 _NODE_KINDS = {("plant", "state"): "plant_state", ("plant", "truth"): "plant_truth",
@@ -134,6 +136,11 @@ class Topics:
     def alive_all(self) -> str:
         """Liveliness tokens of every participant: cosim-alive/<run>/<name>/<nonce>."""
         return f"{ALIVE_ROOT}/{self.run_id}/**"
+
+    def counts_ack(self, process: str) -> str:
+        """The recorder's receipt of ``process``'s counts: outside the recorded prefix, so it is
+        never part of the trace."""
+        return f"{ACK_ROOT}/{self.run_id}/{process}"
 
     def alive(self, process: str, nonce: str) -> str:
         """Liveliness token of a participant (not a data topic, never recorded)."""

@@ -95,6 +95,7 @@ class Recorder:
                 counts = message["counts"]
                 self.published[sender] = {t: n for t, n in counts.items() if "/count/" not in t}
                 self.participants[sender] = {k: v for k, v in message.items() if k != "counts"}
+                self.me.acknowledge_counts(sender)
         elif (event := self.me.is_end(received)) is not None:
             self.end_event = event
             self.end_seen = time.monotonic()
