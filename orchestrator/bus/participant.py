@@ -57,6 +57,7 @@ class Participant:
         self.inbox = Inbox(self.session)
         self.outbox = Outbox(self.session, self.nonce.encode())
         self.peers: dict[str, set[bytes]] = {}  # name -> every nonce its tokens announced
+        self.vanished: set[str] = set()  # names whose token went away (their nonces stay trusted)
         self._known: set[bytes] = {self.nonce.encode()}
         self.names: dict[bytes, str] = {self.nonce.encode(): name}  # nonce -> participant
         self._parked: dict[bytes, list[Received]] = {}  # sender nonce -> samples, in order
@@ -96,6 +97,8 @@ class Participant:
             released = self._parked.pop(nonce, [])
             self._n_parked -= len(released)
             self._ready.extend(released)
+        elif not received.alive:
+            self.vanished.add(name)
         return name
 
     def receive(self, timeout: float | None) -> Received | None:
@@ -180,11 +183,13 @@ class Participant:
         meanwhile) before closing: a process's last message, put just before its
         session closed, has been seen not to reach a recorder on the router's session.
         """
-        receipts = None
-        if self.name != "recorder" and self.peers.get("recorder"):
-            # declared before the counts leave, on the same link: the router knows it first
+        receipts = recorder_tokens = None
+        if self.name != "recorder" and self.peers.get("recorder") and "recorder" not in self.vanished:
+            # declared before the counts leave, on the same link: the router knows them first
             receipts = self.session.declare_subscriber(self.topics.counts_ack(self.name),
                                                        zenoh.handlers.FifoChannel(64))
+            recorder_tokens = self.session.liveliness().declare_subscriber(
+                self.topics.alive_of("recorder"), zenoh.handlers.FifoChannel(64))
         counts = encode(
             {"process": self.name, "counts": dict(self.outbox.counts),
              # samples still parked were never vouched for by any participant: rejected too
@@ -192,15 +197,18 @@ class Participant:
              **self.identity, "ended": time.time(), "rss_end_kb": rss_kb(),
              "cpu_s": time.process_time()})
         self.outbox.put(self.topics.count(self.name), counts)
-        if receipts is None:
+        if receipts is None or recorder_tokens is None:
             return
         try:
-            self._await_receipt(receipts, lambda: self.outbox.put(self.topics.count(self.name), counts))
+            self._await_receipt(receipts, recorder_tokens,
+                                lambda: self.outbox.put(self.topics.count(self.name), counts))
         finally:
             receipts.undeclare()
+            recorder_tokens.undeclare()
 
-    def _await_receipt(self, receipts: Any, send_again: Any) -> None:
-        """Until the recorder acknowledges our counts, or COUNTS_ACK_TIMEOUT_S (it may be gone)."""
+    def _await_receipt(self, receipts: Any, recorder_tokens: Any, send_again: Any) -> None:
+        """Until the recorder acknowledges our counts, its token goes away (it finished or
+        died), or COUNTS_ACK_TIMEOUT_S pass."""
         recorder = self.peers.get("recorder", set())
         now = time.monotonic()
         deadline, resend_at = now + COUNTS_ACK_TIMEOUT_S, now + COUNTS_RESEND_S
@@ -208,6 +216,9 @@ class Participant:
             while (sample := receipts.try_recv()) is not None:
                 attachment = sample.attachment
                 if attachment is not None and attachment.to_bytes() in recorder:
+                    return
+            while (change := recorder_tokens.try_recv()) is not None:
+                if change.kind == zenoh.SampleKind.DELETE:
                     return
             if now >= resend_at:
                 send_again()

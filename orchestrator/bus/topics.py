@@ -142,6 +142,10 @@ class Topics:
         never part of the trace."""
         return f"{ACK_ROOT}/{self.run_id}/{process}"
 
+    def alive_of(self, process: str) -> str:
+        """Every liveliness token ``process`` declares."""
+        return f"{ALIVE_ROOT}/{self.run_id}/{process}/*"
+
     def alive(self, process: str, nonce: str) -> str:
         """Liveliness token of a participant (not a data topic, never recorded)."""
         return f"{ALIVE_ROOT}/{self.run_id}/{process}/{nonce}"

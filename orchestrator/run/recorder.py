@@ -154,7 +154,12 @@ class Recorder:
     def _given_up(self) -> bool:
         if self.end_event is not None:
             return time.monotonic() - self.end_seen > COUNTS_TIMEOUT_S
-        return self._gone("orchestrator", ORCHESTRATOR_LOSS_GRACE_S)
+        if not self._gone("orchestrator", ORCHESTRATOR_LOSS_GRACE_S):
+            return False
+        # gone without an end event: the others still send their counts on their way out
+        others = self.expected_publishers() - {"orchestrator"}
+        return (all(n in self.published or self._gone(n) for n in others)
+                or time.monotonic() - self.vanished_at["orchestrator"] > COUNTS_TIMEOUT_S)
 
     def _wait_budget(self) -> float:
         """Block (waking each second to see if asked to stop) while the run is on; poll

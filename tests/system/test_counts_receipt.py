@@ -94,3 +94,16 @@ def test_an_acknowledgement_from_anyone_but_the_recorder_is_ignored(pair) -> Non
     stop.set()
     forger.join()
     assert time.monotonic() - started >= COUNTS_ACK_TIMEOUT_S
+
+
+def test_a_recorder_that_leaves_is_not_waited_for(pair) -> None:
+    """Its token going away (it finished, or died) ends the wait at once."""
+    agent, recorder = pair
+    def leave() -> None:
+        recorder._token.undeclare()
+        recorder._token = None
+
+    threading.Timer(0.3, leave).start()
+    started = time.monotonic()
+    agent.publish_counts()
+    assert time.monotonic() - started < COUNTS_ACK_TIMEOUT_S - 1.0
