@@ -194,7 +194,7 @@ def median(values: list[float]) -> float:
 
 def lockstep_rows(scenario: Path, steps: int, work: Path, record: bool, rounds: int) -> dict[str, Any]:
     """The full run and its ceiling (the bare run), interleaved; the row of the table."""
-    recorder = "process" if record else None  # as `cosim run` places it
+    recorder = "router" if record else None  # as `cosim run` places it
     runs = interleaved({"full": lambda: lockstep(scenario, steps, work, recorder),
                         "bare": lambda: lockstep(scenario, steps, work, recorder, bare=True)}, rounds)
     full, bare = runs["full"], runs["bare"]
@@ -221,7 +221,7 @@ def sustainable_period(scenario: Path, steps_per_s: float, seconds: float, work:
 
     def probe(i: int) -> bool:
         period = PERIODS[i]
-        run = lockstep(scenario, max(50, round(seconds / period)), work, "process", period=period)
+        run = lockstep(scenario, max(50, round(seconds / period)), work, "router", period=period)
         rt = run["realtime"] or {}
         held = rt.get("lateness_p99_ms", float("inf")) < REALTIME_LATENESS_FRACTION * 1e3 * period
         probes.append({"period_s": period, "held": held, "overruns": rt.get("overruns"),

@@ -21,6 +21,7 @@ from orchestrator.bus.session import open_router
 from orchestrator.bus.topics import Topics
 from orchestrator.errors import TRACE_FILE, interrupted_exit_code
 from orchestrator.run.children import Children, Progress
+from orchestrator.run.recorder import RecorderThread
 from orchestrator.scenario import Scenario
 from orchestrator.trace.metadata import gains_report
 from orchestrator.trace.metrics import trace_metrics
@@ -64,7 +65,7 @@ def launch(request: RunRequest) -> Outcome:
     router = open_router(request.endpoint)
     children = Children(out / "logs")
     progress = Progress(router, Topics(request.run_id), scenario.steps, scenario.h,
-                        processes=len(scenario.followers) + 3)
+                        processes=len(scenario.followers) + 2)
     live = None
     if request.live_port is not None:
         from orchestrator.run.live import LiveView
@@ -73,6 +74,7 @@ def launch(request: RunRequest) -> Outcome:
         progress.say(f"live view: Foxglove WebSocket on ws://127.0.0.1:{live.port}")
     started = time.perf_counter()
     code, problem = 0, None
+    recorder = RecorderThread(scenario, request.run_id, out, router)
     try:
         start_children(children, request)
         problem = supervise(children, progress, scenario.simulation.on_agent_loss == "abort")
@@ -84,20 +86,16 @@ def launch(request: RunRequest) -> Outcome:
         progress.close()
         if live is not None:
             live.close()
-        # everyone but the recorder first; the recorder then finishes by itself once it has
-        # recorded the end of the run, and is only signalled if it does not
-        children.stop([n for n in children.procs if n != "recorder"])
-        children.wait_all(RECORDER_FINISH_S)
-        children.stop(["recorder"], timeout=10.0)
+        # every process first; the recorder then finishes by itself once it has recorded the
+        # end of the run and everyone's counts, and is only told to if it does not
+        children.stop()
+        recorder.finish(RECORDER_FINISH_S)
         router.close()
     return report(request, children, problem, code, time.perf_counter() - started)
 
 
 def start_children(children: Children, request: RunRequest) -> None:
     common = request.child_arguments
-    # the recorder as a client process: in this process, on the router's session, it lost a
-    # publisher's last messages about once per run of the suite (docs/BENCHMARKS.md, "Levers")
-    children.start("recorder", ["record", *common, "--out", str(request.out)])
     children.start("leader", ["leader", *common])
     for i in request.scenario.followers:
         children.start(f"agent-{i}", ["agent", *common, "--id", str(i)])

@@ -26,7 +26,7 @@ def test_three_followers_synchronise_one_process_per_agent(three_run: Path) -> N
     agents = [p for p in participants if p["name"].startswith("agent-")]
     assert sorted(p["name"] for p in agents) == ["agent-1", "agent-2", "agent-3"]
     pids = {p["pid"] for p in participants}
-    assert len(pids) == len(participants) == 6  # 3 agents, leader, orchestrator, recorder
+    assert len(pids) == len(participants) == 6  # 3 agents, leader, orchestrator, recorder (in the launcher)
     metrics, _ = trace_metrics(three_run / "trace.mcap", t_from=2.0)
     # over t in [2, 3] s, after starting up to 0.3 rad and 1 rad/s away from the leader
     assert metrics["last_5s"]["max_abs_q_error"] < 0.01
@@ -35,7 +35,7 @@ def test_three_followers_synchronise_one_process_per_agent(three_run: Path) -> N
 
 def test_every_process_is_gone_after_a_run(three_run: Path) -> None:
     pids = summary(three_run)["pids"]
-    assert len(pids) == 6
+    assert len(pids) == 5  # 3 agents, leader, orchestrator: the recorder lives in the launcher
     assert [name for name, pid in pids.items() if pid_alive(pid)] == []
 
 

@@ -74,7 +74,7 @@ def test_hung_agent_is_caught_by_the_step_deadline(tmp_path: Path, fmus: Path) -
     assert_all_gone(pids, within=6.0)
 
 
-@pytest.mark.parametrize("victim", ["orchestrator", "leader", "recorder"])
+@pytest.mark.parametrize("victim", ["orchestrator", "leader"])
 def test_core_process_killed_everyone_exits(tmp_path: Path, fmus: Path, victim: str) -> None:
     run_id = f"fault-{victim}"
     proc = start_run(tmp_path / "run", run_id)
@@ -92,12 +92,13 @@ def test_core_process_killed_everyone_exits(tmp_path: Path, fmus: Path, victim: 
     assert last > 50
     assert set(states) >= {(i, s) for i in range(1, 6) for s in range(last - 20)}  # no holes
     list(iter_messages(tmp_path / "run" / "trace.mcap", contents))
-    assert contents.truncated == (victim == "recorder")
+    assert not contents.truncated
 
 
-def test_launcher_killed_with_its_router_everyone_exits(tmp_path: Path, fmus: Path) -> None:
-    """Killing `cosim run` takes the router with it. Every child must still exit by itself, and
-    the trace stays readable."""
+def test_launcher_killed_with_its_router_and_recorder_everyone_exits(tmp_path: Path, fmus: Path) -> None:
+    """The recorder runs inside `cosim run`, on the router's own session: killing that process
+    takes the router and the recorder with it. Every child must still exit by itself, and the
+    trace, cut short, stays readable up to its last complete chunk."""
     run_id = "fault-launcher"
     proc = start_run(tmp_path / "run", run_id)
     pids = wait_until_stepping(tmp_path / "run", run_id)
@@ -106,7 +107,7 @@ def test_launcher_killed_with_its_router_everyone_exits(tmp_path: Path, fmus: Pa
     assert_all_gone({n: p for n, p in pids.items() if n != "run"}, within=15.0)
     contents = TraceContents()
     messages = list(iter_messages(tmp_path / "run" / "trace.mcap", contents))
-    assert len(messages) > 1000
+    assert contents.truncated and len(messages) > 1000
 
 
 @pytest.mark.parametrize(("sig", "expected"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])

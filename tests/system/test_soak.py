@@ -133,11 +133,12 @@ def test_ten_minutes_with_loss_participants_memory_flat(soak: dict[str, Any]) ->
         assert end - start < MAX_GROWTH_KB, f"{name}: {start} -> {end} KiB"
         assert end - start < MAX_GROWTH_FRACTION * start, f"{name}: {start} -> {end} KiB"
     for name, rss in soak["proc_rss"].items():
-        if name != "recorder":
+        if name != "run":
             assert rss["last_kb"] - rss["warm_kb"] < MAX_STEPPING_GROWTH_KB, f"{name}: {rss}"
 
 
 @pytest.mark.soak
 def test_ten_minutes_with_loss_recorder_memory_flat(soak: dict[str, Any]) -> None:
-    rss = soak["proc_rss"]["recorder"]
+    # the recorder runs in the launcher (`cosim run`), on the router's own session
+    rss = soak["proc_rss"]["run"]
     assert rss["last_kb"] - rss["warm_kb"] < MAX_STEPPING_GROWTH_KB, rss
