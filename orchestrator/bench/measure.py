@@ -283,7 +283,7 @@ LEVERS: list[tuple[str, dict[str, Any], dict[str, Any], str]] = [
      "the recorder as a client process of its own, each message crossing one more socket"),
     ("router-side recorder takes samples off Zenoh's threads", {"recorder": "router"},
      {"recorder": "router-callback"}, "samples taken in the Zenoh callback, on the router's threads"),
-    ("Zenoh runtimes of each client process handed over to one (ZENOH_RUNTIME, 3 threads; not kept)",
+    ("Zenoh runtimes of each client process handed over to one (ZENOH_RUNTIME, 3 threads)",
      {"recorder": "router", "env": {"ZENOH_RUNTIME": CLIENT_RUNTIME}},
      {"recorder": "router", "env": {"ZENOH_RUNTIME": ZENOH_DEFAULT_RUNTIME}},
      "zenoh's default runtimes (7 threads per process)"),

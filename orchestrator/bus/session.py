@@ -16,10 +16,12 @@ import zenoh
 from orchestrator.bus.policy import TlsFiles, is_loopback
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-# Zenoh's runtimes of a client process all handed over to one ("app"): 3 threads instead of 7.
-# Measured 1.14x the lockstep's steps/s on a 2-core machine, but not used: with it, runs lost a
-# process's last messages at session close (docs/BENCHMARKS.md, "Levers"). `cosim bench
-# --levers` sets it through the environment, which Zenoh reads when a process's first session opens.
+# Zenoh's runtimes of a client process all handed over to one ("app"): 3 threads instead of 7,
+# measured 1.14x the lockstep's steps/s on a 2-core machine (docs/BENCHMARKS.md, "Levers").
+# Zenoh reads ZENOH_RUNTIME when a process's first session opens: `cosim orchestrator`, `agent`,
+# `leader` and `record` set it unless the user did (orchestrator/cli/processes.py). With it, a
+# process's last put before close was seen lost; the counts handshake
+# (`Participant.publish_counts`) now holds every process open until the recorder has them.
 CLIENT_RUNTIME = "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app))"
 
 

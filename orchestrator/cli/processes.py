@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -237,11 +238,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     return outcome.code
 
 
-def _bus_guarded(func: Any) -> Any:
-    """FUNC, with a session that cannot open (router down, TLS refused) reported in one line, exit 1."""
-    from orchestrator.bus.session import BusConnectError
+def _bus_guarded(func: Any, client: bool = True) -> Any:
+    """FUNC, with a session that cannot open (router down, TLS refused) reported in one line, exit 1.
+
+    ``client``: a client process of a run, whose Zenoh runtimes are handed over to one
+    (`CLIENT_RUNTIME`) unless ZENOH_RUNTIME says otherwise; never the router's process.
+    """
+    from orchestrator.bus.session import CLIENT_RUNTIME, BusConnectError
 
     def guarded(args: argparse.Namespace) -> int:
+        if client:  # read by Zenoh when this process opens its first session
+            os.environ.setdefault("ZENOH_RUNTIME", CLIENT_RUNTIME)
         try:
             return func(args)
         except BusConnectError as exc:
@@ -298,4 +305,4 @@ def add_commands(sub: Any) -> None:
     loss_argument(p)
     p.add_argument("--run-id", default=None, help="run id (default: the scenario's name)")
     _security_arguments(p)
-    p.set_defaults(func=_bus_guarded(cmd_router))
+    p.set_defaults(func=_bus_guarded(cmd_router, client=False))
