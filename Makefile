@@ -5,7 +5,8 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 FMUS := build/fmus/fmi2/Pendulum.fmu build/fmus/fmi3/Pendulum.fmu \
-        build/fmus/fmi2/FrictionPendulum.fmu build/fmus/fmi3/FrictionPendulum.fmu
+        build/fmus/fmi2/FrictionPendulum.fmu build/fmus/fmi3/FrictionPendulum.fmu \
+        build/fmus/fmi2/PendulumME.fmu build/fmus/fmi3/PendulumME.fmu
 
 .PHONY: run test lint fmus reference paper soak bench clean
 

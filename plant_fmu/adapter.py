@@ -1,6 +1,9 @@
 """Drive any FMI 2.0 / 3.0 co-simulation FMU as a torque-in, (q, qd, f)-out plant.
 
-Roles map to FMU variable names (FMI 3 array elements as ``"y[1]"``, 1-based).
+Roles map to FMU variable names (FMI 3 array elements as ``"y[1]"``, 1-based),
+optionally with a scale and offset to SI (``{name, scale, offset}``): the
+adapter converts once, here, so everything beyond it (controllers, trace)
+sees SI values only.
 Everything that can be checked is checked before instantiation (see
 ``plant_fmu.validate``).  The hot path (``do_step``) calls the FMU's C
 functions directly with preallocated ctypes buffers: fmpy's convenience
@@ -20,10 +23,11 @@ from typing import Any
 
 import fmpy
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
-from fmpy.fmi3 import FMU3Slave
+from fmpy.fmi2 import FMU2Model, FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+from fmpy.fmi3 import FMU3Model, FMU3Slave
 
 from plant_fmu.errors import FMUError
+from plant_fmu.exchange import ExchangeStepper
 from plant_fmu.validate import ROLES, Element, Plan, check_fmu, plan_fmu
 
 __all__ = ["FMUError", "PlantFMU", "PlantOutputs", "ROLES", "check_fmu"]
@@ -65,11 +69,12 @@ def _status(status: int) -> str:
 
 
 class PlantFMU:
-    def __init__(self, path: str | Path, mapping: dict[str, str],
-                 parameters: dict[str, float] | None = None,
-                 structural_parameters: dict[str, float] | None = None,
+    def __init__(self, path: str | Path, mapping: dict[str, Any],
+                 parameters: dict[str, Any] | None = None,
+                 structural_parameters: dict[str, Any] | None = None,
+                 solver: dict[str, Any] | None = None,
                  instance_name: str = "plant", start_time: float = 0.0) -> None:
-        plan = plan_fmu(path, mapping, parameters, structural_parameters)
+        plan = plan_fmu(path, mapping, parameters, structural_parameters, solver)
         self._plan = plan
         self._path = plan.path
         self._fmi3 = plan.fmi_major == 3
@@ -80,10 +85,15 @@ class PlantFMU:
         self._next_key = 0
         self._t = float(start_time)
         self._unzip_dir = tempfile.mkdtemp(prefix="plant_fmu_")
-        self._fmu: FMU2Slave | FMU3Slave | None = None
+        self._fmu: FMU2Slave | FMU3Slave | FMU2Model | FMU3Model | None = None
+        self._stepper: ExchangeStepper | None = None  # model exchange only
         try:
             self._open(instance_name)
             self._initialize(plan, self._t)
+            if plan.model_exchange:
+                self._stepper = self._exchange(lambda: ExchangeStepper(
+                    self._fmu, plan.model_description, self._fmi3, plan.solver, self._t),
+                    "the initial event iteration")
             self._bind(plan)
             self._out = self._read()
         except BaseException:
@@ -107,9 +117,12 @@ class PlantFMU:
         md = self._plan.model_description
         try:
             fmpy.extract(str(self._path), unzipdir=self._unzip_dir)
-            cls = FMU3Slave if self._fmi3 else FMU2Slave
+            if self._plan.model_exchange:
+                cls = FMU3Model if self._fmi3 else FMU2Model
+            else:
+                cls = FMU3Slave if self._fmi3 else FMU2Slave
             self._fmu = cls(guid=md.guid, unzipDirectory=self._unzip_dir,
-                            modelIdentifier=md.coSimulation.modelIdentifier,
+                            modelIdentifier=self._plan.model_identifier,
                             instanceName=instance_name)
         except Exception as e:
             raise self._fail("cannot load the FMU's binary for this platform", e) from e
@@ -132,16 +145,15 @@ class PlantFMU:
             raise self._fail("instantiation failed", e) from e
 
     def _set(self, variable: Any, value: Any) -> None:
-        fmu = self._fmu
+        """Set one checked value (a flat row-major list for an FMI 3 array) by its type."""
+        values = value if isinstance(value, list) else [value]
         t = variable.type
         if self._fmi3:
-            getattr(fmu, f"set{t}")([variable.valueReference], [value])
-        elif t == "Real":
-            fmu.setReal([variable.valueReference], [value])
-        elif t == "Boolean":
-            fmu.setBoolean([variable.valueReference], [value])
+            setter = "setInt64" if t == "Enumeration" else f"set{t}"
         else:
-            fmu.setInteger([variable.valueReference], [value])
+            setter = {"Real": "setReal", "Boolean": "setBoolean", "String": "setString"}.get(
+                t, "setInteger")  # Integer and Enumeration
+        getattr(self._fmu, setter)([variable.valueReference], values)
 
     def _initialize(self, plan: Plan, start_time: float) -> None:
         fmu = self._fmu
@@ -168,6 +180,16 @@ class PlantFMU:
             self._fatal = "fatal" in str(e)
             raise self._fail(f"{phase} failed at t={start_time!r} ({e})", e) from e
 
+    def _exchange(self, call: Any, what: str) -> Any:
+        """A model-exchange call; fmpy's and CVode's failures become one FMUError line."""
+        try:
+            return call()
+        except FMUError as e:
+            raise FMUError(f"{self._path}: {what}: {e}") from None
+        except (FMICallException, RuntimeError) as e:
+            self._fatal = "fatal" in str(e)
+            raise self._fail(f"{what} failed", e) from e
+
     def _bind(self, plan: Plan) -> None:
         """Precompute value references, buffers and raw C functions for the hot path."""
         fmu = self._fmu
@@ -186,7 +208,7 @@ class PlantFMU:
         if self._fmi3:
             self._set_u = getattr(dll, "fmi3SetFloat32" if torque.variable.type == "Float32"
                                   else "fmi3SetFloat64")
-            self._do = dll.fmi3DoStep
+            self._do = None if plan.model_exchange else dll.fmi3DoStep
             self._flags = tuple(ctypes.byref(ctypes.c_bool()) for _ in range(3))
             self._last_time = ctypes.byref(ctypes.c_double())
             get_u = getattr(dll, "fmi3GetFloat32" if torque.variable.type == "Float32"
@@ -195,7 +217,7 @@ class PlantFMU:
                 raise self._fail(f"reading input '{torque.variable.name}' failed")
         else:
             self._set_u = dll.fmi2SetReal
-            self._do = dll.fmi2DoStep
+            self._do = None if plan.model_exchange else dll.fmi2DoStep
         # One read group per C type, each a single get call over unique vrs.
         groups: dict[str, list[Element]] = {}
         for el in outputs:
@@ -221,6 +243,13 @@ class PlantFMU:
         self._q_buf, self._q_i = where["position"]
         self._qd_buf, self._qd_i = where["velocity"]
         self._f_buf, self._f_i = where.get("truth", (None, -1))
+        # SI = scale * FMU value + offset per role; skipped when every role is SI already,
+        # so unscaled plants pass values through untouched (bit for bit, -0.0 included).
+        roles = [torque, *outputs]
+        self._scaled = any(el.si_scale != 1.0 or el.si_offset != 0.0 for el in roles)
+        self._u_scale, self._u_shift = torque.si_scale, torque.si_offset
+        self._si = {el.role: (el.si_scale, el.si_offset) for el in outputs}
+        self._si.setdefault("truth", (1.0, 0.0))
 
     # --------------------------------------------------------------- hot path
 
@@ -234,6 +263,12 @@ class PlantFMU:
         f = self._f_buf[self._f_i] if self._f_buf is not None else None
         if not (math.isfinite(q) and math.isfinite(qd) and (f is None or math.isfinite(f))):
             self._nonfinite()
+        if self._scaled:
+            si = self._si
+            q = si["position"][0] * q + si["position"][1]
+            qd = si["velocity"][0] * qd + si["velocity"][1]
+            if f is not None:
+                f = si["truth"][0] * f + si["truth"][1]
         return PlantOutputs(q, qd, f)
 
     def _nonfinite(self) -> None:
@@ -251,7 +286,8 @@ class PlantFMU:
             raise FMUError(f"{self._path}: do_step on a closed plant")
         t = self._t
         c = self._component
-        self._u_buf[self._u_off] = torque
+        self._u_buf[self._u_off] = (torque - self._u_shift) / self._u_scale if self._scaled \
+            else torque
         if self._fmi3:
             status = self._set_u(c, self._u_vr, 1, self._u_buf, self._u_n)
         else:
@@ -259,7 +295,11 @@ class PlantFMU:
         if status > 1:
             raise self._fail(f"setting input '{self._plan.elements['torque'].name}' "
                              f"failed ({_status(status)}) at t={t!r}")
-        if self._fmi3:
+        if self._stepper is not None:
+            stepper = self._stepper
+            self._exchange(lambda: stepper.advance(t, h), f"integrating over t={t!r}, h={h!r}")
+            status = 0
+        elif self._fmi3:
             f1, f2, f3 = self._flags
             status = self._do(c, t, h, False, f1, f2, f3, self._last_time)
         else:

@@ -45,17 +45,24 @@ def fmi2_model_description(spec: ModelSpec) -> bytes:
         "fmiVersion": "2.0", "modelName": spec.name, "guid": spec.token,
         "description": spec.description, "generationTool": _GENERATOR,
         "variableNamingConvention": "structured", "numberOfEventIndicators": "0"})
-    cs = ET.SubElement(root, "CoSimulation", {
-        "modelIdentifier": spec.name, "canHandleVariableCommunicationStepSize": "true",
-        "canGetAndSetFMUstate": "true", "canSerializeFMUstate": "true",
-        "canNotUseMemoryManagementFunctions": "true"})
-    files = ET.SubElement(cs, "SourceFiles")
+    if spec.model_exchange:
+        interface = ET.SubElement(root, "ModelExchange", {
+            "modelIdentifier": spec.name, "completedIntegratorStepNotNeeded": "true",
+            "canGetAndSetFMUstate": "true", "canSerializeFMUstate": "true",
+            "canNotUseMemoryManagementFunctions": "true"})
+    else:
+        interface = ET.SubElement(root, "CoSimulation", {
+            "modelIdentifier": spec.name, "canHandleVariableCommunicationStepSize": "true",
+            "canGetAndSetFMUstate": "true", "canSerializeFMUstate": "true",
+            "canNotUseMemoryManagementFunctions": "true"})
+    files = ET.SubElement(interface, "SourceFiles")
     for name in _source_files(spec, 2):
         ET.SubElement(files, "File", name=name)
     _unit_definitions(root, spec, fmi2=True)
     ET.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime=repr(spec.stop_time),
                   stepSize=repr(spec.step_size))
     variables = [v for v in spec.variables if v.fmi2]
+    index = {v.name: i + 1 for i, v in enumerate(variables)}  # FMI 2 indices are 1-based
     mv = ET.SubElement(root, "ModelVariables")
     for v in variables:
         if v.shape:
@@ -66,16 +73,24 @@ def fmi2_model_description(spec: ModelSpec) -> bytes:
             typed.set("unit", v.unit)
         if v.start is not None:
             typed.set("start", v.start)
+        if v.derivative_of is not None:
+            typed.set("derivative", str(index[v.derivative_of]))
     ms = ET.SubElement(root, "ModelStructure")
-    index = {v.name: i + 1 for i, v in enumerate(variables)}  # FMI 2 indices are 1-based
     outputs = [v for v in variables if v.causality == "output"]
+    derivatives = [v for v in variables if v.derivative_of is not None]
     if outputs:
         out = ET.SubElement(ms, "Outputs")
         for v in outputs:
             ET.SubElement(out, "Unknown", index=str(index[v.name]))
+    if derivatives:
+        der = ET.SubElement(ms, "Derivatives")
+        for v in derivatives:
+            ET.SubElement(der, "Unknown", index=str(index[v.name]))
+    initial = sorted({index[v.name] for v in outputs + derivatives})
+    if initial:
         ini = ET.SubElement(ms, "InitialUnknowns")
-        for v in outputs:
-            ET.SubElement(ini, "Unknown", index=str(index[v.name]))
+        for i in initial:
+            ET.SubElement(ini, "Unknown", index=str(i))
     return _tostring(root)
 
 
@@ -84,28 +99,39 @@ def fmi3_model_description(spec: ModelSpec) -> bytes:
         "fmiVersion": "3.0", "modelName": spec.name, "instantiationToken": spec.token,
         "description": spec.description, "generationTool": _GENERATOR,
         "variableNamingConvention": "structured"})
-    ET.SubElement(root, "CoSimulation", {
-        "modelIdentifier": spec.name, "canHandleVariableCommunicationStepSize": "true",
-        "canGetAndSetFMUState": "true", "canSerializeFMUState": "true",
-        "hasEventMode": "false", "providesIntermediateUpdate": "false"})
+    if spec.model_exchange:
+        ET.SubElement(root, "ModelExchange", {
+            "modelIdentifier": spec.name, "needsCompletedIntegratorStep": "false",
+            "canGetAndSetFMUState": "true", "canSerializeFMUState": "true"})
+    else:
+        ET.SubElement(root, "CoSimulation", {
+            "modelIdentifier": spec.name, "canHandleVariableCommunicationStepSize": "true",
+            "canGetAndSetFMUState": "true", "canSerializeFMUState": "true",
+            "hasEventMode": "false", "providesIntermediateUpdate": "false"})
     _unit_definitions(root, spec, fmi2=False)
     ET.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime=repr(spec.stop_time),
                   stepSize=repr(spec.step_size))
     mv = ET.SubElement(root, "ModelVariables")
+    vrs = {v.name: v.vr for v in spec.variables}
     for v in spec.variables:
         el = ET.SubElement(mv, v.type, _common_attributes(v))
         if v.unit:
             el.set("unit", v.unit)
         if v.start is not None:
             el.set("start", v.start)
+        if v.derivative_of is not None:
+            el.set("derivative", str(vrs[v.derivative_of]))
         for size in v.shape:
             ET.SubElement(el, "Dimension", start=str(size))
     ms = ET.SubElement(root, "ModelStructure")
     outputs = [v for v in spec.variables if v.causality == "output"]
+    derivatives = [v for v in spec.variables if v.derivative_of is not None]
     for v in outputs:
         ET.SubElement(ms, "Output", valueReference=str(v.vr))
-    for v in outputs:
-        ET.SubElement(ms, "InitialUnknown", valueReference=str(v.vr))
+    for v in derivatives:
+        ET.SubElement(ms, "ContinuousStateDerivative", valueReference=str(v.vr))
+    for vr in sorted({v.vr for v in outputs + derivatives}):
+        ET.SubElement(ms, "InitialUnknown", valueReference=str(vr))
     return _tostring(root)
 
 

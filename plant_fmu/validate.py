@@ -17,12 +17,11 @@ import fmpy
 from fmpy.model_description import ModelDescription, ModelVariable
 
 from plant_fmu.errors import FMUError
+from plant_fmu.exchange import SolverSettings
+from plant_fmu.values import FLOAT_TYPES, SETTABLE_TYPES, ValueProblem, describe, typed_value
 
 ROLES = ("torque", "position", "velocity", "truth")  # truth optional
 REQUIRED_ROLES = ("torque", "position", "velocity")
-REAL_TYPES = frozenset({"Real", "Float64", "Float32"})
-_INT_TYPES = frozenset({"Integer", "Enumeration", "Int8", "UInt8", "Int16", "UInt16", "Int32",
-                        "UInt32", "Int64", "UInt64"})
 _ELEMENT = re.compile(r"^(?P<base>.+)\[(?P<index>[0-9, ]+)\]$")
 
 
@@ -35,6 +34,8 @@ class Element:
     variable: ModelVariable
     offset: int
     size: int  # number of elements of the whole variable (1 for scalars)
+    si_scale: float = 1.0  # SI = si_scale * FMU value + si_offset
+    si_offset: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,9 @@ class Plan:
     elements: dict[str, Element]
     parameters: tuple[tuple[ModelVariable, Any], ...]
     structural_parameters: tuple[tuple[ModelVariable, Any], ...]
+    model_identifier: str  # of the interface used
+    model_exchange: bool  # only a ModelExchange interface: plant_fmu.exchange integrates it
+    solver: SolverSettings
 
 
 def _names(md: ModelDescription, limit: int = 20) -> str:
@@ -53,7 +57,7 @@ def _names(md: ModelDescription, limit: int = 20) -> str:
     return ", ".join(names[:limit]) + more
 
 
-def _read(path: Path) -> ModelDescription:
+def read_description(path: Path) -> ModelDescription:
     if not path.exists():
         raise FMUError(f"{path}: FMU file not found")
     if not path.is_file():
@@ -72,7 +76,7 @@ def _read(path: Path) -> ModelDescription:
         raise FMUError(f"{path}: cannot read modelDescription.xml: {reason}") from e
 
 
-def _shape(var: ModelVariable, md: ModelDescription, structural: dict[str, Any]) -> tuple[int, ...]:
+def shape_of(var: ModelVariable, md: ModelDescription, structural: dict[str, Any]) -> tuple[int, ...]:
     """Array shape, honouring structural parameters that will be set in configuration mode."""
     by_vr = {v.valueReference: v for v in md.modelVariables}
     shape = []
@@ -85,8 +89,8 @@ def _shape(var: ModelVariable, md: ModelDescription, structural: dict[str, Any])
     return tuple(shape)
 
 
-def _resolve(path: Path, md: ModelDescription, role: str, name: str,
-             structural: dict[str, Any]) -> Element:
+def _resolve(path: Path, md: ModelDescription, role: str, name: str, scale: float,
+             offset: float, structural: dict[str, Any]) -> Element:
     by_name = {v.name: v for v in md.modelVariables}
     where = f"{path}: variable '{name}' (role {role})"
     var = by_name.get(name)  # exact match first: FMI 2 scalars may be named "y[1]"
@@ -101,81 +105,111 @@ def _resolve(path: Path, md: ModelDescription, role: str, name: str,
                 raise FMUError(f"{where}: malformed array index") from None
     if var is None:
         raise FMUError(f"{where} not found; the FMU has: {_names(md)}")
-    if var.type not in REAL_TYPES:
+    if var.type not in FLOAT_TYPES:
         raise FMUError(f"{where} has type {var.type}; a real (Real/Float64/Float32) is required")
     wanted = "input" if role == "torque" else "output"
     if var.causality != wanted:
         raise FMUError(f"{where} has causality '{var.causality}'; role {role} needs '{wanted}'")
-    shape = _shape(var, md, structural)
+    shape = shape_of(var, md, structural)
     size = math.prod(shape)
     if indices is None:
         if shape:
             raise FMUError(f"{where} is an array of shape {shape}; name one element, "
                            f"e.g. '{name}[1]'")
-        return Element(role, name, var, 0, 1)
+        return Element(role, name, var, 0, 1, scale, offset)
     if not shape:
         raise FMUError(f"{where}: '{var.name}' is a scalar, not an array")
     if len(indices) != len(shape) or any(
             not 1 <= i <= n for i, n in zip(indices, shape, strict=True)):
         raise FMUError(f"{where}: index out of range; '{var.name}' has shape {shape} "
                        f"(indices are 1-based)")
-    offset = 0
+    flat = 0
     for i, n in zip(indices, shape, strict=True):  # row-major, as FMI 3 serialises arrays
-        offset = offset * n + (i - 1)
-    return Element(role, name, var, offset, size)
+        flat = flat * n + (i - 1)
+    return Element(role, name, var, flat, size, scale, offset)
 
 
-def _typed_value(path: Path, var: ModelVariable, value: Any) -> Any:
-    where = f"{path}: parameter '{var.name}'"
-    if var.dimensions:
-        raise FMUError(f"{where} is an array; only scalar parameters can be set")
-    if isinstance(value, bool) and var.type != "Boolean":
-        raise FMUError(f"{where} has type {var.type}; got a bool")
-    try:
-        if var.type in REAL_TYPES:
-            return float(value)
-        if var.type in _INT_TYPES:
-            if float(value) != int(value):
-                raise FMUError(f"{where} has type {var.type}; {value!r} is not an integer")
-            return int(value)
-        if var.type == "Boolean":
-            return bool(value)
-    except (TypeError, ValueError):
-        raise FMUError(f"{where} has type {var.type}; cannot use {value!r}") from None
-    raise FMUError(f"{where} has type {var.type}, which cannot be set")
-
-
-def _parameters(path: Path, md: ModelDescription, values: dict[str, Any],
-                causality: str) -> tuple[tuple[ModelVariable, Any], ...]:
+def _parameters(path: Path, md: ModelDescription, values: dict[str, Any], causality: str,
+                structural: dict[str, Any]) -> tuple[tuple[ModelVariable, Any], ...]:
+    """Each value checked against its variable's causality, type and shape."""
     by_name = {v.name: v for v in md.modelVariables}
     allowed = sorted(v.name for v in md.modelVariables if v.causality == causality)
     kind = "structural parameter" if causality == "structuralParameter" else "parameter"
+    listing = f"the FMU's {kind}s are: {', '.join(allowed) or '(none)'}"
     result = []
     for name, value in values.items():
         var = by_name.get(name)
         if var is None:
-            raise FMUError(f"{path}: unknown {kind} '{name}'; the FMU's {kind}s are: "
-                           f"{', '.join(allowed) or '(none)'}")
+            raise FMUError(f"{path}: unknown {kind} '{name}'; {listing}")
         if var.causality != causality:
-            raise FMUError(f"{path}: variable '{name}' is not a {kind} "
-                           f"(causality '{var.causality}'); the FMU's {kind}s are: "
-                           f"{', '.join(allowed) or '(none)'}")
-        result.append((var, _typed_value(path, var, value)))
+            raise FMUError(f"{path}: variable '{name}' {_why_not(var, kind)}; {listing}")
+        shape = shape_of(var, md, structural)
+        where = f"{path}: {kind} '{name}' ({describe(var, shape)})"
+        if var.type not in SETTABLE_TYPES:
+            raise FMUError(f"{where}: a {var.type} cannot be set from a scenario")
+        try:
+            result.append((var, typed_value(var, shape, value)))
+        except ValueProblem as e:
+            raise FMUError(f"{where}: {e}") from None
     return tuple(result)
 
 
-def plan_fmu(path: str | Path, mapping: dict[str, str],
-             parameters: dict[str, float] | None = None,
-             structural_parameters: dict[str, float] | None = None) -> Plan:
+def _why_not(var: ModelVariable, kind: str) -> str:
+    """Why a variable cannot be set as a (structural) parameter."""
+    if var.causality == "structuralParameter":
+        return ("is a structural parameter, settable only in configuration mode: "
+                "set it under structural_parameters")
+    if var.causality == "calculatedParameter":
+        return "is a calculated parameter: the FMU computes it, it cannot be set"
+    if var.causality == "parameter":
+        return "is a parameter, not a structural parameter: set it under parameters"
+    return f"is not a {kind} (causality '{var.causality}')"
+
+
+def _role(path: Path, role: str, entry: Any) -> tuple[str, float, float]:
+    """(variable name, scale, offset) of a map entry: "q" or { name = "q", scale, offset }."""
+    if isinstance(entry, str):
+        return entry, 1.0, 0.0
+    where = f"{path}: map.{role}"
+    if not isinstance(entry, dict):
+        raise FMUError(f"{where}: expected a variable name or {{ name, scale, offset }}, "
+                       f"got {entry!r}")
+    unknown = sorted(set(entry) - {"name", "scale", "offset"})
+    if unknown:
+        raise FMUError(f"{where}: unknown key(s) {', '.join(unknown)}; keys are name, scale, offset")
+    name = entry.get("name")
+    if not isinstance(name, str):
+        raise FMUError(f"{where}.name: expected a variable name, got {name!r}")
+    numbers = []
+    for key, default in (("scale", 1.0), ("offset", 0.0)):
+        value = entry.get(key, default)
+        if isinstance(value, bool) or not isinstance(value, int | float) \
+                or not math.isfinite(value):
+            raise FMUError(f"{where}.{key}: expected a finite number, got {value!r}")
+        numbers.append(float(value))
+    if numbers[0] == 0.0:
+        raise FMUError(f"{where}.scale: must not be 0 (SI = scale * value + offset)")
+    return name, numbers[0], numbers[1]
+
+
+def plan_fmu(path: str | Path, mapping: dict[str, Any],
+             parameters: dict[str, Any] | None = None,
+             structural_parameters: dict[str, Any] | None = None,
+             solver: dict[str, Any] | None = None) -> Plan:
     """Validate everything that can be checked without running the FMU."""
     path = Path(path)
-    md = _read(path)
+    md = read_description(path)
     major = int(str(md.fmiVersion).split(".")[0])
     if major not in (2, 3):
         raise FMUError(f"{path}: FMI version {md.fmiVersion} is not supported (need 2.0 or 3.0)")
-    if md.coSimulation is None:
-        kinds = [k for k in ("modelExchange", "scheduledExecution") if getattr(md, k, None)]
-        raise FMUError(f"{path}: not a co-simulation FMU (it supports only "
+    settings = SolverSettings.from_table(str(path), solver)
+    if md.coSimulation is not None:
+        interface = md.coSimulation
+    elif md.modelExchange is not None:
+        interface = md.modelExchange  # integrated by plant_fmu.exchange
+    else:
+        kinds = [k for k in ("scheduledExecution",) if getattr(md, k, None)]
+        raise FMUError(f"{path}: not a co-simulation or model-exchange FMU (it supports only "
                        f"{' and '.join(kinds) or 'no interface type'})")
     unknown = sorted(set(mapping) - set(ROLES))
     if unknown:
@@ -188,15 +222,18 @@ def plan_fmu(path: str | Path, mapping: dict[str, str],
     if structural and major == 2:
         raise FMUError(f"{path}: structural parameter(s) {', '.join(structural)} given, but "
                        f"FMI 2.0 has no structural parameters")
-    struct_values = _parameters(path, md, structural, "structuralParameter")
-    elements = {role: _resolve(path, md, role, name, structural)
-                for role, name in mapping.items()}
-    param_values = _parameters(path, md, dict(parameters or {}), "parameter")
-    return Plan(path, md, major, elements, param_values, struct_values)
+    struct_values = _parameters(path, md, structural, "structuralParameter", {})
+    applied = {var.name: value for var, value in struct_values}
+    elements = {role: _resolve(path, md, role, *_role(path, role, entry), applied)
+                for role, entry in mapping.items()}
+    param_values = _parameters(path, md, dict(parameters or {}), "parameter", applied)
+    return Plan(path, md, major, elements, param_values, struct_values,
+                interface.modelIdentifier, md.coSimulation is None, settings)
 
 
-def check_fmu(path: str | Path, mapping: dict[str, str],
-              parameters: dict[str, float] | None = None,
-              structural_parameters: dict[str, float] | None = None) -> None:
+def check_fmu(path: str | Path, mapping: dict[str, Any],
+              parameters: dict[str, Any] | None = None,
+              structural_parameters: dict[str, Any] | None = None,
+              solver: dict[str, Any] | None = None) -> None:
     """Raise FMUError if the FMU cannot be driven with this mapping; never instantiates."""
-    plan_fmu(path, mapping, parameters, structural_parameters)
+    plan_fmu(path, mapping, parameters, structural_parameters, solver)

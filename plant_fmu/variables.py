@@ -7,7 +7,7 @@ then fail to instantiate or return wrong values.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 
 @dataclass(frozen=True)
@@ -23,6 +23,7 @@ class Variable:
     type: str = "Float64"  # FMI 3 type name; FMI 2 maps Float64 -> Real, Int32 -> Integer
     shape: tuple[int, ...] = ()  # FMI 3 array dimensions, () for scalars
     fmi2: bool = True  # FMI 2 has no independent variable element or arrays
+    derivative_of: str | None = None  # model exchange: the state this is the derivative of
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,7 @@ class ModelSpec:
     stop_time: float = 5.0
     step_size: float = 1e-3
     extra_sources: tuple[str, ...] = field(default=())  # files #included by main_source
+    model_exchange: bool = False  # a ModelExchange interface only, instead of CoSimulation
 
 
 def _param(name: str, vr: int, start: float, unit: str, description: str) -> Variable:
@@ -90,10 +92,26 @@ FRICTION_PENDULUM = ModelSpec(
     ),
 )
 
+# The pendulum of arm.c, the same binary, exported as model exchange only: fmpy's
+# solvers integrate q' = qd, qd' = der(qd) instead of the FMU's own RK4.
+PENDULUM_ME = ModelSpec(
+    name="PendulumME",
+    token=PENDULUM.token,
+    description=PENDULUM.description + " (model exchange)",
+    main_source="arm.c",
+    model_exchange=True,
+    variables=tuple(replace(v, derivative_of="q") if v.name == "qd" else v
+                    for v in _ARM_COMMON) + (
+        Variable("der(qd)", 16, "local", "continuous", "Angular acceleration", "rad/s2",
+                 initial="calculated", derivative_of="qd"),
+    ),
+)
+
 ARRAY_TEST = ModelSpec(
     name="ArrayTest",
     token="{9c4b2f61-0d7e-4e2a-b8a1-arraytest0001}",
-    description="Double integrator mass*y1'' = tau[1] + tau[2] with array variables (test FMU)",
+    description="Double integrator mass*y1'' = gain[1]*tau[1] + gain[2]*tau[2] with array "
+                "variables (test FMU)",
     main_source="array_model.c",
     fmi_versions=(3,),
     stop_time=1.0,
@@ -110,16 +128,19 @@ ARRAY_TEST = ModelSpec(
         Variable("count", 5, "output", "discrete", "Number of communication steps taken",
                  initial="calculated", type="Int32"),
         _param("mass", 6, 1.0, "kg", "Moved mass (must be > 0)"),
+        Variable("gain", 7, "parameter", "fixed", "Gain of each actuator force", None, "1.0 1.0",
+                 "exact", shape=(2,)),
     ),
 )
 
-ALL_PLANTS: tuple[ModelSpec, ...] = (PENDULUM, FRICTION_PENDULUM)
+ALL_PLANTS: tuple[ModelSpec, ...] = (PENDULUM, FRICTION_PENDULUM, PENDULUM_ME)
 
 # SI base-unit exponents for UnitDefinitions.
 UNITS: dict[str, dict[str, int]] = {
     "s": {"s": 1},
     "rad": {"rad": 1},
     "rad/s": {"rad": 1, "s": -1},
+    "rad/s2": {"rad": 1, "s": -2},
     "N": {"kg": 1, "m": 1, "s": -2},
     "N.m": {"kg": 1, "m": 2, "s": -2},
     "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},

@@ -8,7 +8,7 @@ import sys
 from typing import NoReturn
 
 from agents.graph import GraphError
-from orchestrator.cli import processes, traces
+from orchestrator.cli import fmu, processes, traces
 from orchestrator.cli.common import (
     load_scenario,
     loss_argument,
@@ -130,6 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     traces.add_commands(sub)
     processes.add_commands(sub)
+    fmu.add_commands(sub)
     return parser
 
 

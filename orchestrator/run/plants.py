@@ -25,7 +25,7 @@ def open_plants(scenario: Scenario) -> dict[int, PlantFMU]:
             config = scenario.plant(i)
             plants[i] = PlantFMU(
                 config.fmu, config.mapping, config.parameters, config.structural_parameters,
-                instance_name=f"plant{i}",
+                solver=config.solver, instance_name=f"plant{i}",
             )
     except BaseException:
         for plant in plants.values():

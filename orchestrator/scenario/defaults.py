@@ -66,9 +66,18 @@ DEFAULTS: dict[str, Any] = {
             # absolute, or relative: to the scenario file's folder when a file writes it, to the
             # current directory when --set gives it, and (this default only) to the repository root
             "fmu": "build/fmus/fmi2/Pendulum.fmu",
+            # role -> variable, or { name = "phi", scale = 0.0174533, offset = 0.0 } when the FMU
+            # is not in SI: SI = scale * value + offset (the inverse for the torque it is given)
             "map": {"torque": "u", "position": "q", "velocity": "qd", "truth": "f"},
-            "parameters": {},
-            "structural_parameters": {},
+            "parameters": {},  # name -> value of the FMU variable's own type and shape
+            "structural_parameters": {},  # FMI 3.0, set in configuration mode
+            # how a model-exchange-only FMU is integrated over each control period (a
+            # co-simulation FMU integrates itself and ignores this)
+            "solver": {
+                "method": "cvode",  # "cvode" (fmpy's CVode, BDF) | "euler" (fixed-step, fmpy's)
+                "relative_tolerance": 1e-8,  # cvode; absolute = relative * each state's nominal
+                "max_step": 0.0,  # [s] largest internal step; 0: cvode chooses, euler takes h/10
+            },
         }
     },
     "links": {

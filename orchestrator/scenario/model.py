@@ -20,18 +20,22 @@ from agents.links import LEADER, HeldInput, LinkModel, LinkSpec
 from agents.node import FollowerNode
 from agents.protocol import make_basis
 from leader.generator import CommandGenerator, LeaderSettings, build_leader
-from orchestrator.errors import ScenarioError
 from orchestrator.scenario.defaults import REPO_ROOT, merge
 
 
 @dataclass(frozen=True)
 class PlantConfig:
-    """One follower's plant: its FMU, the role -> variable map and the values to set."""
+    """One follower's plant: its FMU, the role -> variable map and the values to set.
+
+    The values are as the scenario wrote them: only the FMU's model description
+    says which type and shape each must have (plant_fmu.validate checks them).
+    """
 
     fmu: Path
-    mapping: dict[str, str]
-    parameters: dict[str, float]
-    structural_parameters: dict[str, float]
+    mapping: dict[str, Any]  # role -> variable name, or {name, scale, offset}
+    parameters: dict[str, Any]
+    structural_parameters: dict[str, Any]
+    solver: dict[str, Any]  # model exchange only: method, relative_tolerance, max_step
 
 
 @dataclass(frozen=True)
@@ -168,14 +172,9 @@ def _plant_config(source: str, plants: dict[str, Any], i: int) -> PlantConfig:
     fmu = Path(entry["fmu"])
     if not fmu.is_absolute():  # only the built-in default is still relative here (load._resolve_fmus)
         fmu = REPO_ROOT / fmu
-    parameters = {}
-    for name, value in entry["parameters"].items():
-        if not isinstance(value, int | float) or isinstance(value, bool):
-            raise ScenarioError(f"{source}: plants.{i}.parameters.{name}: expected a number, "
-                                f"got {value!r}")
-        parameters[name] = float(value)
-    return PlantConfig(fmu=fmu, mapping=dict(entry["map"]), parameters=parameters,
-                       structural_parameters=dict(entry["structural_parameters"]))
+    return PlantConfig(fmu=fmu, mapping=dict(entry["map"]), parameters=dict(entry["parameters"]),
+                       structural_parameters=dict(entry["structural_parameters"]),
+                       solver=dict(entry["solver"]))
 
 
 def _link_specs(links: dict[str, Any], graph: Graph) -> dict[tuple[int, int], LinkSpec]:

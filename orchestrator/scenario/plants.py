@@ -8,16 +8,21 @@ from plant_fmu.adapter import FMUError, check_fmu
 
 
 def check_plants(scenario: Scenario) -> None:
-    """Every follower's FMU exists, is co-simulation and has the mapped variables."""
-    checked: set[tuple] = set()
+    """Every follower's FMU, its map and every value it is given, as the adapter will use them.
+
+    The one checking path of plants: ``plant_fmu.validate.plan_fmu``, which the
+    adapter runs again in the process that opens the FMU.
+    """
+    checked: set[str] = set()
     for i in scenario.followers:
         config = scenario.plant(i)
-        key = (str(config.fmu), tuple(sorted(config.mapping.items())),
-               tuple(sorted(config.parameters)), tuple(sorted(config.structural_parameters)))
+        key = repr((str(config.fmu), config.mapping, config.parameters,
+                    config.structural_parameters, config.solver))
         if key in checked:
             continue
         checked.add(key)
         try:
-            check_fmu(config.fmu, config.mapping, config.parameters, config.structural_parameters)
+            check_fmu(config.fmu, config.mapping, config.parameters, config.structural_parameters,
+                      config.solver)
         except FMUError as exc:
             raise ScenarioError(f"{scenario.source}: plants.{i}: {exc}") from None

@@ -45,10 +45,12 @@ enum {
     VR_V_STRIBECK = 14,
     VR_V_SMOOTH = 15,
 #ifdef ARM_FRICTION
-    N_VR = 16
+    N_VR = 16,
 #else
-    N_VR = 12
+    N_VR = 12,
 #endif
+    VR_DER_QD = 16, /* der(qd), the second state derivative (model exchange) */
+    N_STORAGE = 17
 };
 
 #ifdef ARM_FRICTION
@@ -59,7 +61,7 @@ const char MODEL_TOKEN[] = "{1f0c9d2a-3b8e-4c61-8d4f-pendulumarm01}";
 
 /* All variables live in one array indexed by value reference. */
 struct Model {
-    double r[N_VR];
+    double r[N_STORAGE];
 };
 
 size_t model_size(void) { return sizeof(Model); }
@@ -79,16 +81,18 @@ void model_defaults(Model *m) {
 #endif
 }
 
+static int known(unsigned vr) { return vr < N_VR || vr == VR_DER_QD; }
+
 VarType model_var_type(unsigned vr, size_t *n, SetKind *kind) {
-    if (vr >= N_VR) return VT_NONE;
+    if (!known(vr)) return VT_NONE;
     *n = 1;
     if (vr == VR_U) *kind = SET_INPUT;
-    else if (vr >= VR_J) *kind = SET_PARAMETER;
+    else if (vr >= VR_J && vr < N_VR) *kind = SET_PARAMETER;
     else *kind = SET_NEVER;
     return VT_FLOAT64;
 }
 
-double *model_float64(Model *m, unsigned vr) { return vr < N_VR ? &m->r[vr] : NULL; }
+double *model_float64(Model *m, unsigned vr) { return known(vr) ? &m->r[vr] : NULL; }
 
 int64_t *model_int(Model *m, unsigned vr) { (void)m; (void)vr; return NULL; }
 
@@ -158,4 +162,30 @@ int model_do_step(Model *m, double t, double h, char *msg) {
     r[VR_F] = nonlinearity(r, q, qd);
     r[VR_TIME] = t + h;
     return M_OK;
+}
+
+/* ------------------------------------------------------------ model exchange */
+
+size_t model_n_states(void) { return 2; }
+
+void model_get_states(const Model *m, double *x) {
+    x[0] = m->r[VR_Q];
+    x[1] = m->r[VR_QD];
+}
+
+void model_set_states(Model *m, const double *x) {
+    double *r = m->r;
+    r[VR_Q] = x[0];
+    r[VR_QD] = x[1];
+    r[VR_F] = nonlinearity(r, x[0], x[1]);
+}
+
+void model_set_time(Model *m, double t) { m->r[VR_TIME] = t; }
+
+/* q' = qd, J qd' = u + f(q, qd): the right-hand side RK4 integrates in model_do_step. */
+void model_derivatives(Model *m, double *dx) {
+    double *r = m->r;
+    dx[0] = r[VR_QD];
+    dx[1] = (r[VR_U] + nonlinearity(r, r[VR_Q], r[VR_QD])) * (1.0 / r[VR_J]);
+    r[VR_DER_QD] = dx[1];
 }

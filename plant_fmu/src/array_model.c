@@ -2,7 +2,7 @@
  * Test model for the adapter's FMI 3.0 features (arrays, structural
  * parameters, non-real variables): a double integrator
  *
- *     mass y1'' = tau[1] + tau[2],   y = (position, velocity)
+ *     mass y1'' = gain[1] tau[1] + gain[2] tau[2],   y = (position, velocity)
  *
  * integrated with n RK4 substeps per communication step, where n is a
  * structural parameter (settable in Configuration Mode only).  RK4 is exact
@@ -16,7 +16,8 @@
 
 #include "model.h"
 
-enum { VR_TIME = 0, VR_TAU = 1, VR_Y = 2, VR_H_INTERNAL = 3, VR_N = 4, VR_COUNT = 5, VR_MASS = 6 };
+enum { VR_TIME = 0, VR_TAU = 1, VR_Y = 2, VR_H_INTERNAL = 3, VR_N = 4, VR_COUNT = 5, VR_MASS = 6,
+       VR_GAIN = 7 };
 
 const char MODEL_TOKEN[] = "{9c4b2f61-0d7e-4e2a-b8a1-arraytest0001}";
 
@@ -26,6 +27,7 @@ struct Model {
     double y[2];
     double h_internal;
     double mass;
+    double gain[2]; /* an array parameter */
     int64_t n;
     int64_t count;
 };
@@ -36,6 +38,7 @@ void model_defaults(Model *m) {
     memset(m, 0, sizeof(*m));
     m->n = 1;
     m->mass = 1.0;
+    m->gain[0] = m->gain[1] = 1.0;
 }
 
 VarType model_var_type(unsigned vr, size_t *n, SetKind *kind) {
@@ -47,6 +50,7 @@ VarType model_var_type(unsigned vr, size_t *n, SetKind *kind) {
     case VR_Y: *n = 2; return VT_FLOAT64;
     case VR_H_INTERNAL: return VT_FLOAT64;
     case VR_MASS: *kind = SET_PARAMETER; return VT_FLOAT64;
+    case VR_GAIN: *n = 2; *kind = SET_PARAMETER; return VT_FLOAT64;
     case VR_N: *kind = SET_STRUCTURAL; return VT_UINT64;
     case VR_COUNT: return VT_INT32;
     default: return VT_NONE;
@@ -60,6 +64,7 @@ double *model_float64(Model *m, unsigned vr) {
     case VR_Y: return m->y;
     case VR_H_INTERNAL: return &m->h_internal;
     case VR_MASS: return &m->mass;
+    case VR_GAIN: return m->gain;
     default: return NULL;
     }
 }
@@ -93,7 +98,7 @@ int model_do_step(Model *m, double t, double h, char *msg) {
         snprintf(msg, MODEL_MSG_LEN, "communication step size must be > 0, got %g", h);
         return M_ERROR;
     }
-    const double a = (m->tau[0] + m->tau[1]) / m->mass;
+    const double a = (m->gain[0] * m->tau[0] + m->gain[1] * m->tau[1]) / m->mass;
     const double hs = h / (double)m->n;
     double p = m->y[0], v = m->y[1];
     for (int64_t i = 0; i < m->n; i++) {
@@ -109,3 +114,10 @@ int model_do_step(Model *m, double t, double h, char *msg) {
     m->time = t + h;
     return M_OK;
 }
+
+/* Co-simulation only. */
+size_t model_n_states(void) { return 0; }
+void model_get_states(const Model *m, double *x) { (void)m; (void)x; }
+void model_set_states(Model *m, const double *x) { (void)m; (void)x; }
+void model_set_time(Model *m, double t) { m->time = t; }
+void model_derivatives(Model *m, double *dx) { (void)m; (void)dx; }

@@ -1,7 +1,8 @@
 /*
- * FMI 2.0 co-simulation wrapper around a model.h model (scalar variables
- * only; FMI 2.0 has no arrays or structural parameters).  Model-exchange
- * functions are stubs returning fmi2Error so every standard symbol exists.
+ * FMI 2.0 wrapper around a model.h model (scalar variables only; FMI 2.0 has
+ * no arrays or structural parameters): co-simulation, and model exchange for
+ * a model with continuous states (model_n_states() > 0).  The model has no
+ * event indicators and no time events, so event mode changes nothing.
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -45,7 +46,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     Instance tmp = {0};
     tmp.name = (char *)instanceName;
     if (functions) tmp.cb = *functions;
-    if (fmuType != fmi2CoSimulation) {
+    if (fmuType != fmi2CoSimulation && !(fmuType == fmi2ModelExchange && model_n_states() > 0)) {
         fail(&tmp, fmi2Error, "only co-simulation is supported");
         return NULL;
     }
@@ -316,52 +317,78 @@ fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2Stri
     return fail(INST, fmi2Discard, "fmi2GetStringStatus: not supported");
 }
 
-/* ------------------------------------------------ model exchange (unused) */
+/* ----------------------------------------------------------- model exchange */
 
-#define ME_ONLY(NAME) return fail(INST, fmi2Error, NAME ": model exchange is not supported")
-
-fmi2Status fmi2EnterEventMode(fmi2Component c) { ME_ONLY("fmi2EnterEventMode"); }
-
-fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *info) {
-    (void)info;
-    ME_ONLY("fmi2NewDiscreteStates");
+static fmi2Status me_ready(Instance *inst, const char *name, size_t n, size_t expected) {
+    const char *why = model_n_states() == 0      ? "model exchange is not supported"
+                      : inst->mode != MODE_STEP ? "not after initialization"
+                      : n != expected           ? "wrong number of states or event indicators"
+                                                : NULL;
+    if (!why) return fmi2OK;
+    snprintf(inst->msg, MODEL_MSG_LEN, "%s: %s", name, why);
+    return fail(inst, fmi2Error, inst->msg);
 }
 
-fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) { ME_ONLY("fmi2EnterContinuousTimeMode"); }
+fmi2Status fmi2EnterEventMode(fmi2Component c) {
+    return me_ready(INST, "fmi2EnterEventMode", 0, 0);
+}
+
+fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *info) {
+    fmi2Status status = me_ready(INST, "fmi2NewDiscreteStates", 0, 0);
+    info->newDiscreteStatesNeeded = fmi2False;
+    info->terminateSimulation = fmi2False;
+    info->nominalsOfContinuousStatesChanged = fmi2False;
+    info->valuesOfContinuousStatesChanged = fmi2False;
+    info->nextEventTimeDefined = fmi2False;
+    info->nextEventTime = 0.0;
+    return status;
+}
+
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) {
+    return me_ready(INST, "fmi2EnterContinuousTimeMode", 0, 0);
+}
 
 fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStatePrior,
                                        fmi2Boolean *enterEventMode,
                                        fmi2Boolean *terminateSimulation) {
-    (void)noSetFMUStatePrior; (void)enterEventMode; (void)terminateSimulation;
-    ME_ONLY("fmi2CompletedIntegratorStep");
+    (void)noSetFMUStatePrior;
+    *enterEventMode = fmi2False;
+    *terminateSimulation = fmi2False;
+    return me_ready(INST, "fmi2CompletedIntegratorStep", 0, 0);
 }
 
 fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time) {
-    (void)time;
-    ME_ONLY("fmi2SetTime");
+    if (model_n_states() == 0) return fail(INST, fmi2Error, "model exchange is not supported");
+    INST->time = time;
+    model_set_time(INST->model, time);
+    return fmi2OK;
 }
 
 fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx) {
-    (void)x; (void)nx;
-    ME_ONLY("fmi2SetContinuousStates");
+    fmi2Status status = me_ready(INST, "fmi2SetContinuousStates", nx, model_n_states());
+    if (status == fmi2OK) model_set_states(INST->model, x);
+    return status;
 }
 
 fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real d[], size_t nx) {
-    (void)d; (void)nx;
-    ME_ONLY("fmi2GetDerivatives");
+    fmi2Status status = me_ready(INST, "fmi2GetDerivatives", nx, model_n_states());
+    if (status == fmi2OK) model_derivatives(INST->model, d);
+    return status;
 }
 
 fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real e[], size_t ni) {
-    (void)e; (void)ni;
-    ME_ONLY("fmi2GetEventIndicators");
+    (void)e;
+    return me_ready(INST, "fmi2GetEventIndicators", ni, 0);
 }
 
 fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
-    (void)x; (void)nx;
-    ME_ONLY("fmi2GetContinuousStates");
+    fmi2Status status = me_ready(INST, "fmi2GetContinuousStates", nx, model_n_states());
+    if (status == fmi2OK) model_get_states(INST->model, x);
+    return status;
 }
 
 fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
-    (void)x; (void)nx;
-    ME_ONLY("fmi2GetNominalsOfContinuousStates");
+    fmi2Status status = me_ready(INST, "fmi2GetNominalsOfContinuousStates", nx, model_n_states());
+    for (size_t i = 0; status == fmi2OK && i < nx; i++) x[i] = 1.0;
+    return status;
 }

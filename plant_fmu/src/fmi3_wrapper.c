@@ -1,8 +1,9 @@
 /*
- * FMI 3.0 co-simulation wrapper around a model.h model.  Only the
- * co-simulation interface is real; model exchange, scheduled execution,
- * clocks and derivatives are stubs that return fmi3Error, so the library
- * still exports every symbol a generic importer may look up.
+ * FMI 3.0 wrapper around a model.h model: co-simulation, and model exchange
+ * for a model with continuous states (model_n_states() > 0; no event
+ * indicators, no time events).  Scheduled execution, clocks and derivatives
+ * are stubs that return fmi3Error, so the library still exports every symbol
+ * a generic importer may look up.
  */
 #include <stdarg.h>
 #include <stdio.h>
@@ -20,6 +21,7 @@ typedef struct {
     double time;
     char msg[MODEL_MSG_LEN];
     Model *model;
+    int model_exchange; /* instantiated by fmi3InstantiateModelExchange */
 } Instance;
 
 /* FMU state: everything that evolves, as one flat block (model is POD). */
@@ -47,13 +49,24 @@ fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn, siz
     return fmi3OK;
 }
 
+static Instance *new_instance(fmi3String instanceName, fmi3String instantiationToken,
+                              fmi3InstanceEnvironment env, fmi3LogMessageCallback logMessage);
+
 fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken,
                                           fmi3String resourcePath, fmi3Boolean visible,
                                           fmi3Boolean loggingOn, fmi3InstanceEnvironment env,
                                           fmi3LogMessageCallback logMessage) {
-    (void)instanceName; (void)instantiationToken; (void)resourcePath; (void)visible;
-    (void)loggingOn; (void)env; (void)logMessage;
-    return NULL;
+    (void)resourcePath; (void)visible; (void)loggingOn;
+    if (model_n_states() == 0) {
+        Instance tmp = {0};
+        tmp.env = env;
+        tmp.log = logMessage;
+        fail(&tmp, fmi3Error, "model exchange is not supported");
+        return NULL;
+    }
+    Instance *inst = new_instance(instanceName, instantiationToken, env, logMessage);
+    if (inst) inst->model_exchange = 1;
+    return inst;
 }
 
 fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String instantiationToken,
@@ -68,16 +81,24 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
     (void)resourcePath; (void)visible; (void)loggingOn; (void)earlyReturnAllowed;
     (void)requiredIntermediateVariables; (void)nRequiredIntermediateVariables;
     (void)intermediateUpdate;
+    if (eventModeUsed) {
+        Instance tmp = {0};
+        tmp.env = env;
+        tmp.log = logMessage;
+        fail(&tmp, fmi3Error, "event mode is not supported");
+        return NULL;
+    }
+    return new_instance(instanceName, instantiationToken, env, logMessage);
+}
+
+static Instance *new_instance(fmi3String instanceName, fmi3String instantiationToken,
+                              fmi3InstanceEnvironment env, fmi3LogMessageCallback logMessage) {
     Instance tmp = {0};
     tmp.env = env;
     tmp.log = logMessage;
     if (instantiationToken && strcmp(instantiationToken, MODEL_TOKEN) != 0) {
         fail(&tmp, fmi3Error, "instantiationToken %s does not match %s", instantiationToken,
              MODEL_TOKEN);
-        return NULL;
-    }
-    if (eventModeUsed) {
-        fail(&tmp, fmi3Error, "event mode is not supported");
         return NULL;
     }
     Instance *inst = calloc(1, sizeof(Instance));
@@ -140,7 +161,10 @@ fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
 }
 
 fmi3Status fmi3EnterEventMode(fmi3Instance instance) {
-    return fail(INST, fmi3Error, "fmi3EnterEventMode: event mode is not supported");
+    if (!INST->model_exchange)
+        return fail(INST, fmi3Error, "fmi3EnterEventMode: event mode is not supported");
+    return INST->mode == MODE_STEP ? fmi3OK
+                                   : fail(INST, fmi3Error, "fmi3EnterEventMode: not initialized");
 }
 
 fmi3Status fmi3Terminate(fmi3Instance instance) {
@@ -465,68 +489,91 @@ fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance instance) {
     NOT_SUPPORTED("fmi3EvaluateDiscreteStates");
 }
 
+/* --------------------------------------------------------- model exchange */
+
+static fmi3Status me_ready(Instance *inst, const char *name, size_t n, size_t expected) {
+    if (!inst->model_exchange) return fail(inst, fmi3Error, "%s: not a model-exchange instance", name);
+    if (inst->mode != MODE_STEP) return fail(inst, fmi3Error, "%s: not after initialization", name);
+    if (n != expected) return fail(inst, fmi3Error, "%s: %zu given, %zu expected", name, n, expected);
+    return fmi3OK;
+}
+
 fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discreteStatesNeedUpdate,
                                     fmi3Boolean *terminateSimulation,
                                     fmi3Boolean *nominalsOfContinuousStatesChanged,
                                     fmi3Boolean *valuesOfContinuousStatesChanged,
                                     fmi3Boolean *nextEventTimeDefined,
                                     fmi3Float64 *nextEventTime) {
-    (void)discreteStatesNeedUpdate; (void)terminateSimulation;
-    (void)nominalsOfContinuousStatesChanged; (void)valuesOfContinuousStatesChanged;
-    (void)nextEventTimeDefined; (void)nextEventTime;
-    NOT_SUPPORTED("fmi3UpdateDiscreteStates");
+    *discreteStatesNeedUpdate = fmi3False;
+    *terminateSimulation = fmi3False;
+    *nominalsOfContinuousStatesChanged = fmi3False;
+    *valuesOfContinuousStatesChanged = fmi3False;
+    *nextEventTimeDefined = fmi3False;
+    *nextEventTime = 0.0;
+    return me_ready(INST, "fmi3UpdateDiscreteStates", 0, 0);
 }
 
 fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance) {
-    NOT_SUPPORTED("fmi3EnterContinuousTimeMode");
+    return me_ready(INST, "fmi3EnterContinuousTimeMode", 0, 0);
 }
 
 fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance,
                                        fmi3Boolean noSetFMUStatePriorToCurrentPoint,
                                        fmi3Boolean *enterEventMode,
                                        fmi3Boolean *terminateSimulation) {
-    (void)noSetFMUStatePriorToCurrentPoint; (void)enterEventMode; (void)terminateSimulation;
-    NOT_SUPPORTED("fmi3CompletedIntegratorStep");
+    (void)noSetFMUStatePriorToCurrentPoint;
+    *enterEventMode = fmi3False;
+    *terminateSimulation = fmi3False;
+    return me_ready(INST, "fmi3CompletedIntegratorStep", 0, 0);
 }
 
 fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time) {
-    (void)time;
-    NOT_SUPPORTED("fmi3SetTime");
+    fmi3Status status = me_ready(INST, "fmi3SetTime", 0, 0);
+    if (status == fmi3OK) {
+        INST->time = time;
+        model_set_time(INST->model, time);
+    }
+    return status;
 }
 
 fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 x[], size_t nx) {
-    (void)x; (void)nx;
-    NOT_SUPPORTED("fmi3SetContinuousStates");
+    fmi3Status status = me_ready(INST, "fmi3SetContinuousStates", nx, model_n_states());
+    if (status == fmi3OK) model_set_states(INST->model, x);
+    return status;
 }
 
 fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 d[], size_t n) {
-    (void)d; (void)n;
-    NOT_SUPPORTED("fmi3GetContinuousStateDerivatives");
+    fmi3Status status = me_ready(INST, "fmi3GetContinuousStateDerivatives", n, model_n_states());
+    if (status == fmi3OK) model_derivatives(INST->model, d);
+    return status;
 }
 
 fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 e[], size_t n) {
-    (void)e; (void)n;
-    NOT_SUPPORTED("fmi3GetEventIndicators");
+    (void)e;
+    return me_ready(INST, "fmi3GetEventIndicators", n, 0);
 }
 
 fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 x[], size_t nx) {
-    (void)x; (void)nx;
-    NOT_SUPPORTED("fmi3GetContinuousStates");
+    fmi3Status status = me_ready(INST, "fmi3GetContinuousStates", nx, model_n_states());
+    if (status == fmi3OK) model_get_states(INST->model, x);
+    return status;
 }
 
 fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 x[], size_t nx) {
-    (void)x; (void)nx;
-    NOT_SUPPORTED("fmi3GetNominalsOfContinuousStates");
+    fmi3Status status = me_ready(INST, "fmi3GetNominalsOfContinuousStates", nx, model_n_states());
+    for (size_t i = 0; status == fmi3OK && i < nx; i++) x[i] = 1.0;
+    return status;
 }
 
 fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *n) {
-    (void)n;
-    NOT_SUPPORTED("fmi3GetNumberOfEventIndicators");
+    *n = 0;
+    return me_ready(INST, "fmi3GetNumberOfEventIndicators", 0, 0);
 }
 
 fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *n) {
-    (void)n;
-    NOT_SUPPORTED("fmi3GetNumberOfContinuousStates");
+    *n = model_n_states();
+    return INST->model_exchange ? fmi3OK
+        : fail(INST, fmi3Error, "fmi3GetNumberOfContinuousStates: not a model-exchange instance");
 }
 
 fmi3Status fmi3GetOutputDerivatives(fmi3Instance instance, const fmi3ValueReference vr[],

@@ -48,8 +48,19 @@ int64_t *model_int(Model *m, unsigned vr);
  * from their start values and compute the outputs. */
 int model_initialize(Model *m, double start_time, char *msg);
 
-/* Advance from t to t + h with the inputs held constant. */
+/* Advance from t to t + h with the inputs held constant (co-simulation). */
 int model_do_step(Model *m, double t, double h, char *msg);
+
+/*
+ * Model exchange: the importer integrates the continuous states x.  A model
+ * with model_n_states() == 0 is co-simulation only.  The same equations serve
+ * model_do_step and model_derivatives, so both interfaces are one model.
+ */
+size_t model_n_states(void);
+void model_get_states(const Model *m, double *x);
+void model_set_states(Model *m, const double *x);  /* also updates the outputs */
+void model_set_time(Model *m, double t);
+void model_derivatives(Model *m, double *dx);
 
 /*
  * FMU state, the same for both wrappers: the wrapper's mode and time and a

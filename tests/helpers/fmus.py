@@ -68,12 +68,13 @@ def reference(p: dict[str, float], u: float, q0: float, qd0: float, t_end: float
     return sol.y[0], sol.y[1]
 
 
-def me_only_copy(tmp_path: Path) -> Path:
-    """The FMI 3.0 pendulum re-labelled as model exchange only (a plant `cosim` must refuse)."""
+def scheduled_only_copy(tmp_path: Path) -> Path:
+    """The FMI 3.0 pendulum re-labelled as scheduled execution only (a plant `cosim` must refuse)."""
     src = fmu_path("Pendulum", 3)
-    dst = tmp_path / "me_only.fmu"
+    dst = tmp_path / "scheduled_only.fmu"
     with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
         xml = zin.read("modelDescription.xml").decode()
-        xml = re.sub(r"<CoSimulation [^>]*/>", '<ModelExchange modelIdentifier="Pendulum"/>', xml)
+        xml = re.sub(r"<CoSimulation [^>]*/>", '<ScheduledExecution modelIdentifier="Pendulum"/>',
+                     xml)
         zout.writestr("modelDescription.xml", xml)
     return dst

@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from tests.helpers.cosim import REPO, write_scenario
-from tests.helpers.fmus import me_only_copy
+from tests.helpers.fmus import scheduled_only_copy
 
 COSIM_SCRIPT = str(Path(sys.executable).parent / "cosim")
 ENTRIES = {"script": [COSIM_SCRIPT], "module": [sys.executable, "-m", "orchestrator.cli"]}
@@ -83,13 +83,14 @@ def test_corrupt_fmu(tmp_path: Path, entry: str) -> None:
         assert f"{fmu}: not an FMU" in line
 
 
-def test_fmu_not_co_simulation(tmp_path: Path, entry: str) -> None:
-    fmu = me_only_copy(tmp_path)
+def test_fmu_neither_co_simulation_nor_model_exchange(tmp_path: Path, entry: str) -> None:
+    fmu = scheduled_only_copy(tmp_path)
     scenario = scenario_with_plant(tmp_path, fmu)
     for args, out in commands(tmp_path, scenario):
         line = refused(entry, *args, out=out)
         assert str(scenario) in line and "plants.1" in line
-        assert re.search(r"me_only\.fmu: not a co-simulation FMU", line), line
+        assert re.search(r"scheduled_only\.fmu: not a co-simulation or model-exchange FMU",
+                         line), line
 
 
 def test_fmu_lacking_a_mapped_variable(tmp_path: Path, entry: str) -> None:

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from plant_fmu.adapter import FMUError, PlantFMU, PlantOutputs, check_fmu
-from tests.helpers.fmus import MAPPING, fmu_path, me_only_copy
+from tests.helpers.fmus import MAPPING, fmu_path, scheduled_only_copy
 
 ARRAY_MAPPING = {"torque": "tau[1]", "position": "y[1]", "velocity": "y[2]"}
 
@@ -131,9 +131,10 @@ def test_zip_without_model_description(tmp_path: Path) -> None:
         check_fmu(path, MAPPING)
 
 
-def test_not_co_simulation(tmp_path: Path) -> None:
-    path = me_only_copy(tmp_path)
-    with pytest.raises(FMUError, match=r"me_only\.fmu: not a co-simulation FMU.*modelExchange"):
+def test_neither_co_simulation_nor_model_exchange(tmp_path: Path) -> None:
+    path = scheduled_only_copy(tmp_path)
+    with pytest.raises(FMUError, match=r"scheduled_only\.fmu: not a co-simulation or "
+                                       r"model-exchange FMU.*scheduledExecution"):
         PlantFMU(path, MAPPING)
 
 
