@@ -180,3 +180,17 @@ def test_unreachable_follower_is_named(tmp_path: Path, entry: str) -> None:
     for line in run_and_validate(tmp_path, entry, "graph.edges=[[1, 2], [2, 3], [3, 1], [4, 5], [5, 4]]"):
         assert "scenarios/default.toml" in line and "graph" in line
         assert "4, 5 cannot be reached from the leader" in line
+
+
+# ------------------------------------------------ FMU parameter values (issue 13)
+
+
+def test_parameter_of_the_wrong_type_is_refused_not_coerced(tmp_path: Path, entry: str) -> None:
+    fmu = REPO / "build" / "fmus" / "fmi2" / "Pendulum.fmu"
+    for value, given in (("true", r"true \(a boolean\)"), ('"1.5"', r"'1\.5' \(a string\)"),
+                         ("nan", "nan"), ("[1.0, 2.0]", "a list of 2")):
+        scenario = write_scenario(tmp_path / "bad.toml", f'name = "bad"\n[plants.default]\n'
+                                  f'fmu = "{fmu}"\n[plants.2.parameters]\nJ = {value}\n')
+        line = refused(entry, "validate", str(scenario))
+        assert re.search(rf"^cosim validate: {re.escape(str(scenario))}: plants\.2: "
+                         rf"{re.escape(str(fmu))}: parameter 'J' \(Real\): got {given}", line), line
