@@ -6,7 +6,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 FMUS := build/fmus/fmi2/Pendulum.fmu build/fmus/fmi3/Pendulum.fmu \
         build/fmus/fmi2/FrictionPendulum.fmu build/fmus/fmi3/FrictionPendulum.fmu \
-        build/fmus/fmi2/PendulumME.fmu build/fmus/fmi3/PendulumME.fmu
+        build/fmus/fmi2/PendulumME.fmu build/fmus/fmi3/PendulumME.fmu \
+        build/fmus/pythonfmu/PyPendulum.fmu build/fmus/pythonfmu3/PyStateSpace.fmu
 
 .PHONY: run test lint fmus reference paper soak bench clean
 
@@ -16,7 +17,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
-$(FMUS) &: $(STAMP) $(wildcard plant_fmu/src/*.c plant_fmu/src/*.h plant_fmu/*.py)
+$(FMUS) &: $(STAMP) $(wildcard plant_fmu/src/*.c plant_fmu/src/*.h plant_fmu/*.py plant_fmu/external/*.py)
 	$(BIN)/cosim build-fmu
 
 fmus: $(FMUS)

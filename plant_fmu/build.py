@@ -14,6 +14,7 @@ import tempfile
 import zipfile
 from pathlib import Path
 
+from plant_fmu.external.build import BuildError  # one error for both kinds of build
 from plant_fmu.model_description import (
     fmi2_model_description,
     fmi3_build_description,
@@ -30,8 +31,6 @@ _PLATFORM_DIR = {2: "linux64", 3: "x86_64-linux"}
 CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-Wall")
 
 
-class BuildError(RuntimeError):
-    """The C compiler is missing or failed."""
 
 
 def _compiler() -> str:
@@ -101,9 +100,13 @@ def build_fmu(spec: ModelSpec, version: int, out_dir: Path, force: bool = False)
 
 
 def build_all(out_dir: Path = Path("build/fmus"), force: bool = False) -> list[Path]:
-    """Build Pendulum and FrictionPendulum for FMI 2.0 and 3.0; returns the FMU paths."""
-    return [build_fmu(spec, version, out_dir, force)
-            for spec in ALL_PLANTS for version in spec.fmi_versions]
+    """Build Pendulum, FrictionPendulum and PendulumME for FMI 2.0 and 3.0, and the plants
+    of plant_fmu/external with their own generators; returns the FMU paths."""
+    from plant_fmu.external.build import build_external
+
+    own = [build_fmu(spec, version, out_dir, force)
+           for spec in ALL_PLANTS for version in spec.fmi_versions]
+    return own + build_external(out_dir, force)
 
 
 def build_array_test_fmu(out_dir: Path, force: bool = False) -> Path:

@@ -29,9 +29,14 @@ from plant_fmu.errors import FMUError
 
 
 def cmd_build_fmu(args: argparse.Namespace) -> int:
-    from plant_fmu.build import build_all
+    from plant_fmu.build import BuildError, build_all
 
-    for path in build_all(force=args.force):
+    try:
+        paths = build_all(force=args.force)
+    except BuildError as exc:
+        print_error("build-fmu", str(exc))
+        return 1
+    for path in paths:
         print(path)
     return 0
 

@@ -1,4 +1,4 @@
-"""The four plant FMUs and the array test FMU: standard-conformant, complete, rebuildable."""
+"""The plant FMUs and the array test FMU: standard-conformant, complete, rebuildable."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from plant_fmu.build import build_all
 from tests.helpers.fmus import built_fmu_dir, fmu_dir, fmu_path  # noqa: F401
 
 ALL = [("Pendulum", 2), ("Pendulum", 3), ("FrictionPendulum", 2), ("FrictionPendulum", 3),
-       ("ArrayTest", 3)]
+       ("PendulumME", 2), ("PendulumME", 3), ("ArrayTest", 3)]
 PARAMS = {"J": ("kg.m2", 1.0), "damping": ("N.m.s/rad", 0.5), "m": ("kg", 1.0),
           "l": ("m", 1.0), "g": ("m/s2", 9.81), "q_start": ("rad", 0.0),
           "qd_start": ("rad/s", 0.0)}
@@ -30,11 +30,22 @@ def test_validate_fmu_reports_no_problems(name: str, version: int) -> None:
     assert validate_fmu(str(fmu_path(name, version))) == []
 
 
-def test_build_all_returns_the_four_paths(fmu_dir: Path) -> None:  # noqa: F811
+def test_build_all_returns_every_path(fmu_dir: Path) -> None:  # noqa: F811
     paths = build_all(fmu_dir)
     assert sorted(p.relative_to(fmu_dir).as_posix() for p in paths) == [
-        "fmi2/FrictionPendulum.fmu", "fmi2/Pendulum.fmu",
-        "fmi3/FrictionPendulum.fmu", "fmi3/Pendulum.fmu"]
+        "fmi2/FrictionPendulum.fmu", "fmi2/Pendulum.fmu", "fmi2/PendulumME.fmu",
+        "fmi3/FrictionPendulum.fmu", "fmi3/Pendulum.fmu", "fmi3/PendulumME.fmu",
+        "pythonfmu/PyPendulum.fmu", "pythonfmu3/PyStateSpace.fmu"]
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_model_exchange_pendulum_declares_its_states(version: int) -> None:
+    md = read_model_description(str(fmu_path("PendulumME", version)))
+    assert md.coSimulation is None and md.modelExchange is not None
+    assert md.numberOfContinuousStates == 2 and md.numberOfEventIndicators == 0
+    by_name = {v.name: v for v in md.modelVariables}
+    assert by_name["qd"].derivative is by_name["q"]
+    assert by_name["der(qd)"].derivative is by_name["qd"]
 
 
 @pytest.mark.parametrize("name", ["Pendulum", "FrictionPendulum"])
