@@ -1,4 +1,4 @@
-"""Drive any FMI 2.0 / 3.0 co-simulation FMU as a torque-in, (q, qd, f)-out plant.
+"""Drive any FMI 2.0 / 3.0 FMU, co-simulation or model exchange, as a torque-in, (q, qd, f)-out plant.
 
 Roles map to FMU variable names (FMI 3 array elements as ``"y[1]"``, 1-based),
 optionally with a scale and offset to SI (``{name, scale, offset}``): the
