@@ -7,7 +7,8 @@ STAMP := $(VENV)/.installed
 FMUS := build/fmus/fmi2/Pendulum.fmu build/fmus/fmi3/Pendulum.fmu \
         build/fmus/fmi2/FrictionPendulum.fmu build/fmus/fmi3/FrictionPendulum.fmu \
         build/fmus/fmi2/PendulumME.fmu build/fmus/fmi3/PendulumME.fmu \
-        build/fmus/pythonfmu/PyPendulum.fmu build/fmus/pythonfmu3/PyStateSpace.fmu
+        build/fmus/pythonfmu/PyPendulum.fmu build/fmus/pythonfmu3/PyStateSpace.fmu \
+        build/fmus/pythonfmu3/PyArmStop.fmu
 
 .PHONY: run test lint fmus reference paper soak bench clean
 

@@ -20,8 +20,10 @@ class BuildError(RuntimeError):
     """A generator is missing or failed."""
 # script -> (generator package, FMU folder under OUT_DIR)
 EXTERNAL = {"py_pendulum.py": ("pythonfmu", "pythonfmu"),
-            "py_state_space.py": ("pythonfmu3", "pythonfmu3")}
-_NAMES = {"py_pendulum.py": "PyPendulum", "py_state_space.py": "PyStateSpace"}
+            "py_state_space.py": ("pythonfmu3", "pythonfmu3"),
+            "py_arm_stop.py": ("pythonfmu3", "pythonfmu3")}
+_NAMES = {"py_pendulum.py": "PyPendulum", "py_state_space.py": "PyStateSpace",
+          "py_arm_stop.py": "PyArmStop"}
 
 
 def external_fmu(out_dir: Path, script: str) -> Path:

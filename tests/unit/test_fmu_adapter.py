@@ -188,7 +188,8 @@ def test_structural_parameters(pendulum: Path) -> None:
         with pytest.raises(FMUError, match=r"unknown structural parameter 'n'"):
             check_fmu(pendulum, MAPPING, structural_parameters={"n": 2})
     array = fmu_path("ArrayTest", 3)
-    with pytest.raises(FMUError, match=r"ArrayTest\.fmu: parameter 'n' has type UInt64; 2\.5"):
+    with pytest.raises(FMUError, match=r"ArrayTest\.fmu: structural parameter 'n' \(UInt64\): "
+                                       r"got 2\.5 \(a float\); expected an integer"):
         check_fmu(array, ARRAY_MAPPING, structural_parameters={"n": 2.5})
 
 

@@ -35,7 +35,7 @@ def test_build_all_returns_every_path(fmu_dir: Path) -> None:  # noqa: F811
     assert sorted(p.relative_to(fmu_dir).as_posix() for p in paths) == [
         "fmi2/FrictionPendulum.fmu", "fmi2/Pendulum.fmu", "fmi2/PendulumME.fmu",
         "fmi3/FrictionPendulum.fmu", "fmi3/Pendulum.fmu", "fmi3/PendulumME.fmu",
-        "pythonfmu/PyPendulum.fmu", "pythonfmu3/PyStateSpace.fmu"]
+        "pythonfmu/PyPendulum.fmu", "pythonfmu3/PyArmStop.fmu", "pythonfmu3/PyStateSpace.fmu"]
 
 
 @pytest.mark.parametrize("version", [2, 3])

@@ -67,3 +67,17 @@ def test_pythonfmu3_state_space_is_set_by_its_array_parameters() -> None:
             out = plant.do_step(_torque(k), 1e-3)
             x = step[:2, :2] @ x + step[:2, 2] * _torque(k)
     assert out.q == pytest.approx(x[0], abs=1e-12) and out.qd == pytest.approx(x[1], abs=1e-12)
+
+
+def test_state_events_of_a_model_exchange_fmu_are_handled_as_fmi_requires() -> None:
+    """PyArmStop bounces off q_max: CVode must find the crossing, the FMU take the event."""
+    mapping = {"torque": "u", "position": "q", "velocity": "qd", "truth": "bounces"}
+    params = {"q_max": 0.5, "restitution": 0.5, "g": 0.0, "damping": 0.0}
+    hit = math.sqrt(0.5)  # q = t^2 under u = 2, J = 1 reaches 0.5 here, at qd = 2 * hit
+    with PlantFMU(built_fmu_dir() / "pythonfmu3" / "PyArmStop.fmu", mapping, params) as plant:
+        outputs = [plant.do_step(2.0, 1e-3) for _ in range(1500)]
+    bounces = [k for k in range(1, 1500) if outputs[k].f != outputs[k - 1].f]
+    assert bounces == [707, 1414]  # the periods holding t = hit and t = 2 * hit
+    assert max(o.q for o in outputs) <= 0.5 + 1e-9  # never through the stop
+    after = outputs[707]  # t = 0.708: bounced to -hit, then accelerated for 0.708 - hit
+    assert after.qd == pytest.approx(-hit + 2.0 * (0.708 - hit), abs=1e-4)
