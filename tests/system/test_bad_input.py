@@ -187,8 +187,8 @@ def test_unreachable_follower_is_named(tmp_path: Path, entry: str) -> None:
 
 def test_parameter_of_the_wrong_type_is_refused_not_coerced(tmp_path: Path, entry: str) -> None:
     fmu = REPO / "build" / "fmus" / "fmi2" / "Pendulum.fmu"
-    for value, given in (("true", r"true \(a boolean\)"), ('"1.5"', r"'1\.5' \(a string\)"),
-                         ("nan", "nan"), ("[1.0, 2.0]", "a list of 2")):
+    # NaN, lists and every other type: tests/unit/test_fmu_parameters.py, through check_fmu
+    for value, given in (("true", r"true \(a boolean\)"), ('"1.5"', r"'1\.5' \(a string\)")):
         scenario = write_scenario(tmp_path / "bad.toml", f'name = "bad"\n[plants.default]\n'
                                   f'fmu = "{fmu}"\n[plants.2.parameters]\nJ = {value}\n')
         line = refused(entry, "validate", str(scenario))

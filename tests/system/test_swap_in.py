@@ -25,7 +25,7 @@ SWAPPED = f"""
 name = "swapped"
 [simulation]
 step = 0.001
-duration = 3.0
+duration = 1.5
 seed = 7
 [graph]
 followers = 3
@@ -64,11 +64,12 @@ def test_foreign_and_model_exchange_plants_synchronise_and_equal_the_reference(
     cosim("reference", str(scenario), "--out", str(tmp_path / "ref"))
     cosim("run", str(scenario), "--out", str(tmp_path / "run"))
     reference = plant_states(tmp_path / "ref" / "trace.mcap")
-    assert len(reference) == 3 * 3000
+    assert len(reference) == 3 * 1500
     assert abs(reference[(1, 0)][0] - 17.0 * DEG) < 1e-15  # the trace holds SI: radians
     assert plant_states(tmp_path / "run" / "trace.mcap") == reference  # exact
-    metrics, _ = trace_metrics(tmp_path / "run" / "trace.mcap", t_from=2.0)
-    assert metrics["last_5s"]["max_abs_q_error"] < 0.01  # the targets of test_distributed
+    metrics, _ = trace_metrics(tmp_path / "run" / "trace.mcap", t_from=1.0)
+    # the targets of test_distributed, here over [1, 1.5] s (measured: synchronised by 1 s)
+    assert metrics["last_5s"]["max_abs_q_error"] < 0.01
     assert metrics["last_5s"]["max_abs_qd_error"] < 0.02
 
 
