@@ -74,10 +74,11 @@ def test_foreign_and_model_exchange_plants_synchronise_and_equal_the_reference(
 
 
 def test_fmu_info_lists_variables_and_proposes_the_map(fmus: Path) -> None:
-    out = cosim("fmu", "info", str(ME_FMU)).stdout
-    assert "interfaces: model exchange (PendulumME)" in out
-    assert 'map = { torque = "u", position = "q", velocity = "qd", truth = "f" }' in out
+    # the text form is tests/unit/test_fmu_info.py's (format_info); one process start here
     info = json.loads(cosim("fmu", "info", "--json", str(ME_FMU)).stdout)
+    assert info["interfaces"] == {"model exchange": "PendulumME"}
+    assert info["proposed_map"] == {"torque": "u", "position": "q", "velocity": "qd",
+                                    "truth": "f"}
     by_name = {v["name"]: v for v in info["variables"]}
     assert by_name["J"] == {"name": "J", "causality": "parameter", "variability": "fixed",
                             "type": "Float64", "shape": [], "unit": "kg.m2", "start": "1.0",

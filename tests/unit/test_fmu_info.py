@@ -47,7 +47,9 @@ def test_model_exchange_state_derivative_is_the_velocity() -> None:
     info = describe_fmu(fmu_path("PendulumME", 2))
     assert info["proposed_map"] == {"torque": "u", "position": "q", "velocity": "qd",
                                     "truth": "f"}
-    assert "interfaces: model exchange (PendulumME)" in format_info(info)
+    text = format_info(info)
+    assert "interfaces: model exchange (PendulumME)" in text
+    assert 'map = { torque = "u", position = "q", velocity = "qd", truth = "f" }' in text
 
 
 def test_says_which_roles_it_cannot_tell() -> None:
