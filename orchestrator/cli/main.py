@@ -8,7 +8,7 @@ import sys
 from typing import NoReturn
 
 from agents.graph import GraphError
-from orchestrator.cli import processes, traces
+from orchestrator.cli import fmu, processes, traces
 from orchestrator.cli.common import (
     load_scenario,
     loss_argument,
@@ -29,9 +29,14 @@ from plant_fmu.errors import FMUError
 
 
 def cmd_build_fmu(args: argparse.Namespace) -> int:
-    from plant_fmu.build import build_all
+    from plant_fmu.build import BuildError, build_all
 
-    for path in build_all(force=args.force):
+    try:
+        paths = build_all(force=args.force)
+    except BuildError as exc:
+        print_error("build-fmu", str(exc))
+        return 1
+    for path in paths:
         print(path)
     return 0
 
@@ -130,6 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     traces.add_commands(sub)
     processes.add_commands(sub)
+    fmu.add_commands(sub)
     return parser
 
 

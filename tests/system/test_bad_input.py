@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from tests.helpers.cosim import REPO, write_scenario
-from tests.helpers.fmus import me_only_copy
+from tests.helpers.fmus import scheduled_only_copy
 
 COSIM_SCRIPT = str(Path(sys.executable).parent / "cosim")
 ENTRIES = {"script": [COSIM_SCRIPT], "module": [sys.executable, "-m", "orchestrator.cli"]}
@@ -83,13 +83,14 @@ def test_corrupt_fmu(tmp_path: Path, entry: str) -> None:
         assert f"{fmu}: not an FMU" in line
 
 
-def test_fmu_not_co_simulation(tmp_path: Path, entry: str) -> None:
-    fmu = me_only_copy(tmp_path)
+def test_fmu_neither_co_simulation_nor_model_exchange(tmp_path: Path, entry: str) -> None:
+    fmu = scheduled_only_copy(tmp_path)
     scenario = scenario_with_plant(tmp_path, fmu)
     for args, out in commands(tmp_path, scenario):
         line = refused(entry, *args, out=out)
         assert str(scenario) in line and "plants.1" in line
-        assert re.search(r"me_only\.fmu: not a co-simulation FMU", line), line
+        assert re.search(r"scheduled_only\.fmu: not a co-simulation or model-exchange FMU",
+                         line), line
 
 
 def test_fmu_lacking_a_mapped_variable(tmp_path: Path, entry: str) -> None:
@@ -179,3 +180,17 @@ def test_unreachable_follower_is_named(tmp_path: Path, entry: str) -> None:
     for line in run_and_validate(tmp_path, entry, "graph.edges=[[1, 2], [2, 3], [3, 1], [4, 5], [5, 4]]"):
         assert "scenarios/default.toml" in line and "graph" in line
         assert "4, 5 cannot be reached from the leader" in line
+
+
+# ------------------------------------------------ FMU parameter values (issue 13)
+
+
+def test_parameter_of_the_wrong_type_is_refused_not_coerced(tmp_path: Path, entry: str) -> None:
+    fmu = REPO / "build" / "fmus" / "fmi2" / "Pendulum.fmu"
+    # NaN, lists and every other type: tests/unit/test_fmu_parameters.py, through check_fmu
+    for value, given in (("true", r"true \(a boolean\)"), ('"1.5"', r"'1\.5' \(a string\)")):
+        scenario = write_scenario(tmp_path / "bad.toml", f'name = "bad"\n[plants.default]\n'
+                                  f'fmu = "{fmu}"\n[plants.2.parameters]\nJ = {value}\n')
+        line = refused(entry, "validate", str(scenario))
+        assert re.search(rf"^cosim validate: {re.escape(str(scenario))}: plants\.2: "
+                         rf"{re.escape(str(fmu))}: parameter 'J' \(Real\): got {given}", line), line
