@@ -192,6 +192,20 @@ def _role(path: Path, role: str, entry: Any) -> tuple[str, float, float]:
     return name, numbers[0], numbers[1]
 
 
+def _check_binary(path: Path, model_identifier: str, major: int) -> None:
+    """The shared library fmpy will load on this machine is in the archive (FMI 2 and 3 name
+    their platform folders differently: linux64, x86_64-linux)."""
+    folder = fmpy.platform if major == 2 else fmpy.platform_tuple
+    wanted = f"binaries/{folder}/{model_identifier}{fmpy.sharedLibraryExtension}"
+    with zipfile.ZipFile(path) as zf:
+        names = zf.namelist()
+    if wanted not in names:
+        present = sorted({n.split("/")[1] for n in names
+                          if n.startswith("binaries/") and n.count("/") >= 2 and not n.endswith("/")})
+        raise FMUError(f"{path}: no binary for this platform ({wanted} is not in the FMU; it has "
+                       f"binaries for: {', '.join(present) or 'none'})")
+
+
 def plan_fmu(path: str | Path, mapping: dict[str, Any],
              parameters: dict[str, Any] | None = None,
              structural_parameters: dict[str, Any] | None = None,
@@ -211,6 +225,7 @@ def plan_fmu(path: str | Path, mapping: dict[str, Any],
         kinds = [k for k in ("scheduledExecution",) if getattr(md, k, None)]
         raise FMUError(f"{path}: not a co-simulation or model-exchange FMU (it supports only "
                        f"{' and '.join(kinds) or 'no interface type'})")
+    _check_binary(path, interface.modelIdentifier, major)
     unknown = sorted(set(mapping) - set(ROLES))
     if unknown:
         raise FMUError(f"{path}: unknown role(s) {', '.join(unknown)}; roles are: "

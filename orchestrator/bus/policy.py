@@ -11,11 +11,17 @@ network the user trusts.
 
 from __future__ import annotations
 
+import functools
+import ipaddress
+import socket
 import ssl
 from dataclasses import dataclass
 from pathlib import Path
 
-LOCAL_SCHEMES = ("unixsock-stream", "unixpipe", "vsock")  # never leave the machine
+# never leave the machine: a Unix socket or pipe is a file. (vsock/ is not here: it links a
+# virtual machine and its host, which are different machines to this policy.)
+LOCAL_SCHEMES = ("unixsock-stream", "unixpipe")
+LOCALHOST = "localhost"
 
 
 class EndpointRefused(ValueError):
@@ -32,19 +38,53 @@ class TlsFiles:
 
 
 def scheme_and_host(endpoint: str) -> tuple[str, str]:
-    """('tcp', '10.0.0.1') for 'tcp/10.0.0.1:7447'; '' scheme when there is no '/'."""
+    """('tcp', '10.0.0.1') for 'tcp/10.0.0.1:7447', ('tcp', '::1') for 'tcp/[::1]:7447';
+    '' scheme when there is no '/'."""
     if "/" not in endpoint:
         return "", endpoint
     scheme, address = endpoint.split("/", 1)
     address = address.split("?", 1)[0].split("#", 1)[0]
-    host = address.rsplit(":", 1)[0] if ":" in address else address
-    return scheme.lower(), host.strip("[]")
+    if address.startswith("["):  # [IPv6]:port
+        host = address[1:].split("]", 1)[0]
+    elif address.count(":") == 1:  # host:port
+        host = address.split(":", 1)[0]
+    else:  # a bare host, or a bare IPv6 address
+        host = address
+    return scheme.lower(), host
+
+
+@functools.cache
+def _localhost_is_loopback() -> bool:
+    """Whether 'localhost' resolves, here, to loopback addresses only (asked once per process)."""
+    try:
+        infos = socket.getaddrinfo(LOCALHOST, None)
+    except OSError:
+        return False
+    return bool(infos) and all(_is_loopback_ip(info[4][0]) for info in infos)
+
+
+def _is_loopback_ip(text: str) -> bool:
+    """127.0.0.0/8, ::1, and 127.x written as an IPv4-mapped IPv6 address; False if not an IP."""
+    try:
+        ip = ipaddress.ip_address(text.split("%", 1)[0])  # an IPv6 zone (%lo) names no other host
+    except ValueError:
+        return False
+    if isinstance(ip, ipaddress.IPv6Address) and ip.ipv4_mapped is not None:
+        ip = ip.ipv4_mapped
+    return ip.is_loopback
 
 
 def is_loopback(endpoint: str) -> bool:
-    """Whether a Zenoh endpoint such as tcp/127.0.0.1:7447 names this machine's loopback."""
-    host = endpoint.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
-    return host in ("localhost", "::1") or host.startswith("127.")
+    """Whether a Zenoh endpoint such as tcp/127.0.0.1:7447 names this machine's loopback.
+
+    By address, not by spelling: a loopback IP literal, or 'localhost' when it resolves to
+    loopback only. Any other host name is another machine, whatever it starts with
+    (127.evil.example is a name, not 127.0.0.0/8).
+    """
+    _, host = scheme_and_host(endpoint)
+    if host.lower() == LOCALHOST:
+        return _localhost_is_loopback()
+    return _is_loopback_ip(host)
 
 
 def is_local(endpoint: str) -> bool:

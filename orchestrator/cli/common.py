@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import fcntl
+import os
 import re
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from orchestrator.errors import TRACE_FILE, UsageError
@@ -36,21 +41,106 @@ def out_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help=f"overwrite a trace already in --out ({TRACE_FILE})")
 
 
+RUN_ID = re.compile(r"[A-Za-z0-9_-]+")  # one chunk of the Zenoh key cosim/<run>/...: no / * $ # ?
+LOCK_FILE = ".cosim.lock"  # in a run's output folder; held (flock) while a run writes there
+
+
 def run_id_of(name: str) -> str:
     """A scenario name made safe for a Zenoh key (one chunk of cosim/<run>/...)."""
     return re.sub(r"[^A-Za-z0-9_-]", "_", name) or "run"
 
 
-def prepare_out(out: Path | None, name: str, force: bool, option: str = "--out") -> Path:
-    """The output folder, made; one line if it holds a trace (without --force) or cannot be made."""
-    out = out or Path("runs") / name
-    if (out / TRACE_FILE).exists() and not force:
-        raise UsageError(f"{out}: already holds a trace ({TRACE_FILE}); use --force to overwrite")
+def run_id_argument(text: str) -> str:
+    """--run-id: refused unless it is one plain chunk of a Zenoh key."""
+    if not RUN_ID.fullmatch(text):
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a run id: letters, digits, '_' and '-' only (it becomes one chunk "
+            "of the bus's key cosim/<run>/...)")
+    return text
+
+
+def port_argument(text: str) -> int:
+    """--port, --live-port: a TCP port 1..65535."""
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 1 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"{port} is not a port: ports are 1..65535")
+    return port
+
+
+def make_folder(out: Path, option: str = "--out") -> Path:
+    """OUT made (with its parents) and shown writable; one line if it cannot be."""
     try:
         out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:  # a file in the way, no permission, a name too long
-        raise UsageError(f"{option} {out}: cannot make this folder ({exc.strerror or exc})") from None
+        with tempfile.TemporaryFile(dir=out):  # mkdir succeeds on a folder we cannot write into
+            pass
+    except OSError as exc:  # a file in the way, no permission, a read-only mount, a name too long
+        raise UsageError(f"{option} {out}: cannot write into this folder ({exc.strerror or exc})") from None
     return out
+
+
+def make_file(path: Path, option: str = "--out") -> Path:
+    """PATH's folder made and PATH shown writable as a file (a new one stays absent); one line if not."""
+    if path.is_dir():
+        raise UsageError(f"{option} {path}: is a folder; give the name of a file")
+    existed = path.exists()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "ab"):  # appending: an existing file is not cut here
+            pass
+    except OSError as exc:
+        raise UsageError(f"{option} {path}: cannot write this file ({exc.strerror or exc})") from None
+    if not existed:
+        path.unlink()
+    return path
+
+
+def default_out(out: Path | None, name: str) -> Path:
+    """--out, or runs/<name> with the name made safe as a folder ('..' or '/' stay inside runs/)."""
+    return out if out is not None else Path("runs") / run_id_of(name)
+
+
+def _refuse_a_trace(out: Path, force: bool) -> None:
+    if (out / TRACE_FILE).exists() and not force:
+        raise UsageError(f"{out}: already holds a trace ({TRACE_FILE}); use --force to overwrite")
+
+
+def prepare_out(out: Path | None, name: str, force: bool, option: str = "--out") -> Path:
+    """The output folder, made; one line if it holds a trace (without --force) or cannot be made."""
+    out = default_out(out, name)
+    _refuse_a_trace(out, force)
+    return make_folder(out, option)
+
+
+@contextmanager
+def claim_out(out: Path | None, name: str, force: bool, option: str = "--out") -> Iterator[Path]:
+    """The output folder, made and locked for one run while the block runs.
+
+    A second run into the same folder (even with --force) is refused with one line instead
+    of replacing the first one's trace under it. The lock is flock(2) on LOCK_FILE: the
+    kernel drops it when this process ends, however it ends, so a killed run leaves no
+    stale lock. Children do not inherit it (subprocess closes their descriptors).
+    """
+    out = prepare_out(out, name, force, option)
+    try:
+        lock = os.open(out / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise UsageError(f"{option} {out}: cannot write into this folder ({exc.strerror or exc})") from None
+    try:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(lock, 32, 0).decode(errors="replace").strip() or "unknown"
+            raise UsageError(f"{option} {out}: another run is writing into this folder (pid {holder}); "
+                             "wait for it to end or choose another --out") from None
+        os.ftruncate(lock, 0)
+        os.pwrite(lock, f"{os.getpid()}\n".encode(), 0)
+        _refuse_a_trace(out, force)  # again, now that no other run can be writing one
+        yield out
+    finally:
+        os.close(lock)  # releases the lock
 
 
 def load_scenario(args: argparse.Namespace, loss: float | None = None) -> Scenario:

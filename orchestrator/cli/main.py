@@ -10,10 +10,10 @@ from typing import NoReturn
 from agents.graph import GraphError
 from orchestrator.cli import fmu, processes, traces
 from orchestrator.cli.common import (
+    claim_out,
     load_scenario,
     loss_argument,
     out_arguments,
-    prepare_out,
     run_id_of,
     scenario_arguments,
 )
@@ -47,13 +47,13 @@ def cmd_reference(args: argparse.Namespace) -> int:
     from orchestrator.trace.metrics import trace_metrics
 
     scenario = load_scenario(args, loss=args.loss)
-    out = prepare_out(args.out, scenario.name, args.force)
-    result = run_reference(scenario, out, run_id_of(scenario.name))
-    metrics, _ = trace_metrics(out / TRACE_FILE, window_s=scenario.simulation.metrics_window)
-    summary = {"mode": "reference", "scenario": scenario.name, **metrics,
-               "wall_time_s": result["wall_time_s"], "gains": gains_report(scenario),
-               "error": result["error"]}
-    summary_path = write_summary(out, summary)
+    with claim_out(args.out, scenario.name, args.force) as out:
+        result = run_reference(scenario, out, run_id_of(scenario.name))
+        metrics, _ = trace_metrics(out / TRACE_FILE, window_s=scenario.simulation.metrics_window)
+        summary = {"mode": "reference", "scenario": scenario.name, **metrics,
+                   "wall_time_s": result["wall_time_s"], "gains": gains_report(scenario),
+                   "error": result["error"]}
+        summary_path = write_summary(out, summary)
     print_summary(summary)
     print(f"trace: {out / TRACE_FILE}\nsummary: {summary_path}")
     if result["error"]:

@@ -12,10 +12,13 @@ from typing import Any
 
 from orchestrator.bus.session import DEFAULT_ENDPOINT
 from orchestrator.cli.common import (
+    claim_out,
     load_scenario,
     loss_argument,
     out_arguments,
+    port_argument,
     prepare_out,
+    run_id_argument,
     run_id_of,
     scenario_arguments,
 )
@@ -42,7 +45,8 @@ def _process_arguments(p: argparse.ArgumentParser, bare: bool = True) -> None:
         p.add_argument("--bare", action="store_true",
                        help="(benchmarks) the same messages without the work: no FMU, maths or MCAP")
     loss_argument(p)
-    p.add_argument("--run-id", default=None, help="run id (default: the scenario's name)")
+    p.add_argument("--run-id", type=run_id_argument, default=None,
+                   help="run id: letters, digits, _ and - (default: the scenario's name)")
     p.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
                    help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT})")
 
@@ -218,16 +222,16 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UsageError(f"--port {args.port}: port already in use on 127.0.0.1")
     if args.live and port_in_use("127.0.0.1", args.live_port):
         raise UsageError(f"--live-port {args.live_port}: port already in use on 127.0.0.1")
-    out = prepare_out(args.out, scenario.name, args.force)
-    endpoint = f"tcp/127.0.0.1:{args.port or free_loopback_port()}"
-    outcome = launch(RunRequest(scenario, run_id, out, endpoint,
-                                _child_arguments(args, scenario, run_id, endpoint),
-                                realtime=args.realtime, realtime_policy=args.realtime_policy,
-                                live_port=args.live_port if args.live else None))
+    with claim_out(args.out, scenario.name, args.force) as out:
+        endpoint = f"tcp/127.0.0.1:{args.port or free_loopback_port()}"
+        outcome = launch(RunRequest(scenario, run_id, out, endpoint,
+                                    _child_arguments(args, scenario, run_id, endpoint),
+                                    realtime=args.realtime, realtime_policy=args.realtime_policy,
+                                    live_port=args.live_port if args.live else None))
+        summary_path = write_summary(out, outcome.summary) if outcome.summary is not None else None
     for warning in outcome.warnings:
         print_error("run", warning)
     if outcome.summary is not None:
-        summary_path = write_summary(out, outcome.summary)
         print_summary(outcome.summary)
         print_recording(outcome.summary["recording"])
         if outcome.summary.get("realtime"):
@@ -265,8 +269,9 @@ def add_commands(sub: Any) -> None:
     _realtime_arguments(p)
     p.add_argument("--live", action="store_true",
                    help="serve the run over the Foxglove WebSocket protocol on localhost")
-    p.add_argument("--live-port", type=int, default=8765, help="port of --live (default 8765)")
-    p.add_argument("--port", type=int, default=None, help="loopback port to listen on (default: free)")
+    p.add_argument("--live-port", type=port_argument, default=8765, help="port of --live (default 8765)")
+    p.add_argument("--port", type=port_argument, default=None,
+                   help="loopback port to listen on (default: free)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("orchestrator", help="the lockstep master (one process of a run)")
@@ -303,6 +308,7 @@ def add_commands(sub: Any) -> None:
                         "scenario and --run-id as to the other processes)")
     scenario_arguments(p)
     loss_argument(p)
-    p.add_argument("--run-id", default=None, help="run id (default: the scenario's name)")
+    p.add_argument("--run-id", type=run_id_argument, default=None,
+                   help="run id: letters, digits, _ and - (default: the scenario's name)")
     _security_arguments(p)
     p.set_defaults(func=_bus_guarded(cmd_router, client=False))

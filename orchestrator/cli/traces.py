@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from orchestrator.cli.common import make_file, make_folder
 from orchestrator.cli.report import format_report
 from orchestrator.errors import UsageError
 
@@ -42,9 +43,9 @@ def cmd_export(args: argparse.Namespace) -> int:
             import pyarrow  # noqa: F401
         except ImportError:
             raise UsageError("--format parquet needs pyarrow: pip install pyarrow") from None
-        result = export_parquet(args.trace, args.out)
+        result = export_parquet(args.trace, make_folder(args.out))
     else:
-        result = export_csv(args.trace, args.out)
+        result = export_csv(args.trace, make_folder(args.out))
     for name, path in sorted(result.tables.items()):
         print(f"{name}: {path}")
     note = " (the trace is cut short; exported what it holds)" if result.truncated else ""
@@ -67,10 +68,12 @@ def cmd_repair(args: argparse.Namespace) -> int:
     from orchestrator.trace.repair import repair
 
     check_trace(args.trace)
-    if args.out.resolve() == args.trace.resolve():
-        raise UsageError("--out must be a new file, not the trace itself")
+    # by inode, not by name: a hard link or a symbolic link to the trace is the trace
+    if args.out.exists() and args.out.samefile(args.trace):
+        raise UsageError(f"--out {args.out}: is the trace itself (the same file); give a new file")
     if args.out.exists() and not args.force:
         raise UsageError(f"{args.out}: exists; use --force to overwrite")
+    make_file(args.out)
     try:
         result = repair(args.trace, args.out)
     except ValueError as exc:
@@ -90,7 +93,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     if not args.trace.exists():
         raise UsageError(f"{args.trace}: no such trace")
     out = args.out if args.out is not None else args.trace.parent / PLOT_FOLDER
-    for path in plot_trace(args.trace, out):
+    for path in plot_trace(args.trace, make_folder(out)):
         print(path)
     return 0
 

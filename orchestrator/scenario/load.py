@@ -28,6 +28,11 @@ from orchestrator.scenario.defaults import (
 )
 from orchestrator.scenario.model import Scenario, build_scenario
 
+MAX_FOLLOWERS = 1000  # each one an OS process with its own Zenoh session
+MAX_NEURONS = 100_000  # per follower; each step is O(neurons)
+MAX_DELAY_STEPS = 2**31  # the jitter is drawn as a 64-bit integer; no run is this long
+MAX_STEP_DEADLINE_S = 86_400.0  # a day; wait timeouts overflow far beyond
+
 
 def resolve_path(name_or_path: str | None) -> Path:
     """A scenario path, or the name of a file in scenarios/ (default: default)."""
@@ -59,6 +64,23 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return parts, value
 
 
+def _is_number(value: Any) -> bool:
+    """An int or float (not a bool) that is finite as a float: what every numeric key holds."""
+    if not isinstance(value, int | float) or isinstance(value, bool):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an int too large for a float
+        return False
+
+
+def is_follower_key(key: Any, followers: int | None = None) -> bool:
+    """'3' names follower 3; ASCII digits only ('³' is a digit to str.isdigit, not to int)."""
+    text = str(key)
+    ok = text.isascii() and text.isdigit()
+    return ok and (followers is None or 1 <= int(text) <= followers)
+
+
 def _did_you_mean(key: str, known: list[str]) -> str:
     close = difflib.get_close_matches(key, known, n=1)
     return f" (did you mean '{close[0]}'?)" if close else ""
@@ -87,35 +109,48 @@ def _check_keys(source: str, table: dict[str, Any], schema: dict[str, Any], pref
                 raise ScenarioError(f"{source}: {dotted}: expected a table, got {value!r}")
             if key not in FREE_TABLES:
                 _check_keys(source, value, expected, f"{dotted}.")
+            elif key == "map":
+                for role, name in value.items():
+                    if not isinstance(name, str):
+                        raise ScenarioError(f"{source}: {dotted}.{role}: expected the name of an FMU "
+                                            f"variable (a string), got {name!r}")
             continue
         _check_type(source, dotted, value, expected)
 
 
 def _check_type(source: str, dotted: str, value: Any, expected: Any) -> None:
+    """VALUE has the type of the default EXPECTED; numbers are finite, lists hold what the default's do."""
+    numeric = isinstance(value, int | float) and not isinstance(value, bool)
+    if isinstance(expected, float) and numeric and not _is_number(value):  # NaN, ±inf, 10**400
+        raise ScenarioError(f"{source}: {dotted}: must be a finite number, got {value!r}")
     if isinstance(expected, bool):
         ok = isinstance(value, bool)
     elif isinstance(expected, int):
         ok = isinstance(value, int) and not isinstance(value, bool)
     elif isinstance(expected, float):
-        ok = isinstance(value, int | float) and not isinstance(value, bool)
-        if dotted.endswith("weights") and isinstance(value, list):
-            ok = all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+        ok = _is_number(value)
+        if dotted.endswith("weights") and isinstance(value, list):  # one weight per edge
+            ok = all(_is_number(v) for v in value)
     elif isinstance(expected, str):
         ok = isinstance(value, str)
     elif isinstance(expected, list):
         ok = isinstance(value, list)
+        if ok and expected and isinstance(expected[0], float):  # leader.amplitudes and the like
+            ok = all(_is_number(v) for v in value)
     else:
         ok = True
     if not ok:
-        raise ScenarioError(
-            f"{source}: {dotted}: expected {type(expected).__name__}, got {value!r}"
-        )
+        what = type(expected).__name__
+        if isinstance(expected, list) and expected and isinstance(expected[0], float):
+            what = "a list of finite numbers"
+        raise ScenarioError(f"{source}: {dotted}: expected {what}, got {value!r}")
 
 
 def _build_graph(source: str, g: dict[str, Any]) -> Graph:
     n = g["followers"]
-    if n < 1:
-        raise ScenarioError(f"{source}: graph.followers: must be at least 1, got {n}")
+    if not 1 <= n <= MAX_FOLLOWERS:
+        raise ScenarioError(f"{source}: graph.followers: must be 1..{MAX_FOLLOWERS} (one OS process "
+                            f"each), got {n}")
     edges = g["edges"]
     weights = g["weights"]
     if isinstance(weights, list):
@@ -142,16 +177,17 @@ def _build_graph(source: str, g: dict[str, Any]) -> Graph:
             raise ScenarioError(f"{source}: graph.edges: self loop [{j}, {i}]")
         if (j, i) in seen:
             raise ScenarioError(f"{source}: graph.edges: duplicate edge [{j}, {i}]")
-        if weight <= 0:
+        if not weight > 0:  # NaN and ±inf never reach here: _check_type refused them
             raise ScenarioError(f"{source}: graph.weights: edge [{j}, {i}] has weight {weight} ≤ 0")
         seen.add((j, i))
         triples.append((j, i, float(weight)))
     pinning = [0.0] * n
     for key, gain in g["pinned"].items():
-        if not str(key).isdigit() or not 1 <= int(key) <= n:
+        if not is_follower_key(key, n):
             raise ScenarioError(f"{source}: graph.pinned: {key!r} is not a follower 1..{n}")
-        if not isinstance(gain, int | float) or isinstance(gain, bool) or gain < 0:
-            raise ScenarioError(f"{source}: graph.pinned.{key}: expected a gain ≥ 0, got {gain!r}")
+        if not _is_number(gain) or gain < 0:
+            raise ScenarioError(f"{source}: graph.pinned.{key}: expected a finite gain ≥ 0, "
+                                f"got {gain!r}")
         pinning[int(key) - 1] = float(gain)
     graph = Graph(followers=n, edges=tuple(triples), pinning=tuple(pinning))
     try:
@@ -175,13 +211,18 @@ def _check_values(source: str, data: dict[str, Any], graph: Graph) -> None:
         raise ScenarioError(f"{source}: simulation.metrics_window: must be finite and > 0, "
                             f"got {sim['metrics_window']}")
     periods = duration / h
+    if not math.isfinite(periods):  # 1e300 s in 1e-300 s periods
+        raise ScenarioError(f"{source}: simulation.duration: {duration} s is too many {h} s periods")
     if abs(periods - round(periods)) > 1e-9 * max(1.0, periods):
         raise ScenarioError(
             f"{source}: simulation.duration: {duration} s is not a whole number of "
             f"{h} s periods ({periods:.6g})"
         )
-    if not sim["step_deadline"] > 0:  # NaN included
-        raise ScenarioError(f"{source}: simulation.step_deadline: must be > 0")
+    if not 0 < sim["step_deadline"] <= MAX_STEP_DEADLINE_S:  # NaN included
+        raise ScenarioError(f"{source}: simulation.step_deadline: must be > 0 and at most "
+                            f"{MAX_STEP_DEADLINE_S:g} s, got {sim['step_deadline']}")
+    if sim["seed"] < 0:  # numpy's seed sequences take non-negative integers only
+        raise ScenarioError(f"{source}: simulation.seed: must be ≥ 0, got {sim['seed']}")
     for dotted, allowed in CHOICES.items():
         section, key = dotted.split(".")
         tables = (
@@ -197,8 +238,10 @@ def _check_values(source: str, data: dict[str, Any], graph: Graph) -> None:
     for key in ("c", "lambda", "adaptation_gain", "kappa", "slope", "input_scale"):
         if not math.isfinite(control[key]) or control[key] < 0:
             raise ScenarioError(f"{source}: control.{key}: must be finite and ≥ 0")
-    if control["neurons"] < 1:
-        raise ScenarioError(f"{source}: control.neurons: must be at least 1")
+    if not 1 <= control["neurons"] <= MAX_NEURONS:
+        raise ScenarioError(f"{source}: control.neurons: must be 1..{MAX_NEURONS}, "
+                            f"got {control['neurons']}")
+    _check_leader(source, data["leader"])
     known_links = {f"{j}->{i}" for j, i, _ in graph.edges}
     known_links |= {f"0->{i}" for i in range(1, graph.followers + 1) if graph.pinning_gain(i) > 0}
     for name, link in data["links"].items():
@@ -213,13 +256,28 @@ def _check_values(source: str, data: dict[str, Any], graph: Graph) -> None:
                     f"{source}: links.{name}.{key}: probability {link[key]} is outside [0, 1]"
                 )
         for key in ("delay", "jitter"):
-            if key in link and link[key] < 0:
-                raise ScenarioError(f"{source}: links.{name}.{key}: must be ≥ 0, got {link[key]}")
-    for name in data["plants"]:
-        if name != "default" and (not name.isdigit() or not 1 <= int(name) <= graph.followers):
+            if key in link and not 0 <= link[key] <= MAX_DELAY_STEPS:
+                raise ScenarioError(f"{source}: links.{name}.{key}: must be 0..{MAX_DELAY_STEPS} "
+                                    f"steps, got {link[key]}")
+    for name, entry in data["plants"].items():
+        if name != "default" and not is_follower_key(name, graph.followers):
             raise ScenarioError(
                 f"{source}: plants.{name}: not a follower (use 'default' or 1..{graph.followers})"
             )
+        if "\0" in entry.get("fmu", ""):
+            raise ScenarioError(f"{source}: plants.{name}.fmu: a path cannot hold a NUL character")
+
+
+def _check_leader(source: str, leader: dict[str, Any]) -> None:
+    """[leader]: what (64)-(65) and the reference signals divide by, and the sines' lists."""
+    for key in ("m0", "period", "sharpness"):  # q̈_0 = (...)/m_0; ω = 2π/period; A/tanh σ
+        if not leader[key] > 0:
+            raise ScenarioError(f"{source}: leader.{key}: must be > 0, got {leader[key]}")
+    lengths = {key: len(leader[key]) for key in ("amplitudes", "frequencies", "phases")}
+    if len(set(lengths.values())) > 1:
+        raise ScenarioError(f"{source}: leader: amplitudes, frequencies and phases must be as long "
+                            f"as each other (one of each per sine), got lengths "
+                            f"{', '.join(map(str, lengths.values()))}")
 
 
 def _resolve_fmus(table: dict[str, Any], base: Path) -> None:
@@ -253,7 +311,10 @@ def read_document(path: Path, extended_by: tuple[Path, ...] = ()) -> dict[str, A
         chain = " -> ".join(p.name for p in (*extended_by, path.resolve()))
         raise ScenarioError(f"{source}: extends itself ({chain})")
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:  # TOML is UTF-8; Latin-1 and UTF-16 files end here
+        raise ScenarioError(f"{source}: not UTF-8 text (byte {exc.start}); save the scenario "
+                            "as UTF-8") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
     except OSError as exc:
