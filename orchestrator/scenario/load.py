@@ -257,7 +257,7 @@ def _check_values(source: str, data: dict[str, Any], graph: Graph) -> None:
                 )
         for key in ("delay", "jitter"):
             if key in link and not 0 <= link[key] <= MAX_DELAY_STEPS:
-                raise ScenarioError(f"{source}: links.{name}.{key}: must be 0..{MAX_DELAY_STEPS} "
+                raise ScenarioError(f"{source}: links.{name}.{key}: must be ≥ 0 and ≤ {MAX_DELAY_STEPS} "
                                     f"steps, got {link[key]}")
     for name, entry in data["plants"].items():
         if name != "default" and not is_follower_key(name, graph.followers):

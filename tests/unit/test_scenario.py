@@ -94,6 +94,44 @@ BAD: dict[str, tuple[str, list[str]]] = {
     "edge probability": ('[links."1->2"]\np_good_bad = -0.1\n', ["links.1->2.p_good_bad"]),
     "negative delay": ("[links.default]\ndelay = -1\n", ["links.default.delay", "≥ 0"]),
     "bad toml": ("[control\n", ["not valid TOML"]),
+    # issue 16, item 2: each of these passed validation (or crashed in it) before
+    "duration inf in the file": ("[simulation]\nduration = inf\n", ["simulation.duration", "finite"]),
+    "too many periods": ("[simulation]\nstep = 1e-300\nduration = 1e300\n",
+                         ["simulation.duration", "too many"]),
+    "weight nan": ("[graph]\nweights = nan\n", ["graph.weights", "finite number, got nan"]),
+    "one weight inf": ("[graph]\nweights = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, inf]\n", ["graph.weights"]),
+    "pinning gain inf": ("[graph]\npinned = { 3 = inf }\n", ["graph.pinned.3", "finite gain"]),
+    "pinning gain nan": ("[graph]\npinned = { 3 = nan }\n", ["graph.pinned.3", "finite gain"]),
+    "pinned superscript digit": ('[graph]\npinned = { "³" = 1.0 }\n',
+                                 ["graph.pinned", "'³' is not a follower 1..5"]),
+    "plant arabic-indic digit": ('[plants."٣"]\nfmu = "x.fmu"\n', ["plants.٣", "not a follower"]),
+    "map value not a string": ('[plants.default]\nmap = { torque = 1, position = "q", velocity = "qd" }\n',
+                               ["plants.default.map.torque", "(a string), got 1"]),
+    "fmu path with a NUL": ('[plants.default]\nfmu = "a\\u0000b.fmu"\n', ["plants.default.fmu", "NUL"]),
+    "number too large for a float": ("[control]\nc = 1" + "0" * 400 + "\n", ["control.c", "finite number"]),
+    "seed negative": ("[simulation]\nseed = -1\n", ["simulation.seed", "≥ 0, got -1"]),
+    "step deadline inf": ("[simulation]\nstep_deadline = inf\n", ["simulation.step_deadline", "finite"]),
+    "step deadline nan": ("[simulation]\nstep_deadline = nan\n", ["simulation.step_deadline", "finite"]),
+    "step deadline beyond a day": ("[simulation]\nstep_deadline = 1e300\n",
+                                   ["simulation.step_deadline", "at most 86400 s"]),
+    "followers beyond processes": ("[graph]\nfollowers = 1001\n", ["graph.followers", "1..1000"]),
+    "neurons beyond memory": ("[control]\nneurons = 10000000000\n", ["control.neurons", "1..100000"]),
+    "jitter beyond 64 bits": ("[links.default]\njitter = 9223372036854775807\n", ["links.default.jitter"]),
+    "leader m0 zero": ("[leader]\nm0 = 0.0\n", ["leader.m0", "> 0"]),
+    "leader m0 integer zero": ("[leader]\nm0 = 0\n", ["leader.m0", "> 0"]),
+    "leader m0 negative": ("[leader]\nm0 = -1.0\n", ["leader.m0", "> 0"]),
+    "leader period zero": ('[leader]\nsignal = "square"\nperiod = 0.0\n', ["leader.period", "> 0"]),
+    "leader sharpness zero": ('[leader]\nsignal = "square"\nsharpness = 0.0\n', ["leader.sharpness"]),
+    "leader beta nan": ("[leader]\nbeta = nan\n", ["leader.beta", "finite number"]),
+    "leader K1 inf": ("[leader]\nK1 = inf\n", ["leader.K1", "finite number"]),
+    "leader d0 -inf": ("[leader]\nd0 = -inf\n", ["leader.d0", "finite number"]),
+    "leader amplitude nan": ("[leader]\namplitude = nan\n", ["leader.amplitude", "finite number"]),
+    "leader amplitudes of strings": ('[leader]\namplitudes = ["a", "b"]\n',
+                                     ["leader.amplitudes", "a list of finite numbers"]),
+    "leader frequencies with inf": ("[leader]\nfrequencies = [1.0, inf]\n", ["leader.frequencies"]),
+    "leader phases of booleans": ("[leader]\nphases = [true, false]\n", ["leader.phases"]),
+    "leader sines of unequal lengths": ('[leader]\nsignal = "sines"\namplitudes = [1.0]\n',
+                                        ["leader", "as long as each other", "1, 2, 2"]),
 }
 
 
@@ -108,6 +146,36 @@ def test_bad_input_names_file_and_key(tmp_path: Path, case: str) -> None:
     assert "\n" not in message
     for fragment in fragments:
         assert fragment in message
+
+
+@pytest.mark.parametrize("encoding", ["latin-1", "utf-16"])
+def test_scenario_file_not_utf8_refused(tmp_path: Path, encoding: str) -> None:
+    """TOML is UTF-8; a file saved otherwise used to end in a UnicodeDecodeError traceback."""
+    path = tmp_path / "bad.toml"
+    path.write_bytes('name = "café"\n'.encode(encoding))
+    with pytest.raises(ScenarioError) as info:
+        load(str(path))
+    assert str(info.value).startswith(f"{path}: not UTF-8 text (byte ")
+
+
+def test_negative_seed_argument_refused() -> None:
+    with pytest.raises(ScenarioError, match=r"simulation\.seed: must be ≥ 0, got -1"):
+        load("default", seed=-1)
+
+
+def test_every_numeric_default_refuses_nan_and_infinity() -> None:
+    """Each float key of the schema, by --set: NaN and ±inf are refused naming the key."""
+    from orchestrator.scenario import DEFAULTS
+
+    keys = [f"{section}.{key}" for section, table in DEFAULTS.items() if isinstance(table, dict)
+            for key, value in table.items() if isinstance(value, float)]
+    keys += [f"links.default.{key}" for key, value in DEFAULTS["links"]["default"].items()
+             if isinstance(value, float)]
+    assert len(keys) > 20
+    for key in keys:
+        for value in ("nan", "inf", "-inf"):
+            with pytest.raises(ScenarioError, match=rf"{key}: must be a finite number, got"):
+                load("default", [f"{key}={value}"])
 
 
 def test_bad_override_names_it() -> None:
