@@ -81,20 +81,21 @@ def make_folder(out: Path, option: str = "--out") -> Path:
     return out
 
 
-def make_file(path: Path, option: str = "--out") -> Path:
-    """PATH's folder made and PATH shown writable as a file (a new one stays absent); one line if not."""
-    if path.is_dir():
-        raise UsageError(f"{option} {path}: is a folder; give the name of a file")
-    existed = path.exists()
+def writable_file(path: Path, option: str = "--out") -> bool:
+    """Whether PATH exists, once shown writable as a file (its folder made, an existing file
+    opened for appending, so not cut; a new one left absent); one line if it is not."""
     try:
+        existed = path.exists()  # a name too long fails here already
+        if path.is_dir():
+            raise UsageError(f"{option} {path}: is a folder; give the name of a file")
         path.parent.mkdir(parents=True, exist_ok=True)
-        with open(path, "ab"):  # appending: an existing file is not cut here
+        with open(path, "ab"):
             pass
+        if not existed:
+            path.unlink()
     except OSError as exc:
         raise UsageError(f"{option} {path}: cannot write this file ({exc.strerror or exc})") from None
-    if not existed:
-        path.unlink()
-    return path
+    return existed
 
 
 def default_out(out: Path | None, name: str) -> Path:
@@ -109,9 +110,9 @@ def _refuse_a_trace(out: Path, force: bool) -> None:
 
 def prepare_out(out: Path | None, name: str, force: bool, option: str = "--out") -> Path:
     """The output folder, made; one line if it holds a trace (without --force) or cannot be made."""
-    out = default_out(out, name)
+    out = make_folder(default_out(out, name), option)  # first: a name too long fails any stat
     _refuse_a_trace(out, force)
-    return make_folder(out, option)
+    return out
 
 
 @contextmanager

@@ -8,7 +8,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from orchestrator.cli.common import make_file, make_folder
+from orchestrator.cli.common import make_folder, writable_file
 from orchestrator.cli.report import format_report
 from orchestrator.errors import UsageError
 
@@ -68,12 +68,12 @@ def cmd_repair(args: argparse.Namespace) -> int:
     from orchestrator.trace.repair import repair
 
     check_trace(args.trace)
+    exists = writable_file(args.out)
     # by inode, not by name: a hard link or a symbolic link to the trace is the trace
-    if args.out.exists() and args.out.samefile(args.trace):
+    if exists and args.out.samefile(args.trace):
         raise UsageError(f"--out {args.out}: is the trace itself (the same file); give a new file")
-    if args.out.exists() and not args.force:
+    if exists and not args.force:
         raise UsageError(f"{args.out}: exists; use --force to overwrite")
-    make_file(args.out)
     try:
         result = repair(args.trace, args.out)
     except ValueError as exc:

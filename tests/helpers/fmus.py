@@ -78,3 +78,16 @@ def scheduled_only_copy(tmp_path: Path) -> Path:
                      xml)
         zout.writestr("modelDescription.xml", xml)
     return dst
+
+
+def foreign_platform_copy(tmp_path: Path, version: int = 2) -> Path:
+    """The pendulum with its binary moved to another platform's folder (a Windows-only FMU)."""
+    src = fmu_path("Pendulum", version)
+    dst = tmp_path / f"windows_only_fmi{version}.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for name in zin.namelist():
+            target = re.sub(r"^binaries/[^/]+/Pendulum\.so$",
+                            "binaries/win64/Pendulum.dll" if version == 2
+                            else "binaries/x86_64-windows/Pendulum.dll", name)
+            zout.writestr(target, zin.read(name))
+    return dst
