@@ -37,22 +37,24 @@ def loss_argument(p: argparse.ArgumentParser) -> None:
 
 
 def out_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", type=Path, default=None, help="output folder (default: runs/<name>)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output folder (default: runs/<name>, the scenario name with anything but "
+                        "letters, digits, _ and - written _)")
     p.add_argument("--force", action="store_true", help=f"overwrite a trace already in --out ({TRACE_FILE})")
 
 
-RUN_ID = re.compile(r"[A-Za-z0-9_-]+")  # one chunk of the Zenoh key cosim/<run>/...: no / * $ # ?
+RUN_ID_CHARS = "A-Za-z0-9_-"  # one chunk of the Zenoh key cosim/<run>/...: no / * $ # ?
 LOCK_FILE = ".cosim.lock"  # in a run's output folder; held (flock) while a run writes there
 
 
 def run_id_of(name: str) -> str:
     """A scenario name made safe for a Zenoh key (one chunk of cosim/<run>/...)."""
-    return re.sub(r"[^A-Za-z0-9_-]", "_", name) or "run"
+    return re.sub(f"[^{RUN_ID_CHARS}]", "_", name) or "run"
 
 
 def run_id_argument(text: str) -> str:
     """--run-id: refused unless it is one plain chunk of a Zenoh key."""
-    if not RUN_ID.fullmatch(text):
+    if not re.fullmatch(f"[{RUN_ID_CHARS}]+", text):
         raise argparse.ArgumentTypeError(
             f"{text!r} is not a run id: letters, digits, '_' and '-' only (it becomes one chunk "
             "of the bus's key cosim/<run>/...)")
