@@ -1,7 +1,8 @@
 """Random scenario documents: each one either runs or is refused, as one line, before anything starts.
 
-Hypothesis mutates scenarios/default.toml: it replaces values with values of other types
-(NaN and infinities, huge integers, strings with Unicode digits, lists, tables), deletes
+Hypothesis mutates scenarios/default.toml: it replaces values with others of the same type
+(NaN and infinities, zero, negatives, huge integers) or of other types (strings with
+Unicode digits, lists, tables), deletes
 keys, adds keys (follower names among them, '³' and '٣' too), and sometimes saves the file
 as UTF-16 or Latin-1. Every document goes through the command line in this process:
 
@@ -93,6 +94,23 @@ VALUES = st.recursive(SCALARS, lambda inner: st.one_of(st.lists(inner, max_size=
                       max_leaves=8)
 
 
+def same_kind(value: Any) -> st.SearchStrategy[Any]:
+    """Another value of VALUE's own type: a document that passes the type checks and tests the values."""
+    if isinstance(value, bool):
+        return st.booleans()
+    if isinstance(value, int):
+        return st.one_of(st.integers(min_value=-3, max_value=12), st.integers(min_value=-(2**63),
+                                                                              max_value=2**63 - 1))
+    if isinstance(value, float):
+        return st.one_of(st.floats(min_value=-3.0, max_value=12.0), st.floats())
+    if isinstance(value, list):
+        if value and isinstance(value[0], list):  # graph.edges: pairs of follower numbers
+            pair = st.lists(st.integers(min_value=-1, max_value=7), min_size=2, max_size=2)
+            return st.lists(pair, max_size=9)
+        return st.lists(same_kind(value[0]) if value else SCALARS, max_size=4)
+    return VALUES
+
+
 def _table(doc: dict[str, Any], path: tuple[str, ...]) -> dict[str, Any]:
     for key in path[:-1]:
         doc = doc[key]
@@ -105,8 +123,10 @@ def documents(draw: st.DrawFn) -> tuple[dict[str, Any], str]:
     for _ in range(draw(st.integers(min_value=1, max_value=3))):
         path = draw(st.sampled_from(paths(doc)))
         table = _table(doc, path)
-        action = draw(st.sampled_from(["replace", "replace", "delete", "add"]))
-        if action == "replace":
+        action = draw(st.sampled_from(["nudge", "nudge", "nudge", "replace", "replace", "delete", "add"]))
+        if action == "nudge" and not isinstance(table[path[-1]], dict):
+            table[path[-1]] = draw(same_kind(table[path[-1]]))
+        elif action in ("nudge", "replace"):
             table[path[-1]] = draw(VALUES)
         elif action == "delete":
             del table[path[-1]]
