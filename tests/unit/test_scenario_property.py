@@ -24,13 +24,13 @@ from __future__ import annotations
 import contextlib
 import io
 import json
-import math
 import signal
 import tempfile
 import tomllib
 from pathlib import Path
 from typing import Any
 
+import tomli_w
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
@@ -42,29 +42,6 @@ for _entry in BASE["plants"].values():  # the copy lives elsewhere: its FMU path
     if "fmu" in _entry:
         _entry["fmu"] = str((SCENARIO_DIR / _entry["fmu"]).resolve())
 FMU_VALUE_TABLES = ("parameters", "structural_parameters")  # issue 13's
-
-
-def toml_value(value: Any) -> str:
-    """VALUE as TOML (inline tables and arrays; every key quoted)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        if math.isnan(value):
-            return "nan"
-        if math.isinf(value):
-            return "inf" if value > 0 else "-inf"
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value, ensure_ascii=False)  # a JSON string is a TOML basic string
-    if isinstance(value, list):
-        return "[" + ", ".join(toml_value(v) for v in value) + "]"
-    return "{" + ", ".join(f"{json.dumps(k)} = {toml_value(v)}" for k, v in value.items()) + "}"
-
-
-def toml_document(doc: dict[str, Any]) -> str:
-    return "".join(f"{json.dumps(k)} = {toml_value(v)}\n" for k, v in doc.items())
 
 
 def paths(doc: dict[str, Any], prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
@@ -81,7 +58,7 @@ def paths(doc: dict[str, Any], prefix: tuple[str, ...] = ()) -> list[tuple[str, 
 
 
 KEYS = st.one_of(st.sampled_from(["1", "3", "5", "6", "0", "³", "٣", "default", "3->1", "0->3",
-                                  "x", "step", "pinned"]), st.text(max_size=6))
+                                  "x", "step", "pinned", "extends"]), st.text(max_size=6))
 SCALARS = st.one_of(
     st.booleans(),
     st.integers(min_value=-(2**63), max_value=2**63 - 1),  # TOML's integers are 64-bit
@@ -98,6 +75,9 @@ def same_kind(value: Any) -> st.SearchStrategy[Any]:
     """Another value of VALUE's own type: a document that passes the type checks and tests the values."""
     if isinstance(value, bool):
         return st.booleans()
+    if isinstance(value, str):
+        return st.one_of(st.text(max_size=8), st.sampled_from(["sine", "sines", "square", "theorem",
+                                                               "hold", "gilbert_elliott"]))
     if isinstance(value, int):
         return st.one_of(st.integers(min_value=-3, max_value=12), st.integers(min_value=-(2**63),
                                                                               max_value=2**63 - 1))
@@ -177,7 +157,7 @@ def test_a_random_document_runs_or_is_refused_in_one_line_before_anything_starts
     doc, encoding = case
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "random.toml"
-        path.write_bytes(toml_document(doc).encode(encoding, errors="replace"))
+        path.write_bytes(tomli_w.dumps(doc).encode(encoding, errors="replace"))
         code, lines = cosim(["validate", str(path)])
         assert code in (0, 2), lines
         if code == 0:
