@@ -123,26 +123,23 @@ def _check_type(source: str, dotted: str, value: Any, expected: Any) -> None:
     numeric = isinstance(value, int | float) and not isinstance(value, bool)
     if isinstance(expected, float) and numeric and not _is_number(value):  # NaN, ±inf, 10**400
         raise ScenarioError(f"{source}: {dotted}: must be a finite number, got {value!r}")
+    numbers = isinstance(expected, list) and bool(expected) and isinstance(expected[0], float)
+    if dotted.endswith("weights") and isinstance(value, list):  # one weight per edge
+        expected, numbers = [1.0], True
+    what = "a list of finite numbers" if numbers else type(expected).__name__
     if isinstance(expected, bool):
         ok = isinstance(value, bool)
     elif isinstance(expected, int):
-        ok = isinstance(value, int) and not isinstance(value, bool)
+        ok = numeric and isinstance(value, int)
     elif isinstance(expected, float):
         ok = _is_number(value)
-        if dotted.endswith("weights") and isinstance(value, list):  # one weight per edge
-            ok = all(_is_number(v) for v in value)
     elif isinstance(expected, str):
         ok = isinstance(value, str)
     elif isinstance(expected, list):
-        ok = isinstance(value, list)
-        if ok and expected and isinstance(expected[0], float):  # leader.amplitudes and the like
-            ok = all(_is_number(v) for v in value)
+        ok = isinstance(value, list) and (not numbers or all(_is_number(v) for v in value))
     else:
         ok = True
     if not ok:
-        what = type(expected).__name__
-        if isinstance(expected, list) and expected and isinstance(expected[0], float):
-            what = "a list of finite numbers"
         raise ScenarioError(f"{source}: {dotted}: expected {what}, got {value!r}")
 
 
