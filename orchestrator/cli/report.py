@@ -62,8 +62,14 @@ def print_realtime(realtime: dict[str, Any]) -> None:
               f"{realtime['policy']}; {tail})")
 
 
+def one_line(text: str) -> str:
+    """TEXT with every unprintable character escaped: a key or value written with a newline
+    (or any other line break Python knows) must not split the one line of an error."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 def print_error(command: str, message: str) -> None:
-    print(f"cosim {command}: {message}", file=sys.stderr, flush=True)
+    print(f"cosim {command}: {one_line(message)}", file=sys.stderr, flush=True)
 
 
 def _g(value: Any, fmt: str = ".4g") -> str:

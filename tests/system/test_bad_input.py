@@ -403,3 +403,12 @@ def test_second_run_into_a_locked_folder_is_refused(tmp_path: Path) -> None:
     assert first.returncode == 143
     assert read_metadata(out / "trace.mcap")["run"]["run_id"] == "first"
     assert json.loads((out / "summary.json").read_text())["run_id"] == "first"
+
+
+@pytest.mark.parametrize("key", ["a\\nb", "a\\rb", "a\\u2028b", "a\\u0085b"])
+def test_a_key_with_a_line_break_is_still_one_line(tmp_path: Path, key: str) -> None:
+    """Found by tests/unit/test_scenario_property.py: an unknown key holding a newline split
+    the one line of the refusal in two."""
+    path = tmp_path / "newline.toml"
+    path.write_text(f'"{key}" = 1\n')
+    assert ": unknown key" in refused_alike(tmp_path, str(path))
