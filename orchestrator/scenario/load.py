@@ -110,10 +110,11 @@ def _check_keys(source: str, table: dict[str, Any], schema: dict[str, Any], pref
             if key not in FREE_TABLES:
                 _check_keys(source, value, expected, f"{dotted}.")
             elif key == "map":
-                for role, name in value.items():
-                    if not isinstance(name, str):
+                for role, name in value.items():  # { name, scale, offset } is checked with the FMU
+                    if not isinstance(name, str | dict):
                         raise ScenarioError(f"{source}: {dotted}.{role}: expected the name of an FMU "
-                                            f"variable (a string), got {name!r}")
+                                            f"variable (a string) or {{ name, scale, offset }}, "
+                                            f"got {name!r}")
             continue
         _check_type(source, dotted, value, expected)
 
