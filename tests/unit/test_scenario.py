@@ -106,7 +106,7 @@ BAD: dict[str, tuple[str, list[str]]] = {
                                  ["graph.pinned", "'³' is not a follower 1..5"]),
     "plant arabic-indic digit": ('[plants."٣"]\nfmu = "x.fmu"\n', ["plants.٣", "not a follower"]),
     "map value not a string": ('[plants.default]\nmap = { torque = 1, position = "q", velocity = "qd" }\n',
-                               ["plants.default.map.torque", "(a string), got 1"]),
+                               ["plants.default.map.torque", "(a string) or { name, scale, offset }, got 1"]),
     "fmu path with a NUL": ('[plants.default]\nfmu = "a\\u0000b.fmu"\n', ["plants.default.fmu", "NUL"]),
     "number too large for a float": ("[control]\nc = 1" + "0" * 400 + "\n", ["control.c", "finite number"]),
     "seed negative": ("[simulation]\nseed = -1\n", ["simulation.seed", "≥ 0, got -1"]),
