@@ -12,6 +12,7 @@ Every message of run R is published under ``cosim/R/...``:
 | ``cosim/R/agent/<i>/control``| `agent_control` | agent-<i> |
 | ``cosim/R/events``           | `event`         | anyone of the run |
 | ``cosim/R/count/<process>``  | `count`         | <process> |
+| ``cosim/R/viz/<name>``       | none: the viewer's channels, made by the trace writer from the others, never sent | recorder |
 
 Liveliness tokens live apart, under ``cosim-alive/R/<process>/<nonce>``, and so
 do the recorder's receipts of each process's counts, ``cosim-ack/R/<process>``
@@ -24,6 +25,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 ROOT = "cosim"
+VIEWER = "viz"  # the viewer's channels: in traces and the live view, never on the bus
 ALIVE_ROOT = "cosim-alive"
 ACK_ROOT = "cosim-ack"  # the recorder's receipts of each publisher's counts (never recorded)
 
@@ -68,6 +70,11 @@ def topic_kind(topic: str) -> str | None:
     return None if ref is None else ref.kind
 
 
+def is_viewer_topic(topic: str) -> bool:
+    parts = topic.split("/")
+    return len(parts) > 3 and parts[0] == ROOT and parts[2] == VIEWER
+
+
 def short_topic(topic: str) -> str:
     """``topic`` without its ``cosim/<run>/`` prefix (unchanged if it has none)."""
     parts = topic.split("/", 2)
@@ -92,6 +99,8 @@ def topic_owner(topic: str) -> str | None:
         return f"agent-{rest[1]}"
     if rest[0] == "count" and len(rest) > 1:
         return rest[1]
+    if rest[0] == VIEWER:
+        return "recorder"
     return None
 
 
@@ -128,6 +137,10 @@ class Topics:
 
     def count(self, process: str) -> str:
         return f"{self.prefix}/count/{process}"
+
+    def viewer(self, name: str) -> str:
+        """A viewer's channel (orchestrator/trace/viewer.py): written by the trace writer, not sent."""
+        return f"{self.prefix}/{VIEWER}/{name}"
 
     def is_count(self, topic: str) -> bool:
         return topic.startswith(f"{self.prefix}/count/")

@@ -1,4 +1,4 @@
-"""Command-line entries for traces: inspect, export, diff, repair, plot."""
+"""Command-line entries for traces: inspect, export, diff, repair, plot, layout."""
 
 from __future__ import annotations
 
@@ -84,6 +84,22 @@ def cmd_repair(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_layout(args: argparse.Namespace) -> int:
+    from orchestrator.trace.layout import make_layout
+
+    check_trace(args.trace)
+    try:
+        layout = make_layout(args.trace)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        args.out.write_text(json.dumps(layout, indent=2) + "\n")
+    except OSError as exc:
+        raise UsageError(f"--out {args.out}: {exc.strerror}") from None
+    print(f"{args.out}: Foxglove layout (Layouts > Import from file) for {len(layout['configById'])} panels")
+    return 0
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from orchestrator.trace.figures import plot_trace
 
@@ -113,6 +129,12 @@ def add_commands(sub: Any) -> None:
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help=f"folder for the PNGs (default: {PLOT_FOLDER}/ next to the trace)")
     p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser("layout", help="a Foxglove layout for a trace: Figs 2-6, the arms in 3D, "
+                       "the Log panel, link fates")
+    p.add_argument("trace", type=Path, help=trace_help)
+    p.add_argument("--out", type=Path, required=True, metavar="LAYOUT.json", help="the layout file")
+    p.set_defaults(func=cmd_layout)
 
     p = sub.add_parser("inspect", help="what a trace holds: metadata, topics, links, faults, "
                        "sync metrics recomputed from the trace")

@@ -1,6 +1,8 @@
 """The recorder: every message of the run, as it arrived, into one MCAP trace.
 
-It subscribes to cosim/<run>/** and writes each sample with its arrival time.
+It subscribes to cosim/<run>/** and writes each sample as it arrives: at the
+simulated time of its step, with its arrival time as publish time, and the
+viewer's channels derived from them (orchestrator/trace/writer.py).
 `cosim run` (and `cosim router --record`) run it in the router's own process,
 on the router's own session, so that its copy of each message never crosses a
 socket (`RecorderThread`); `cosim record` runs it as a client process of its
@@ -25,7 +27,7 @@ import zenoh
 from orchestrator.bus.codec import decode
 from orchestrator.bus.mailbox import Received
 from orchestrator.bus.participant import Participant, rss_kb
-from orchestrator.bus.topics import participant_of_token, topic_owner
+from orchestrator.bus.topics import is_viewer_topic, participant_of_token, topic_owner
 from orchestrator.errors import TRACE_FILE
 from orchestrator.scenario import Scenario
 from orchestrator.trace.metadata import write_run_metadata
@@ -63,7 +65,7 @@ class Recorder:
         self.out = out
         self.me = Participant("recorder", run_id, endpoint, session=session)
         self._stop = threading.Event()
-        self.writer = writer or TraceWriter(out / TRACE_FILE)
+        self.writer = writer or TraceWriter(out / TRACE_FILE, scenario=scenario, run_id=run_id)
         self.published: dict[str, dict[str, int]] = {}
         self.participants: dict[str, Any] = {}
         self.end_event: dict[str, Any] | None = None
@@ -88,9 +90,10 @@ class Recorder:
             return
         key, payload = received.key, received.payload
         owner = topic_owner(key)
-        foreign = owner is not None and owner != sender
-        if not foreign and self.me.topics.is_count(key):
-            message = decode(payload) or {}
+        # the viewer's channels are the writer's own: nobody else's message goes on them
+        foreign = (owner is not None and owner != sender) or is_viewer_topic(key)
+        message = None if foreign else decode(payload)
+        if message is not None and self.me.topics.is_count(key):
             if isinstance(message.get("counts"), dict):
                 counts = message["counts"]
                 self.published[sender] = {t: n for t, n in counts.items() if "/count/" not in t}
@@ -99,7 +102,7 @@ class Recorder:
         elif (event := self.me.is_end(received)) is not None:
             self.end_event = event
             self.end_seen = time.monotonic()
-        self.writer.write(key, payload, arrival_ns, foreign=foreign)
+        self.writer.write(key, payload, arrival_ns, foreign=foreign, message=message)
 
     def _release(self, received: Received) -> None:
         """A token arrived: file what its sender published before we knew it."""

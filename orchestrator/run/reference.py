@@ -58,7 +58,8 @@ class Network:
     step_ns: int
 
     def write(self, topic: str, message: dict, k: int) -> None:
-        self.writer.write(topic, encode(message), k * self.step_ns)  # log time = simulated time
+        # nothing is received in one process: publish time = log time = simulated time
+        self.writer.write(topic, encode(message), k * self.step_ns, message=message)
 
 
 def link_horizon(nodes: dict[int, FollowerNode]) -> int:
@@ -94,7 +95,7 @@ def run_reference(scenario: Scenario, out_dir: Path, run_id: str) -> dict:
 
 def open_network(scenario: Scenario, out_dir: Path, run_id: str) -> Network:
     nodes = {i: scenario.follower_node(i) for i in scenario.followers}
-    writer = TraceWriter(out_dir / TRACE_FILE)
+    writer = TraceWriter(out_dir / TRACE_FILE, scenario=scenario, run_id=run_id)
     write_run_metadata(writer, scenario, run_id, mode="reference")
     plants = open_plants(scenario)
     return Network(scenario, Topics(run_id), writer, nodes, scenario.leader_generator(), plants,

@@ -26,6 +26,9 @@ DEFAULTS: dict[str, Any] = {
         # [s] the summary's sync metrics are over the last this many seconds of a run; a run
         # no longer than this is reported whole, as a transient, never as a steady state
         "metrics_window": 5.0,
+        # [Hz of simulated time] how often the trace's 3D scene (viz/scene, viz/tf) is drawn;
+        # derived from the recorded messages, nothing more on the bus. 0: no scene
+        "viewer_rate": 50.0,
     },
     "graph": {
         "followers": 5,  # N, numbered 1..N; the leader is 0

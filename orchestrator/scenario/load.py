@@ -174,6 +174,9 @@ def _check_values(source: str, data: dict[str, Any], graph: Graph) -> None:
     if not (math.isfinite(sim["metrics_window"]) and sim["metrics_window"] > 0):
         raise ScenarioError(f"{source}: simulation.metrics_window: must be finite and > 0, "
                             f"got {sim['metrics_window']}")
+    if not (math.isfinite(sim["viewer_rate"]) and sim["viewer_rate"] >= 0):
+        raise ScenarioError(f"{source}: simulation.viewer_rate: must be finite and >= 0 "
+                            f"(0: no 3D scene), got {sim['viewer_rate']}")
     periods = duration / h
     if abs(periods - round(periods)) > 1e-9 * max(1.0, periods):
         raise ScenarioError(

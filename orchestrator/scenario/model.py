@@ -44,6 +44,7 @@ class SimulationSettings:
     on_agent_loss: str  # "abort" | "hold" | "zero"
     step_deadline: float  # [s] wall time a lockstep step may wait for a message
     metrics_window: float = 5.0  # [s] the summary's sync metrics: the last this many seconds
+    viewer_rate: float = 50.0  # [Hz] of the trace's 3D scene; 0: none
 
 
 @dataclass(frozen=True)
@@ -147,6 +148,7 @@ def build_scenario(source: str, document: dict[str, Any], graph: Graph) -> Scena
             step=float(sim["step"]), duration=sim["duration"], seed=int(sim["seed"]),
             on_agent_loss=sim["on_agent_loss"], step_deadline=float(sim["step_deadline"]),
             metrics_window=float(sim["metrics_window"]),
+            viewer_rate=float(sim["viewer_rate"]),
         ),
         control=ControlSettings(
             c=float(control["c"]), lam=float(control["lambda"]), kappa=float(control["kappa"]),

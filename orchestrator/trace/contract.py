@@ -91,4 +91,17 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
     ),
 }
 
+
+
+def foxglove_schema(name: str) -> dict[str, Any]:
+    """The schema a trace carries for one of Foxglove's well-known messages (`viz/*` topics).
+
+    Foxglove recognises these by name; the messages follow the JSON form of its
+    published schemas, which tests/system/test_foxglove.py checks them against
+    (the `@foxglove/schemas` package), so no copy of them is kept here.
+    """
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": name, "type": "object",
+            "$comment": "a well-known Foxglove schema, recognised by name"}
+
+
 FOREIGN = "cosim.foreign"  # channel metadata key: messages on this channel were not sent by its owner

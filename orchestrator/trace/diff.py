@@ -1,8 +1,9 @@
 """`cosim diff`: where two traces first differ, and by how much per signal.
 
 Messages are matched per topic (without the `cosim/<run>/` prefix) and step,
-and compared by their JSON content; log times are ignored, and so are the
-bookkeeping topics (publish counts, lifecycle events) and metadata records.
+and compared by their JSON content; log and publish times are ignored, and so
+are the bookkeeping topics (publish counts, lifecycle events), the viewer's
+channels (`viz/*`, made from the other messages) and metadata records.
 """
 
 from __future__ import annotations
@@ -15,13 +16,15 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.bus.codec import decode
-from orchestrator.bus.topics import parse_topic, short_topic
+from orchestrator.bus.topics import is_viewer_topic, parse_topic, short_topic
 from orchestrator.trace.export import flatten
 from orchestrator.trace.reader import TraceContents, iter_records
 
 IGNORED_KINDS = ("count", "event")
 IGNORED = ["cosim/<run>/count/* (publish counts)", "cosim/<run>/events (lifecycle events)",
-           "metadata records (run, participants, versions, recording, end, ...)", "log times"]
+           "cosim/<run>/viz/* (the viewer's channels, made from the others)",
+           "metadata records (run, participants, versions, recording, end, ...)",
+           "log and publish times"]
 
 
 @dataclass
@@ -55,7 +58,7 @@ class Difference:
 def _keyed(path: Path, contents: TraceContents) -> Iterator[tuple[tuple[str, Any], Any]]:
     for topic, record in iter_records(path, contents):
         ref = parse_topic(topic)
-        if ref is not None and ref.kind in IGNORED_KINDS:
+        if (ref is not None and ref.kind in IGNORED_KINDS) or is_viewer_topic(topic):
             continue
         message = decode(record.data)
         if message is None:

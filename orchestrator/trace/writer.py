@@ -1,4 +1,10 @@
-"""The MCAP writer of every trace: JSON messages with jsonschema schemas, zstd in small chunks."""
+"""The MCAP writer of every trace: JSON messages with jsonschema schemas, zstd in small chunks.
+
+Given the scenario, it puts every message on the simulated timeline (log time =
+the simulated time of the message's step, publish time = when it was received)
+and adds the viewer's channels derived from what it writes
+(`orchestrator.trace.viewer`); docs/TRACES.md, "One timeline".
+"""
 
 from __future__ import annotations
 
@@ -16,8 +22,11 @@ from mcap.opcode import Opcode
 from mcap.records import ChunkIndex
 from mcap.writer import CompressionType, Writer
 
-from orchestrator.bus.topics import topic_kind
-from orchestrator.trace.contract import CHUNK_SIZE, FOREIGN, INDEXES, SCHEMAS
+from orchestrator.bus.codec import decode, encode
+from orchestrator.bus.topics import Topics, topic_kind
+from orchestrator.scenario import Scenario
+from orchestrator.trace.contract import CHUNK_SIZE, FOREIGN, INDEXES, SCHEMAS, foxglove_schema
+from orchestrator.trace.viewer import FOXGLOVE_SCHEMAS, ViewerChannels
 
 
 class ChunkIndexSpill:
@@ -54,10 +63,38 @@ class ChunkIndexSpill:
         self._file.close()
 
 
-class TraceWriter:
-    """An MCAP file of JSON messages with jsonschema schemas, zstd in small chunks."""
+class SimulatedTime:
+    """The log time of a message: the simulated time of its step, t_k = k h, in ns.
 
-    def __init__(self, path: Path, stream: IO[bytes] | None = None) -> None:
+    A message without a step of the run (publish counts, an event raised between
+    steps, anything foreign: its step is not to be trusted) is put at the latest
+    step seen, so the timeline never runs backwards for it.
+    """
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.step_ns = round(scenario.h * 1e9)
+        self.last_step = scenario.steps
+        self.now_ns = 0
+
+    def of(self, message: Any) -> int:
+        step = message.get("step") if isinstance(message, dict) else None
+        if isinstance(step, int) and not isinstance(step, bool) and 0 <= step <= self.last_step:
+            ns = step * self.step_ns
+            self.now_ns = max(self.now_ns, ns)
+            return ns
+        return self.now_ns
+
+
+class TraceWriter:
+    """An MCAP file of JSON messages with jsonschema schemas, zstd in small chunks.
+
+    With ``scenario`` and ``run_id``: log times on the simulated timeline and the
+    viewer's channels; without (tests of the file format, the bench's stand-in),
+    log time = the time the caller gives.
+    """
+
+    def __init__(self, path: Path, stream: IO[bytes] | None = None, scenario: Scenario | None = None,
+                 run_id: str | None = None) -> None:
         self.path = path
         self._file = stream or open(path, "wb")  # noqa: SIM115 - closed in finish()
         self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
@@ -76,15 +113,18 @@ class TraceWriter:
         self.foreign = 0
         self.messages = 0
         self.finished = False
+        self.timeline = SimulatedTime(scenario) if scenario is not None else None
+        self.viewer = ViewerChannels(scenario, run_id) if scenario is not None and run_id else None
+        self._viewer_topics = Topics(run_id or "").viewer
 
-    def _channel(self, topic: str, foreign: bool) -> int:
+    def _channel(self, topic: str, foreign: bool, well_known: str | None = None) -> int:
         channel = self._channels.get((topic, foreign))
         if channel is not None:
             return channel
         kind = topic_kind(topic)
         schema_id = 0
-        if kind is not None:
-            name, schema = SCHEMAS[kind]
+        if kind is not None or well_known is not None:
+            name, schema = SCHEMAS[kind] if kind is not None else (well_known, foxglove_schema(well_known))
             if name not in self._schema_ids:
                 self._schema_ids[name] = self._writer.register_schema(
                     name=name, encoding="jsonschema", data=json.dumps(schema).encode()
@@ -96,24 +136,42 @@ class TraceWriter:
         )
         self._channels[(topic, foreign)] = channel
         self._sequence[(topic, foreign)] = 0
-        if not foreign:
+        if not foreign and well_known is None:
             self.counts[topic] = 0
         return channel
 
-    def write(self, topic: str, data: bytes, log_time_ns: int, foreign: bool = False) -> None:
-        """One message; ``foreign`` ones (not sent by the topic's owner) go on a channel of
-        their own, marked in its metadata, so that readers can leave them out."""
-        channel = self._channel(topic, foreign)
-        self._writer.add_message(
-            channel_id=channel, log_time=log_time_ns, data=data, publish_time=log_time_ns,
-            sequence=self._sequence[(topic, foreign)],
-        )
-        self._sequence[(topic, foreign)] += 1
-        self.messages += 1
+    def write(self, topic: str, data: bytes, received_ns: int, foreign: bool = False,
+              message: dict[str, Any] | None = None) -> None:
+        """One message received at ``received_ns`` (``message``: its decoded form, if the caller
+        has it); ``foreign`` ones (not sent by the topic's owner) go on a channel of their own,
+        marked in its metadata, so that readers can leave them out."""
+        log_ns = received_ns
+        if self.timeline is not None:
+            if message is None and not foreign:
+                message = decode(data)
+            log_ns = self.timeline.of(None if foreign else message)
+        self._add(topic, foreign, data, log_ns, received_ns)
         if foreign:
             self.foreign += 1
         else:
             self.counts[topic] += 1
+        if self.viewer is not None:
+            derived = (self.viewer.on_foreign(topic, log_ns) if foreign
+                       else self.viewer.on_message(topic, message, log_ns) if message else [])
+            self._write_viewer(derived)
+
+    def _add(self, topic: str, foreign: bool, data: bytes, log_ns: int, publish_ns: int,
+             well_known: str | None = None) -> None:
+        channel = self._channel(topic, foreign, well_known)
+        self._writer.add_message(channel_id=channel, log_time=log_ns, data=data, publish_time=publish_ns,
+                                 sequence=self._sequence[(topic, foreign)])
+        self._sequence[(topic, foreign)] += 1
+        self.messages += 1
+
+    def _write_viewer(self, derived: list[tuple[str, dict[str, Any], int]]) -> None:
+        """The viewer's messages: made here, so their publish time is their log time."""
+        for name, message, ns in derived:
+            self._add(self._viewer_topics(name), False, encode(message), ns, ns, FOXGLOVE_SCHEMAS[name])
 
     def metadata(self, name: str, value: Any) -> None:
         """A metadata record; values are JSON text so nested data survives."""
@@ -123,6 +181,8 @@ class TraceWriter:
         if self.finished:
             return
         self.finished = True
+        if self.viewer is not None:
+            self._write_viewer(self.viewer.flush())
         self._writer.finish()
         self._chunk_indexes.close()
         self._file.close()

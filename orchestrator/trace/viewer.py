@@ -1,0 +1,244 @@
+"""What a viewer needs, derived from the messages a run already sends: Foxglove's well-known schemas.
+
+Nothing here travels on the bus. The trace writer (and the live view) hand
+every message they record to `ViewerChannels`, which answers with messages of
+Foxglove's own schemas on the `viz/*` topics (docs/TRACES.md, "Foxglove"):
+
+- `viz/scene` (`foxglove.SceneUpdate`): each arm as a link of length l_i from
+  its joint, the leader as a ghost arm in the middle, the arms on a circle;
+  the communication graph as arrows between the joints, coloured by the fate
+  of that link at that step, the pinning arrows from the leader thicker and
+  labelled with their gain b_i.
+- `viz/tf` (`foxglove.FrameTransforms`): one frame per arm (`arm_<i>`,
+  `leader`), rotated by q about the joint's axis.
+- `viz/log` (`foxglove.Log`): every event, the traffic the recorder marked
+  foreign and the messages a process rejected.
+
+Scene and frames are decimated to `simulation.viewer_rate` (Hz of simulated
+time; 0: none); the log is never decimated. The messages are plain dicts in
+the JSON form of Foxglove's schemas (times as {sec, nsec}).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from agents.links import LEADER
+from orchestrator.bus.topics import Topics, parse_topic, short_topic
+from orchestrator.scenario import Scenario
+
+SCENE, TRANSFORMS, LOG = "scene", "tf", "log"
+# viz/<name> -> the well-known Foxglove schema of its messages
+FOXGLOVE_SCHEMAS = {SCENE: "foxglove.SceneUpdate", TRANSFORMS: "foxglove.FrameTransforms",
+                    LOG: "foxglove.Log"}
+WORLD = "world"
+FATE_COLOURS = {  # RGBA: what the link did at that step
+    "delivered": (0.2, 0.75, 0.3, 1.0),
+    "delayed": (1.0, 0.7, 0.1, 1.0),
+    "dropped": (0.9, 0.15, 0.15, 1.0),
+    None: (0.5, 0.5, 0.5, 0.6),  # no control message of that step from the receiver (lost agent)
+}
+ARM_COLOUR = (0.25, 0.45, 0.9, 1.0)
+GHOST_COLOUR = (0.8, 0.8, 0.8, 0.35)
+LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}  # foxglove.LogLevel
+FOREIGN_LOGGED = 20  # foreign messages logged one by one; after that every 1000th
+JOINT_HEIGHT = 1.5  # [m] the joints hang this high above the ground plane
+
+
+@dataclass(frozen=True)
+class Arm:
+    frame: str
+    pivot: tuple[float, float, float]
+    length: float
+
+
+def arm_frame(node: int) -> str:
+    return "leader" if node == LEADER else f"arm_{node}"
+
+
+def arm_layout(scenario: Scenario) -> dict[int, Arm]:
+    """Joints on a circle wide enough that neighbouring arms never touch; the leader in the middle."""
+    lengths = {i: float(scenario.plant(i).parameters.get("l", 1.0)) for i in scenario.followers}
+    n = len(lengths)
+    longest = max(lengths.values(), default=1.0)
+    radius = max(2.5 * longest, 1.3 * longest * n / math.pi)
+    arms = {LEADER: Arm(arm_frame(LEADER), (0.0, 0.0, JOINT_HEIGHT), sum(lengths.values()) / max(n, 1))}
+    for i, length in lengths.items():
+        phi = 2 * math.pi * (i - 1) / n
+        arms[i] = Arm(arm_frame(i), (radius * math.cos(phi), radius * math.sin(phi), JOINT_HEIGHT), length)
+    return arms
+
+
+def stamp(ns: int) -> dict[str, int]:
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def colour(rgba: tuple[float, float, float, float]) -> dict[str, float]:
+    return dict(zip("rgba", rgba, strict=True))
+
+
+def point(x: float, y: float, z: float) -> dict[str, float]:
+    return {"x": x, "y": y, "z": z}
+
+
+def about_axis(axis: tuple[float, float, float], angle: float) -> dict[str, float]:
+    """The unit quaternion of a rotation by ``angle`` about a unit ``axis``."""
+    s = math.sin(angle / 2)
+    return {"x": axis[0] * s, "y": axis[1] * s, "z": axis[2] * s, "w": math.cos(angle / 2)}
+
+
+def pose(position: dict[str, float], orientation: dict[str, float] | None = None) -> dict[str, Any]:
+    return {"position": position, "orientation": orientation or about_axis((0.0, 0.0, 1.0), 0.0)}
+
+
+def arm_transform(arm: Arm, q: float, ns: int) -> dict[str, Any]:
+    """The arm's frame at its joint, turned by q: q = 0 hangs straight down (the FMU's m g l sin q)."""
+    return {"timestamp": stamp(ns), "parent_frame_id": WORLD, "child_frame_id": arm.frame,
+            "translation": point(*arm.pivot), "rotation": about_axis((0.0, 1.0, 0.0), -q)}
+
+
+def arm_entity(arm: Arm, label: str, rgba: tuple[float, float, float, float], ns: int) -> dict[str, Any]:
+    """The link from the joint to the tip, in the arm's own frame (the transform moves it)."""
+    tip = point(0.0, 0.0, -arm.length)
+    return entity(arm.frame, arm.frame, ns,
+                  lines=[line([point(0.0, 0.0, 0.0), tip], rgba, 0.04)],
+                  spheres=[{"pose": pose(tip), "size": point(0.12, 0.12, 0.12), "color": colour(rgba)},
+                           {"pose": pose(point(0.0, 0.0, 0.0)), "size": point(0.06, 0.06, 0.06),
+                            "color": colour(rgba)}],
+                  texts=[text(point(0.0, 0.0, 0.25), label, rgba)])
+
+
+def entity(entity_id: str, frame: str, ns: int, **primitives: list[dict[str, Any]]) -> dict[str, Any]:
+    """A foxglove.SceneEntity; every primitive list it does not name is empty."""
+    kinds = ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models")
+    return {"timestamp": stamp(ns), "frame_id": frame, "id": entity_id,
+            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": True, "metadata": [],
+            **{kind: primitives.get(kind, []) for kind in kinds}}
+
+
+def line(points: list[dict[str, float]], rgba: tuple[float, float, float, float],
+         thickness: float) -> dict[str, Any]:
+    return {"type": 0, "pose": pose(point(0.0, 0.0, 0.0)), "thickness": thickness,
+            "scale_invariant": False, "points": points, "color": colour(rgba), "colors": [],
+            "indices": []}
+
+
+def text(position: dict[str, float], words: str, rgba: tuple[float, float, float, float]) -> dict[str, Any]:
+    return {"pose": pose(position), "billboard": True, "font_size": 14.0, "scale_invariant": True,
+            "color": colour((rgba[0], rgba[1], rgba[2], 1.0)), "text": words}
+
+
+def link_arrow(source: Arm, target: Arm, fate: str | None, pinning: bool) -> dict[str, Any]:
+    """An arrow from joint to joint, set off to its left so that j->i and i->j both show."""
+    (x0, y0, z0), (x1, y1, _) = source.pivot, target.pivot
+    dx, dy = x1 - x0, y1 - y0
+    length = math.hypot(dx, dy) or 1.0
+    offset = 0.0 if pinning else 0.08
+    start = point(x0 - dy / length * offset, y0 + dx / length * offset, z0)
+    return {"pose": pose(start, about_axis((0.0, 0.0, 1.0), math.atan2(dy, dx))),
+            "shaft_length": max(length - 0.35, 0.05), "shaft_diameter": 0.08 if pinning else 0.04,
+            "head_length": 0.25, "head_diameter": 0.18 if pinning else 0.12,
+            "color": colour(FATE_COLOURS.get(fate, FATE_COLOURS[None]))}
+
+
+def log_message(ns: int, level: str, name: str, message: str) -> dict[str, Any]:
+    return {"timestamp": stamp(ns), "level": LOG_LEVELS.get(level, 0), "message": message,
+            "name": name, "file": "", "line": 0}
+
+
+def event_log(event: dict[str, Any], ns: int) -> dict[str, Any]:
+    """An event of the run as the Log panel shows it: the kind first, then the event's own words."""
+    step = event.get("step")
+    where = f" (step {step})" if isinstance(step, int) else ""
+    return log_message(ns, str(event.get("level", "")), str(event.get("source", "")),
+                       f"{event.get('kind', '')}: {event.get('message', '')}{where}")
+
+
+def viewer_every(scenario: Scenario) -> int:
+    """Steps between two scenes at `simulation.viewer_rate` Hz; 0: no scenes."""
+    rate = scenario.simulation.viewer_rate
+    if rate <= 0:
+        return 0
+    return max(1, round(1.0 / (rate * scenario.h)))
+
+
+class ViewerChannels:
+    """Fed every recorded message in order; answers with the viewer's messages ``(name, message, ns)``.
+
+    The scene of step k is made when the clock of a later step arrives (the
+    lockstep sends it only once every control of step k is in) or at the end,
+    from the last state of each arm and the link fates of step k.
+    """
+
+    def __init__(self, scenario: Scenario, run_id: str) -> None:
+        self.topics = Topics(run_id)
+        self.every = viewer_every(scenario)
+        self.arms = arm_layout(scenario)
+        self.pinning = {i: scenario.graph.pinning_gain(i) for i in scenario.followers
+                        if scenario.graph.pinning_gain(i)}
+        self.edges = [(j, i) for j, i, _w in scenario.graph.edges]
+        self.q: dict[int, float] = {}
+        self.fates: dict[int, dict[int, str]] = {}  # receiver -> source -> fate, of the pending step
+        self.pending: tuple[int, int] | None = None  # (step, ns) of the scene still to make
+        self.foreign = 0
+
+    def on_message(self, topic: str, message: dict[str, Any], ns: int) -> list[tuple[str, dict, int]]:
+        ref = parse_topic(topic)
+        if ref is None:
+            return []
+        out: list[tuple[str, dict, int]] = []
+        step = message.get("step")
+        if ref.kind == "event":
+            out.append((LOG, event_log(message, ns), ns))
+        elif ref.kind == "count" and isinstance(rejected := message.get("rejected"), int) and rejected:
+            out.append((LOG, log_message(ns, "warning", str(ref.process),
+                                         f"rejected: {rejected} messages it could not use"), ns))
+        elif not self.every or not isinstance(step, int):
+            return out
+        elif ref.kind == "clock":
+            if self.pending is not None and step > self.pending[0]:
+                out += self.flush()
+            if step % self.every == 0:
+                self.pending, self.fates = (step, ns), {}
+        elif self.pending is not None and step == self.pending[0]:
+            if ref.kind in ("plant_state", "leader_state") and isinstance(message.get("q"), float | int):
+                self.q[LEADER if ref.node is None else ref.node] = float(message["q"])
+            elif ref.kind == "agent_control" and ref.node is not None:
+                self.fates[ref.node] = {link.get("from"): link.get("fate")
+                                        for link in message.get("links") or [] if isinstance(link, dict)}
+        return out
+
+    def on_foreign(self, topic: str, ns: int) -> list[tuple[str, dict, int]]:
+        """A message the recorder filed as foreign: rejected traffic, in the log (not every one of a flood)."""
+        self.foreign += 1
+        if self.foreign > FOREIGN_LOGGED and self.foreign % 1000:
+            return []
+        return [(LOG, log_message(ns, "warning", "recorder",
+                                  f"foreign: a message on {short_topic(topic)} not sent by the key's "
+                                  f"owner, recorded apart ({self.foreign} so far)"), ns)]
+
+    def flush(self) -> list[tuple[str, dict, int]]:
+        """The scene and frames of the pending step, if any."""
+        if self.pending is None:
+            return []
+        _step, ns = self.pending
+        self.pending = None
+        shown = [i for i in self.arms if i in self.q]
+        transforms = {"transforms": [arm_transform(self.arms[i], self.q[i], ns) for i in shown]}
+        entities = [arm_entity(self.arms[i], "leader" if i == LEADER else str(i),
+                               GHOST_COLOUR if i == LEADER else ARM_COLOUR, ns) for i in shown]
+        arrows = [link_arrow(self.arms[j], self.arms[i], self.fates.get(i, {}).get(j), False)
+                  for j, i in self.edges]
+        arrows += [link_arrow(self.arms[LEADER], self.arms[i], self.fates.get(i, {}).get(LEADER), True)
+                   for i in self.pinning]
+        labels = [text(point(*_midpoint(self.arms[LEADER], self.arms[i])), f"pinned b={b:g}",
+                       (1.0, 1.0, 1.0, 1.0)) for i, b in self.pinning.items()]
+        entities.append(entity("graph", WORLD, ns, arrows=arrows, texts=labels))
+        scene = {"deletions": [], "entities": entities}
+        return [(TRANSFORMS, transforms, ns), (SCENE, scene, ns)]
+
+
+def _midpoint(a: Arm, b: Arm) -> tuple[float, float, float]:
+    return ((a.pivot[0] + b.pivot[0]) / 2, (a.pivot[1] + b.pivot[1]) / 2, a.pivot[2] + 0.2)
