@@ -31,8 +31,12 @@ def free_loopback_port() -> int:
         return int(sock.getsockname()[1])
 
 
-def port_in_use(host: str, port: int) -> bool:
+def port_in_use(host: str, port: int, reuse_address: bool = False) -> bool:
+    """Whether a listener could not bind ``port``; ``reuse_address``: one that sets SO_REUSEADDR,
+    which a port whose last connection is in TIME_WAIT does not refuse (one listening still does)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        if reuse_address:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             sock.bind((host, port))
         except OSError:

@@ -12,7 +12,7 @@ Every message of run R is published under ``cosim/R/...``:
 | ``cosim/R/agent/<i>/control``| `agent_control` | agent-<i> |
 | ``cosim/R/events``           | `event`         | anyone of the run |
 | ``cosim/R/count/<process>``  | `count`         | <process> |
-| ``cosim/R/viz/<name>``       | none: the viewer's channels, made by the trace writer from the others, never sent | recorder |
+| ``cosim/R/viz/<name>``       | none (derived)  | recorder: the trace writer makes them, never sent |
 
 Liveliness tokens live apart, under ``cosim-alive/R/<process>/<nonce>``, and so
 do the recorder's receipts of each process's counts, ``cosim-ack/R/<process>``

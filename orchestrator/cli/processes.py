@@ -216,7 +216,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario, run_id = _load(args)  # every check of the input happens here, before any process
     if args.port is not None and port_in_use("127.0.0.1", args.port):
         raise UsageError(f"--port {args.port}: port already in use on 127.0.0.1")
-    if args.live and port_in_use("127.0.0.1", args.live_port):
+    # the live view's listener sets SO_REUSEADDR (orchestrator/run/live_relay.py), so a port in
+    # TIME_WAIT after an earlier run is free for it
+    if args.live and port_in_use("127.0.0.1", args.live_port, reuse_address=True):
         raise UsageError(f"--live-port {args.live_port}: port already in use on 127.0.0.1")
     out = prepare_out(args.out, scenario.name, args.force)
     endpoint = f"tcp/127.0.0.1:{args.port or free_loopback_port()}"

@@ -70,7 +70,7 @@ def launch(request: RunRequest) -> Outcome:
     if request.live_port is not None:
         from orchestrator.run.live import LiveView
 
-        live = LiveView(router, Topics(request.run_id), request.live_port)
+        live = LiveView(router, scenario, Topics(request.run_id), request.live_port)
         progress.say(f"live view: Foxglove WebSocket on ws://127.0.0.1:{live.port}")
     started = time.perf_counter()
     code, problem = 0, None

@@ -3,7 +3,9 @@
 The launcher subscribes to cosim/<run>/** like the recorder does and hands
 every sample to a foxglove-sdk WebSocket server on localhost, one channel per
 topic with the trace's JSON schema, so Foxglove (Open connection > Foxglove
-WebSocket > ws://localhost:PORT) shows the run as it happens. The Zenoh
+WebSocket > ws://localhost:PORT) shows the run as it happens, on the trace's
+timeline (log time = simulated time) and with the trace's viewer channels
+(`viz/scene`, `viz/tf`, `viz/log`: `orchestrator.trace.viewer`). The Zenoh
 callback only queues the sample; a thread of our own talks to foxglove.
 """
 
@@ -12,25 +14,41 @@ from __future__ import annotations
 import json
 import queue
 import threading
-import time
 from typing import Any
 
 import zenoh
 
-from orchestrator.bus.topics import Topics, topic_kind
-from orchestrator.trace.contract import SCHEMAS
+from orchestrator.bus.codec import decode, encode
+from orchestrator.bus.session import free_loopback_port
+from orchestrator.bus.topics import Topics, is_viewer_topic, topic_kind
+from orchestrator.run.live_relay import SubprotocolRelay
+from orchestrator.scenario import Scenario
+from orchestrator.trace.contract import SCHEMAS, foxglove_schema
+from orchestrator.trace.viewer import FOXGLOVE_SCHEMAS, ViewerChannels
+from orchestrator.trace.writer import SimulatedTime
 
 DEFAULT_LIVE_PORT = 8765
 
 
 class LiveView:
-    def __init__(self, session: zenoh.Session, topics: Topics, port: int = DEFAULT_LIVE_PORT) -> None:
+    def __init__(self, session: zenoh.Session, scenario: Scenario, topics: Topics,
+                 port: int = DEFAULT_LIVE_PORT) -> None:
         import foxglove  # optional dependency: only --live needs it
 
         self._foxglove = foxglove
-        self.server = foxglove.start_server(name=f"cosim {topics.run_id}", host="127.0.0.1", port=port)
-        self.port = self.server.port
+        # the SDK's server on a private port; the user's port is the relay's (live_relay.py says why)
+        self.server = foxglove.start_server(name=f"cosim {topics.run_id}", host="127.0.0.1",
+                                            port=free_loopback_port())
+        try:
+            self.relay = SubprotocolRelay("127.0.0.1", port, self.server.port)
+        except OSError:
+            self.server.stop()
+            raise
+        self.port = self.relay.port
         self._channels: dict[str, Any] = {}
+        self.topics = topics
+        self.timeline = SimulatedTime(scenario)
+        self.viewer = ViewerChannels(scenario, topics.run_id)
         self._queue: queue.SimpleQueue[tuple[str, bytes] | None] = queue.SimpleQueue()
         put = self._queue.put
 
@@ -41,13 +59,13 @@ class LiveView:
         self._thread = threading.Thread(target=self._forward, name="cosim-live", daemon=True)
         self._thread.start()
 
-    def _channel(self, topic: str) -> Any:
+    def _channel(self, topic: str, well_known: str | None = None) -> Any:
         channel = self._channels.get(topic)
         if channel is None:
             kind = topic_kind(topic)
             schema = None
-            if kind is not None:
-                name, body = SCHEMAS[kind]
+            if kind is not None or well_known is not None:
+                name, body = SCHEMAS[kind] if kind is not None else (well_known, foxglove_schema(well_known))
                 schema = self._foxglove.Schema(name=name, encoding="jsonschema",
                                                data=json.dumps(body).encode())
             channel = self._foxglove.Channel(topic, schema=schema, message_encoding="json")
@@ -57,10 +75,22 @@ class LiveView:
     def _forward(self) -> None:
         while (item := self._queue.get()) is not None:
             topic, payload = item
-            self._channel(topic).log(payload, log_time=time.time_ns())
+            if is_viewer_topic(topic):
+                continue  # the viewer's channels are ours; nobody sends them on the bus
+            message = decode(payload)
+            ns = self.timeline.of(message)
+            self._channel(topic).log(payload, log_time=ns)
+            for name, derived, at in self.viewer.on_message(topic, message, ns) if message else []:
+                self._log_viewer(name, derived, at)
+        for name, derived, at in self.viewer.flush():
+            self._log_viewer(name, derived, at)
+
+    def _log_viewer(self, name: str, message: dict[str, Any], ns: int) -> None:
+        self._channel(self.topics.viewer(name), FOXGLOVE_SCHEMAS[name]).log(encode(message), log_time=ns)
 
     def close(self) -> None:
         self._subscriber.undeclare()
         self._queue.put(None)
         self._thread.join(timeout=5.0)
+        self.relay.close()
         self.server.stop()

@@ -84,7 +84,7 @@ def three_d_panel(topics: Topics) -> dict[str, Any]:
 
 def link_fates_panel(topics: Topics, order: dict[int, list[int]]) -> dict[str, Any]:
     """One row per link j->i (0: the leader's pinning), its fate at every step."""
-    colours = {fate: "#%02x%02x%02x" % tuple(round(255 * c) for c in rgba[:3])
+    colours = {fate: "#" + "".join(f"{round(255 * c):02x}" for c in rgba[:3])
                for fate, rgba in FATE_COLOURS.items() if fate is not None}
     paths = []
     for i, sources in sorted(order.items()):

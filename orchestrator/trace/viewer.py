@@ -211,7 +211,7 @@ class ViewerChannels:
         return out
 
     def on_foreign(self, topic: str, ns: int) -> list[tuple[str, dict, int]]:
-        """A message the recorder filed as foreign: rejected traffic, in the log (not every one of a flood)."""
+        """A message filed as foreign: rejected traffic, in the log (not every one of a flood)."""
         self.foreign += 1
         if self.foreign > FOREIGN_LOGGED and self.foreign % 1000:
             return []

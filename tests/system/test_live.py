@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import socket
 import struct
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -20,43 +22,98 @@ SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 pytest.importorskip("foxglove")
 
 
-def test_live_view_streams_plant_states(tmp_path: Path, fmus: Path) -> None:
-    port = free_loopback_port()
-    run = subprocess.Popen(
+def start_live_run(tmp_path: Path, port: int) -> subprocess.Popen[str]:
+    return subprocess.Popen(
         [sys.executable, "-m", "orchestrator.cli", "run", "default", "--duration", "20", "--live",
          "--live-port", str(port), "--out", str(tmp_path / "run")],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+
+
+def connect(run: subprocess.Popen[str], port: int, subprotocols: list[str]) -> Any:
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            return websockets_sync.connect(f"ws://127.0.0.1:{port}", subprotocols=subprotocols,
+                                           open_timeout=2)
+        except OSError:
+            if run.poll() is not None:
+                raise AssertionError(f"cosim run exited {run.returncode}: "
+                                     f"{run.stderr.read()[-2000:]}") from None
+            assert time.monotonic() < deadline, "live view never came up"
+            time.sleep(0.3)
+
+
+def channels_until(ws: Any, topics: set[str]) -> dict[str, dict[str, Any]]:
+    """The channels advertised until every one of ``topics`` is, by topic."""
+    channels: dict[str, dict[str, Any]] = {}
+    while not topics <= set(channels):
+        frame = ws.recv(timeout=60)
+        if isinstance(frame, str):
+            message = json.loads(frame)
+            if message.get("op") == "advertise":
+                channels.update({c["topic"]: c for c in message["channels"]})
+    return channels
+
+
+def receive(ws: Any, channel_id: int, n: int) -> list[dict[str, Any]]:
+    ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channel_id}]}))
+    received = []
+    while len(received) < n:
+        frame = ws.recv(timeout=60)
+        if isinstance(frame, bytes) and frame[0] == 0x01:  # MessageData
+            subscription, _log_time = struct.unpack_from("<IQ", frame, 1)
+            assert subscription == 7
+            received.append(json.loads(frame[13:]))
+    return received
+
+
+def test_live_view_streams_plant_states(tmp_path: Path, fmus: Path) -> None:
+    port = free_loopback_port()
+    run = start_live_run(tmp_path, port)
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                ws = websockets_sync.connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS,
-                                             open_timeout=2)
-                break
-            except OSError:
-                assert time.monotonic() < deadline, "live view never came up"
-                time.sleep(0.3)
-        with ws:
-            channels: dict[str, int] = {}
+        with connect(run, port, SUBPROTOCOLS) as ws:
             state_topic = "cosim/default/plant/1/state"
-            while state_topic not in channels:
-                frame = ws.recv(timeout=30)
-                if isinstance(frame, str):
-                    message = json.loads(frame)
-                    if message.get("op") == "advertise":
-                        channels.update({c["topic"]: c["id"] for c in message["channels"]})
-            ws.send(json.dumps({"op": "subscribe",
-                                "subscriptions": [{"id": 7, "channelId": channels[state_topic]}]}))
-            received = []
-            while len(received) < 20:
-                frame = ws.recv(timeout=30)
-                if isinstance(frame, bytes) and frame[0] == 0x01:  # MessageData
-                    subscription, _log_time = struct.unpack_from("<IQ", frame, 1)
-                    assert subscription == 7
-                    received.append(json.loads(frame[13:]))
+            channels = channels_until(ws, {state_topic})
+            received = receive(ws, channels[state_topic]["id"], 20)
         steps = [m["step"] for m in received]
         assert all({"step", "t", "q", "qd"} <= set(m) for m in received)
         assert steps == sorted(steps) and len(set(steps)) == len(steps)
+    finally:
+        run.terminate()
+        run.wait(timeout=60)
+
+
+def port_in_time_wait() -> int:
+    """A loopback port whose last connection is in TIME_WAIT (its listener closed it first)."""
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        port = server.getsockname()[1]
+        client = socket.create_connection(("127.0.0.1", port))
+        accepted, _ = server.accept()
+        accepted.close()
+        time.sleep(0.05)
+        client.close()
+    return int(port)
+
+
+def test_live_view_takes_a_port_in_time_wait_and_speaks_both_subprotocols(tmp_path: Path,
+                                                                          fmus: Path) -> None:
+    port = port_in_time_wait()
+    run = start_live_run(tmp_path, port)
+    try:
+        scene, tf = "cosim/default/viz/scene", "cosim/default/viz/tf"
+        # the older name alone (older Foxglove and Lichtblick releases), then the newer alone
+        with connect(run, port, ["foxglove.websocket.v1"]) as ws:
+            assert ws.subprotocol == "foxglove.websocket.v1"
+            channels = channels_until(ws, {scene, tf})
+            assert channels[scene]["schemaName"] == "foxglove.SceneUpdate"
+            assert channels[tf]["schemaName"] == "foxglove.FrameTransforms"
+            updates = receive(ws, channels[scene]["id"], 2)
+        assert {e["id"] for e in updates[0]["entities"]} >= {"leader", "arm_1", "graph"}
+        with connect(run, port, ["foxglove.sdk.v1"]) as ws:
+            assert ws.subprotocol == "foxglove.sdk.v1"
+            channels_until(ws, {scene})
     finally:
         run.terminate()
         run.wait(timeout=60)
