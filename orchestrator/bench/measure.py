@@ -161,6 +161,30 @@ def reference_speed(steps: int, work: Path) -> float:
     return steps / result["wall_time_s"]
 
 
+def writer_cost(trace: Path, work: Path) -> dict[str, float]:
+    """CPU µs per step the trace writer spends on one step's messages (those of ``trace``), bare
+    (log time given, as the format tests write) and as runs write (the simulated timeline and the
+    viewer's channels: decoding each message, deriving the scene at `simulation.viewer_rate`)."""
+    from orchestrator.scenario import load
+    from orchestrator.trace.reader import TraceContents, iter_records
+    from orchestrator.trace.writer import TraceWriter
+
+    records = [(topic, m.data, m.log_time) for topic, m in iter_records(trace, TraceContents())
+               if "/viz/" not in topic]
+    steps = 1 + max(ns for _, _, ns in records) // 1_000_000
+    scenario = load("default", duration=steps * 0.001)
+    cost = {}
+    for name, options in (("bare", {}), ("timeline_and_viewer", {"scenario": scenario, "run_id": "bench"})):
+        writer = TraceWriter(work / f"writer-{name}.mcap", **options)  # type: ignore[arg-type]
+        started = time.process_time()
+        for topic, data, ns in records:
+            writer.write(topic, data, ns)
+        writer.finish()
+        cost[f"{name}_us_per_step"] = 1e6 * (time.process_time() - started) / steps
+    cost["viewer_extra_us_per_step"] = cost["timeline_and_viewer_us_per_step"] - cost["bare_us_per_step"]
+    return cost
+
+
 def fmu_cost(steps: int) -> dict[str, float]:
     """µs per do_step (set u, doStep, read q, qd, f) of each shipped plant."""
     from plant_fmu.adapter import PlantFMU
@@ -253,6 +277,7 @@ def run_bench(quick: bool, levers: bool = False) -> dict[str, Any]:
             "floor_3hop_p99_us": floor["p99_us"],
             "reference_steps_per_s": reference_speed(steps[5], work),
             "fmu_step_us": fmu_cost(5000),
+            "writer_cost": writer_cost(work / "trace.mcap", work),
             "lockstep": [],
             "realtime": [],
         }

@@ -66,7 +66,8 @@ def markdown(report: dict[str, Any]) -> str:
         f"p99 {report['floor_3hop_p99_us']:.0f} µs",
         f"- in-process reference (`default`, 5 followers): {report['reference_steps_per_s']:.0f} steps/s",
         "- FMU call per step (set u, doStep over 1 ms, read q, qd, f): "
-        + ", ".join(f"{k} {v:.1f} µs" for k, v in report["fmu_step_us"].items()), "",
+        + ", ".join(f"{k} {v:.1f} µs" for k, v in report["fmu_step_us"].items()),
+        *writer_cost_line(report), "",
         "| followers | recording | steps/s | ceiling steps/s | ratio to ceiling | step p50 [µs] | "
         "step p99 [µs] | sustainable --realtime period [ms] |",
         "|---|---|---|---|---|---|---|---|",
@@ -107,3 +108,13 @@ def write_section(text: str, path: Path = BENCHMARKS_MD) -> None:
         end = old.find("\n## ", start + len(SECTION))
         new = old[:start] + text + (old[end + 1:] if end >= 0 else "")
     path.write_text(new)
+
+
+def writer_cost_line(report: dict[str, Any]) -> list[str]:
+    """The trace writer's CPU per step (N = 5), bare and with the timeline and viewer channels."""
+    cost = report.get("writer_cost")
+    if not cost:  # a report from before the viewer's channels
+        return []
+    return [f"- trace writer per step (N = 5, CPU): {cost['bare_us_per_step']:.0f} µs bare, "
+            f"{cost['timeline_and_viewer_us_per_step']:.0f} µs with the simulated timeline and the "
+            f"viewer's channels at 50 Hz (+{cost['viewer_extra_us_per_step']:.0f} µs)"]

@@ -156,6 +156,16 @@ def event_log(event: dict[str, Any], ns: int) -> dict[str, Any]:
                        f"{event.get('kind', '')}: {event.get('message', '')}{where}")
 
 
+def link_fates(links: Any) -> dict[int, str]:
+    """source -> fate of a control message's `links`; whatever is malformed is left out (the
+    recorder hands over what the key's owner sent, and checks nothing else)."""
+    if not isinstance(links, list):
+        return {}
+    return {link["from"]: link["fate"] for link in links
+            if isinstance(link, dict) and isinstance(link.get("from"), int)
+            and link.get("fate") in FATE_COLOURS}
+
+
 def viewer_every(scenario: Scenario) -> int:
     """Steps between two scenes at `simulation.viewer_rate` Hz; 0: no scenes."""
     rate = scenario.simulation.viewer_rate
@@ -206,8 +216,7 @@ class ViewerChannels:
             if ref.kind in ("plant_state", "leader_state") and isinstance(message.get("q"), float | int):
                 self.q[LEADER if ref.node is None else ref.node] = float(message["q"])
             elif ref.kind == "agent_control" and ref.node is not None:
-                self.fates[ref.node] = {link.get("from"): link.get("fate")
-                                        for link in message.get("links") or [] if isinstance(link, dict)}
+                self.fates[ref.node] = link_fates(message.get("links"))
         return out
 
     def on_foreign(self, topic: str, ns: int) -> list[tuple[str, dict, int]]:

@@ -9,7 +9,7 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from orchestrator.bus.topics import topic_kind
+from orchestrator.bus.topics import is_viewer_topic, topic_kind
 from orchestrator.cli import main
 from orchestrator.trace.contract import SCHEMAS
 from orchestrator.trace.metrics import trace_metrics
@@ -54,6 +54,8 @@ def test_trace_round_trips_through_the_mcap_reader(trace_5s: Path) -> None:
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
         for schema, channel, message in reader.iter_messages():
+            if is_viewer_topic(channel.topic):
+                continue  # Foxglove's schemas: tests/system/test_foxglove.py
             kind = topic_kind(channel.topic)
             assert kind is not None, channel.topic
             assert channel.message_encoding == "json"
@@ -69,7 +71,8 @@ def test_trace_round_trips_through_the_mcap_reader(trace_5s: Path) -> None:
             if data["step"] % 250 == 0:  # full JSON-schema check on a sample
                 validators[kind].validate(data)
         metadata = {record.name for record in reader.iter_metadata()}
-    assert sum(counts.values()) == summary.statistics.message_count == 5000 * TOPICS_PER_STEP
+    # beside them 250 scenes and 250 sets of frames (5 s at 50 Hz)
+    assert sum(counts.values()) == summary.statistics.message_count - 500 == 5000 * TOPICS_PER_STEP
     assert len(counts) == TOPICS_PER_STEP
     assert set(counts.values()) == {5000}
     assert {"run", "scenario", "graph", "gains", "seeds", "versions"} <= metadata
@@ -84,7 +87,7 @@ def _payloads(trace: Path) -> list[tuple[str, bytes]]:
 def test_same_seed_same_bytes(tmp_path: Path, fmus: Path) -> None:
     first = _payloads(_reference(tmp_path / "a", 1.0, "--seed", "3"))
     second = _payloads(_reference(tmp_path / "b", 1.0, "--seed", "3"))
-    assert len(first) == 1000 * TOPICS_PER_STEP
+    assert len(first) == 1000 * TOPICS_PER_STEP + 100  # and 50 scenes and frames, the viewer's too
     assert first == second
     other = _payloads(_reference(tmp_path / "c", 1.0, "--seed", "4"))
     assert other != first  # the seed does reach the NN input layers
