@@ -4,6 +4,9 @@ Plot panels of the chapter's Figs 2-6, the 3D panel of the viewer's scene, the
 Log panel and a State Transitions panel of every link's fate, every message
 path built from the trace's own metadata (run id, graph, neurons) and, for the
 link fates, from the order of `links` in each agent's first control message.
+Paths name topics exactly as the trace does, with no leading slash
+(`cosim/<run>/plant/1/state.q`): Foxglove reads `/cosim/...` as a topic named
+with a slash, which the trace does not have.
 docs/TRACES.md, "Foxglove", describes each panel.
 """
 
@@ -22,7 +25,7 @@ PLOT_STYLE = {"showXAxisLabels": True, "showYAxisLabels": True, "showLegend": Tr
 
 def series(topic: str, field: str, label: str | None = None) -> dict[str, Any]:
     """A plot series on the log time, which is simulated time (docs/TRACES.md, "One timeline")."""
-    path = {"value": f"/{topic}.{field}", "enabled": True, "timestampMethod": "receiveTime"}
+    path = {"value": f"{topic}.{field}", "enabled": True, "timestampMethod": "receiveTime"}
     return {**path, "label": label} if label else path
 
 
@@ -64,7 +67,7 @@ def figure_panels(topics: Topics, followers: list[int], neurons: int) -> dict[st
                           [series(agent(first), f"W[{n}]", f"W_{n + 1}") for n in range(neurons)]),
         "Plot!fig6": plot(f"Fig 6: phase plane qd vs q (agent {first})",
                           [series(plant(first), "qd", f"qd_{first}")], xAxisVal="custom",
-                          xAxisPath={"value": f"/{plant(first)}.q", "enabled": True}),
+                          xAxisPath={"value": f"{plant(first)}.q", "enabled": True}),
     }
 
 
@@ -75,8 +78,7 @@ def three_d_panel(topics: Topics) -> dict[str, Any]:
         "cameraState": {"distance": 12.0, "perspective": True, "phi": 55.0, "thetaOffset": 45.0,
                         "target": [0, 0, 1], "targetOffset": [0, 0, 0], "targetOrientation": [0, 0, 0, 1],
                         "fovy": 45.0, "near": 0.01, "far": 5000.0},
-        "topics": {f"/{topics.viewer(SCENE)}": {"visible": True},
-                   f"/{topics.viewer(TRANSFORMS)}": {"visible": True}},
+        "topics": {topics.viewer(SCENE): {"visible": True}, topics.viewer(TRANSFORMS): {"visible": True}},
         "transforms": {}, "layers": {"grid": {"layerId": "foxglove.Grid", "visible": True,
                                               "frameId": WORLD, "size": 10, "divisions": 10}},
     }
@@ -90,7 +92,7 @@ def link_fates_panel(topics: Topics, order: dict[int, list[int]]) -> dict[str, A
     for i, sources in sorted(order.items()):
         for index, j in enumerate(sources):
             name = f"leader->{i} (pinning)" if j == 0 else f"{j}->{i}"
-            paths.append({"value": f"/{topics.agent_control(i)}.links[{index}].fate", "label": name,
+            paths.append({"value": f"{topics.agent_control(i)}.links[{index}].fate", "label": name,
                           "timestampMethod": "receiveTime",
                           "customStates": {"type": "discrete", "states": [
                               {"value": fate, "label": fate, "color": c} for fate, c in colours.items()]}})
@@ -115,7 +117,7 @@ def make_layout(trace: Path) -> dict[str, Any]:
     neurons = int((metadata.get("scenario") or {}).get("control", {}).get("neurons", 10))
     panels = figure_panels(topics, followers, neurons)
     panels["3D!scene"] = three_d_panel(topics)
-    panels["RosOut!log"] = {"topicToRender": f"/{topics.viewer(LOG)}", "searchTerms": [],
+    panels["RosOut!log"] = {"topicToRender": topics.viewer(LOG), "searchTerms": [],
                             "minLogLevel": 1, "nameFilter": {}}
     panels["StateTransitions!links"] = link_fates_panel(topics, link_order(trace, followers, topics))
     figures = split("column", [split("row", ["Plot!fig2q", "Plot!fig2qd", "Plot!fig2u"]),

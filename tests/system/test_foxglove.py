@@ -131,7 +131,7 @@ def test_every_path_of_a_generated_layout_exists_in_the_trace(distributed: Path,
     paths = layout_paths(layout)
     assert len(paths) > 60
     for path in paths:
-        topic, _, fields = path.lstrip("/").partition(".")
+        topic, _, fields = path.partition(".")  # Foxglove's topic: up to the first dot, as written
         assert topic in trace, path
         schema_name, message, _ = trace[topic][0]
         if fields:
@@ -140,7 +140,7 @@ def test_every_path_of_a_generated_layout_exists_in_the_trace(distributed: Path,
                 assert fields.split(".")[0].split("[")[0] in _schema_properties(distributed, topic)
     # each link-fate row names its link right: links[k].from is the source in the label
     for row in layout["configById"]["StateTransitions!links"]["paths"]:
-        topic, _, fields = row["value"].lstrip("/").partition(".")
+        topic, _, fields = row["value"].partition(".")
         source = resolve(trace[topic][0][1], fields.removesuffix(".fate") + ".from")
         assert row["label"].split("->")[0] == ("leader" if source == 0 else str(source))
 
