@@ -129,7 +129,7 @@ def test_every_path_of_a_generated_layout_exists_in_the_trace(distributed: Path,
         layout["configById"])
     trace = messages(distributed)
     paths = layout_paths(layout)
-    assert len(paths) > 60
+    assert len(paths) >= 60  # default: 48 plot series, 1 x axis, 2 in 3D, the log, 8 links
     for path in paths:
         topic, _, fields = path.partition(".")  # Foxglove's topic: up to the first dot, as written
         assert topic in trace, path
