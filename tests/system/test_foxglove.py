@@ -111,6 +111,12 @@ def test_viewer_rate_is_a_setting(tmp_path: Path, fmus: Path) -> None:
         assert len(topics["cosim/default/plant/1/state"]) == 200  # the lockstep's own unchanged
 
 
+def test_a_negative_viewer_rate_is_refused_in_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["validate", "default", "--set", "simulation.viewer_rate=-1"]) == 2
+    err = capsys.readouterr().err
+    assert "simulation.viewer_rate" in err and err.count("\n") == 1
+
+
 def resolve(message: Any, path: str) -> Any:
     """A Foxglove message path's fields (`a.b[2].c`) in one decoded message; KeyError if absent."""
     value = message
