@@ -5,8 +5,10 @@ answers HTTP 400 to a client offering only the older `foxglove.websocket.v1`
 (older Foxglove and Lichtblick releases, other tools), although Foxglove says
 the two are the same protocol under two names. Its listener also binds without
 SO_REUSEADDR, so a port whose last connection is still in TIME_WAIT is refused
-for a minute after a run. So the SDK server listens on a private loopback port
-and this relay owns the user's port: it binds with SO_REUSEADDR, renames the
+for a minute after a run (Linux lets such a port be bound again only if the new
+listener and the one the old connection came from both set it). So the SDK
+server listens on a private loopback port and this relay owns the user's port:
+it binds with SO_REUSEADDR, renames the
 old subprotocol to the new one in the client's handshake (and back in the
 server's answer, which the client checks), then copies bytes both ways. The
 frames themselves do not depend on the name.

@@ -84,8 +84,11 @@ def test_live_view_streams_plant_states(tmp_path: Path, fmus: Path) -> None:
 
 
 def port_in_time_wait() -> int:
-    """A loopback port whose last connection is in TIME_WAIT (its listener closed it first)."""
+    """A loopback port whose last connection is in TIME_WAIT: its listener closed it first, as the
+    live view of an earlier run does when it stops. That listener set SO_REUSEADDR, as the live
+    view's does (Linux lets a port in TIME_WAIT be bound again only if both sockets set it)."""
     with socket.socket() as server:
+        server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         server.bind(("127.0.0.1", 0))
         server.listen()
         port = server.getsockname()[1]
