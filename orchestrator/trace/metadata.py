@@ -12,6 +12,13 @@ from agents.graph import theorem_gains
 from orchestrator.scenario import Scenario
 from orchestrator.trace.writer import TraceWriter
 
+# what a trace's MCAP times mean (docs/TRACES.md, "One timeline")
+TIMELINES = {
+    "reference": {"log_time": "simulated time of the message's step", "publish_time": "the log time"},
+    "recorded": {"log_time": "simulated time of the message's step",
+                 "publish_time": "wall clock when the recorder received it"},
+}
+
 
 def software_versions() -> dict[str, str]:
     versions = {"python": platform.python_version()}
@@ -57,7 +64,8 @@ def write_run_metadata(
     participants: list[dict[str, Any]] | None = None,
 ) -> None:
     writer.metadata("run", {"run_id": run_id, "mode": mode, "source": scenario.source,
-                            "steps": scenario.steps, "step": scenario.h})
+                            "steps": scenario.steps, "step": scenario.h,
+                            "timeline": TIMELINES["reference" if mode == "reference" else "recorded"]})
     writer.metadata("scenario", scenario.document)
     writer.metadata("graph", graph_record(scenario))
     writer.metadata("gains", gains_report(scenario))

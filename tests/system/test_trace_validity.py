@@ -21,7 +21,7 @@ import pytest
 from mcap.records import SummaryOffset
 from mcap.stream_reader import StreamReader
 
-from orchestrator.trace.reader import TraceContents, iter_records
+from orchestrator.trace.reader import TraceContents, iter_records, read_metadata
 from orchestrator.trace.repair import repair
 from tests.helpers.cosim import REPO, truncate
 
@@ -106,6 +106,10 @@ def test_pymcap_cli_doctor(kind: str, traces: dict[str, Path]) -> None:
     errors = [f for f in lines if f.get("type") == "finding"
               and f.get("severity") in ("error", "warning")]
     ignorable = [f for f in errors if f["code"] == "SUMMARY_OFFSET_WITHOUT_GROUP"]
+    if read_metadata(traces[kind])["run"]["timeline"]["publish_time"].startswith("wall clock"):
+        # our convention, not a defect: log time is simulated time, publish time the wall clock of
+        # arrival, so every recorded message is "published" after it is "logged" (docs/TRACES.md)
+        ignorable += [f for f in errors if f["code"] == "MESSAGE_PUBLISH_TIME_AFTER_LOG_TIME"]
     assert [f for f in errors if f not in ignorable] == []
     if ignorable:
         assert empty_summary_offsets(traces[kind]) == [10]  # ATTACHMENT_INDEX, empty
