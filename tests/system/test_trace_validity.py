@@ -105,13 +105,13 @@ def test_pymcap_cli_doctor(kind: str, traces: dict[str, Path]) -> None:
     lines = [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
     errors = [f for f in lines if f.get("type") == "finding"
               and f.get("severity") in ("error", "warning")]
-    ignorable = [f for f in errors if f["code"] == "SUMMARY_OFFSET_WITHOUT_GROUP"]
+    ignored_codes = {"SUMMARY_OFFSET_WITHOUT_GROUP"}
     if read_metadata(traces[kind])["run"]["timeline"]["publish_time"].startswith("wall clock"):
         # our convention, not a defect: log time is simulated time, publish time the wall clock of
         # arrival, so every recorded message is "published" after it is "logged" (docs/TRACES.md)
-        ignorable += [f for f in errors if f["code"] == "MESSAGE_PUBLISH_TIME_AFTER_LOG_TIME"]
-    assert [f for f in errors if f not in ignorable] == []
-    if ignorable:
+        ignored_codes.add("MESSAGE_PUBLISH_TIME_AFTER_LOG_TIME")
+    assert [f for f in errors if f["code"] not in ignored_codes] == []
+    if any(f["code"] == "SUMMARY_OFFSET_WITHOUT_GROUP" for f in errors):
         assert empty_summary_offsets(traces[kind]) == [10]  # ATTACHMENT_INDEX, empty
     assert any(f.get("type") == "summary" and f.get("complete") for f in lines)
 
