@@ -208,6 +208,9 @@ def _check_values(source: str, data: dict[str, Any], graph: Graph) -> None:
     if not (math.isfinite(sim["metrics_window"]) and sim["metrics_window"] > 0):
         raise ScenarioError(f"{source}: simulation.metrics_window: must be finite and > 0, "
                             f"got {sim['metrics_window']}")
+    if not (math.isfinite(sim["viewer_rate"]) and sim["viewer_rate"] >= 0):
+        raise ScenarioError(f"{source}: simulation.viewer_rate: must be finite and >= 0 "
+                            f"(0: no 3D scene), got {sim['viewer_rate']}")
     periods = duration / h
     if not math.isfinite(periods):  # 1e300 s in 1e-300 s periods
         raise ScenarioError(f"{source}: simulation.duration: {duration} s is too many {h} s periods")
