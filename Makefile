@@ -32,13 +32,20 @@ NODE_VALIDATOR := build/node/node_modules/@mcap/core
 $(NODE_VALIDATOR):
 	npm install --prefix build/node --no-audit --no-fund @mcap/core @foxglove/wasm-zstd
 
+FOXGLOVE_SCHEMAS := build/foxglove-schemas/node_modules/@foxglove/schemas
+
+# Foxglove's published JSON Schemas, which tests/system/test_foxglove.py checks the trace's
+# well-known messages against
+$(FOXGLOVE_SCHEMAS):
+	npm install --prefix build/foxglove-schemas --no-audit --no-fund @foxglove/schemas@2
+
 # ruff, and the layer contracts of pyproject.toml (docs/ARCHITECTURE.md)
 lint: $(STAMP)
 	$(BIN)/ruff check agents leader orchestrator plant_fmu tests scripts
 	$(BIN)/lint-imports --no-cache
 
 # tests/unit (pure functions, FMUs in-process) and tests/system (processes, the bus, traces)
-test: lint $(FMUS) $(NODE_VALIDATOR)
+test: lint $(FMUS) $(NODE_VALIDATOR) $(FOXGLOVE_SCHEMAS)
 	$(BIN)/python -m pytest -q
 
 reference: $(FMUS)

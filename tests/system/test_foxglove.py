@@ -25,14 +25,11 @@ SCHEMAS_DIR = REPO / "build" / "foxglove-schemas"
 @pytest.fixture(scope="module")
 def foxglove_schemas() -> dict[str, Any]:
     """Foxglove's published JSON Schemas, by name, from the registry's `@foxglove/schemas` package."""
-    node, npm = shutil.which("node"), shutil.which("npm")
-    if not node or not npm:
-        pytest.skip("node/npm not installed")
-    if not (SCHEMAS_DIR / "node_modules" / "@foxglove" / "schemas").exists():
-        done = subprocess.run([npm, "install", "--prefix", str(SCHEMAS_DIR), "--no-audit", "--no-fund",
-                               "@foxglove/schemas@2"], capture_output=True, text=True, timeout=300)
-        if done.returncode != 0:
-            pytest.skip(f"npm install @foxglove/schemas failed: {done.stderr.strip()[-200:]}")
+    node = shutil.which("node")
+    if not node or not (SCHEMAS_DIR / "node_modules" / "@foxglove" / "schemas").exists():
+        # installed by `make test` (Makefile FOXGLOVE_SCHEMAS); a check never made must not pass
+        pytest.fail("Foxglove's schemas are not installed: run `make test`, or `npm install --prefix "
+                    "build/foxglove-schemas @foxglove/schemas@2`")
     script = "console.log(JSON.stringify(require('@foxglove/schemas/jsonschema')))"
     dump = subprocess.run([node, "-e", script], cwd=SCHEMAS_DIR, capture_output=True, text=True,
                           check=True)
