@@ -59,7 +59,7 @@ class AgentProcess:
         inbox.subscribe(self.own_key)
         for key in self.source_of:
             inbox.subscribe(key)
-        inbox.subscribe(topics.events)
+        inbox.subscribe(topics.end)  # the orchestrator's events: the end, lost agents
         self.me.watch_peers()
 
     def _sender_of(self, key: str) -> str:
@@ -87,7 +87,7 @@ class AgentProcess:
         if not self.me.sent_by(received, self._sender_of(key)):
             self.me.reject(key, "not sent by the participant that owns this key")
             return
-        if key == self.me.topics.events:
+        if key == self.me.topics.end:
             if self.me.is_end(received):
                 raise RunOver("end of run", 0)
             event = decode(received.payload) or {}

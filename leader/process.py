@@ -21,7 +21,7 @@ def run_leader(scenario: Scenario, run_id: str, endpoint: str,
     me = Participant("leader", run_id, endpoint)
     topics = me.topics
     me.inbox.subscribe(topics.clock)
-    me.inbox.subscribe(topics.events)
+    me.inbox.subscribe(topics.end)
     me.watch_peers()
     me.announce()
     code = 0
@@ -44,7 +44,7 @@ def run_leader(scenario: Scenario, run_id: str, endpoint: str,
             if not me.sent_by(received, "orchestrator"):
                 me.reject(received.key, "not sent by the orchestrator")
                 continue
-            if received.key == topics.events:
+            if received.key == topics.end:
                 if me.is_end(received):
                     break
                 continue

@@ -33,11 +33,52 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM, turned into an exception so that every `finally` runs."""
 
 
+class _SignalsDeferred:
+    """``with signals_deferred:`` - SIGTERM and SIGINT that arrive inside the block take effect
+    at its end, so that what the block does is all done or not at all.
+
+    For a message sent and counted (`orchestrator.bus.mailbox.Outbox.put`: a SIGTERM between
+    the two made the recorder find one message more than was counted) and for a child process
+    started and filed (the launcher's `Children.start`). Every handler this project installs
+    asks `defer` first; nesting is allowed.
+    """
+
+    def __init__(self) -> None:
+        self.depth = 0
+        self.pending: int | None = None
+
+    def defer(self, signum: int) -> bool:
+        """Inside a block: remember ``signum`` for its end and tell the handler to do nothing."""
+        if self.depth:
+            self.pending = signum
+            return True
+        return False
+
+    def __enter__(self) -> None:
+        self.depth += 1
+
+    def __exit__(self, *_exc: object) -> None:
+        self.depth -= 1
+        if not self.depth and self.pending is not None:
+            signum, self.pending = self.pending, None
+            signal.raise_signal(signum)  # the handler now runs, outside the block
+
+
+signals_deferred = _SignalsDeferred()
+
+
 def exit_cleanly_on_sigterm() -> None:
+    """SIGTERM raises `Terminated` and SIGINT `KeyboardInterrupt`, both where the process is
+    (so that every `finally` runs) but never inside a `signals_deferred` block."""
     def handler(signum: int, _frame: Any) -> None:
+        if signals_deferred.defer(signum):
+            return
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
         raise Terminated(f"signal {signum}")
 
     signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
 
 
 def interrupted_exit_code(interrupt: BaseException) -> int:

@@ -15,6 +15,8 @@ from typing import Any
 
 import zenoh
 
+from orchestrator.errors import signals_deferred
+
 CHANNEL_CAPACITY = 1 << 16  # samples a channel holds before Zenoh waits for our thread to drain it
 
 
@@ -116,8 +118,9 @@ class Outbox:
             )
             self._publishers[key] = publisher
             self.counts[key] = 0
-        publisher.put(payload, attachment=self.attachment)
-        self.counts[key] += 1
+        with signals_deferred:  # a SIGTERM between the two would leave a message uncounted
+            publisher.put(payload, attachment=self.attachment)
+            self.counts[key] += 1
 
     def close(self) -> None:
         for publisher in self._publishers.values():

@@ -139,13 +139,13 @@ class Participant:
 
     def event(self, level: str, kind: str, message: str, step: int | None = None,
               t: float | None = None, **extra: Any) -> None:
-        self.outbox.put(self.topics.events, encode(
+        self.outbox.put(self.topics.events(self.name), encode(
             {"t": t, "step": step, "level": level, "source": self.name, "kind": kind,
              "message": message, **extra}))
 
     def is_end(self, received: Received) -> dict[str, Any] | None:
         """The orchestrator's end-of-run event, if this sample is it."""
-        if received.key != self.topics.events or not self.sent_by(received, "orchestrator"):
+        if received.key != self.topics.end or not self.sent_by(received, "orchestrator"):
             return None
         event = decode(received.payload)
         if event and event.get("kind") == END and event.get("source") == "orchestrator":

@@ -2,17 +2,22 @@
 
 Multicast scouting is off (it finds nothing on this kind of machine):
 endpoints are always explicit. Off loopback the session is mutual TLS
-(`tls_config`), as `orchestrator.bus.policy` requires.
+(`tls_config`), as `orchestrator.bus.policy` requires. A router given users
+admits only them, each with its own rights (`orchestrator.bus.access`); a
+client logs in with the process's credentials (`use_credentials`).
 """
 
 from __future__ import annotations
 
 import json
 import socket
+import tempfile
+from pathlib import Path
 from typing import Any
 
 import zenoh
 
+from orchestrator.bus.access import access_control, users_text, write_private
 from orchestrator.bus.policy import TlsFiles, is_loopback
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -57,6 +62,13 @@ class BusConnectError(zenoh.ZError, ConnectionError):
 
 
 _process_tls: TlsFiles | None = None  # this process's identity, set once by its command line
+_process_login: dict[str, str] | None = None  # {"user", "password"} of this process, if any
+
+
+def use_credentials(user: str, password: str) -> None:
+    """Log every later `open_session` of this process in as ``user``."""
+    global _process_login
+    _process_login = {"user": user, "password": password}
 
 
 def use_tls(tls: TlsFiles | None) -> None:
@@ -88,9 +100,28 @@ def _with_tls(config: zenoh.Config, tls: TlsFiles | None) -> zenoh.Config:
     return config
 
 
+_opened: list[zenoh.Session] = []  # every session this process opened, for close_all_sessions
+
+
+def close_all_sessions() -> None:
+    """Close every session this process opened and has not closed yet.
+
+    A session's callbacks run on Python threads of zenoh's own that are not
+    daemons: a process that leaves a session open waits for them for ever at
+    exit (in ``threading._shutdown``). The command line calls this last, so
+    that a process ends in bounded time whatever exception it ends on.
+    """
+    while _opened:
+        session = _opened.pop()
+        if not session.is_closed():
+            session.close()
+
+
 def _open(config: zenoh.Config, endpoint: str) -> zenoh.Session:
     try:
-        return zenoh.open(config)
+        session = zenoh.open(config)
+        _opened.append(session)
+        return session
     except zenoh.ZError as exc:
         hint = " (is the router up, and are the certificates signed by its CA?)" if endpoint.startswith(
             "tls/") else " (is the router up?)"
@@ -109,10 +140,28 @@ def open_session(endpoint: str, tls: TlsFiles | None = None, mesh: bool = False)
     if mesh and is_loopback(endpoint):
         config = session_config(connect=[endpoint], listen=["tcp/127.0.0.1:0"], mode="peer")
         config.insert_json5("scouting/gossip/enabled", "true")
-        return _open(_with_tls(config, tls), endpoint)
-    return _open(_with_tls(session_config(connect=[endpoint], mode="client"), tls), endpoint)
+    else:
+        config = session_config(connect=[endpoint], mode="client")
+    if _process_login is not None:
+        config.insert_json5("transport/auth/usrpwd", json.dumps(_process_login))
+    return _open(_with_tls(config, tls), endpoint)
 
 
-def open_router(listen: str, tls: TlsFiles | None = None) -> zenoh.Session:
-    """The run's listening endpoint: a session in router mode (mutual TLS when given ``tls``)."""
-    return _open(_with_tls(session_config(listen=[listen], mode="router"), tls or _process_tls), listen)
+def open_router(listen: str, tls: TlsFiles | None = None, users: dict[str, str] | None = None,
+                run_id: str = "*") -> zenoh.Session:
+    """The run's listening endpoint: a session in router mode (mutual TLS when given ``tls``).
+
+    With ``users`` (name -> password) it admits only them, with the rights of
+    `orchestrator.bus.access.access_control` on run ``run_id``. Zenoh reads the
+    users from a file: it lives, readable by this user only, in a private folder
+    only while the router opens (Zenoh reads it then, once), and is removed at once.
+    """
+    config = _with_tls(session_config(listen=[listen], mode="router"), tls or _process_tls)
+    if users is None:
+        return _open(config, listen)
+    config.insert_json5("access_control", json.dumps(access_control(users, run_id)))
+    with tempfile.TemporaryDirectory(prefix="cosim-users-") as private:  # mode 0700
+        dictionary = Path(private) / "users"
+        write_private(dictionary, users_text(users))
+        config.insert_json5("transport/auth/usrpwd", json.dumps({"dictionary_file": str(dictionary)}))
+        return _open(config, listen)

@@ -10,12 +10,16 @@ Every message of run R is published under ``cosim/R/...``:
 | ``cosim/R/leader/state``     | `leader_state`  | leader |
 | ``cosim/R/agent/<i>/state``  | `agent_state`   | agent-<i> |
 | ``cosim/R/agent/<i>/control``| `agent_control` | agent-<i> |
-| ``cosim/R/events``           | `event`         | anyone of the run |
+| ``cosim/R/events/<process>`` | `event`         | <process> |
 | ``cosim/R/count/<process>``  | `count`         | <process> |
 
 Liveliness tokens live apart, under ``cosim-alive/R/<process>/<nonce>``, and so
 do the recorder's receipts of each process's counts, ``cosim-ack/R/<process>``
 (owner: recorder); neither is ever recorded. docs/ARCHITECTURE.md shows the step sequence.
+Each key has one owner, so that the router can enforce who may publish it
+(`orchestrator.bus.access`); that is why every process has its own events key.
+Traces written before that have one ``cosim/R/events`` key; it still reads as
+`event`, with no owner.
 """
 
 from __future__ import annotations
@@ -57,8 +61,8 @@ def parse_topic(topic: str) -> TopicRef | None:
         return TopicRef(run_id, kind, short)
     if len(rest) == 3 and rest[1].isdecimal() and (rest[0], rest[2]) in _NODE_KINDS:
         return TopicRef(run_id, _NODE_KINDS[(rest[0], rest[2])], short, node=int(rest[1]))
-    if len(rest) == 2 and rest[0] == "count" and rest[1]:
-        return TopicRef(run_id, "count", short, process=rest[1])
+    if len(rest) == 2 and rest[0] in ("count", "events") and rest[1]:
+        return TopicRef(run_id, "count" if rest[0] == "count" else "event", short, process=rest[1])
     return None
 
 
@@ -90,7 +94,7 @@ def topic_owner(topic: str) -> str | None:
         return "leader"
     if rest[0] == "agent" and len(rest) > 1:
         return f"agent-{rest[1]}"
-    if rest[0] == "count" and len(rest) > 1:
+    if rest[0] in ("count", "events") and len(rest) > 1:
         return rest[1]
     return None
 
@@ -111,7 +115,8 @@ class Topics:
         self.all = f"{self.prefix}/**"
         self.clock = f"{self.prefix}/clock"
         self.leader_state = f"{self.prefix}/leader/state"
-        self.events = f"{self.prefix}/events"
+        self.all_events = f"{self.prefix}/events/*"
+        self.end = self.events("orchestrator")  # where the end of the run is said
         self.all_controls = f"{self.prefix}/agent/*/control"
 
     def plant_state(self, i: int) -> str:
@@ -125,6 +130,10 @@ class Topics:
 
     def agent_control(self, i: int) -> str:
         return f"{self.prefix}/agent/{i}/control"
+
+    def events(self, process: str) -> str:
+        """Where ``process`` publishes its warnings, faults and lifecycle events."""
+        return f"{self.prefix}/events/{process}"
 
     def count(self, process: str) -> str:
         return f"{self.prefix}/count/{process}"

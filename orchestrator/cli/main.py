@@ -149,6 +149,17 @@ def _run(argv: list[str] | None) -> int:
         return EXIT_BAD_INPUT
     except KeyboardInterrupt as interrupt:  # Ctrl-C, or SIGTERM (errors.Terminated)
         return interrupted_exit_code(interrupt)
+    finally:
+        _close_sessions()
+
+
+def _close_sessions() -> None:
+    """Close what a command left open of its Zenoh sessions, whatever it ended on (an
+    uncaught exception included): else the process waits for zenoh's threads for ever at exit.
+    Looked up, not imported: commands that never touch the bus do not load Zenoh for this."""
+    session = sys.modules.get("orchestrator.bus.session")
+    if session is not None:
+        session.close_all_sessions()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -71,6 +71,28 @@ def _security_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--tls-key", type=Path, default=None, metavar="PEM", help="its private key")
     g.add_argument("--insecure", action="store_true",
                    help="allow plain tcp/ off loopback (unauthenticated; a trusted network only)")
+    g.add_argument("--password-file", type=Path, default=None, metavar="FILE",
+                   help="log in to a router that has users (cosim router --users) with the password "
+                        "in FILE (owner-only); - reads it from stdin, as cosim run hands it over")
+
+
+def _log_in(args: argparse.Namespace, name: str) -> None:
+    """This process's login, if it was given a password: its participant name is its user name."""
+    from orchestrator.bus.access import CredentialsError, read_password
+    from orchestrator.bus.session import use_credentials
+
+    if args.password_file is None:
+        return
+    if str(args.password_file) == "-":
+        password = sys.stdin.readline().strip()
+        if not password:
+            raise UsageError("--password-file -: no password on stdin")
+    else:
+        try:
+            password = read_password(args.password_file)
+        except CredentialsError as exc:
+            raise UsageError(f"--password-file: {exc}") from None
+    use_credentials(name, password)
 
 
 def _secure_bus(args: argparse.Namespace, endpoint: str, option: str = "--endpoint") -> None:
@@ -93,10 +115,12 @@ def _load(args: argparse.Namespace) -> tuple[Scenario, str]:
     return scenario, args.run_id or run_id_of(scenario.name)
 
 
-def _start_process(args: argparse.Namespace) -> tuple[Scenario, str]:
-    """What every process of a run does first: SIGTERM as an exception, the bus policy, the scenario."""
+def _start_process(args: argparse.Namespace, name: str) -> tuple[Scenario, str]:
+    """What every process of a run does first: SIGTERM as an exception, the bus policy and login,
+    the scenario."""
     exit_cleanly_on_sigterm()
     _secure_bus(args, args.endpoint)  # before anything is loaded or opened
+    _log_in(args, name)
     return _load(args)
 
 
@@ -104,7 +128,7 @@ def cmd_orchestrator(args: argparse.Namespace) -> int:
     from orchestrator.run.lockstep import Orchestrator
     from orchestrator.run.pacing import percentiles_us
 
-    scenario, run_id = _start_process(args)
+    scenario, run_id = _start_process(args, "orchestrator")
     extra: dict[str, Any] = {}
     if args.bare:
         from orchestrator.bench.bare import bare_plants
@@ -123,7 +147,7 @@ def cmd_orchestrator(args: argparse.Namespace) -> int:
 def cmd_agent(args: argparse.Namespace) -> int:
     from agents.process import AgentProcess
 
-    scenario, run_id = _start_process(args)
+    scenario, run_id = _start_process(args, f"agent-{args.id}")
     if args.id not in scenario.followers:
         raise UsageError(f"--id {args.id}: the scenario's followers are 1..{len(scenario.followers)}")
     node = None
@@ -137,7 +161,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
 def cmd_leader(args: argparse.Namespace) -> int:
     from leader.process import run_leader
 
-    scenario, run_id = _start_process(args)
+    scenario, run_id = _start_process(args, "leader")
     generator = None
     if args.bare:
         from orchestrator.bench.bare import bare_leader
@@ -149,7 +173,7 @@ def cmd_leader(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     from orchestrator.run.recorder import Recorder
 
-    scenario, run_id = _start_process(args)
+    scenario, run_id = _start_process(args, "recorder")
     prepare_out(args.out, scenario.name, force=True)
     writer = None
     if args.bare:
@@ -170,12 +194,14 @@ def cmd_router(args: argparse.Namespace) -> int:
 
     exit_cleanly_on_sigterm()
     _secure_bus(args, args.listen, option="--listen")
+    users = _users(args.users)
     recording = None
     if args.record is not None:
         scenario, run_id = _load(args)
         prepare_out(args.record, scenario.name, force=True, option="--record")
-    session = open_router(args.listen)
-    how = "mutual TLS" if args.tls_ca else "no authentication"
+    session = open_router(args.listen, users=users)
+    how = ("mutual TLS" if args.tls_ca else "no TLS") + (
+        f", {len(users)} users with their own keys" if users else ", no users: anyone may publish")
     print(f"zenoh router listening on {args.listen} ({how}); Ctrl-C to stop", flush=True)
     if args.record is not None:
         recording = RecorderThread(scenario, run_id, args.record, session)
@@ -193,6 +219,31 @@ def cmd_router(args: argparse.Namespace) -> int:
         if recording is not None:
             recording.finish(timeout=0.0)
         session.close()
+    return 0
+
+
+def _users(path: Path | None) -> dict[str, str] | None:
+    from orchestrator.bus.access import CredentialsError, read_users
+
+    if path is None:
+        return None
+    try:
+        return read_users(path)
+    except CredentialsError as exc:
+        raise UsageError(f"--users: {exc}") from None
+
+
+def cmd_credentials(args: argparse.Namespace) -> int:
+    from orchestrator.bus.access import new_passwords, participant_names, users_text, write_private
+
+    scenario = load_scenario(args, loss=None)
+    args.out.mkdir(parents=True, exist_ok=True)
+    passwords = new_passwords(participant_names(scenario.followers))
+    write_private(args.out / "users", users_text(passwords))
+    for name, password in passwords.items():
+        write_private(args.out / f"{name}.password", password + "\n")
+    print(f"{args.out / 'users'}: for cosim router --users; "
+          f"{args.out}/NAME.password: for each process's --password-file ({len(passwords)} participants)")
     return 0
 
 
@@ -222,10 +273,16 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UsageError(f"--port {args.port}: port already in use on 127.0.0.1")
     if args.live and port_in_use("127.0.0.1", args.live_port):
         raise UsageError(f"--live-port {args.live_port}: port already in use on 127.0.0.1")
+    from orchestrator.bus.access import new_passwords, participant_names
+
+    names = participant_names(scenario.followers)
+    passwords = _users(args.users) or new_passwords(names)
+    if missing := [n for n in names if n not in passwords]:
+        raise UsageError(f"--users {args.users}: no password for {', '.join(missing)}")
     with claim_out(args.out, scenario.name, args.force) as out:
         endpoint = f"tcp/127.0.0.1:{args.port or free_loopback_port()}"
         outcome = launch(RunRequest(scenario, run_id, out, endpoint,
-                                    _child_arguments(args, scenario, run_id, endpoint),
+                                    _child_arguments(args, scenario, run_id, endpoint), passwords,
                                     realtime=args.realtime, realtime_policy=args.realtime_policy,
                                     live_port=args.live_port if args.live else None))
         summary_path = write_summary(out, outcome.summary) if outcome.summary is not None else None
@@ -272,7 +329,16 @@ def add_commands(sub: Any) -> None:
     p.add_argument("--live-port", type=port_argument, default=8765, help="port of --live (default 8765)")
     p.add_argument("--port", type=port_argument, default=None,
                    help="loopback port to listen on (default: free)")
+    p.add_argument("--users", type=Path, default=None, metavar="FILE",
+                   help="the run's users and passwords (cosim credentials; owner-only) instead of "
+                        "fresh ones, e.g. to attach a process of your own as one of them")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("credentials", help="a users file for cosim router --users and one password "
+                       "file per process (--password-file), for runs started by hand")
+    scenario_arguments(p)
+    p.add_argument("--out", type=Path, required=True, help="folder for users and NAME.password")
+    p.set_defaults(func=cmd_credentials)
 
     p = sub.add_parser("orchestrator", help="the lockstep master (one process of a run)")
     _process_arguments(p)
@@ -310,5 +376,8 @@ def add_commands(sub: Any) -> None:
     loss_argument(p)
     p.add_argument("--run-id", type=run_id_argument, default=None,
                    help="run id: letters, digits, _ and - (default: the scenario's name)")
+    p.add_argument("--users", type=Path, default=None, metavar="FILE",
+                   help="admit only these users (cosim credentials), each publishing only its own "
+                        "keys; without it anyone who reaches the router may publish anything")
     _security_arguments(p)
     p.set_defaults(func=_bus_guarded(cmd_router, client=False))

@@ -13,6 +13,9 @@ import zenoh
 
 from orchestrator.bus.codec import clock_message, decode
 from orchestrator.bus.topics import Topics
+from orchestrator.errors import Terminated, signals_deferred
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 class Children:
@@ -21,15 +24,54 @@ class Children:
     def __init__(self, logs: Path) -> None:
         self.logs = logs
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.stopping = False  # the run is over or being stopped: clean-up has begun
 
-    def start(self, name: str, argv: list[str]) -> None:
+    def take_signals(self) -> dict[int, Any]:
+        """Make SIGINT and SIGTERM ours (`on_signal`) for the run; the handlers they had."""
+        return {signum: signal.signal(signum, self.on_signal) for signum in SIGNALS}
+
+    def give_back_signals(self, previous: dict[int, Any]) -> None:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+    def on_signal(self, signum: int, _frame: Any) -> None:
+        """The first Ctrl-C or SIGTERM stops the run (raised where the run is, so that its
+        clean-up runs); any later one, which may land inside that clean-up, kills every child
+        at once, so that no signal can leave a child behind.
+
+        The flag is set here, in the handler, so that no second signal can find it unset.
+        """
+        if signals_deferred.defer(signum):
+            return
+        if not self.stopping:
+            self.stopping = True
+            raise (Terminated if signum == signal.SIGTERM else KeyboardInterrupt)(f"signal {signum}")
+        print(f"\nsignal {signum} during clean-up: killing the run's processes", file=sys.stderr,
+              flush=True)
+        self.kill_all()
+
+    def kill_all(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.kill()
+
+    def start(self, name: str, argv: list[str], secret: str | None = None) -> None:
+        """``secret``: one line written to the child's stdin, which is then closed."""
         log = open(self.logs / f"{name}.log", "wb")  # noqa: SIM115 - owned by the child
-        self.procs[name] = subprocess.Popen(
-            [sys.executable, "-m", "orchestrator.cli", *argv],
-            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-            start_new_session=True,  # Ctrl-C reaches us only; we stop them in order
-        )
+        with signals_deferred:  # a child started but not filed here would never be stopped
+            proc = self.procs[name] = subprocess.Popen(
+                [sys.executable, "-m", "orchestrator.cli", *argv],
+                stdout=log, stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL if secret is None else subprocess.PIPE,
+                start_new_session=True,  # Ctrl-C reaches us only; we stop them in order
+            )
         log.close()
+        if proc.stdin is not None:
+            try:  # a few bytes into an empty pipe: never blocks
+                proc.stdin.write(secret.encode() + b"\n")  # type: ignore[union-attr]
+                proc.stdin.close()
+            except BrokenPipeError:
+                pass  # the child is gone already; supervision says why
 
     def failed(self) -> list[str]:
         return [n for n, p in self.procs.items() if p.poll() is not None and p.returncode != 0]
@@ -71,7 +113,7 @@ class Progress:
     def __init__(self, session: zenoh.Session, topics: Topics, steps: int, h: float,
                  processes: int) -> None:
         self.subscriber = session.declare_subscriber(topics.clock, zenoh.handlers.RingChannel(1))
-        self.events = session.declare_subscriber(topics.events, zenoh.handlers.FifoChannel(1024))
+        self.events = session.declare_subscriber(topics.all_events, zenoh.handlers.FifoChannel(1024))
         self.steps, self.h, self.processes = steps, h, processes
         self.started = time.monotonic()
         self.last_step = -1

@@ -2,11 +2,14 @@
 
 Order: router and recorder (both in this process: the recorder subscribes on
 the router's own session, so its copy of each message never crosses a
-socket), then the leader, the agents and the orchestrator as processes. The
-orchestrator waits for everyone's liveliness token before step 0. When it
-exits, the others finish by themselves (the end-of-run event); whatever is
-still running after a grace period is terminated, so no process is left.
-The command line prints what `launch` returns (`Outcome`).
+socket; the router admits only the run's participants, each with a fresh
+password and rights on its own keys only), then the leader, the agents and
+the orchestrator as processes, each handed its password on its stdin. The orchestrator waits for everyone's
+liveliness token before step 0. When it exits, the others finish by
+themselves (the end-of-run event); whatever is still running after a grace
+period is terminated, so no process is left. A signal during that clean-up
+kills what is left at once (`Children.on_signal`). The command line prints
+what `launch` returns (`Outcome`).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from orchestrator.bus.faults import FaultPlan, fault_plan
 from orchestrator.bus.session import open_router
 from orchestrator.bus.topics import Topics
 from orchestrator.errors import TRACE_FILE, interrupted_exit_code
@@ -41,6 +45,7 @@ class RunRequest:
     out: Path
     endpoint: str  # the loopback endpoint the router listens on
     child_arguments: list[str]  # what every child gets: scenario, run id, endpoint, overrides...
+    passwords: dict[str, str]  # participant -> its password for this run (bus/access.py)
     realtime: bool = False
     realtime_policy: str = "warn"
     live_port: int | None = None  # serve --live on this port
@@ -62,51 +67,72 @@ def launch(request: RunRequest) -> Outcome:
     for stale in ("summary.json", "recording.json"):
         (out / stale).unlink(missing_ok=True)
     (out / "logs").mkdir(exist_ok=True)
-    router = open_router(request.endpoint)
+    router = open_router(request.endpoint, users=request.passwords, run_id=request.run_id)
     children = Children(out / "logs")
-    progress = Progress(router, Topics(request.run_id), scenario.steps, scenario.h,
-                        processes=len(scenario.followers) + 2)
-    live = None
-    if request.live_port is not None:
-        from orchestrator.run.live import LiveView
-
-        live = LiveView(router, Topics(request.run_id), request.live_port)
-        progress.say(f"live view: Foxglove WebSocket on ws://127.0.0.1:{live.port}")
+    previous = children.take_signals()
+    progress = live = recorder = None
     started = time.perf_counter()
     code, problem = 0, None
-    recorder = RecorderThread(scenario, request.run_id, out, router)
+    fault = fault_plan("launcher")  # None but in tests of faults
     try:
+        if fault is not None:
+            fault.tick()
+        progress = Progress(router, Topics(request.run_id), scenario.steps, scenario.h,
+                            processes=len(scenario.followers) + 2)
+        if request.live_port is not None:
+            from orchestrator.run.live import LiveView
+
+            live = LiveView(router, Topics(request.run_id), request.live_port)
+            progress.say(f"live view: Foxglove WebSocket on ws://127.0.0.1:{live.port}")
+        recorder = RecorderThread(scenario, request.run_id, out, router)
         start_children(children, request)
-        problem = supervise(children, progress, scenario.simulation.on_agent_loss == "abort")
-        children.wait_all(GRACE_S)
+        problem = supervise(children, progress, scenario.simulation.on_agent_loss == "abort", fault)
+        if children.procs["orchestrator"].poll() is not None:  # else it is stuck: stop it now
+            children.wait_all(GRACE_S)
     except KeyboardInterrupt as interrupt:
         code = interrupted_exit_code(interrupt)
         problem = "interrupted"
     finally:
-        progress.close()
+        # from here on a signal kills the children at once instead of raising (Children.on_signal)
+        children.stopping = True
+        if progress is not None:
+            progress.close()
         if live is not None:
             live.close()
         # every process first; the recorder then finishes by itself once it has recorded the
         # end of the run and everyone's counts, and is only told to if it does not
         children.stop()
-        recorder.finish(RECORDER_FINISH_S)
+        if recorder is not None:
+            recorder.finish(RECORDER_FINISH_S)
         router.close()
-    return report(request, children, problem, code, time.perf_counter() - started)
+    try:
+        return report(request, children, problem, code, time.perf_counter() - started)
+    finally:
+        children.give_back_signals(previous)
 
 
 def start_children(children: Children, request: RunRequest) -> None:
-    common = request.child_arguments
-    children.start("leader", ["leader", *common])
+    """Each child gets its password on its stdin (``--password-file -``): not on its command
+    line, which every user of the machine can read, nor in a file or its environment."""
+    common = [*request.child_arguments, "--password-file", "-"]
+
+    def start(name: str, argv: list[str]) -> None:
+        children.start(name, argv, secret=request.passwords[name])
+
+    start("leader", ["leader", *common])
     for i in request.scenario.followers:
-        children.start(f"agent-{i}", ["agent", *common, "--id", str(i)])
+        start(f"agent-{i}", ["agent", *common, "--id", str(i)])
     pacing = ["--realtime", "--realtime-policy", request.realtime_policy] if request.realtime else []
-    children.start("orchestrator", ["orchestrator", *common, *pacing])
+    start("orchestrator", ["orchestrator", *common, *pacing])
 
 
-def supervise(children: Children, progress: Progress, abort_on_loss: bool) -> str | None:
+def supervise(children: Children, progress: Progress, abort_on_loss: bool,
+              fault: FaultPlan | None = None) -> str | None:
     """Wait for the orchestrator, showing progress; return what went wrong, if anything."""
     orchestrator = children.procs["orchestrator"]
     while orchestrator.poll() is None:
+        if fault is not None:
+            fault.tick()
         # under hold/zero a lost agent is the orchestrator's business, not a failure
         failed = [n for n in children.failed()
                   if n != "orchestrator" and (abort_on_loss or not n.startswith("agent-"))]

@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from orchestrator.bus.codec import control_message, decode, encode
+from orchestrator.bus.codec import clock_message, control_message, decode, encode
 from orchestrator.bus.mailbox import Received
 from orchestrator.bus.participant import END, Participant
 from orchestrator.run.pacing import Pacing, RealtimeLost, percentiles_us
@@ -50,6 +50,8 @@ class Orchestrator:
         self.vanishing: dict[str, float] = {}  # participant -> when its token went away
         self.lost: set[int] = set()
         self.last_torque = {i: 0.0 for i in self.followers}
+        self.event_prefix = self.me.topics.events("")
+        self.leader_step = -1  # the last step the leader published x_0 for
 
     def expected_participants(self) -> set[str]:
         core = {"recorder", "leader"} if self.recorder else {"leader"}
@@ -111,7 +113,7 @@ class Orchestrator:
     def _check_agent_event(self, received: Received) -> None:
         """An agent's numerical fault stops the run whatever the loss policy."""
         event = decode(received.payload) or {}
-        source = str(event.get("source", ""))
+        source = received.key[len(self.event_prefix):]  # the key says who: the router checks it
         if (event.get("kind") == "numerical" and source.startswith("agent-")
                 and self.me.sent_by(received, source)):
             raise RunFault(str(event.get("message")))
@@ -125,6 +127,22 @@ class Orchestrator:
         blocked = {i for j in missing for i in self.graph.out_neighbours(j) if i in missing}
         roots = [i for i in missing if i not in blocked]
         return roots or missing
+
+    def _note_leader(self, received: Received) -> None:
+        tick = clock_message(received.payload)  # only its step and t matter here
+        if tick is None or not self.me.sent_by(received, "leader"):
+            self.me.reject(received.key, "not a leader state of the leader")
+            return
+        self.leader_step = max(self.leader_step, tick["step"])
+
+    def _check_leader(self, k: int, missing: list[int]) -> None:
+        """At the step deadline: a leader that has not sent x_0(t_k) is the one that hangs, not
+        the pinned agents that wait on it (nor theirs): the run cannot go on without it."""
+        if self.leader_step >= k:
+            return
+        waiting = ", ".join(map(str, missing))
+        raise RunFault(f"the leader sent no state for step {k} within the {self.deadline:g} s step "
+                       f"deadline (hung?); agent(s) {waiting} wait on it")
 
     def gather_controls(self, k: int) -> dict[int, float]:
         """Every live agent's u_i(k); lost agents get the policy's torque."""
@@ -140,6 +158,7 @@ class Orchestrator:
             if received is None and time.monotonic() < step_deadline:
                 continue  # woke up to confirm a loss, not at the deadline
             if received is None:
+                self._check_leader(k, missing)
                 for i in self.hung_agents(missing):
                     waiting = [j for j in missing if j != i and j in self.graph.out_neighbours(i)]
                     also = f"; agent(s) {', '.join(map(str, waiting))} wait on it" if waiting else ""
@@ -150,8 +169,11 @@ class Orchestrator:
             if received.alive is not None:
                 self._note_liveliness(received)
                 continue
-            if received.key == self.me.topics.events:
+            if received.key.startswith(self.event_prefix):
                 self._check_agent_event(received)
+                continue
+            if received.key == self.me.topics.leader_state:
+                self._note_leader(received)
                 continue
             i = self.control_key.get(received.key)
             message = control_message(received.payload)
@@ -175,7 +197,8 @@ class Orchestrator:
         topics = self.me.topics
         me = self.me
         me.inbox.subscribe(topics.all_controls)
-        me.inbox.subscribe(topics.events)  # agents report their own numerical faults here
+        me.inbox.subscribe(topics.all_events)  # agents report their own numerical faults here
+        me.inbox.subscribe(topics.leader_state)  # only to tell a hung leader from hung agents
         me.watch_peers()
         plants = self.open_plants(self.scenario)
         me.announce()

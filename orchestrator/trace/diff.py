@@ -20,7 +20,7 @@ from orchestrator.trace.export import flatten
 from orchestrator.trace.reader import TraceContents, iter_records
 
 IGNORED_KINDS = ("count", "event")
-IGNORED = ["cosim/<run>/count/* (publish counts)", "cosim/<run>/events (lifecycle events)",
+IGNORED = ["cosim/<run>/count/* (publish counts)", "cosim/<run>/events/* (lifecycle events)",
            "metadata records (run, participants, versions, recording, end, ...)", "log times"]
 
 

@@ -15,7 +15,7 @@ from tests.helpers.runs import finish, start_run, wait_until_stepping
 
 
 def events(trace: Path) -> list[dict]:
-    return [m for topic, m in iter_messages(trace, TraceContents()) if topic.endswith("/events")]
+    return [m for topic, m in iter_messages(trace, TraceContents()) if "/events/" in topic]
 
 
 def assert_all_gone(pids: dict[str, int], within: float) -> None:

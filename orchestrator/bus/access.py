@@ -1,0 +1,134 @@
+"""Who may say what on the bus: each participant's password, and the router's rules by name.
+
+Identity rests on Zenoh's own mechanisms, enforced by the router, not on
+anything a receiver can be shown: a client logs in with a user name (its
+participant name: "orchestrator", "leader", "recorder", "agent-3") and a
+password (``transport/auth/usrpwd``), and the router's ``access_control``
+rules let each user publish only on the keys it owns (the owner column of
+`orchestrator.bus.topics`) and declare a liveliness token only under its own
+name. Everyone logged in may subscribe to everything of the run. A client
+with a wrong or no password never gets a session; a put or token on a key its
+user does not own is dropped by the router, so no other process receives it.
+
+The users file is Zenoh's dictionary format, one ``name:password`` a line. It
+must be readable by its owner only, as must a password file (one line, the
+password); both are refused otherwise.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import secrets
+import stat
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+from orchestrator.bus.topics import ALIVE_ROOT, ROOT
+
+NAME = re.compile(r"(orchestrator|leader|recorder|agent-[1-9][0-9]*)")
+# what every logged-in user may do anywhere under the run's keys: subscribe, and be delivered to
+_LISTEN = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
+_DELIVERED = ["put", "liveliness_token", "declare_subscriber", "declare_liveliness_subscriber",
+              "liveliness_query", "reply"]
+
+
+class CredentialsError(ValueError):
+    """A users or password file that cannot be used (the command line makes it exit code 2)."""
+
+
+def participant_names(followers: Iterable[int]) -> list[str]:
+    return ["orchestrator", "leader", "recorder", *(f"agent-{i}" for i in followers)]
+
+
+def new_passwords(names: Iterable[str]) -> dict[str, str]:
+    """A fresh random password per participant: 192 bits each, never reused across runs."""
+    return {name: secrets.token_urlsafe(24) for name in names}
+
+
+def owned_keys(name: str, run_id: str = "*") -> list[str]:
+    """The keys ``name`` alone may put on (docs/ARCHITECTURE.md, "Topics")."""
+    run = f"{ROOT}/{run_id}"
+    own = [f"{run}/events/{name}", f"{run}/count/{name}"]
+    if name == "orchestrator":
+        return [f"{run}/clock", f"{run}/plant/**", *own]
+    if name == "leader":
+        return [f"{run}/leader/**", *own]
+    if name.startswith("agent-"):
+        return [f"{run}/agent/{name.removeprefix('agent-')}/**", *own]
+    return own  # the recorder (and any other user): its own counts and events only
+
+
+def access_control(names: Iterable[str], run_id: str = "*") -> dict[str, Any]:
+    """The router's ``access_control`` section: everything denied but what is listed.
+
+    ``run_id`` "*" lets one router serve any run (``cosim router`` by hand).
+    """
+    names = list(names)
+    everywhere = [f"{ROOT}/{run_id}/**", f"{ALIVE_ROOT}/{run_id}/**"]
+    rules: list[dict[str, Any]] = [
+        {"id": "listen", "permission": "allow", "flows": ["ingress"], "messages": _LISTEN,
+         "key_exprs": everywhere},
+        {"id": "delivered", "permission": "allow", "flows": ["egress"], "messages": _DELIVERED,
+         "key_exprs": everywhere},
+    ]
+    subjects: list[dict[str, Any]] = [{"id": "participants", "usernames": names}]
+    policies: list[dict[str, Any]] = [{"rules": ["listen", "delivered"], "subjects": ["participants"]}]
+    for name in names:
+        rules += [{"id": f"put {name}", "permission": "allow", "flows": ["ingress"],
+                   "messages": ["put"], "key_exprs": owned_keys(name, run_id)},
+                  {"id": f"token {name}", "permission": "allow", "flows": ["ingress"],
+                   "messages": ["liveliness_token"],
+                   "key_exprs": [f"{ALIVE_ROOT}/{run_id}/{name}/*"]}]
+        subjects.append({"id": name, "usernames": [name]})
+        policies.append({"rules": [f"put {name}", f"token {name}"], "subjects": [name]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+def _private_text(path: Path, what: str) -> str:
+    try:
+        mode = path.stat().st_mode
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CredentialsError(f"{what} {path}: cannot read it ({exc})") from None
+    if mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise CredentialsError(f"{what} {path}: readable by others than its owner "
+                               f"(chmod 600 {path})")
+    return text
+
+
+def read_users(path: Path) -> dict[str, str]:
+    """A users file: name -> password."""
+    users: dict[str, str] = {}
+    for number, line in enumerate(_private_text(path, "users file").splitlines(), 1):
+        if not line.strip():
+            continue
+        name, sep, password = line.partition(":")
+        if not sep or not password or not NAME.fullmatch(name):
+            raise CredentialsError(f"users file {path}, line {number}: not name:password with a "
+                                   "name like orchestrator, leader, recorder or agent-3")
+        users[name] = password
+    if not users:
+        raise CredentialsError(f"users file {path}: no users")
+    return users
+
+
+def read_password(path: Path) -> str:
+    password = _private_text(path, "password file").strip()
+    if not password or "\n" in password:
+        raise CredentialsError(f"password file {path}: not one line holding the password")
+    return password
+
+
+def write_private(path: Path, text: str) -> None:
+    """Create ``path`` readable and writable by its owner only, from the first byte on."""
+    path.unlink(missing_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as out:
+        out.write(text)
+
+
+def users_text(passwords: dict[str, str]) -> str:
+    return "".join(f"{name}:{password}\n" for name, password in passwords.items())
