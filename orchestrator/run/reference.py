@@ -85,9 +85,9 @@ def run_reference(scenario: Scenario, out_dir: Path, run_id: str) -> dict:
             plant.close()
         wall = time.perf_counter() - started
         if error:
-            network.write(network.topics.events("reference"), {"t": k * scenario.h, "step": k, "level": "error",
-                                                  "source": "reference", "kind": "numerical",
-                                                  "message": error}, k)
+            network.write(network.topics.events("reference"),
+                          {"t": k * scenario.h, "step": k, "level": "error", "source": "reference",
+                           "kind": "numerical", "message": error}, k)
         network.writer.finish()
     return {"wall_time_s": wall, "error": error}
 
