@@ -127,11 +127,11 @@ class AgentProcess:
                 del sent[step]
 
     def run(self) -> int:
-        self._subscribe()
-        self.me.announce()
         topics = self.me.topics
         k = 0
         try:
+            self._subscribe()
+            self.me.announce()
             while True:
                 while k not in self.own:
                     self._receive_one()

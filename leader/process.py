@@ -20,12 +20,12 @@ def run_leader(scenario: Scenario, run_id: str, endpoint: str,
     leader = generator or scenario.leader_generator()
     me = Participant("leader", run_id, endpoint)
     topics = me.topics
-    me.inbox.subscribe(topics.clock)
-    me.inbox.subscribe(topics.end)
-    me.watch_peers()
-    me.announce()
     code = 0
     try:
+        me.inbox.subscribe(topics.clock)
+        me.inbox.subscribe(topics.end)
+        me.watch_peers()
+        me.announce()
         while True:
             received = me.receive(timeout=5.0)
             if received is None:

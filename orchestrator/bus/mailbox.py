@@ -15,6 +15,7 @@ from typing import Any
 
 import zenoh
 
+from orchestrator.bus.faults import FaultPlan
 from orchestrator.errors import signals_deferred
 
 CHANNEL_CAPACITY = 1 << 16  # samples a channel holds before Zenoh waits for our thread to drain it
@@ -37,10 +38,11 @@ class Received:
 class Inbox:
     """All of a process's subscriptions feeding one queue."""
 
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, fault: FaultPlan | None = None) -> None:
         self.session = session
         self._queue: queue.SimpleQueue[Received] = queue.SimpleQueue()
         self._subscribers: list[Any] = []
+        self.fault = fault  # tests only (orchestrator/bus/faults.py)
 
     def subscribe(self, key_expr: str, off_zenoh_threads: bool = False) -> None:
         """Samples on ``key_expr`` into the queue.
@@ -87,6 +89,8 @@ class Inbox:
         return self._queue.qsize()
 
     def get(self, timeout: float | None) -> Received | None:
+        if self.fault is not None:
+            self.fault.tick()
         try:
             return self._queue.get(timeout=timeout)
         except queue.Empty:

@@ -13,6 +13,7 @@ from typing import Any
 import zenoh
 
 from orchestrator.bus.codec import decode, encode
+from orchestrator.bus.faults import fault_plan
 from orchestrator.bus.mailbox import Inbox, Outbox, Received
 from orchestrator.bus.session import open_session
 from orchestrator.bus.topics import Topics, participant_of_token
@@ -54,7 +55,10 @@ class Participant:
             raise ValueError("a participant needs an endpoint or a session")
         self._owns_session = session is None
         self.session = session if session is not None else open_session(endpoint)  # type: ignore[arg-type]
-        self.inbox = Inbox(self.session)
+        fault = fault_plan(name)  # None but in tests of faults
+        if fault is not None:
+            fault.tick()
+        self.inbox = Inbox(self.session, fault)
         self.outbox = Outbox(self.session, self.nonce.encode())
         self.peers: dict[str, set[bytes]] = {}  # name -> every nonce its tokens announced
         self.vanished: set[str] = set()  # names whose token went away (their nonces stay trusted)

@@ -129,12 +129,14 @@ def _open(config: zenoh.Config, endpoint: str) -> zenoh.Session:
                               f"{str(exc).split(' at ')[0]}{hint}") from exc
 
 
-def open_session(endpoint: str, tls: TlsFiles | None = None, mesh: bool = False) -> zenoh.Session:
+def open_session(endpoint: str, tls: TlsFiles | None = None, mesh: bool = False,
+                 login: tuple[str, str] | None = None) -> zenoh.Session:
     """A client session of the run's router (or listening peer).
 
     Every message takes two hops, through the router. ``mesh=True`` makes a
     loopback process a peer with direct links to the others instead: one hop,
-    but not used by runs (why: docs/BENCHMARKS.md, "Levers").
+    but not used by runs (why: docs/BENCHMARKS.md, "Levers"). ``login``
+    (user, password) instead of the process's own (`use_credentials`).
     """
     tls = tls or _process_tls
     if mesh and is_loopback(endpoint):
@@ -142,8 +144,9 @@ def open_session(endpoint: str, tls: TlsFiles | None = None, mesh: bool = False)
         config.insert_json5("scouting/gossip/enabled", "true")
     else:
         config = session_config(connect=[endpoint], mode="client")
-    if _process_login is not None:
-        config.insert_json5("transport/auth/usrpwd", json.dumps(_process_login))
+    user = {"user": login[0], "password": login[1]} if login else _process_login
+    if user is not None:
+        config.insert_json5("transport/auth/usrpwd", json.dumps(user))
     return _open(_with_tls(config, tls), endpoint)
 
 

@@ -200,11 +200,12 @@ class Orchestrator:
         me.inbox.subscribe(topics.all_events)  # agents report their own numerical faults here
         me.inbox.subscribe(topics.leader_state)  # only to tell a hung leader from hung agents
         me.watch_peers()
-        plants = self.open_plants(self.scenario)
         me.announce()
+        plants: dict[int, Any] = {}
         code, k, h = 1, 0, self.scenario.h  # 1 unless the loop runs to its end
         started = time.perf_counter()
-        try:
+        try:  # whatever happens from here on, everyone hears the end of the run
+            plants = self.open_plants(self.scenario)
             self.wait_for_participants()
             me.event("info", "start", f"lockstep of {self.scenario.steps} steps", step=0, t=0.0)
             outputs = {i: plant.outputs() for i, plant in plants.items()}

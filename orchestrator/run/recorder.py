@@ -109,11 +109,11 @@ class Recorder:
 
     def run(self) -> int:
         me = self.me
-        me.inbox.subscribe(me.topics.all, off_zenoh_threads=self.off_zenoh_threads)
-        me.watch_peers()
-        write_run_metadata(self.writer, self.scenario, self.run_id, mode="distributed")
-        me.announce()
-        try:
+        try:  # whatever happens from here on, the trace is finished and the session closed
+            me.inbox.subscribe(me.topics.all, off_zenoh_threads=self.off_zenoh_threads)
+            me.watch_peers()
+            write_run_metadata(self.writer, self.scenario, self.run_id, mode="distributed")
+            me.announce()
             while not self._all_reported() and not self._stop.is_set():
                 received = me.inbox.get(timeout=self._wait_budget())  # every sample, foreign too
                 if received is None:

@@ -1,7 +1,13 @@
 """Hostile traffic on a running run's keys changes nothing: the run completes, bit for bit.
 
-While `cosim run default --duration 2` runs, this test's own Zenoh session
-publishes a hypothesis-drawn batch of bad messages on the run's key
+The receivers' own checks, behind the router's: every message here is sent with
+the login of the key's owner (the run is given its users with `--users`, and
+this test holds every password), so the router lets it through, as it would
+from a participant that misbehaves. What an outsider or another participant
+cannot send at all is tests/system/test_forged_participants.py.
+
+While `cosim run default --duration 2` runs, this test's own Zenoh sessions
+publish a hypothesis-drawn batch of bad messages on the run's key
 expressions: wrong types, missing fields, huge values, NaN/Infinity JSON
 tokens, stale and future step numbers, garbage bytes, non-object JSON, and
 well-formed state / control / clock messages claiming to come from another
@@ -39,6 +45,7 @@ import zenoh
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
+from orchestrator.bus.access import new_passwords, participant_names, users_text, write_private
 from orchestrator.bus.session import free_loopback_port, open_session
 from orchestrator.trace.contract import FOREIGN
 from orchestrator.trace.inspect import inspect_trace
@@ -163,12 +170,19 @@ def encode(body: Any, current: int) -> bytes:
         return repr(body).encode()
 
 
+# every participant of the default scenario, and agent 7, which the test alone logs in as
+PASSWORDS = new_passwords([*participant_names(range(1, 6)), "agent-7"])
+
+
 class Bus:
-    """The test's own session on the run's router: nonces from liveliness, the clock, publishing."""
+    """The test's own sessions on the run's router, one logged in as each owner of a target key:
+    nonces from liveliness, the clock, publishing."""
 
     def __init__(self, endpoint: str, run_id: str) -> None:
         self.run_id = run_id
-        self.session = open_session(endpoint)
+        self.as_owner = {owner: open_session(endpoint, login=(owner, PASSWORDS[owner]))
+                         for owner, _to in TARGETS.values()}
+        self.session = self.as_owner["orchestrator"]
         self.nonces: dict[str, bytes] = {}
         self.step = 0
         self.published: list[tuple[str, bytes]] = []  # (topic, payload) of every message we sent
@@ -201,14 +215,16 @@ class Bus:
             with self._lock:
                 attachment = self.nonces[message.attach.removeprefix("copy:")]
         topic, payload = f"cosim/{self.run_id}/{message.key}", encode(message.body, self.step)
-        self.session.put(topic, payload, attachment=attachment,
-                         congestion_control=zenoh.CongestionControl.BLOCK)  # as participants do
+        self.as_owner[TARGETS[message.key][0]].put(
+            topic, payload, attachment=attachment,
+            congestion_control=zenoh.CongestionControl.BLOCK)  # as participants do
         self.published.append((topic, payload))
 
     def close(self) -> None:
         for sub in self._subs:
             sub.undeclare()
-        self.session.close()
+        for session in self.as_owner.values():
+            session.close()
 
 
 # --------------------------------------------------------------------------- the test
@@ -279,7 +295,9 @@ def test_the_batch_covers_every_target_and_kind() -> None:
 def run_with_traffic(tmp_path: Path, run_id: str, batch: list[Bad]) -> tuple[Path, int, str, Bus]:
     out = tmp_path / "run"
     port = free_loopback_port()
-    proc = start_run(out, run_id, "--port", str(port), duration="2")
+    users = tmp_path / "users"
+    write_private(users, users_text(PASSWORDS))
+    proc = start_run(out, run_id, "--port", str(port), "--users", str(users), duration="2")
     bus: Bus | None = None
     try:
         pids = wait_until_stepping(out, run_id)

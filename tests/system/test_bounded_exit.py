@@ -1,0 +1,98 @@
+"""No process of a run can hang: an exception anywhere, repeated Ctrl-C, a stopped leader.
+
+Exceptions are injected with the test-only hook of orchestrator/bus/faults.py
+(`COSIM_TEST_FAULT`): a process raises `InjectedFault` just after its Zenoh
+session opened, or at its Nth message. Before the fix a child that raised with
+its session open waited for ever in `threading._shutdown` (zenoh's callback
+threads are not daemons), and the launcher waited for it. Each test ends when
+`cosim run` exits, and then not one process of the run may be left.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from orchestrator.bus.faults import ENV
+from tests.helpers.cosim import REPO
+from tests.helpers.runs import finish, pids_of, wait_until_stepping
+
+CHILDREN = ["orchestrator", "leader", "recorder", *(f"agent-{i}" for i in range(1, 6))]
+BOUND_S = 120.0  # generous: the machine is shared; a hang is for ever
+
+
+def run_with_faults(out: Path, run_id: str, faults: str, *extra: str, duration: str = "3"
+                    ) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "orchestrator.cli", "run", "default", "--duration", duration,
+         "--run-id", run_id, "--out", str(out), *extra],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdin=subprocess.DEVNULL, env={**os.environ, ENV: faults})
+
+
+def ends_with_nothing_left(proc: subprocess.Popen[str], run_id: str) -> tuple[int, str]:
+    code, err = finish(proc, timeout=BOUND_S)
+    assert pids_of(run_id) == {}, f"left behind: {pids_of(run_id)}"
+    return code, err
+
+
+def test_every_child_raising_at_start_ends_the_run(tmp_path: Path, fmus: Path) -> None:
+    run_id = "bounded-start"
+    out = tmp_path / "run"
+    faults = ",".join(f"{name}:0" for name in CHILDREN)
+    code, err = ends_with_nothing_left(run_with_faults(out, run_id, faults), run_id)
+    assert code == 1, err[-2000:]
+    for name in CHILDREN:
+        assert "InjectedFault" in (out / "logs" / f"{name}.log").read_text(), name
+
+
+@pytest.mark.parametrize("victim", ["orchestrator", "leader", "recorder", "agent-3"])
+def test_a_child_raising_mid_run_ends_the_run_naming_it(tmp_path: Path, fmus: Path, victim: str) -> None:
+    run_id = f"bounded-mid-{victim}"
+    out = tmp_path / "run"
+    code, err = ends_with_nothing_left(run_with_faults(out, run_id, f"{victim}:300"), run_id)
+    assert code == 1, err[-2000:]
+    last = err.strip().splitlines()[-1]
+    assert victim in last or victim.replace("-", " ") in last, last  # "agent-3 exited", "agent 3 lost"
+    assert "InjectedFault" in (out / "logs" / f"{victim}.log").read_text()
+
+
+@pytest.mark.parametrize("when", [0, 10])
+def test_the_launcher_raising_leaves_no_child(tmp_path: Path, fmus: Path, when: int) -> None:
+    run_id = f"bounded-launcher-{when}"
+    code, err = ends_with_nothing_left(run_with_faults(tmp_path / "run", run_id, f"launcher:{when}"),
+                                       run_id)
+    assert code == 1 and "InjectedFault" in err
+
+
+def test_ctrl_c_twice_leaves_no_child(tmp_path: Path, fmus: Path) -> None:
+    """The second Ctrl-C lands in the clean-up the first one started: it kills what is left."""
+    run_id = "bounded-ctrl-c-twice"
+    out = tmp_path / "run"
+    proc = run_with_faults(out, run_id, "", duration="60")
+    wait_until_stepping(out, run_id)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGINT)
+    code, err = ends_with_nothing_left(proc, run_id)
+    assert code == 130, err[-2000:]
+    assert "Traceback" not in err
+
+
+def test_a_stopped_leader_is_blamed_on_the_leader(tmp_path: Path, fmus: Path) -> None:
+    """Agent 3, pinned to the leader, waits on it: the verdict must still name the leader."""
+    run_id = "bounded-leader-stopped"
+    out = tmp_path / "run"
+    proc = run_with_faults(out, run_id, "", "--set", "simulation.step_deadline=1.0", duration="60")
+    pids = wait_until_stepping(out, run_id)
+    os.kill(pids["leader"], signal.SIGSTOP)
+    code, err = ends_with_nothing_left(proc, run_id)
+    assert code == 1
+    last = err.strip().splitlines()[-1]
+    assert "leader" in last and "agent 3 lost" not in err, last
