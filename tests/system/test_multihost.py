@@ -198,9 +198,13 @@ def test_tls_run_across_namespaces_equals_reference(hosts: Network, tmp_path: Pa
     logs.mkdir()
     run_id = f"mh{os.getpid()}"
     common = ["default", "--run-id", run_id, "--endpoint", ENDPOINT, "--duration", DURATION]
+    # every process logs in with its own password (README.md, "Several machines")
+    credentials = tmp_path / "credentials"
+    cosim("credentials", "default", "--out", str(credentials))
     # the recorder runs in the router's process, on its session (no socket crossing per message)
     router = start_router(net, logs / "router.log", record=["--record", str(out), "default", "--run-id",
-                                                            run_id, "--duration", DURATION])
+                                                            run_id, "--duration", DURATION,
+                                                            "--users", str(credentials / "users")])
     placement = {"leader": net.h1, "agent-1": net.h1, "agent-2": net.h1,
                  "agent-3": net.h2, "agent-4": net.h2, "agent-5": net.h2, "orchestrator": net.hub}
     host_of = {net.hub: "hub", net.h1: "h1", net.h2: "h2"}
@@ -208,7 +212,9 @@ def test_tls_run_across_namespaces_equals_reference(hosts: Network, tmp_path: Pa
     for name, ns in placement.items():
         command = {"leader": ["leader", *common], "orchestrator": ["orchestrator", *common]}.get(
             name, ["agent", *common, "--id", name.removeprefix("agent-")])
-        procs[name] = net.cosim(ns, [*command, *net.certs[host_of[ns]].options()], logs / f"{name}.log")
+        login = ["--password-file", str(credentials / f"{name}.password")]
+        procs[name] = net.cosim(ns, [*command, *net.certs[host_of[ns]].options(), *login],
+                                logs / f"{name}.log")
 
     # where every process runs, seen from the namespaces while the run is going
     seen: dict[str, set[int]] = {ns: set() for ns in net.namespaces}

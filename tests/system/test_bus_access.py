@@ -1,0 +1,96 @@
+"""The router's rules, on a real router in this process: each user publishes only what it owns.
+
+And the two pieces around them: a password or users file anyone else can read
+is refused (one line, exit 2, nothing started), and a SIGTERM inside a
+`signals_deferred` block takes effect only at its end (a message is sent and
+counted, or neither).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from orchestrator.bus.access import new_passwords, users_text, write_private
+from orchestrator.bus.session import BusConnectError, free_loopback_port, open_router, open_session
+from orchestrator.bus.topics import topic_owner
+from tests.helpers.cosim import REPO
+
+NAMES = ["orchestrator", "leader", "recorder", "agent-1", "agent-2"]
+KEYS = ["clock", "plant/1/state", "plant/2/truth", "leader/state", "agent/1/control", "agent/2/state",
+        "agent/12/state", "events/orchestrator", "events/agent-1", "count/recorder", "count/agent-2",
+        "events", "foreign/key"]
+RUN = "acl"
+
+
+def test_each_user_puts_only_on_its_own_keys_and_tokens() -> None:
+    passwords = new_passwords(NAMES)
+    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    router = open_router(endpoint, users=passwords, run_id=RUN)
+    arrived: list[tuple[str, str]] = []
+    tokens: list[str] = []
+    sessions: dict[str, zenoh.Session] = {}
+    try:
+        router.declare_subscriber(f"cosim/{RUN}/**", lambda s: arrived.append(
+            (s.attachment.to_bytes().decode(), str(s.key_expr).split("/", 2)[2])))
+        router.liveliness().declare_subscriber(f"cosim-alive/{RUN}/**", lambda s: tokens.append(
+            str(s.key_expr)), history=True)
+        for name in NAMES:
+            sessions[name] = open_session(endpoint, login=(name, passwords[name]))
+        with pytest.raises(BusConnectError):
+            open_session(endpoint, login=("orchestrator", passwords["leader"]))
+        with pytest.raises(BusConnectError):
+            open_session(endpoint)
+        held = []
+        for name, session in sessions.items():
+            for key in KEYS:
+                session.put(f"cosim/{RUN}/{key}", b"{}", attachment=name.encode())
+            for owner in ("agent-1", name):
+                held.append(session.liveliness().declare_token(f"cosim-alive/{RUN}/{owner}/{name}"))
+        time.sleep(1.0)
+    finally:
+        for session in sessions.values():
+            session.close()
+        router.close()
+    expected = {(name, key) for name in NAMES for key in KEYS
+                if topic_owner(f"cosim/{RUN}/{key}") == name}
+    assert set(arrived) == expected
+    assert len(arrived) == len(expected)
+    assert set(tokens) == {f"cosim-alive/{RUN}/{name}/{name}" for name in NAMES}
+
+
+def test_a_users_file_others_can_read_is_refused_before_anything_starts(tmp_path: Path) -> None:
+    users = tmp_path / "users"
+    write_private(users, users_text(new_passwords(NAMES)))
+    users.chmod(0o644)
+    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run", "default", "--users",
+                           str(users), "--out", str(tmp_path / "run")], cwd=REPO, capture_output=True,
+                          text=True, timeout=60, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0 and "readable by others" in proc.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_sigterm_inside_a_deferred_block_lands_at_its_end() -> None:
+    script = (
+        "import os, signal\n"
+        "from orchestrator.errors import Terminated, exit_cleanly_on_sigterm, signals_deferred\n"
+        "exit_cleanly_on_sigterm()\n"
+        "done = []\n"
+        "try:\n"
+        "    with signals_deferred:\n"
+        "        done.append('sent')\n"
+        "        os.kill(os.getpid(), signal.SIGTERM)\n"
+        "        for _ in range(10000): pass  # the handler has run by now\n"
+        "        done.append('counted')\n"
+        "    done.append('after')\n"
+        "except Terminated:\n"
+        "    print(done)\n")
+    proc = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True,
+                          timeout=60)
+    assert proc.stdout.strip() == "['sent', 'counted']", proc.stderr
