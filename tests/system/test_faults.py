@@ -123,6 +123,9 @@ def test_interrupted_run_stops_everything_and_finishes_the_trace(
     assert_all_gone(pids, within=1.0)
     meta = read_metadata(tmp_path / "run" / "trace.mcap")  # via the summary index: file finished
     assert meta["end"]["ok"] is False
+    # every message sent was counted and recorded: a SIGTERM between a put and its count made
+    # about half of such runs report one message more recorded than published
+    assert meta["recording"]["complete"] is True, meta["recording"]
     assert (tmp_path / "run" / "summary.json").exists()
 
 
