@@ -25,7 +25,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from orchestrator.bus.topics import ALIVE_ROOT, ROOT
+from orchestrator.bus.topics import ACK_ROOT, ALIVE_ROOT, ROOT
 
 NAME = re.compile(r"(orchestrator|leader|recorder|agent-[1-9][0-9]*)")
 # what every logged-in user may do anywhere under the run's keys: subscribe, and be delivered to
@@ -57,7 +57,9 @@ def owned_keys(name: str, run_id: str = "*") -> list[str]:
         return [f"{run}/leader/**", *own]
     if name.startswith("agent-"):
         return [f"{run}/agent/{name.removeprefix('agent-')}/**", *own]
-    return own  # the recorder (and any other user): its own counts and events only
+    if name == "recorder":
+        return [f"{ACK_ROOT}/{run_id}/*", *own]  # its receipts of everyone's counts
+    return own
 
 
 def access_control(names: Iterable[str], run_id: str = "*") -> dict[str, Any]:
@@ -66,7 +68,7 @@ def access_control(names: Iterable[str], run_id: str = "*") -> dict[str, Any]:
     ``run_id`` "*" lets one router serve any run (``cosim router`` by hand).
     """
     names = list(names)
-    everywhere = [f"{ROOT}/{run_id}/**", f"{ALIVE_ROOT}/{run_id}/**"]
+    everywhere = [f"{ROOT}/{run_id}/**", f"{ALIVE_ROOT}/{run_id}/**", f"{ACK_ROOT}/{run_id}/**"]
     rules: list[dict[str, Any]] = [
         {"id": "listen", "permission": "allow", "flows": ["ingress"], "messages": _LISTEN,
          "key_exprs": everywhere},

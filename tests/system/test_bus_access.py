@@ -34,6 +34,7 @@ def test_each_user_puts_only_on_its_own_keys_and_tokens() -> None:
     router = open_router(endpoint, users=passwords, run_id=RUN)
     arrived: list[tuple[str, str]] = []
     tokens: list[str] = []
+    acks: list[str] = []  # who sent a receipt of counts: the recorder alone may
     sessions: dict[str, zenoh.Session] = {}
     try:
         router.declare_subscriber(f"cosim/{RUN}/**", lambda s: arrived.append(
@@ -47,9 +48,12 @@ def test_each_user_puts_only_on_its_own_keys_and_tokens() -> None:
         with pytest.raises(BusConnectError):
             open_session(endpoint)
         held = []
+        router.declare_subscriber(f"cosim-ack/{RUN}/*", lambda s: acks.append(
+            s.attachment.to_bytes().decode()))
         for name, session in sessions.items():
             for key in KEYS:
                 session.put(f"cosim/{RUN}/{key}", b"{}", attachment=name.encode())
+            session.put(f"cosim-ack/{RUN}/agent-1", b"", attachment=name.encode())
             for owner in ("agent-1", name):
                 held.append(session.liveliness().declare_token(f"cosim-alive/{RUN}/{owner}/{name}"))
         time.sleep(1.0)
@@ -61,6 +65,7 @@ def test_each_user_puts_only_on_its_own_keys_and_tokens() -> None:
                 if topic_owner(f"cosim/{RUN}/{key}") == name}
     assert set(arrived) == expected
     assert len(arrived) == len(expected)
+    assert acks == ["recorder"]
     assert set(tokens) == {f"cosim-alive/{RUN}/{name}/{name}" for name in NAMES}
 
 
