@@ -117,16 +117,19 @@ def close_all_sessions() -> None:
             session.close()
 
 
-def _open(config: zenoh.Config, endpoint: str) -> zenoh.Session:
+def _open(config: zenoh.Config, endpoint: str, login: str | None = None) -> zenoh.Session:
     try:
         session = zenoh.open(config)
         _opened.append(session)
         return session
     except zenoh.ZError as exc:
-        hint = " (is the router up, and are the certificates signed by its CA?)" if endpoint.startswith(
-            "tls/") else " (is the router up?)"
+        checks = ["is the router up"]
+        if endpoint.startswith("tls/"):
+            checks.append("are the certificates signed by its CA")
+        if login is not None:  # a router with users refuses a wrong password as it refuses no router
+            checks.append(f"does it admit {login} with this password")
         raise BusConnectError(f"cannot open a Zenoh session on {endpoint}: "
-                              f"{str(exc).split(' at ')[0]}{hint}") from exc
+                              f"{str(exc).split(' at ')[0]} ({', and '.join(checks)}?)") from exc
 
 
 def open_session(endpoint: str, tls: TlsFiles | None = None, mesh: bool = False,
@@ -147,7 +150,7 @@ def open_session(endpoint: str, tls: TlsFiles | None = None, mesh: bool = False,
     user = {"user": login[0], "password": login[1]} if login else _process_login
     if user is not None:
         config.insert_json5("transport/auth/usrpwd", json.dumps(user))
-    return _open(_with_tls(config, tls), endpoint)
+    return _open(_with_tls(config, tls), endpoint, user["user"] if user else None)
 
 
 def open_router(listen: str, tls: TlsFiles | None = None, users: dict[str, str] | None = None,

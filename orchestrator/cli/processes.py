@@ -237,7 +237,7 @@ def cmd_credentials(args: argparse.Namespace) -> int:
     from orchestrator.bus.access import new_passwords, participant_names, users_text, write_private
 
     scenario = load_scenario(args, loss=None)
-    args.out.mkdir(parents=True, exist_ok=True)
+    args.out.mkdir(mode=0o700, parents=True, exist_ok=True)
     passwords = new_passwords(participant_names(scenario.followers))
     write_private(args.out / "users", users_text(passwords))
     for name, password in passwords.items():
