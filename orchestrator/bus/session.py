@@ -21,6 +21,7 @@ from orchestrator.bus.access import access_control, users_text, write_private
 from orchestrator.bus.policy import TlsFiles, is_loopback
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+HANDSHAKE_TIMEOUT_MS = 60_000  # for a session's opening handshake (Zenoh's default: 10 s)
 # Zenoh's runtimes of a client process all handed over to one ("app"): 3 threads instead of 7,
 # measured 1.14x the lockstep's steps/s on a 2-core machine (docs/BENCHMARKS.md, "Levers").
 # Zenoh reads ZENOH_RUNTIME when a process's first session opens: `cosim orchestrator`, `agent`,
@@ -54,6 +55,11 @@ def session_config(connect: list[str] | None = None, listen: list[str] | None = 
         config.insert_json5("scouting/gossip/enabled", "false")
     config.insert_json5("connect/endpoints", json.dumps(connect or []))
     config.insert_json5("listen/endpoints", json.dumps(listen or []))
+    # Zenoh gives a handshake 10 s. On a 2-core machine loaded 15-20x over, just-started
+    # processes of runs with logins failed to connect now and then; a slow handshake is the
+    # likely cause (not proven). A refusal (wrong password, no router) still ends at once.
+    config.insert_json5("transport/unicast/open_timeout", str(HANDSHAKE_TIMEOUT_MS))
+    config.insert_json5("transport/unicast/accept_timeout", str(HANDSHAKE_TIMEOUT_MS))
     return config
 
 
