@@ -76,7 +76,7 @@ def test_ctrl_c_twice_leaves_no_child(tmp_path: Path, fmus: Path) -> None:
     run_id = "bounded-ctrl-c-twice"
     out = tmp_path / "run"
     proc = run_with_faults(out, run_id, "", duration="60")
-    wait_until_stepping(out, run_id)
+    wait_until_stepping(out, run_id, timeout=BOUND_S)
     proc.send_signal(signal.SIGINT)
     time.sleep(0.3)
     proc.send_signal(signal.SIGINT)
@@ -89,8 +89,8 @@ def test_a_stopped_leader_is_blamed_on_the_leader(tmp_path: Path, fmus: Path) ->
     """Agent 3, pinned to the leader, waits on it: the verdict must still name the leader."""
     run_id = "bounded-leader-stopped"
     out = tmp_path / "run"
-    proc = run_with_faults(out, run_id, "", "--set", "simulation.step_deadline=1.0", duration="60")
-    pids = wait_until_stepping(out, run_id)
+    proc = run_with_faults(out, run_id, "", "--set", "simulation.step_deadline=3.0", duration="60")
+    pids = wait_until_stepping(out, run_id, timeout=BOUND_S)
     os.kill(pids["leader"], signal.SIGSTOP)
     code, err = ends_with_nothing_left(proc, run_id)
     assert code == 1

@@ -114,7 +114,7 @@ def test_outsiders_get_no_session_and_participants_cannot_forge_each_other(
     proc = start_run(out, RUN_ID, "--port", str(port), "--users", str(users), duration=DURATION)
     attacker = None
     try:
-        pids = wait_until_stepping(out, RUN_ID)
+        pids = wait_until_stepping(out, RUN_ID, timeout=120.0)  # a loaded machine starts slowly
         for login in (None, ("orchestrator", "not-its-password"), ("agent-9", "x")):
             with pytest.raises(BusConnectError):
                 open_session(endpoint, login=login).close()
