@@ -23,7 +23,8 @@ from orchestrator.bus.faults import ENV
 from tests.helpers.cosim import REPO
 from tests.helpers.runs import finish, pids_of, wait_until_stepping
 
-CHILDREN = ["orchestrator", "leader", "recorder", *(f"agent-{i}" for i in range(1, 6))]
+CHILDREN = ["orchestrator", "leader", *(f"agent-{i}" for i in range(1, 6))]  # the recorder is a
+# thread of the launcher, on the router's session: its faults are the launcher's to survive
 BOUND_S = 120.0  # generous: the machine is shared; a hang is for ever
 
 
@@ -60,14 +61,15 @@ def test_a_child_raising_mid_run_ends_the_run_naming_it(tmp_path: Path, fmus: Pa
     assert code == 1, err[-2000:]
     last = err.strip().splitlines()[-1]
     assert victim in last or victim.replace("-", " ") in last, last  # "agent-3 exited", "agent 3 lost"
-    assert "InjectedFault" in (out / "logs" / f"{victim}.log").read_text()
+    said = err if victim == "recorder" else (out / "logs" / f"{victim}.log").read_text()
+    assert "InjectedFault" in said
 
 
-@pytest.mark.parametrize("when", [0, 10])
-def test_the_launcher_raising_leaves_no_child(tmp_path: Path, fmus: Path, when: int) -> None:
-    run_id = f"bounded-launcher-{when}"
-    code, err = ends_with_nothing_left(run_with_faults(tmp_path / "run", run_id, f"launcher:{when}"),
-                                       run_id)
+@pytest.mark.parametrize("fault", ["launcher:0", "launcher:10", "recorder:0"])
+def test_the_launcher_raising_leaves_no_child(tmp_path: Path, fmus: Path, fault: str) -> None:
+    """At its start, in mid-run, and in the recorder it hosts as it starts."""
+    run_id = f"bounded-{fault.replace(':', '-')}"
+    code, err = ends_with_nothing_left(run_with_faults(tmp_path / "run", run_id, fault), run_id)
     assert code == 1 and "InjectedFault" in err
 
 
