@@ -268,6 +268,8 @@ def expected_rejections(batch: list[Bad]) -> dict[str, int]:
     expected = dict.fromkeys(("agent-3", "orchestrator", "leader"), 0)
     for m in batch:
         expected[TARGETS[m.key][1]] += 1
+        if m.key == "leader/state":  # the orchestrator listens too, to tell a hung leader apart
+            expected["orchestrator"] += 1
     return expected
 
 
