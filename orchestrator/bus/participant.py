@@ -13,6 +13,7 @@ from typing import Any
 import zenoh
 
 from orchestrator.bus.codec import decode, encode
+from orchestrator.bus.faults import fault_plan
 from orchestrator.bus.mailbox import Inbox, Outbox, Received
 from orchestrator.bus.session import open_session
 from orchestrator.bus.topics import Topics, participant_of_token
@@ -54,7 +55,10 @@ class Participant:
             raise ValueError("a participant needs an endpoint or a session")
         self._owns_session = session is None
         self.session = session if session is not None else open_session(endpoint)  # type: ignore[arg-type]
-        self.inbox = Inbox(self.session)
+        fault = fault_plan(name)  # None but in tests of faults
+        if fault is not None:
+            fault.tick()
+        self.inbox = Inbox(self.session, fault)
         self.outbox = Outbox(self.session, self.nonce.encode())
         self.peers: dict[str, set[bytes]] = {}  # name -> every nonce its tokens announced
         self.vanished: set[str] = set()  # names whose token went away (their nonces stay trusted)
@@ -139,13 +143,13 @@ class Participant:
 
     def event(self, level: str, kind: str, message: str, step: int | None = None,
               t: float | None = None, **extra: Any) -> None:
-        self.outbox.put(self.topics.events, encode(
+        self.outbox.put(self.topics.events(self.name), encode(
             {"t": t, "step": step, "level": level, "source": self.name, "kind": kind,
              "message": message, **extra}))
 
     def is_end(self, received: Received) -> dict[str, Any] | None:
         """The orchestrator's end-of-run event, if this sample is it."""
-        if received.key != self.topics.events or not self.sent_by(received, "orchestrator"):
+        if received.key != self.topics.end or not self.sent_by(received, "orchestrator"):
             return None
         event = decode(received.payload)
         if event and event.get("kind") == END and event.get("source") == "orchestrator":

@@ -21,7 +21,7 @@ from orchestrator.trace.export import flatten
 from orchestrator.trace.reader import TraceContents, iter_records
 
 IGNORED_KINDS = ("count", "event")
-IGNORED = ["cosim/<run>/count/* (publish counts)", "cosim/<run>/events (lifecycle events)",
+IGNORED = ["cosim/<run>/count/* (publish counts)", "cosim/<run>/events/* (lifecycle events)",
            "cosim/<run>/viz/* (the viewer's channels, made from the others)",
            "metadata records (run, participants, versions, recording, end, ...)",
            "log and publish times"]
