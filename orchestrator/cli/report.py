@@ -85,6 +85,19 @@ def _header(r: dict[str, Any]) -> list[str]:
         out.append(f"  CUT SHORT: read up to the last complete chunk, recovered "
                    f"{r['messages_read']} messages ({r['read_error']}); "
                    f"`cosim repair` rewrites it as a valid file")
+    for d in r.get("damaged", []):
+        lost = "" if d["messages"] is None else f", {d['messages']} messages lost"
+        out.append(f"  DAMAGED {d['record']} at bytes {d['start']}-{d['end']} ({d['error']}{lost}): "
+                   f"skipped; `cosim repair` keeps every part that passes its check")
+    skipped = r.get("skipped") or {}
+    if skipped.get("malformed_messages"):
+        out.append(f"  skipped {skipped['malformed_messages']} messages that do not fit their "
+                   f"kind's schema (left out of every count and metric)")
+    if skipped.get("orphan_messages"):
+        out.append(f"  skipped {skipped['orphan_messages']} messages on channels declared nowhere "
+                   f"readable")
+    if skipped.get("malformed_metadata"):
+        out.append(f"  skipped malformed metadata records: {', '.join(skipped['malformed_metadata'])}")
     return out
 
 

@@ -1,4 +1,10 @@
-"""Command-line entries for traces: inspect, export, diff, repair, plot."""
+"""Command-line entries for traces: inspect, export, diff, repair, filter, plot.
+
+A trace with parts that failed the reader's checks (a chunk's CRC, its zstd data)
+is read from the parts that passed; the command says so in one line on stderr
+and exits EXIT_DAMAGED (4) after doing its work, `repair` excepted: mending is
+its job, and it says what it dropped.
+"""
 
 from __future__ import annotations
 
@@ -8,8 +14,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from orchestrator.cli.report import format_report
-from orchestrator.errors import UsageError
+from orchestrator.cli.report import format_report, print_error
+from orchestrator.errors import EXIT_DAMAGED, UsageError
 
 MAGIC = b"\x89MCAP0\r\n"
 PLOT_FOLDER = "figures"  # `cosim plot` without --out: next to the trace, in its run folder
@@ -24,13 +30,31 @@ def check_trace(path: Path) -> None:
             raise UsageError(f"{path}: not an MCAP file")
 
 
+def damaged_exit(command: str, path: Path, note: str | None, code: int = 0) -> int:
+    """`code`, or EXIT_DAMAGED with one line on stderr if the trace had damaged parts."""
+    if note is None:
+        return code
+    print_error(command, f"{path}: {note}")
+    return EXIT_DAMAGED
+
+
+def check_new_trace_file(out: Path, source: Path, force: bool) -> None:
+    """One-line UsageError unless `out` may be written: not the source, not there (or --force)."""
+    if out.resolve() == source.resolve():
+        raise UsageError("--out must be a new file, not the trace itself")
+    if out.exists() and not force:
+        raise UsageError(f"{out}: exists; use --force to overwrite")
+
+
 def cmd_inspect(args: argparse.Namespace) -> int:
     from orchestrator.trace.inspect import inspect_trace
+    from orchestrator.trace.reader import Damage, damage_note
 
     check_trace(args.trace)
     report = inspect_trace(args.trace, args.topic, args.t_from, args.t_to)
     print(json.dumps(report, indent=2) if args.json else format_report(report))
-    return 0
+    note = damage_note([Damage(**d) for d in report["damaged"]])
+    return damaged_exit("inspect", args.trace, note)
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -49,7 +73,7 @@ def cmd_export(args: argparse.Namespace) -> int:
         print(f"{name}: {path}")
     note = " (the trace is cut short; exported what it holds)" if result.truncated else ""
     print(f"{result.messages} messages into {len(result.tables)} tables{note}")
-    return 0
+    return damaged_exit("export", args.trace, result.damage)
 
 
 def cmd_diff(args: argparse.Namespace) -> int:
@@ -60,28 +84,38 @@ def cmd_diff(args: argparse.Namespace) -> int:
     result = diff_traces(args.a, args.b)
     print(json.dumps(result.as_dict(), indent=2) if args.json
           else format_diff(args.a, args.b, result))
-    return 0 if result.identical else 1
+    code = 0 if result.identical else 1
+    for path, note in result.damaged.items():
+        code = damaged_exit("diff", Path(path), note, code)
+    return code
 
 
 def cmd_repair(args: argparse.Namespace) -> int:
-    from orchestrator.trace.repair import repair
+    from orchestrator.trace.repair import repair, source_state
 
     check_trace(args.trace)
-    if args.out.resolve() == args.trace.resolve():
-        raise UsageError("--out must be a new file, not the trace itself")
-    if args.out.exists() and not args.force:
-        raise UsageError(f"{args.out}: exists; use --force to overwrite")
-    try:
-        result = repair(args.trace, args.out)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    state = (f"cut short ({result.error}); kept everything up to the last complete chunk"
-             if result.truncated else "was complete")
-    print(f"{args.trace}: {state}")
+    check_new_trace_file(args.out, args.trace, args.force)
+    result = repair(args.trace, args.out)
+    print(f"{args.trace}: {source_state(result)}")
     print(f"{args.out}: {result.messages} messages, {result.channels} channels, "
           f"{result.schemas} schemas, {result.metadata} metadata records, "
           f"{result.compression or 'no'} compression, indexed")
     return 0
+
+
+def cmd_filter(args: argparse.Namespace) -> int:
+    from orchestrator.trace.cut import cut_trace
+
+    check_trace(args.trace)
+    if args.t_from is not None and args.t_to is not None and args.t_from > args.t_to:
+        raise UsageError(f"--from {args.t_from:g} --to {args.t_to:g}: the selection is empty "
+                         f"(--from is after --to)")
+    check_new_trace_file(args.out, args.trace, args.force)
+    result = cut_trace(args.trace, args.out, args.topic, args.t_from, args.t_to)
+    print(f"{args.out}: {result.messages} of {result.source.messages} messages, "
+          f"{result.channels} channels, {result.metadata} metadata records "
+          f"(the source's and `cut`), indexed")
+    return damaged_exit("filter", args.trace, result.source.damage_note())
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -89,10 +123,15 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
     if not args.trace.exists():
         raise UsageError(f"{args.trace}: no such trace")
+    from orchestrator.trace.series import read_trace
+
     out = args.out if args.out is not None else args.trace.parent / PLOT_FOLDER
-    for path in plot_trace(args.trace, out):
+    data = read_trace(args.trace)
+    for path in plot_trace(args.trace, out, data):
         print(path)
-    return 0
+    if data.skipped:
+        print(f"note: {data.skipped}")
+    return damaged_exit("plot", args.trace, data.damage)
 
 
 def _seconds(text: str) -> float:
@@ -139,9 +178,24 @@ def add_commands(sub: Any) -> None:
     p.add_argument("--json", action="store_true", help="one JSON document")
     p.set_defaults(func=cmd_diff)
 
-    p = sub.add_parser("repair", help="rewrite a trace cut short as a valid, indexed MCAP")
-    p.add_argument("trace", type=Path, help="the trace cut short")
+    p = sub.add_parser("repair", help="rewrite a trace cut short or damaged as a valid, indexed "
+                       "MCAP of every part that passes its check")
+    p.add_argument("trace", type=Path, help="the trace cut short or damaged")
     p.add_argument("--out", type=Path, required=True, metavar="FIXED",
                    help="the repaired trace (a new file)")
     p.add_argument("--force", action="store_true", help="overwrite FIXED if it exists")
     p.set_defaults(func=cmd_repair)
+
+    p = sub.add_parser("filter", help="cut a trace down to some topics and a time span: a valid, "
+                       "indexed MCAP with the metadata kept")
+    p.add_argument("trace", type=Path, help=trace_help)
+    p.add_argument("--topic", default=None, metavar="PATTERN",
+                   help="only topics matching (glob or exact; with or without the cosim/<run>/ prefix)")
+    p.add_argument("--from", dest="t_from", type=_seconds, default=None, metavar="S",
+                   help="only messages with simulated time t >= S [s]")
+    p.add_argument("--to", dest="t_to", type=_seconds, default=None, metavar="S",
+                   help="only messages with simulated time t <= S [s]")
+    p.add_argument("--out", type=Path, required=True, metavar="CUT",
+                   help="the cut trace (a new file)")
+    p.add_argument("--force", action="store_true", help="overwrite CUT if it exists")
+    p.set_defaults(func=cmd_filter)

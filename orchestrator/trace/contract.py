@@ -19,6 +19,9 @@ from mcap.writer import IndexType
 # refuses chunks without them.
 CHUNK_SIZE = 1024 * 1024
 INDEXES = IndexType.ALL
+# The Data End record's CRC of the whole data section: the chunks carry CRCs of their own, but
+# the metadata records between them only have this one (mcap's Writer leaves it 0 by default).
+DATA_CRC = True
 NUMBER = {"type": "number"}
 INTEGER = {"type": "integer"}
 
@@ -92,3 +95,44 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 FOREIGN = "cosim.foreign"  # channel metadata key: messages on this channel were not sent by its owner
+
+# What the metadata records the tools read must be (docs/TRACES.md, "Metadata"); a record
+# of another shape is reported as malformed and left out, never half-believed.
+METADATA_TYPES: dict[str, type] = {
+    "run": dict, "scenario": dict, "graph": dict, "gains": dict, "seeds": dict,
+    "versions": dict, "participants": list, "recording": dict, "end": dict, "cut": dict,
+}
+_JSON_TYPES: dict[str, tuple[type, ...]] = {
+    "number": (int, float), "integer": (int,), "string": (str,), "object": (dict,),
+    "array": (list,), "null": (type(None),),
+}
+
+
+def _fits(value: Any, schema: dict[str, Any]) -> bool:
+    """`value` against the subset of JSON Schema the contract uses (type, enum, items,
+    properties, required); checked against jsonschema itself in tests/unit."""
+    if "enum" in schema:
+        return value in schema["enum"]
+    kinds = schema.get("type")
+    if kinds is not None:
+        names = [kinds] if isinstance(kinds, str) else kinds
+        if isinstance(value, bool) or not any(isinstance(value, _JSON_TYPES[n]) for n in names):
+            return False
+    if isinstance(value, list) and "items" in schema:
+        return all(_fits(item, schema["items"]) for item in value)
+    if isinstance(value, dict) and "properties" in schema:
+        properties = schema["properties"]
+        return all(name in value for name in schema.get("required", ())) and all(
+            _fits(item, properties[name]) for name, item in value.items() if name in properties)
+    return True
+
+
+def conforms(kind: str | None, message: dict[str, Any]) -> bool:
+    """Whether a decoded message fits its kind's schema (a topic outside the contract: yes).
+
+    Our own check rather than jsonschema's validator: this runs on every message a
+    tool reads, and jsonschema costs tens of microseconds per message.
+    """
+    if kind is None or kind not in SCHEMAS:
+        return True
+    return _fits(message, SCHEMAS[kind][1])

@@ -7,6 +7,7 @@ bookkeeping topics (publish counts, lifecycle events) and metadata records.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -36,6 +37,8 @@ class Difference:
     max_abs: dict[str, float] = field(default_factory=dict)  # "kind.field" -> max |a - b|
     mismatches: dict[str, int] = field(default_factory=dict)  # non-numeric fields
     truncated: list[str] = field(default_factory=list)
+    damaged: dict[str, str] = field(default_factory=dict)  # path -> what failed its check
+    configuration: list[tuple[str, Any, Any]] = field(default_factory=list)  # (key, A, B)
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -48,7 +51,8 @@ class Difference:
             "messages_compared": self.compared, "only_in_a": self.only_in_a,
             "only_in_b": self.only_in_b, "max_abs_difference": self.max_abs,
             "non_numeric_mismatches": self.mismatches, "ignored": IGNORED,
-            "truncated": self.truncated,
+            "truncated": self.truncated, "damaged": self.damaged,
+            "configuration": [{"key": k, "a": va, "b": vb} for k, va, vb in self.configuration],
         }
 
 
@@ -93,7 +97,37 @@ def diff_traces(a: Path, b: Path) -> Difference:
         else:
             result.only_in_b = len(pending)
     result.truncated = [str(p) for p, c in ((a, ca), (b, cb)) if c.truncated]
+    result.damaged = {str(p): note for p, c in ((a, ca), (b, cb)) if (note := c.damage_note())}
+    result.configuration = configuration_differences(ca.metadata, cb.metadata)
     return result
+
+
+ABSENT = "(absent)"
+CONFIGURATION = ("scenario", "seeds")  # the metadata records that say how a run was set up
+
+
+def _leaves(value: Any, prefix: str) -> Iterator[tuple[str, Any]]:
+    """(dotted key, value) of every leaf of nested tables; a list is one leaf."""
+    if isinstance(value, dict) and value:
+        for key, item in value.items():
+            yield from _leaves(item, f"{prefix}.{key}" if prefix else str(key))
+    else:
+        yield prefix, value
+
+
+def configuration_differences(a: dict[str, Any], b: dict[str, Any]) -> list[tuple[str, Any, Any]]:
+    """(key, value in A, value in B) of every scenario key and seed that differs: scenario
+    keys as in the scenario file (`control.c`), seeds as `seeds.<name>`."""
+    differing = []
+    for record in CONFIGURATION:
+        prefix = "" if record == "scenario" else record
+        la = dict(_leaves(a.get(record, {}), prefix))
+        lb = dict(_leaves(b.get(record, {}), prefix))
+        for key in sorted(set(la) | set(lb)):
+            va, vb = la.get(key, ABSENT), lb.get(key, ABSENT)
+            if va != vb:
+                differing.append((key, va, vb))
+    return differing
 
 
 def _order(step: Any) -> float:
@@ -128,7 +162,16 @@ def _compare(result: Difference, key: tuple[str, Any], a: Any, b: Any) -> None:
 
 
 def format_diff(a: Path, b: Path, result: Difference) -> str:
-    lines = [f"A: {a}", f"B: {b}", f"compared {result.compared} messages by topic and step"]
+    lines = [f"A: {a}", f"B: {b}"]
+    if result.configuration:
+        lines.append(f"configured differently ({len(result.configuration)} scenario keys and "
+                     f"seeds, from the metadata):")
+        width = max(len(key) for key, _a, _b in result.configuration)
+        lines += [f"  {key:<{width}}  A {_shown(va)}  B {_shown(vb)}"
+                  for key, va, vb in result.configuration]
+    else:
+        lines.append("configured the same (scenario keys and seeds in the metadata)")
+    lines.append(f"compared {result.compared} messages by topic and step")
     if result.identical:
         lines.append("identical")
     if result.first is not None:
@@ -147,5 +190,11 @@ def format_diff(a: Path, b: Path, result: Difference) -> str:
         lines.append(f"  {signal}: {n} messages differ (non-numeric)")
     for path in result.truncated:
         lines.append(f"note: {path} is cut short; compared what it holds")
+    for path, note in result.damaged.items():
+        lines.append(f"note: {path}: {note}; compared the parts that passed")
     lines.append("ignored: " + "; ".join(IGNORED))
     return "\n".join(lines)
+
+
+def _shown(value: Any) -> str:
+    return value if value == ABSENT else json.dumps(value)

@@ -195,6 +195,7 @@ class ExportResult:
     messages: int  # messages read from the trace
     truncated: bool
     error: str | None
+    damage: str | None  # what failed the reader's checks and was skipped, in one line
 
 
 def export_csv(trace: Path, out: Path) -> ExportResult:
@@ -223,7 +224,8 @@ def _export_kinds(trace: Path, out: Path, only: set[str] | None,
                 target[0].add(topic, target[1], message)
     finally:
         paths = {name: table.close() for name, table in tables.items()}
-    return ExportResult(paths, contents.messages, contents.truncated, contents.error)
+    return ExportResult(paths, contents.messages, contents.truncated, contents.error,
+                        contents.damage_note())
 
 
 def _table_for(topic: str, out: Path, tables: dict[str, CsvTable]
@@ -258,4 +260,4 @@ def export_parquet(trace: Path, out: Path) -> ExportResult:
             pq.write_table(table, paths[name], compression="zstd")
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-    return ExportResult(paths, result.messages, result.truncated, result.error)
+    return ExportResult(paths, result.messages, result.truncated, result.error, result.damage)

@@ -73,14 +73,15 @@ class Figures:
         return {"color": "black", "linestyle": "--", "linewidth": 1.2, "label": "node 0 (leader)"}
 
 
-def plot_trace(trace: Path, out: Path) -> list[Path]:
-    """Draw fig2..fig6 of the chapter from ``trace`` into folder ``out``; return the PNG paths."""
+def plot_trace(trace: Path, out: Path, data: TraceData | None = None) -> list[Path]:
+    """Draw fig2..fig6 of the chapter from ``trace`` (its series ``data`` if already read)
+    into folder ``out``; return the PNG paths."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    data = read_trace(trace)
+    data = data or read_trace(trace)
     out.mkdir(parents=True, exist_ok=True)
     nodes = sorted(data.plant)
     cmap = plt.get_cmap("tab10")

@@ -3,8 +3,10 @@
 The synchronisation metrics and link statistics come from
 `orchestrator.trace.metrics.trace_metrics`, the function that writes summary.json,
 so the two agree by construction. Topic counts come from the file's summary
-(Statistics record) when the file is whole and unfiltered; otherwise from one
-more pass over the messages.
+(Statistics record) when the file is whole, sound and unfiltered; otherwise
+from one more pass over the messages. What failed the reader's checks (damaged
+chunks, with their byte ranges) and what did not fit the contract is reported,
+never counted in.
 """
 
 from __future__ import annotations
@@ -20,10 +22,10 @@ from orchestrator.bus.codec import decode
 from orchestrator.bus.topics import parse_topic, short_topic, topic_kind
 from orchestrator.trace.contract import FOREIGN
 from orchestrator.trace.metrics import trace_metrics
-from orchestrator.trace.reader import TraceContents, iter_records
+from orchestrator.trace.reader import TraceContents, checked_message, iter_records
 
 METADATA_SHOWN = ("run", "scenario", "graph", "seeds", "versions", "participants",
-                  "recording", "end")
+                  "recording", "end", "cut")
 REPORTED_LEVELS = ("error", "warning")
 
 
@@ -40,7 +42,8 @@ def inspect_trace(path: Path, topic: str | None = None, t_from: float | None = N
     """The whole report as one JSON-ready dict."""
     metrics, contents = trace_metrics(path, t_from, t_to)
     filtered = t_from is not None or t_to is not None
-    indexed = None if (filtered or contents.truncated) else _summary_counts(path)
+    sound = not (contents.truncated or contents.damaged)
+    indexed = None if (filtered or not sound) else _summary_counts(path)
     h = (contents.metadata.get("run") or {}).get("step")
     if indexed is None:
         counts, foreign, events, span = _scan(path, topic, t_from, t_to, h)
@@ -60,10 +63,16 @@ def inspect_trace(path: Path, topic: str | None = None, t_from: float | None = N
     return {
         "trace": str(path),
         "bytes": path.stat().st_size,
-        "complete": not contents.truncated,
+        "complete": sound,
         "truncated": contents.truncated,
         "read_error": contents.error,
+        # byte ranges that failed their check (chunk CRC, decompression, section CRCs)
+        "damaged": [d.as_dict() for d in contents.damaged],
         "messages_read": contents.messages,
+        # read but left out of everything below: not fitting the contract
+        "skipped": {"malformed_messages": contents.malformed_messages,
+                    "malformed_metadata": contents.malformed_metadata,
+                    "orphan_messages": contents.orphans},
         "selection": {"topic": topic, "from_s": t_from, "to_s": t_to, "span_s": span},
         "metadata": {name: contents.metadata[name] for name in METADATA_SHOWN
                      if name in contents.metadata},
@@ -134,7 +143,7 @@ def _scan(path: Path, topic: str | None, t_from: float | None, t_to: float | Non
             continue
         kind = topic_kind(name)
         if timed or kind in ("event", "clock"):
-            message = decode(record.data)
+            message = checked_message(name, record.data, contents)
             if message is None:
                 continue
             t = message.get("t")

@@ -15,11 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.bus.codec import decode
 from orchestrator.bus.topics import parse_topic
 from orchestrator.errors import UsageError
 from orchestrator.trace.metrics import metrics_window_of
-from orchestrator.trace.reader import TraceContents, iter_records, read_metadata
+from orchestrator.trace.reader import TraceContents, checked_message, iter_records, read_metadata
 
 MAX_POINTS = 20_000  # samples kept per series
 _STEP_KEY = b'"step":'
@@ -32,8 +31,13 @@ class _Series:
 
     rows: dict[int, list[tuple[float, ...]]] = field(default_factory=dict)
 
-    def add(self, node: int, row: tuple[float, ...]) -> None:
-        self.rows.setdefault(node, []).append(row)
+    def add(self, node: int, row: tuple[float, ...]) -> bool:
+        """Keep a row as wide as the node's first (a lookalike's W of another length is not)."""
+        rows = self.rows.setdefault(node, [])
+        if rows and len(rows[0]) != len(row):
+            return False
+        rows.append(row)
+        return True
 
     def arrays(self) -> dict[int, np.ndarray]:
         out = {}
@@ -55,6 +59,8 @@ class TraceData:
     stride: int
     messages: int
     metrics_window: float  # [s] the trace's simulation.metrics_window: the "late" panels' span
+    damage: str | None  # what failed the file's checks and was skipped, in one line
+    skipped: str | None  # what was read but did not fit the contract, in one line
 
 
 def _step_of(data: bytes) -> int | None:
@@ -96,7 +102,7 @@ def read_trace(path: Path, max_points: int = MAX_POINTS) -> TraceData:
         ref = parse_topic(topic)
         if ref is None or ref.kind not in _PLOTTED:
             continue
-        msg = decode(record.data)
+        msg = checked_message(topic, record.data, contents)
         if msg is None:
             continue
         node = ref.node
@@ -107,10 +113,13 @@ def read_trace(path: Path, max_points: int = MAX_POINTS) -> TraceData:
         elif ref.kind == "plant_truth":
             truth.add(node, (msg["step"], msg["t"], msg["f"]))
         elif ref.kind == "agent_control":
-            control.add(node, (msg["step"], msg["t"], msg["u"], msg["f_hat"]))
-            weights.add(node, (msg["step"], msg["t"], *msg["W"]))
+            if weights.add(node, (msg["step"], msg["t"], *msg["W"])):
+                control.add(node, (msg["step"], msg["t"], msg["u"], msg["f_hat"]))
+            else:
+                contents.malformed_messages += 1
     if contents.messages == 0:
-        detail = f" ({contents.error})" if contents.error else ""
+        reason = contents.error or contents.damage_note()
+        detail = f" ({reason})" if reason else ""
         raise UsageError(f"{path}: the trace holds no messages{detail}")
     if not leader or not plant.rows:
         raise UsageError(f"{path}: the trace holds no leader or plant states to plot")
@@ -124,6 +133,8 @@ def read_trace(path: Path, max_points: int = MAX_POINTS) -> TraceData:
         stride=stride,
         messages=contents.messages,
         metrics_window=metrics_window_of(contents.metadata),
+        damage=contents.damage_note(),
+        skipped=contents.skipped_note(),
     )
 
 

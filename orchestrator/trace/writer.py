@@ -17,7 +17,7 @@ from mcap.records import ChunkIndex
 from mcap.writer import CompressionType, Writer
 
 from orchestrator.bus.topics import topic_kind
-from orchestrator.trace.contract import CHUNK_SIZE, FOREIGN, INDEXES, SCHEMAS
+from orchestrator.trace.contract import CHUNK_SIZE, DATA_CRC, FOREIGN, INDEXES, SCHEMAS
 
 
 class ChunkIndexSpill:
@@ -61,7 +61,7 @@ class TraceWriter:
         self.path = path
         self._file = stream or open(path, "wb")  # noqa: SIM115 - closed in finish()
         self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
-                              index_types=INDEXES)
+                              index_types=INDEXES, enable_data_crcs=DATA_CRC)
         # mcap.writer.Writer has no hook for where it keeps chunk indexes: swap its private
         # list for the spill (checked, so that an mcap release that renames it fails loudly).
         if getattr(self._writer, "_Writer__chunk_indices", None) != []:

@@ -1,5 +1,6 @@
 """Traces are readable by others: validators this project did not write, and every
-message validates against its channel's JSON schema.
+message validates against its channel's JSON schema. Checked on the traces of both
+kinds of run, a repaired one and one cut by `cosim filter`.
 
 pymcap-cli's doctor flags SUMMARY_OFFSET_WITHOUT_GROUP on every file the official mcap
 Python writer finishes: it writes a Summary Offset for the attachment-index group even
@@ -21,6 +22,7 @@ import pytest
 from mcap.records import SummaryOffset
 from mcap.stream_reader import StreamReader
 
+from orchestrator.trace.cut import cut_trace
 from orchestrator.trace.reader import TraceContents, iter_records
 from orchestrator.trace.repair import repair
 from tests.helpers.cosim import REPO, truncate
@@ -86,7 +88,10 @@ def traces(reference: Path, distributed: Path,
     folder = tmp_path_factory.mktemp("repaired")
     fixed = folder / "fixed.mcap"
     repair(truncate(distributed, folder / "cut.mcap"), fixed)
-    return {"reference": reference, "distributed": distributed, "repaired": fixed}
+    filtered = folder / "filtered.mcap"  # `cosim filter`
+    cut_trace(distributed, filtered, "agent/*", 0.2, 0.6)
+    return {"reference": reference, "distributed": distributed, "repaired": fixed,
+            "filtered": filtered}
 
 
 def empty_summary_offsets(path: Path) -> list[int]:
@@ -95,7 +100,7 @@ def empty_summary_offsets(path: Path) -> list[int]:
                 if isinstance(r, SummaryOffset) and r.group_length == 0]
 
 
-@pytest.mark.parametrize("kind", ["reference", "distributed", "repaired"])
+@pytest.mark.parametrize("kind", ["reference", "distributed", "repaired", "filtered"])
 def test_pymcap_cli_doctor(kind: str, traces: dict[str, Path]) -> None:
     doctor = str(Path(sys.executable).parent / "pymcap-cli")
     if not Path(doctor).exists():
@@ -129,14 +134,14 @@ def node_validator() -> list[str]:
     return [node, str(script)]
 
 
-@pytest.mark.parametrize("kind", ["reference", "distributed", "repaired"])
+@pytest.mark.parametrize("kind", ["reference", "distributed", "repaired", "filtered"])
 def test_foxglove_mcap_core(kind: str, traces: dict[str, Path], node_validator: list[str]) -> None:
     done = subprocess.run([*node_validator, str(traces[kind])], capture_output=True, text=True)
     assert done.returncode == 0, done.stdout + done.stderr
     assert json.loads(done.stdout)["problems"] == []
 
 
-@pytest.mark.parametrize("kind", ["reference", "distributed"])
+@pytest.mark.parametrize("kind", ["reference", "distributed", "filtered"])
 def test_messages_match_schemas(kind: str, traces: dict[str, Path]) -> None:
     contents = TraceContents()
     validators: dict[int, jsonschema.protocols.Validator] = {}
@@ -152,4 +157,4 @@ def test_messages_match_schemas(kind: str, traces: dict[str, Path]) -> None:
             validator = validators[channel.schema_id] = jsonschema.Draft202012Validator(body)
         validator.validate(json.loads(record.data))
         n += 1
-    assert n > 20000 and not contents.truncated
+    assert n > (3000 if kind == "filtered" else 20000) and not contents.truncated

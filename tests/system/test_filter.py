@@ -1,0 +1,72 @@
+"""cosim filter: a cut of a trace by topic and simulated time, a valid indexed MCAP with the
+metadata kept (issue 15, item 14). Read back here with mcap's own indexed reader; the
+independent validators (pymcap-cli, @mcap/core) check it in test_trace_validity.py."""
+
+from __future__ import annotations
+
+import fnmatch
+import json
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from orchestrator.cli import main
+
+
+def all_messages(trace: Path) -> list[tuple[str, int, dict]]:
+    """(topic, log time, message) of every message, through the file's index."""
+    with open(trace, "rb") as f:
+        return [(channel.topic, message.log_time, json.loads(message.data))
+                for _s, channel, message in make_reader(f).iter_messages(log_time_order=False)]
+
+
+def metadata(trace: Path) -> dict[str, dict[str, str]]:
+    with open(trace, "rb") as f:
+        return {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+
+
+def test_cut_by_topic_and_time(distributed: Path, tmp_path: Path,
+                               capsys: pytest.CaptureFixture[str]) -> None:
+    cut = tmp_path / "cut.mcap"
+    assert main(["filter", str(distributed), "--topic", "agent/*/control", "--from", "0.25",
+                 "--to", "0.5", "--out", str(cut)]) == 0
+    expected = [(topic, log_time, m) for topic, log_time, m in all_messages(distributed)
+                if fnmatch.fnmatchcase(topic, "cosim/default/agent/*/control")
+                and 0.25 <= m["t"] <= 0.5]
+    got = all_messages(cut)
+    assert len(expected) > 1000 and got == expected
+    with open(cut, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics.message_count == len(expected)
+    assert len(summary.chunk_indexes) >= 1 and {c.topic for c in summary.channels.values()} == {
+        f"cosim/default/agent/{i}/control" for i in range(1, 6)}
+    source, kept = metadata(distributed), metadata(cut)
+    assert {k: v for k, v in kept.items() if k != "cut"} == source
+    assert json.loads(kept["cut"]["json"]) == {
+        "source": str(distributed), "topic": "agent/*/control", "from_s": 0.25, "to_s": 0.5,
+        "messages": len(expected)}
+    assert f"{len(expected)} of " in capsys.readouterr().out
+
+
+def test_cut_keeps_everything_without_a_selection(reference: Path, tmp_path: Path) -> None:
+    cut = tmp_path / "all.mcap"
+    assert main(["filter", str(reference), "--out", str(cut)]) == 0
+    assert all_messages(cut) == all_messages(reference)
+
+
+@pytest.mark.parametrize("selection", [["--from", "0.5", "--to", "0.2"], ["--from", "50"],
+                                       ["--topic", "no/such/*"]])
+def test_empty_selection_is_refused(reference: Path, tmp_path: Path, selection: list[str],
+                                    capsys: pytest.CaptureFixture[str]) -> None:
+    cut = tmp_path / "cut.mcap"
+    assert main(["filter", str(reference), *selection, "--out", str(cut)]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert not cut.exists() and not list(tmp_path.iterdir())
+
+
+def test_out_is_checked(reference: Path, tmp_path: Path) -> None:
+    assert main(["filter", str(reference), "--out", str(reference)]) == 2
+    (tmp_path / "taken.mcap").write_bytes(b"x")
+    assert main(["filter", str(reference), "--out", str(tmp_path / "taken.mcap")]) == 2
+    assert (tmp_path / "taken.mcap").read_bytes() == b"x"
