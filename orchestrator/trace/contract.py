@@ -9,6 +9,7 @@ by the key's owner are written on a channel of their own whose metadata holds
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from mcap.writer import IndexType
@@ -102,29 +103,57 @@ METADATA_TYPES: dict[str, type] = {
     "run": dict, "scenario": dict, "graph": dict, "gains": dict, "seeds": dict,
     "versions": dict, "participants": list, "recording": dict, "end": dict, "cut": dict,
 }
-_JSON_TYPES: dict[str, tuple[type, ...]] = {
+_JSON_TYPES: dict[str, tuple[type, ...]] = {  # exact types: a bool is not a number here
     "number": (int, float), "integer": (int,), "string": (str,), "object": (dict,),
-    "array": (list,), "null": (type(None),),
+    "array": (list,), "null": (type(None),), "boolean": (bool,),
 }
+Check = Callable[[Any], bool]
 
 
-def _fits(value: Any, schema: dict[str, Any]) -> bool:
-    """`value` against the subset of JSON Schema the contract uses (type, enum, items,
-    properties, required); checked against jsonschema itself in tests/unit."""
+def _compile(schema: dict[str, Any]) -> Check:
+    """A check of a value against the subset of JSON Schema the contract uses (type, enum,
+    items, properties, required), built once per schema; tested against jsonschema."""
     if "enum" in schema:
-        return value in schema["enum"]
-    kinds = schema.get("type")
-    if kinds is not None:
-        names = [kinds] if isinstance(kinds, str) else kinds
-        if isinstance(value, bool) or not any(isinstance(value, _JSON_TYPES[n]) for n in names):
+        allowed = schema["enum"]
+        return lambda value: value in allowed
+    kinds = schema.get("type", [])
+    types = frozenset(t for name in ([kinds] if isinstance(kinds, str) else kinds)
+                      for t in _JSON_TYPES[name])
+    items = _compile(schema["items"]) if "items" in schema else None
+    required = tuple(schema.get("required", ()))
+    # fields whose whole schema is a type are checked inline: this runs on every message read
+    by_type: dict[str, frozenset[type]] = {}
+    by_check: dict[str, Check] = {}
+    for name, sub in schema.get("properties", {}).items():
+        if set(sub) == {"type"}:
+            by_type[name] = frozenset(_JSON_TYPES[sub["type"]]) if isinstance(sub["type"], str) \
+                else frozenset(t for n in sub["type"] for t in _JSON_TYPES[n])
+        else:
+            by_check[name] = _compile(sub)
+    is_object = bool(by_type or by_check)
+
+    def check(value: Any) -> bool:
+        if types and type(value) not in types:
             return False
-    if isinstance(value, list) and "items" in schema:
-        return all(_fits(item, schema["items"]) for item in value)
-    if isinstance(value, dict) and "properties" in schema:
-        properties = schema["properties"]
-        return all(name in value for name in schema.get("required", ())) and all(
-            _fits(item, properties[name]) for name, item in value.items() if name in properties)
-    return True
+        if items is not None and type(value) is list:
+            return all(items(item) for item in value)
+        if is_object and type(value) is dict:
+            for name in required:
+                if name not in value:
+                    return False
+            for name, item in value.items():
+                allowed = by_type.get(name)
+                if allowed is not None:
+                    if type(item) not in allowed:
+                        return False
+                elif name in by_check and not by_check[name](item):
+                    return False
+        return True
+
+    return check
+
+
+_CHECKS: dict[str, Check] = {kind: _compile(schema) for kind, (_name, schema) in SCHEMAS.items()}
 
 
 def conforms(kind: str | None, message: dict[str, Any]) -> bool:
@@ -133,6 +162,5 @@ def conforms(kind: str | None, message: dict[str, Any]) -> bool:
     Our own check rather than jsonschema's validator: this runs on every message a
     tool reads, and jsonschema costs tens of microseconds per message.
     """
-    if kind is None or kind not in SCHEMAS:
-        return True
-    return _fits(message, SCHEMAS[kind][1])
+    check = _CHECKS.get(kind) if kind is not None else None
+    return True if check is None else check(message)

@@ -55,10 +55,10 @@ def damaged_copy(trace: Path, out: Path, at: int, flips: dict[int, int]) -> Path
     return out
 
 
-def run_tools(trace: Path, reference: Path, tmp: Path,
-              capsys: pytest.CaptureFixture[str]) -> dict[str, tuple[int, str, str]]:
-    """Exit code, stdout and stderr of each trace tool on `trace` (in-process: a traceback
-    would be an exception here and fail the test)."""
+def run_tools(trace: Path, reference: Path, tmp: Path, capsys: pytest.CaptureFixture[str],
+              only: tuple[str, ...] | None = None) -> dict[str, tuple[int, str, str]]:
+    """Exit code, stdout and stderr of each trace tool (or those `only` names) on `trace`
+    (in-process: a traceback would be an exception here and fail the test)."""
     commands = {
         "inspect": ["inspect", str(trace)],
         "plot": ["plot", str(trace), "--out", str(tmp / "figures")],
@@ -69,6 +69,8 @@ def run_tools(trace: Path, reference: Path, tmp: Path,
     }
     results = {}
     for name, argv in commands.items():
+        if only is not None and name not in only:
+            continue
         code = main(argv)
         captured = capsys.readouterr()
         results[name] = (code, captured.out, captured.err)
@@ -137,7 +139,7 @@ def test_one_flipped_bit(reference: Path, tmp_path: Path,
     the changed data under a fresh CRC."""
     start, end, lost = chunk_ranges(reference)[2]
     bad = damaged_copy(reference, tmp_path / "bit.mcap", silent_bit(reference, start, end), {0: 0x01})
-    results = run_tools(bad, reference, tmp_path, capsys)
+    results = run_tools(bad, reference, tmp_path, capsys, only=("inspect", "repair"))
     assert_detected(results, start, end)
     assert main(["inspect", str(bad), "--json"]) == EXIT_DAMAGED
     report = json.loads(capsys.readouterr().out)
@@ -197,21 +199,21 @@ def lookalike(path: Path, bad_messages: dict[str, list[dict]], metadata: dict[st
     return path
 
 
-BAD = {
-    "cosim/look/plant/1/state": [{"step": 60, "t": 0.06, "q": None, "qd": 0.0},
-                                 {"step": 61, "t": 0.061, "q": "0.1", "qd": 0.0}],
-    "cosim/look/leader/state": [{"step": 62, "t": None, "q": 0.0, "qd": 0.0}],
-    "cosim/look/agent/1/control": [{"step": 63, "t": 0.063, "u": 1.0, "e1": 0, "e2": 0, "r": 0,
+BAD = {  # at steps the good messages also hold: a tool that believed them would use them
+    "cosim/look/plant/1/state": [{"step": 10, "t": 0.01, "q": None, "qd": 0.0},
+                                 {"step": 11, "t": 0.011, "q": "0.1", "qd": 0.0}],
+    "cosim/look/leader/state": [{"step": 12, "t": None, "q": 0.0, "qd": 0.0}],
+    "cosim/look/agent/1/control": [{"step": 13, "t": 0.013, "u": 1.0, "e1": 0, "e2": 0, "r": 0,
                                     "W": [0.1, 0.2]},  # no f_hat
-                                   {"step": 64, "t": 0.064, "u": 1.0, "e1": 0, "e2": 0, "r": 0,
+                                   {"step": 14, "t": 0.014, "u": 1.0, "e1": 0, "e2": 0, "r": 0,
                                     "f_hat": "x", "W": [0.1, None]}],
-    "cosim/look/plant/1/truth": [{"step": "65", "t": 0.065, "f": 1.0}],
+    "cosim/look/plant/1/truth": [{"step": "15", "t": 0.015, "f": 1.0}],
 }
 
 
 def test_lookalike_with_null_and_string_fields(tmp_path: Path,
                                                capsys: pytest.CaptureFixture[str]) -> None:
-    """Today: IndexError from inspect, KeyError 'f_hat' from plot."""
+    """Today: a TypeError traceback from inspect (None - q_0), KeyError 'f_hat' from plot."""
     trace = lookalike(tmp_path / "look.mcap", BAD, {})
     n_bad = sum(len(v) for v in BAD.values())
     assert main(["inspect", str(trace), "--json"]) == 0

@@ -30,3 +30,26 @@ def test_changed_gain(reference: Path, tmp_path: Path,
 
 def test_bad_input(tmp_path: Path) -> None:
     assert main(["diff", str(tmp_path / "a.mcap"), str(tmp_path / "b.mcap")]) == 2
+
+
+def test_configuration_differences_come_first(reference: Path, tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 15, item 12: the scenario keys and seeds that differ, from the metadata."""
+    other = make_trace(tmp_path / "s7", "reference", "--duration", "0.2", "--seed", "7",
+                       "--set", "control.c=101")
+    capsys.readouterr()
+    assert main(["diff", str(reference), str(other), "--json"]) == 1
+    configuration = json.loads(capsys.readouterr().out)["configuration"]
+    assert configuration == [
+        {"key": "control.c", "a": 100.0, "b": 101},
+        {"key": "simulation.duration", "a": 1.0, "b": 0.2},
+        {"key": "simulation.seed", "a": 1, "b": 7},
+        {"key": "seeds.seed", "a": 1, "b": 7},
+    ]
+    assert main(["diff", str(reference), str(other)]) == 1
+    lines = capsys.readouterr().out.splitlines()
+    first = lines.index("configured differently (4 scenario keys and seeds, from the metadata):")
+    assert lines[first + 1].split() == ["control.c", "A", "100.0", "B", "101"]
+    assert first < next(i for i, line in enumerate(lines) if line.startswith("compared "))
+    assert main(["diff", str(reference), str(reference)]) == 0
+    assert "configured the same" in capsys.readouterr().out
