@@ -9,6 +9,7 @@ by the key's owner are written on a channel of their own whose metadata holds
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from mcap.writer import IndexType
@@ -19,6 +20,9 @@ from mcap.writer import IndexType
 # refuses chunks without them.
 CHUNK_SIZE = 1024 * 1024
 INDEXES = IndexType.ALL
+# The Data End record's CRC of the whole data section: the chunks carry CRCs of their own, but
+# the metadata records between them only have this one (mcap's Writer leaves it 0 by default).
+DATA_CRC = True
 NUMBER = {"type": "number"}
 INTEGER = {"type": "integer"}
 
@@ -105,3 +109,71 @@ def foxglove_schema(name: str) -> dict[str, Any]:
 
 
 FOREIGN = "cosim.foreign"  # channel metadata key: messages on this channel were not sent by its owner
+
+# What the metadata records the tools read must be (docs/TRACES.md, "Metadata"); a record
+# of another shape is reported as malformed and left out, never half-believed.
+METADATA_TYPES: dict[str, type] = {
+    "run": dict, "scenario": dict, "graph": dict, "gains": dict, "seeds": dict,
+    "versions": dict, "participants": list, "recording": dict, "end": dict, "cut": dict,
+}
+_JSON_TYPES: dict[str, tuple[type, ...]] = {  # exact types: a bool is not a number here
+    "number": (int, float), "integer": (int,), "string": (str,), "object": (dict,),
+    "array": (list,), "null": (type(None),), "boolean": (bool,),
+}
+Check = Callable[[Any], bool]
+
+
+def _compile(schema: dict[str, Any]) -> Check:
+    """A check of a value against the subset of JSON Schema the contract uses (type, enum,
+    items, properties, required), built once per schema; tested against jsonschema."""
+    if "enum" in schema:
+        allowed = schema["enum"]
+        return lambda value: value in allowed
+    kinds = schema.get("type", [])
+    types = frozenset(t for name in ([kinds] if isinstance(kinds, str) else kinds)
+                      for t in _JSON_TYPES[name])
+    items = _compile(schema["items"]) if "items" in schema else None
+    required = tuple(schema.get("required", ()))
+    # fields whose whole schema is a type are checked inline: this runs on every message read
+    by_type: dict[str, frozenset[type]] = {}
+    by_check: dict[str, Check] = {}
+    for name, sub in schema.get("properties", {}).items():
+        if set(sub) == {"type"}:
+            by_type[name] = frozenset(_JSON_TYPES[sub["type"]]) if isinstance(sub["type"], str) \
+                else frozenset(t for n in sub["type"] for t in _JSON_TYPES[n])
+        else:
+            by_check[name] = _compile(sub)
+    is_object = bool(by_type or by_check)
+
+    def check(value: Any) -> bool:
+        if types and type(value) not in types:
+            return False
+        if items is not None and type(value) is list:
+            return all(items(item) for item in value)
+        if is_object and type(value) is dict:
+            for name in required:
+                if name not in value:
+                    return False
+            for name, item in value.items():
+                allowed = by_type.get(name)
+                if allowed is not None:
+                    if type(item) not in allowed:
+                        return False
+                elif name in by_check and not by_check[name](item):
+                    return False
+        return True
+
+    return check
+
+
+_CHECKS: dict[str, Check] = {kind: _compile(schema) for kind, (_name, schema) in SCHEMAS.items()}
+
+
+def conforms(kind: str | None, message: dict[str, Any]) -> bool:
+    """Whether a decoded message fits its kind's schema (a topic outside the contract: yes).
+
+    Our own check rather than jsonschema's validator: this runs on every message a
+    tool reads, and jsonschema costs tens of microseconds per message.
+    """
+    check = _CHECKS.get(kind) if kind is not None else None
+    return True if check is None else check(message)
