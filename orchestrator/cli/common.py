@@ -15,13 +15,14 @@ from orchestrator.errors import TRACE_FILE, UsageError
 from orchestrator.scenario import Scenario, load
 
 
-def scenario_arguments(p: argparse.ArgumentParser) -> None:
+def scenario_arguments(p: argparse.ArgumentParser, seed: bool = True) -> None:
     p.add_argument("scenario", nargs="?", default=None,
                    help="a scenario file, or the name of one in scenarios/ (default: default)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="simulated seconds (simulation.duration)")
-    p.add_argument("--seed", type=int, default=None, metavar="N",
-                   help="seed of the NN input layers and the link models (simulation.seed)")
+    if seed:
+        p.add_argument("--seed", type=int, default=None, metavar="N",
+                       help="seed of the NN input layers and the link models (simulation.seed)")
     p.add_argument("--metrics-window", type=float, default=None, metavar="S",
                    help="the summary's sync metrics are over the last S simulated seconds "
                         "(simulation.metrics_window, default 5)")

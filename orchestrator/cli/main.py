@@ -8,7 +8,7 @@ import sys
 from typing import NoReturn
 
 from agents.graph import GraphError
-from orchestrator.cli import fmu, processes, traces
+from orchestrator.cli import fmu, processes, sweep, traces
 from orchestrator.cli.common import (
     claim_out,
     load_scenario,
@@ -136,6 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
     traces.add_commands(sub)
     processes.add_commands(sub)
     fmu.add_commands(sub)
+    sweep.add_commands(sub)
     return parser
 
 

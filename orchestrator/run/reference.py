@@ -11,8 +11,10 @@ same seeds (`agents.links`).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from agents.links import LEADER
 from agents.node import FollowerNode, NumericalFault
@@ -26,6 +28,10 @@ from orchestrator.scenario import Scenario
 from orchestrator.trace.metadata import write_run_metadata
 from orchestrator.trace.writer import TraceWriter
 from plant_fmu.adapter import FMUError, PlantFMU, PlantOutputs
+
+# Sees every message as it is made, (topic, message), besides or instead of the trace:
+# `cosim sweep` computes a point's metrics with it and writes no trace.
+Tap = Callable[[str, dict[str, Any]], None]
 
 
 class History:
@@ -49,17 +55,21 @@ class Network:
 
     scenario: Scenario
     topics: Topics
-    writer: TraceWriter
+    writer: TraceWriter | None
     nodes: dict[int, FollowerNode]
     leader: CommandGenerator
     plants: dict[int, PlantFMU]
     history: History
     outputs: dict[int, PlantOutputs]
     step_ns: int
+    tap: Tap | None = None
 
     def write(self, topic: str, message: dict, k: int) -> None:
-        # nothing is received in one process: publish time = log time = simulated time
-        self.writer.write(topic, encode(message), k * self.step_ns, message=message)
+        if self.writer is not None:
+            # nothing is received in one process: publish time = log time = simulated time
+            self.writer.write(topic, encode(message), k * self.step_ns, message=message)
+        if self.tap is not None:
+            self.tap(topic, message)
 
 
 def link_horizon(nodes: dict[int, FollowerNode]) -> int:
@@ -68,9 +78,12 @@ def link_horizon(nodes: dict[int, FollowerNode]) -> int:
                     for node in nodes.values() for held in node.inputs.values()), default=0)
 
 
-def run_reference(scenario: Scenario, out_dir: Path, run_id: str) -> dict:
-    """Run the scenario in-process; write trace.mcap; return wall time and the error, if any."""
-    network = open_network(scenario, out_dir, run_id)
+def run_reference(scenario: Scenario, out_dir: Path | None, run_id: str, tap: Tap | None = None) -> dict:
+    """Run the scenario in-process; write out_dir/trace.mcap (none if out_dir is None) and
+    hand every message to ``tap``; return the wall time, the error if any, and the step it
+    happened at (None without an error). An error ends the run: a NaN or inf control, or a
+    plant that failed."""
+    network = open_network(scenario, out_dir, run_id, tap)
     started = time.perf_counter()
     error: str | None = None
     k = 0
@@ -89,18 +102,21 @@ def run_reference(scenario: Scenario, out_dir: Path, run_id: str) -> dict:
             network.write(network.topics.events, {"t": k * scenario.h, "step": k, "level": "error",
                                                   "source": "reference", "kind": "numerical",
                                                   "message": error}, k)
-        network.writer.finish()
-    return {"wall_time_s": wall, "error": error}
+        if network.writer is not None:
+            network.writer.finish()
+    return {"wall_time_s": wall, "error": error, "error_step": k if error else None}
 
 
-def open_network(scenario: Scenario, out_dir: Path, run_id: str) -> Network:
+def open_network(scenario: Scenario, out_dir: Path | None, run_id: str, tap: Tap | None = None) -> Network:
     nodes = {i: scenario.follower_node(i) for i in scenario.followers}
-    writer = TraceWriter(out_dir / TRACE_FILE, scenario=scenario, run_id=run_id)
-    write_run_metadata(writer, scenario, run_id, mode="reference")
+    writer = None
+    if out_dir is not None:
+        writer = TraceWriter(out_dir / TRACE_FILE, scenario=scenario, run_id=run_id)
+        write_run_metadata(writer, scenario, run_id, mode="reference")
     plants = open_plants(scenario)
     return Network(scenario, Topics(run_id), writer, nodes, scenario.leader_generator(), plants,
                    History(link_horizon(nodes)), {i: plant.outputs() for i, plant in plants.items()},
-                   round(scenario.h * 1e9))
+                   round(scenario.h * 1e9), tap)
 
 
 def step(net: Network, k: int) -> None:

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.links import LinkStats
-from orchestrator.bus.topics import parse_topic
+from orchestrator.bus.topics import TopicRef, parse_topic
 from orchestrator.errors import UsageError
 from orchestrator.trace.reader import TraceContents, iter_messages
 
@@ -24,6 +24,9 @@ WINDOW_S = 5.0
 # far, so memory stays bounded however long the trace (a 10-minute soak held 3 GB when
 # they were kept whole). The margin covers messages recorded a little out of step order.
 FORGET_MARGIN_S = 0.5
+_UNSEEN: Any = object()
+# the kinds of message the metrics read: every other one is passed over unread
+_MEASURED_KINDS = frozenset({"leader_state", "plant_state", "plant_truth", "agent_control"})
 
 
 def metrics_window_of(metadata: dict[str, Any]) -> float:
@@ -81,6 +84,151 @@ def _since(by_step: dict[int, Any], step: int) -> dict[int, Any]:
     return {k: v for k, v in by_step.items() if k >= step}
 
 
+class SyncMetrics:
+    """The metrics of a stream of (topic, message) pairs, fed one at a time with `add`.
+
+    `trace_metrics` feeds it a trace; `cosim sweep` feeds it a reference run's messages as
+    they are made, so a sweep point needs no trace and its numbers are the ones `cosim
+    inspect` would print for the same run's trace.
+    """
+
+    def __init__(self, window_s: float | None = None, t_from: float | None = None,
+                 t_to: float | None = None) -> None:
+        self.window = window_s  # None: resolved from the trace's metadata by trace_metrics
+        self.t_from, self.t_to = t_from, t_to
+        self.series = _Series()
+        self.links: dict[str, LinkStats] = {}
+        self._link_of: dict[tuple[Any, Any], LinkStats] = {}  # (from, to) -> its entry of links
+        self.u_all, self.w_all = _Accumulator(), _Accumulator()
+        self.recent_controls: deque[tuple[int, float, float]] = deque()  # (step, u, max|W|)
+        self.h: float | None = None
+        self.first_step: int | None = None  # of the selection, on the leader's steps
+        self.last_step = -1
+        self.trace_t: list[float] = []  # [first, last] leader time of the whole trace, for the error
+        self.pruned_at = 0  # last_step when the series were last pruned
+        self._refs: dict[str, TopicRef | None] = {}  # parse_topic's answers: a run has few topics
+
+    def add(self, topic: str, msg: dict[str, Any]) -> None:
+        try:  # a message that does not fit the contract is left out, never trusted
+            self._add(topic, msg)
+        except (KeyError, TypeError, ValueError):
+            return
+        if self.h and (self.last_step - self.pruned_at) * self.h > 1.0 and self.window is not None:
+            self.pruned_at = self.last_step  # once per simulated second
+            forget_step = math.floor((self.last_step * self.h - self.window - FORGET_MARGIN_S) / self.h)
+            self.series.forget_before(forget_step)
+            while self.recent_controls and self.recent_controls[0][0] < forget_step:
+                self.recent_controls.popleft()
+
+    def _add(self, topic: str, msg: dict[str, Any]) -> None:
+        ref = self._refs.get(topic, _UNSEEN)
+        if ref is _UNSEEN:
+            ref = self._refs[topic] = parse_topic(topic)
+        if ref is None or ref.kind not in _MEASURED_KINDS:
+            return
+        t = msg.get("t")
+        step = msg.get("step")
+        # the step keys every series and the window: a message without one is not trusted
+        if not isinstance(step, int) or isinstance(step, bool):
+            return
+        kind = ref.kind
+        is_leader = kind == "leader_state"
+        if is_leader:
+            if step == 1:
+                self.h = t  # the control period, whatever window is asked for
+            if isinstance(t, int | float):
+                trace_t = self.trace_t
+                if not trace_t:
+                    self.trace_t = [t, t]
+                elif t < trace_t[0] or t > trace_t[1]:
+                    self.trace_t = [min(trace_t[0], t), max(trace_t[1], t)]
+        if t is None or (self.t_from is not None and t < self.t_from) or (
+                self.t_to is not None and t > self.t_to):
+            return
+        series = self.series
+        if is_leader:
+            series.leader[step] = (msg["q"], msg["qd"])
+            self.last_step = max(self.last_step, step)
+            self.first_step = step if self.first_step is None else min(self.first_step, step)
+            return
+        node = ref.node
+        if kind == "plant_state":
+            series.plant.setdefault(node, {})[step] = (msg["q"], msg["qd"])
+        elif kind == "plant_truth":
+            series.truth.setdefault(node, {})[step] = msg["f"]
+        else:  # agent_control
+            series.f_hat.setdefault(node, {})[step] = msg["f_hat"]
+            u, w_max = msg["u"], max(map(abs, msg["W"]), default=0.0)
+            self.u_all.add(u)
+            self.w_all.add(w_max)
+            self.recent_controls.append((step, u, w_max))
+            for decision in msg.get("links", []):
+                source = decision["from"]
+                stats = self._link_of.get((source, node))
+                if stats is None:  # first sight of the edge: one LinkStats per edge name
+                    stats = self.links.setdefault(f"{source}->{node}", LinkStats())
+                    self._link_of[(source, node)] = stats
+                stats.record(decision["fate"], decision["age"])
+
+    def result(self, metadata: dict[str, Any]) -> dict[str, Any]:
+        """The metrics of everything added; ``metadata`` (the trace's) gives the window if
+        none was given and the period of a one-step run."""
+        window = self.window if self.window is not None else metrics_window_of(metadata)
+        h = self.h
+        if h is None:  # a one-step trace: the period from the run record
+            run_step = (metadata.get("run") or {}).get("step")
+            h = float(run_step) if isinstance(run_step, int | float) else 0.0
+        first_step, last_step, series = self.first_step, self.last_step, self.series
+        steps = 0 if first_step is None else last_step - first_step + 1
+        if (self.t_from is not None or self.t_to is not None) and steps == 0:
+            held = (f"its steps are at t in [{self.trace_t[0]:g}, {self.trace_t[1]:g}] s"
+                    if self.trace_t else "it holds no steps")
+            raise UsageError(f"{_selection_text(self.t_from, self.t_to)}: no step of the trace "
+                             f"is in the selection ({held})")
+        # The window is the last `window` seconds in whole steps, never before the data's start.
+        window_steps = max(1, math.floor(window / h + 1e-9)) if h else steps
+        start = 0 if first_step is None else max(first_step, last_step + 1 - window_steps)
+        u_win, w_win = _Accumulator(), _Accumulator()
+        for step, u, w_max in self.recent_controls:
+            if step >= start:
+                u_win.add(u)
+                w_win.add(w_max)
+        q_err, qd_err, f_err = _Accumulator(), _Accumulator(), _Accumulator()
+        for node, states in series.plant.items():
+            for step, (q, qd) in states.items():
+                leader = series.leader.get(step)
+                if leader is None or step < start:
+                    continue
+                q_err.add(q - leader[0])
+                qd_err.add(qd - leader[1])
+                f = series.truth.get(node, {}).get(step)
+                f_hat = series.f_hat.get(node, {}).get(step)
+                if f is not None and f_hat is not None:
+                    f_err.add(f - f_hat)
+        # bounds as the time the window's steps cover: step k holds [t_k, t_k + h)
+        bounds = [start * h, (last_step + 1) * h] if steps else [0.0, 0.0]
+        return {
+            "window_s": bounds,
+            "window": {"from_s": bounds[0], "to_s": bounds[1], "steps": max(0, last_step + 1 - start),
+                       "length_s": float(window)},
+            # the window is the tail of a longer span, not the whole of it (start included)
+            "steady_state": first_step is not None and start > first_step,
+            "last_5s": {
+                "max_abs_q_error": q_err.max_abs,
+                "rms_q_error": q_err.rms,
+                "max_abs_qd_error": qd_err.max_abs,
+                "rms_qd_error": qd_err.rms,
+                "rms_f_error": f_err.rms,
+                "max_abs_W": w_win.max_abs,
+                "max_abs_u": u_win.max_abs,
+            },
+            "whole_run": {"max_abs_W": self.w_all.max_abs, "max_abs_u": self.u_all.max_abs},
+            "steps": steps,
+            "simulated_time_s": steps * h,
+            "links": {edge: stats.as_dict() for edge, stats in sorted(self.links.items())},
+        }
+
+
 def trace_metrics(
     path: Path, t_from: float | None = None, t_to: float | None = None,
     window_s: float | None = None,
@@ -98,113 +246,10 @@ def trace_metrics(
     if t_from is not None and t_to is not None and t_from > t_to:
         raise UsageError(f"{_selection_text(t_from, t_to)}: the selection is empty "
                          f"(--from is after --to)")
-    selected = t_from is not None or t_to is not None
     contents = TraceContents()
-    series = _Series()
-    links: dict[str, LinkStats] = {}
-    u_all, w_all = _Accumulator(), _Accumulator()
-    u_win, w_win = _Accumulator(), _Accumulator()
-    recent_controls: deque[tuple[int, float, float]] = deque()  # (step, u, max|W|)
-    window = window_s
-    h = None
-    first_step: int | None = None  # of the selection, on the leader's steps
-    last_step = -1
-    trace_t: list[float] = []  # [first, last] leader time of the whole trace, for the error
-    pruned_at = 0  # last_step when the series were last pruned
+    metrics = SyncMetrics(window_s, t_from, t_to)
     for topic, msg in iter_messages(path, contents):
-        if window is None:  # the metadata records come before the first message
-            window = metrics_window_of(contents.metadata)
-        try:  # a message that does not fit the contract is left out, never trusted
-            t = msg.get("t")
-            step = msg.get("step")
-            ref = parse_topic(topic)
-            # the step keys every series and the window: a message without one is not trusted
-            if ref is None or not isinstance(step, int) or isinstance(step, bool):
-                continue
-            is_leader = ref.kind == "leader_state"
-            if is_leader and step == 1:
-                h = t  # the control period, whatever window is asked for
-            if is_leader and isinstance(t, int | float):
-                trace_t = [min(trace_t[0], t), max(trace_t[1], t)] if trace_t else [t, t]
-            if t is None or (t_from is not None and t < t_from) or (t_to is not None and t > t_to):
-                continue
-            if is_leader:
-                series.leader[step] = (msg["q"], msg["qd"])
-                last_step = max(last_step, step)
-                first_step = step if first_step is None else min(first_step, step)
-                continue
-            node = ref.node
-            if ref.kind == "plant_state":
-                series.plant.setdefault(node, {})[step] = (msg["q"], msg["qd"])
-            elif ref.kind == "plant_truth":
-                series.truth.setdefault(node, {})[step] = msg["f"]
-            elif ref.kind == "agent_control":
-                series.f_hat.setdefault(node, {})[step] = msg["f_hat"]
-                u, w_max = msg["u"], max((abs(w) for w in msg["W"]), default=0.0)
-                u_all.add(u)
-                w_all.add(w_max)
-                recent_controls.append((step, u, w_max))
-                for decision in msg.get("links", []):
-                    edge = f"{decision['from']}->{node}"
-                    links.setdefault(edge, LinkStats()).record(decision["fate"], decision["age"])
-        except (KeyError, TypeError, ValueError):
-            continue
-        if h and (last_step - pruned_at) * h > 1.0:  # once per simulated second
-            pruned_at = last_step
-            forget_step = math.floor((last_step * h - window - FORGET_MARGIN_S) / h)
-            series.forget_before(forget_step)
-            while recent_controls and recent_controls[0][0] < forget_step:
-                recent_controls.popleft()
-    if window is None:  # a trace without messages
-        window = metrics_window_of(contents.metadata)
-    if h is None:  # a one-step trace: the period from the run record
-        run_step = (contents.metadata.get("run") or {}).get("step")
-        h = float(run_step) if isinstance(run_step, int | float) else 0.0
-    steps = 0 if first_step is None else last_step - first_step + 1
-    if selected and steps == 0:
-        held = (f"its steps are at t in [{trace_t[0]:g}, {trace_t[1]:g}] s" if trace_t
-                else "it holds no steps")
-        raise UsageError(f"{_selection_text(t_from, t_to)}: no step of the trace is in the "
-                         f"selection ({held})")
-    # The window is the last `window` seconds in whole steps, never before the data's start.
-    window_steps = max(1, math.floor(window / h + 1e-9)) if h else steps
-    start = 0 if first_step is None else max(first_step, last_step + 1 - window_steps)
-    for step, u, w_max in recent_controls:
-        if step >= start:
-            u_win.add(u)
-            w_win.add(w_max)
-    q_err, qd_err, f_err = _Accumulator(), _Accumulator(), _Accumulator()
-    for node, states in series.plant.items():
-        for step, (q, qd) in states.items():
-            leader = series.leader.get(step)
-            if leader is None or step < start:
-                continue
-            q_err.add(q - leader[0])
-            qd_err.add(qd - leader[1])
-            f = series.truth.get(node, {}).get(step)
-            f_hat = series.f_hat.get(node, {}).get(step)
-            if f is not None and f_hat is not None:
-                f_err.add(f - f_hat)
-    # bounds as the time the window's steps cover: step k holds [t_k, t_k + h)
-    bounds = [start * h, (last_step + 1) * h] if steps else [0.0, 0.0]
-    metrics = {
-        "window_s": bounds,
-        "window": {"from_s": bounds[0], "to_s": bounds[1], "steps": max(0, last_step + 1 - start),
-                   "length_s": float(window)},
-        # the window is the tail of a longer span, not the whole of it (start included)
-        "steady_state": first_step is not None and start > first_step,
-        "last_5s": {
-            "max_abs_q_error": q_err.max_abs,
-            "rms_q_error": q_err.rms,
-            "max_abs_qd_error": qd_err.max_abs,
-            "rms_qd_error": qd_err.rms,
-            "rms_f_error": f_err.rms,
-            "max_abs_W": w_win.max_abs,
-            "max_abs_u": u_win.max_abs,
-        },
-        "whole_run": {"max_abs_W": w_all.max_abs, "max_abs_u": u_all.max_abs},  # of the selection
-        "steps": steps,
-        "simulated_time_s": steps * h,
-        "links": {edge: stats.as_dict() for edge, stats in sorted(links.items())},
-    }
-    return metrics, contents
+        if metrics.window is None:  # the metadata records come before the first message
+            metrics.window = metrics_window_of(contents.metadata)
+        metrics.add(topic, msg)
+    return metrics.result(contents.metadata), contents

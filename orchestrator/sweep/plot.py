@@ -1,0 +1,155 @@
+"""`cosim plot-sweep`: a sweep's table drawn against what it varied.
+
+One varied key: the metric against the key, the median over seeds as a line and
+the spread (lowest to highest seed) as a band, on a log axis, with the values
+where a seed diverged marked and the tracking threshold drawn. Two varied keys:
+a heat map of the median, each cell with its value, and the share of seeds that
+diverged where any did.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+from pathlib import Path
+from typing import Any
+
+from orchestrator.errors import UsageError
+from orchestrator.sweep.table import SPEC_FILE, read_table
+
+
+def _axes_of(folder: Path) -> list[list[str]]:
+    try:
+        spec = json.loads((folder / SPEC_FILE).read_text())
+    except (OSError, ValueError):
+        raise UsageError(f"{folder}: no readable {SPEC_FILE} (not a sweep folder)") from None
+    return [axis["keys"] for axis in spec["vary"]]
+
+
+def _label(keys: list[str]) -> str:
+    return " + ".join(keys)
+
+
+def _value(row: dict[str, Any], keys: list[str]) -> Any:
+    values = tuple(row[k] for k in keys)
+    return values[0] if len(values) == 1 else values
+
+
+def _tick(value: Any) -> str:
+    return "+".join(f"{v:g}" if isinstance(v, float) else str(v) for v in value) \
+        if isinstance(value, tuple) else (f"{value:g}" if isinstance(value, float) else str(value))
+
+
+def _numeric(values: list[Any]) -> bool:
+    return all(isinstance(v, int | float) and not isinstance(v, bool) for v in values)
+
+
+class Cell:
+    """The seeds of one combination: the metric of those that ran to the end, and how many diverged."""
+
+    def __init__(self) -> None:
+        self.values: list[float] = []
+        self.diverged = 0
+        self.seeds = 0
+
+    def add(self, row: dict[str, Any], metric: str) -> None:
+        self.seeds += 1
+        if row["outcome"].startswith("diverged"):
+            self.diverged += 1
+        elif row["outcome"] == "ok" and isinstance(row.get(metric), int | float) and row[metric] > 0:
+            self.values.append(row[metric])
+
+    @property
+    def median(self) -> float:
+        return statistics.median(self.values) if self.values else math.nan
+
+
+def _cells(rows: list[dict[str, Any]], axes: list[list[str]], metric: str) -> dict[tuple, Cell]:
+    cells: dict[tuple, Cell] = {}
+    for row in rows:
+        cells.setdefault(tuple(_value(row, keys) for keys in axes), Cell()).add(row, metric)
+    return cells
+
+
+def plot_sweep(folder: Path, out: Path | None = None, threshold: float | None = 0.05,
+               metric: str = "disagreement") -> list[Path]:
+    rows = read_table(folder)
+    axes = _axes_of(folder)
+    if metric not in rows[0]:
+        raise UsageError(f"--metric {metric}: not a column of the table "
+                         f"(columns: {', '.join(k for k in rows[0] if k != 'links')})")
+    if len(axes) not in (1, 2):
+        raise UsageError(f"{folder}: plot-sweep draws one or two varied keys; this sweep varies {len(axes)}")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = out or folder
+    out.mkdir(parents=True, exist_ok=True)
+    cells = _cells(rows, axes, metric)
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+    if len(axes) == 1:
+        _against_one(ax, cells, axes[0], metric, threshold)
+    else:
+        _heat_map(fig, ax, cells, axes, metric)
+    ax.set_title(f"{folder.name}: {metric}, median over seeds", fontsize=10)
+    fig.tight_layout()
+    path = out / f"sweep-{metric}.png"
+    fig.savefig(path)
+    plt.close(fig)
+    return [path]
+
+
+def _against_one(ax: Any, cells: dict[tuple, Cell], keys: list[str], metric: str,
+                 threshold: float | None) -> None:
+    xs = [x for (x,) in cells]
+    numeric = _numeric(xs)
+    positions = xs if numeric else list(range(len(xs)))
+    medians = [cells[(x,)].median for x in xs]
+    low = [min(cells[(x,)].values, default=math.nan) for x in xs]
+    high = [max(cells[(x,)].values, default=math.nan) for x in xs]
+    ax.fill_between(positions, low, high, alpha=0.25, label="spread over seeds (min to max)")
+    ax.plot(positions, medians, "o-", label="median over seeds")
+    if threshold is not None:
+        ax.axhline(threshold, color="k", linestyle=":", linewidth=1, label=f"threshold {threshold:g}")
+    diverged = [(p, cells[(x,)]) for p, x in zip(positions, xs, strict=True) if cells[(x,)].diverged]
+    if diverged:
+        ax.axvline(diverged[0][0], color="r", linestyle="--", linewidth=1,
+                   label="divergence boundary (first value where a seed diverged)")
+        for p, cell in diverged:
+            ax.annotate(f"{cell.diverged}/{cell.seeds} div.", (p, 1), xycoords=("data", "axes fraction"),
+                        xytext=(0, -12), textcoords="offset points", ha="center", fontsize=7, color="r")
+    ax.set_yscale("log")
+    if not numeric:
+        ax.set_xticks(positions, [_tick(x) for x in xs], fontsize=8)
+    ax.set_xlabel(_label(keys))
+    ax.set_ylabel(metric)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+
+
+def _heat_map(fig: Any, ax: Any, cells: dict[tuple, Cell], axes: list[list[str]], metric: str) -> None:
+    from matplotlib.colors import LogNorm
+
+    xs = list(dict.fromkeys(x for x, _ in cells))
+    ys = list(dict.fromkeys(y for _, y in cells))
+    grid = [[cells[(x, y)].median if (x, y) in cells else math.nan for x in xs] for y in ys]
+    finite = [v for line in grid for v in line if math.isfinite(v)]
+    norm = LogNorm(min(finite), max(finite)) if finite and min(finite) < max(finite) else None
+    image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis", norm=norm)
+    fig.colorbar(image, ax=ax, label=f"{metric} (median over seeds)")
+    for j, y in enumerate(ys):
+        for i, x in enumerate(xs):
+            cell = cells.get((x, y))
+            if cell is None:
+                continue
+            text = f"{cell.median:.2g}" if math.isfinite(cell.median) else "-"
+            if cell.diverged:
+                text += f"\n{cell.diverged}/{cell.seeds} div."
+            ax.text(i, j, text, ha="center", va="center", fontsize=7, color="w")
+    ax.set_xticks(range(len(xs)), [_tick(x) for x in xs], fontsize=8)
+    ax.set_yticks(range(len(ys)), [_tick(y) for y in ys], fontsize=8)
+    ax.set_xlabel(_label(axes[0]))
+    ax.set_ylabel(_label(axes[1]))

@@ -1,0 +1,128 @@
+"""One point of a sweep, run to its row of the table, wherever it runs (a pool process,
+a Dask worker, this process).
+
+Reference mode runs `run_reference` with no trace (unless traces are kept) and
+feeds its messages to `SyncMetrics` as they are made: the metrics are the ones
+`cosim inspect` gives for that run's trace, without writing or reading one.
+Distributed mode is `cosim run` itself, in a child process; its summary.json
+holds the same metrics from the recorded trace. A point that diverges, or
+fails, is a row like any other (`outcome`).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import orchestrator
+from orchestrator.sweep.grid import Point
+
+PACKAGE_ROOT = Path(orchestrator.__file__).resolve().parents[1]  # where `python -m orchestrator.cli` runs
+OK = "ok"
+# what a distributed run's error says when the loop went unstable (agents.node.NumericalFault,
+# orchestrator.run.plants.PlantFault)
+_DIVERGED = re.compile(r"(control u is|plant of agent \d+ failed).*?at step (\d+)")
+
+
+@dataclass(frozen=True)
+class PointJob:
+    """Everything a worker needs to run one point: plain data, so it pickles anywhere."""
+
+    point: Point
+    scenario: str  # the scenario file, absolute
+    overrides: tuple[str, ...]  # the sweep's --set, before the point's own values
+    duration: float | None
+    metrics_window: float | None
+    mode: str  # "reference" | "distributed"
+    trace_dir: str | None  # keep the point's trace here (--keep-traces)
+
+
+def run_point(job: PointJob) -> dict[str, Any]:
+    """The point's row: its metrics and outcome, and how long it took ("timing")."""
+    started = time.perf_counter()
+    try:
+        metrics, outcome, timing = (_run_reference if job.mode == "reference" else _run_distributed)(job)
+    except Exception as exc:  # noqa: BLE001 - a point that cannot run is a result, not a crash
+        metrics, outcome, timing = None, f"error: {first_line(exc)}", {}
+    timing["point_s"] = time.perf_counter() - started
+    return {"key": job.point.key, "outcome": outcome, "metrics": metrics, "timing": timing}
+
+
+def first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _load(job: PointJob) -> Any:
+    from orchestrator.scenario import load
+
+    return load(job.scenario, [*job.overrides, *job.point.overrides()], job.duration, job.point.seed,
+                None, job.metrics_window)
+
+
+def _run_reference(job: PointJob) -> tuple[dict | None, str, dict[str, float]]:
+    from orchestrator.run.reference import run_reference
+    from orchestrator.trace.metrics import SyncMetrics
+
+    scenario = _load(job)
+    metrics = SyncMetrics(window_s=scenario.simulation.metrics_window)
+    tapped = [0.0]
+
+    def tap(topic: str, message: dict[str, Any]) -> None:  # timed: the metrics are sweep overhead
+        t0 = time.perf_counter()
+        metrics.add(topic, message)
+        tapped[0] += time.perf_counter() - t0
+
+    out = None
+    if job.trace_dir is not None:
+        out = Path(job.trace_dir)
+        out.mkdir(parents=True, exist_ok=True)
+    result = run_reference(scenario, out, "sweep", tap=tap)
+    outcome = OK if result["error"] is None else f"diverged at step {result['error_step']}"
+    return (metrics.result({"run": {"step": scenario.h}}), outcome,
+            {"run_s": result["wall_time_s"] - tapped[0], "metrics_s": tapped[0]})
+
+
+def _run_distributed(job: PointJob) -> tuple[dict | None, str, dict[str, float]]:
+    work = Path(job.trace_dir) if job.trace_dir is not None else Path(tempfile.mkdtemp(prefix="cosim-sweep-"))
+    argv = [sys.executable, "-m", "orchestrator.cli", "run", job.scenario, "--out", str(work), "--force",
+            "--seed", str(job.point.seed)]
+    for override in (*job.overrides, *job.point.overrides()):
+        argv += ["--set", override]
+    if job.duration is not None:
+        argv += ["--duration", repr(job.duration)]
+    if job.metrics_window is not None:
+        argv += ["--metrics-window", repr(job.metrics_window)]
+    try:
+        done = subprocess.run(argv, cwd=PACKAGE_ROOT, capture_output=True, text=True,
+                              stdin=subprocess.DEVNULL, check=False)
+        summary_path = work / "summary.json"
+        summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
+    finally:
+        if job.trace_dir is None:
+            shutil.rmtree(work, ignore_errors=True)
+    if summary is None:
+        last = (done.stderr.strip().splitlines() or [f"exit code {done.returncode}"])[-1]
+        return None, f"error: {last}", {}
+    metrics = {key: summary[key] for key in ("window_s", "window", "steady_state", "last_5s", "whole_run",
+                                             "steps", "simulated_time_s", "links")}
+    timing = {"run_s": summary["wall_time_s"]}
+    if done.returncode == 0 and not summary.get("error"):
+        return metrics, OK, timing
+    error = summary.get("error") or f"exit code {done.returncode}"
+    if diverged := _DIVERGED.search(error):
+        return metrics, f"diverged at step {diverged.group(2)}", timing
+    return metrics, f"error: {error.splitlines()[0]}", timing
+
+
+def trace_folder(out: Path, index: int) -> Path:
+    """Where --keep-traces puts the trace (TRACE_FILE) of point number ``index`` of the grid."""
+    return out / "traces" / f"point-{index:05d}"

@@ -1,0 +1,163 @@
+"""`cosim sweep`: check every point, resume what a folder holds, run the rest, write the table.
+
+Every point's scenario is loaded (and so checked) before anything runs, so a
+bad value is one line and nothing starts. Points already in the folder's
+journal are not run again. However the run ends (done, Ctrl-C, SIGTERM), the
+table is rewritten from the journal, so what finished is never lost.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from orchestrator.errors import ScenarioError, UsageError
+from orchestrator.sweep import engines
+from orchestrator.sweep.grid import Axis, Point, points
+from orchestrator.sweep.point import PointJob, trace_folder
+from orchestrator.sweep.progress import Progress
+from orchestrator.sweep.table import Journal, prepare_folder, read_journal, write_tables
+
+TIMING_FILE = "timing.json"
+
+
+@dataclass(frozen=True)
+class SweepRequest:
+    scenario: str | None  # a file or a name in scenarios/, as `cosim run` takes it
+    overrides: tuple[str, ...]  # --set, the same for every point
+    axes: tuple[Axis, ...]
+    seeds: int  # seeds 1..N
+    duration: float | None
+    metrics_window: float | None
+    mode: str
+    out: Path
+    jobs: int = 1
+    scheduler: str | None = None
+    keep_traces: bool = False
+
+
+@dataclass
+class SweepOutcome:
+    total: int
+    done: int
+    ran: int
+    counts: dict[str, int] = field(default_factory=dict)  # ok / diverged / error, of the whole table
+    wall_s: float = 0.0
+    run_s: float = 0.0  # the points' own simulation time, summed
+    interrupt: BaseException | None = None
+
+
+def check_points(request: SweepRequest, grid: list[Point]) -> str:
+    """Load every point's scenario (the checks of `cosim run`); the scenario file, absolute."""
+    from orchestrator.scenario import load
+    from orchestrator.scenario.plants import check_plants
+
+    source = ""
+    for point in grid:
+        try:
+            scenario = load(request.scenario, [*request.overrides, *point.overrides()], request.duration,
+                            point.seed, None, request.metrics_window)
+        except ScenarioError as exc:
+            given = set(point.overrides())
+            message = str(exc)
+            if any(message.startswith(f"--set {text}:") for text in given):
+                message = "--vary " + message.removeprefix("--set ")
+            raise ScenarioError(message) from None
+        if not source:
+            check_plants(scenario)  # the FMUs are the same for every point
+            source = str(Path(scenario.source).resolve())
+    return source
+
+
+def spec_of(request: SweepRequest) -> dict[str, Any]:
+    """What makes two sweeps the same sweep (not how they run: jobs, engine, traces). The
+    scenario as given, so that a sweep folder resumes from another checkout too."""
+    spec = {"scenario": request.scenario or "default", "set": list(request.overrides),
+            "vary": [{"keys": list(a.keys), "values": [list(v) for v in a.values]} for a in request.axes],
+            "seeds": request.seeds, "duration": request.duration,
+            "metrics_window": request.metrics_window, "mode": request.mode}
+    return json.loads(json.dumps(spec))
+
+
+def run_sweep(request: SweepRequest) -> SweepOutcome:
+    grid = points(list(request.axes), list(range(1, request.seeds + 1)))
+    source = check_points(request, grid)
+    client = engines.connect(request.scheduler) if request.scheduler else None  # unreachable: one line
+    try:
+        prepare_folder(request.out, spec_of(request))
+        return _run(request, grid, source, client)
+    finally:
+        if client is not None:
+            client.close()
+
+
+def _run(request: SweepRequest, grid: list[Point], source: str, client: Any) -> SweepOutcome:
+    done = read_journal(request.out)
+    # seed by seed: a sweep stopped half way has the whole range of every key for its first seeds
+    order = sorted(range(len(grid)), key=lambda i: (grid[i].seed, i))
+    jobs = [PointJob(grid[i], source, request.overrides, request.duration, request.metrics_window,
+                     request.mode, str(trace_folder(request.out, i)) if request.keep_traces else None)
+            for i in order if grid[i].key not in done]
+    outcome = SweepOutcome(total=len(grid), done=len(grid) - len(jobs), ran=0)
+    journal = Journal(request.out)
+    progress = Progress(len(grid), outcome.done)
+    timings: list[dict[str, float]] = []
+    started = time.perf_counter()
+
+    def on_done(record: dict[str, Any]) -> None:
+        journal.append(record)
+        done[record["key"]] = record
+        timings.append(record["timing"])
+        outcome.ran += 1
+        progress.point_done(record["outcome"])
+
+    try:
+        if client is not None:
+            engines.run_dask(jobs, client, on_done)
+        else:
+            engines.run_local(jobs, request.jobs, on_done)
+    except KeyboardInterrupt as interrupt:  # Ctrl-C, or SIGTERM (errors.Terminated)
+        outcome.interrupt = interrupt
+    finally:
+        outcome.wall_s = time.perf_counter() - started
+        journal.close()
+        progress.close()
+        outcome.done = write_tables(request.out, grid, done)
+        _write_timing(request, outcome, timings)
+    for point in grid:
+        if point.key in done:
+            kind = done[point.key]["outcome"].split(" ")[0].rstrip(":")
+            outcome.counts[kind] = outcome.counts.get(kind, 0) + 1
+    return outcome
+
+
+def _write_timing(request: SweepRequest, outcome: SweepOutcome, timings: list[dict[str, float]]) -> None:
+    """How long this run of the command took, and how much of it the points' simulations."""
+    outcome.run_s = sum(t.get("run_s", 0.0) for t in timings)
+    record = {"engine": f"dask {request.scheduler}" if request.scheduler else f"local, {request.jobs} jobs",
+              "mode": request.mode, "points_run": outcome.ran, "wall_s": outcome.wall_s,
+              "points_per_minute": 60 * outcome.ran / outcome.wall_s if outcome.wall_s else None,
+              "run_s": outcome.run_s,  # the simulations alone (reference: without the metrics)
+              "metrics_s": sum(t.get("metrics_s", 0.0) for t in timings),
+              "point_s": sum(t.get("point_s", 0.0) for t in timings),
+              "interrupted": outcome.interrupt is not None}
+    if outcome.ran:
+        (request.out / TIMING_FILE).write_text(json.dumps(record, indent=1) + "\n")
+
+
+def overhead_fraction(outcome: SweepOutcome, jobs: int) -> float | None:
+    """The share of the pool's time not spent simulating: start-up, scenario loading,
+    metrics, the journal and the table (a local pool of ``jobs`` only)."""
+    if not outcome.ran or not outcome.wall_s:
+        return None
+    return 1.0 - outcome.run_s / (outcome.wall_s * jobs)
+
+
+def refuse_bad_request(request: SweepRequest) -> None:
+    if request.seeds < 1:
+        raise UsageError(f"--seeds {request.seeds}: at least 1")
+    if request.jobs < 1:
+        raise UsageError(f"--jobs {request.jobs}: at least 1")
