@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.cli.report import print_error
-from orchestrator.errors import EXIT_FAILED, exit_cleanly_on_sigterm, interrupted_exit_code
+from orchestrator.errors import EXIT_FAILED, interrupted_exit_code
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -16,7 +16,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from orchestrator.sweep.runner import SweepRequest, overhead_fraction, refuse_bad_request, run_sweep
     from orchestrator.sweep.table import CSV_FILE, PARQUET_FILE
 
-    exit_cleanly_on_sigterm()
     request = SweepRequest(args.scenario, tuple(args.overrides), tuple(parse_axes(args.vary)), args.seeds,
                            args.duration, args.metrics_window, args.mode, args.out.absolute(),
                            jobs=args.jobs, scheduler=args.scheduler, keep_traces=args.keep_traces)
@@ -39,8 +38,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_plot_sweep(args: argparse.Namespace) -> int:
-    from orchestrator.sweep.plot import plot_sweep
+    from orchestrator.sweep.plot import plot_sweep, summary_table
 
+    if args.summary:
+        print("\n".join(summary_table(args.folder, args.metric)))
+        return 0
     for path in plot_sweep(args.folder, args.out, threshold=args.threshold, metric=args.metric):
         print(path)
     return 0
@@ -86,4 +88,6 @@ def add_commands(sub: Any) -> None:
                    help="the column to draw (default disagreement: max |q_i - q_0| over the last window)")
     p.add_argument("--threshold", type=float, default=0.05, metavar="RAD",
                    help="tracking counts as broken above this (default 0.05), drawn as a line")
+    p.add_argument("--summary", action="store_true",
+                   help="print the figure's numbers as a Markdown table instead of drawing it")
     p.set_defaults(func=cmd_plot_sweep)

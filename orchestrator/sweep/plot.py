@@ -72,8 +72,7 @@ def _cells(rows: list[dict[str, Any]], axes: list[list[str]], metric: str) -> di
     return cells
 
 
-def plot_sweep(folder: Path, out: Path | None = None, threshold: float | None = 0.05,
-               metric: str = "disagreement") -> list[Path]:
+def _read(folder: Path, metric: str) -> tuple[list[dict[str, Any]], list[list[str]]]:
     rows = read_table(folder)
     axes = _axes_of(folder)
     if metric not in rows[0]:
@@ -81,6 +80,28 @@ def plot_sweep(folder: Path, out: Path | None = None, threshold: float | None = 
                          f"(columns: {', '.join(k for k in rows[0] if k != 'links')})")
     if len(axes) not in (1, 2):
         raise UsageError(f"{folder}: plot-sweep draws one or two varied keys; this sweep varies {len(axes)}")
+    return rows, axes
+
+
+def summary_table(folder: Path, metric: str = "disagreement") -> list[str]:
+    """The figure's numbers as a Markdown table: per combination, the seeds that finished,
+    how many diverged, and the median, lowest and highest of the metric over the others."""
+    rows, axes = _read(folder, metric)
+    cells = _cells(rows, axes, metric)
+    head = [_label(keys) for keys in axes]
+    lines = ["| " + " | ".join([*head, "seeds", "diverged", f"median {metric}", "min", "max"]) + " |",
+             "|" + "---|" * (len(head) + 5)]
+    for combination, cell in cells.items():
+        numbers = [f"{v:.3g}" for v in (cell.median, min(cell.values, default=math.nan),
+                                        max(cell.values, default=math.nan))]
+        lines.append("| " + " | ".join([*map(_tick, combination), str(cell.seeds), str(cell.diverged),
+                                        *numbers]) + " |")
+    return lines
+
+
+def plot_sweep(folder: Path, out: Path | None = None, threshold: float | None = 0.05,
+               metric: str = "disagreement") -> list[Path]:
+    rows, axes = _read(folder, metric)
     import matplotlib
 
     matplotlib.use("Agg")

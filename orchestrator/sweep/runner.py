@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from orchestrator.errors import ScenarioError, UsageError
+from orchestrator.errors import ScenarioError, UsageError, exit_cleanly_on_sigterm
 from orchestrator.sweep import engines
 from orchestrator.sweep.grid import Axis, Point, points
 from orchestrator.sweep.point import PointJob, trace_folder
@@ -95,9 +95,9 @@ def run_sweep(request: SweepRequest) -> SweepOutcome:
 
 
 def _run(request: SweepRequest, grid: list[Point], source: str, client: Any) -> SweepOutcome:
+    exit_cleanly_on_sigterm()  # from here on SIGTERM stops the sweep as Ctrl-C does
     done = read_journal(request.out)
-    # seed by seed: a sweep stopped half way has the whole range of every key for its first seeds
-    order = sorted(range(len(grid)), key=lambda i: (grid[i].seed, i))
+    order = run_order(grid)
     jobs = [PointJob(grid[i], source, request.overrides, request.duration, request.metrics_window,
                      request.mode, str(trace_folder(request.out, i)) if request.keep_traces else None)
             for i in order if grid[i].key not in done]
@@ -132,6 +132,28 @@ def _run(request: SweepRequest, grid: list[Point], source: str, client: Any) -> 
             kind = done[point.key]["outcome"].split(" ")[0].rstrip(":")
             outcome.counts[kind] = outcome.counts.get(kind, 0) + 1
     return outcome
+
+
+def coarse_to_fine(n: int) -> list[int]:
+    """0..n-1 with the ends first, then the middle, then the middles of the halves, ...:
+    however few of them have run, they span the range."""
+    order = [0, n - 1] if n > 1 else list(range(n))
+    spans = [(0, n - 1)]
+    while spans:
+        low, high = spans.pop(0)
+        if high - low > 1:
+            middle = (low + high) // 2
+            order.append(middle)
+            spans += [(low, middle), (middle, high)]
+    return order
+
+
+def run_order(grid: list[Point]) -> list[int]:
+    """The order the points are run in (not the table's): seed by seed, and within a seed
+    coarse to fine, so that a sweep stopped early has already seen the whole range."""
+    seeds = sorted({point.seed for point in grid})
+    per_seed = [[i for i, point in enumerate(grid) if point.seed == seed] for seed in seeds]
+    return [indices[k] for indices in per_seed for k in coarse_to_fine(len(indices))]
 
 
 def _write_timing(request: SweepRequest, outcome: SweepOutcome, timings: list[dict[str, float]]) -> None:
