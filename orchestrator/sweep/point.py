@@ -47,12 +47,13 @@ class PointJob:
 
 def run_point(job: PointJob) -> dict[str, Any]:
     """The point's row: its metrics and outcome, and how long it took ("timing")."""
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     try:
         metrics, outcome, timing = (_run_reference if job.mode == "reference" else _run_distributed)(job)
     except Exception as exc:  # noqa: BLE001 - a point that cannot run is a result, not a crash
         metrics, outcome, timing = None, f"error: {first_line(exc)}", {}
     timing["point_s"] = time.perf_counter() - started
+    timing["point_cpu_s"] = time.process_time() - cpu_started  # this process's: a distributed run's are not
     return {"key": job.point.key, "outcome": outcome, "metrics": metrics, "timing": timing}
 
 

@@ -165,6 +165,7 @@ def _write_timing(request: SweepRequest, outcome: SweepOutcome, timings: list[di
               "run_s": outcome.run_s,  # the simulations alone (reference: without the metrics)
               "metrics_s": sum(t.get("metrics_s", 0.0) for t in timings),
               "point_s": sum(t.get("point_s", 0.0) for t in timings),
+              "point_cpu_s": sum(t.get("point_cpu_s", 0.0) for t in timings),
               "interrupted": outcome.interrupt is not None}
     if outcome.ran:
         (request.out / TIMING_FILE).write_text(json.dumps(record, indent=1) + "\n")

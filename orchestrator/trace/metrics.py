@@ -1,7 +1,9 @@
 """Synchronisation metrics and per-edge link totals, recomputed from a trace alone.
 
 `cosim reference`, `cosim run` and `cosim inspect` all call `trace_metrics`,
-so summary.json and inspect agree by construction.
+so summary.json and inspect agree by construction; `cosim sweep` feeds the
+same `SyncMetrics` a reference run's messages as they are made, so a sweep's
+rows are what `cosim inspect` would print for each point's trace.
 """
 
 from __future__ import annotations
