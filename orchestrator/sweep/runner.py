@@ -112,6 +112,7 @@ def _run(request: SweepRequest, grid: list[Point], source: str, client: Any) -> 
         done[record["key"]] = record
         timings.append(record["timing"])
         outcome.ran += 1
+        write_tables(request.out, grid, done)  # the table is readable while the sweep runs
         progress.point_done(record["outcome"])
 
     try:
