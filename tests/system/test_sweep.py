@@ -37,7 +37,8 @@ def test_local_pool_and_dask_cluster_give_the_same_table(tmp_path: Path, fmus: P
     sweep = ["sweep", "default", "--vary", "links.default.p=0.2,0.6", "--vary", "links.default.delay=0,2",
              "--duration", "0.2"]
     cosim(*sweep, "--jobs", "2", "--out", str(tmp_path / "local"))
-    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, protocol="tcp", host="127.0.0.1",
+                      dashboard_address=":0") as cluster:
         cosim(*sweep, "--scheduler", cluster.scheduler_address, "--out", str(tmp_path / "dask"))
     local, dask = table(tmp_path / "local"), table(tmp_path / "dask")
     assert local.num_rows == 4
