@@ -26,7 +26,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
           f"{outcome.ran} run now in {outcome.wall_s:.1f} s")
     if outcome.ran and outcome.wall_s:
         speed = f"{60 * outcome.ran / outcome.wall_s:.2f} points per minute"
-        overhead = overhead_fraction(outcome, args.jobs) if args.scheduler is None else None
+        # not after an interrupt: the wall time then holds the points that were cut short
+        whole = args.scheduler is None and outcome.interrupt is None
+        overhead = overhead_fraction(outcome, args.jobs) if whole else None
         print(speed + (f", sweep overhead {100 * overhead:.1f} % of the pool's time"
                        if overhead is not None else ""))
     print(f"results: {args.out / PARQUET_FILE}, {args.out / CSV_FILE}")
