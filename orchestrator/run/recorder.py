@@ -155,6 +155,8 @@ class Recorder:
         return all(n in self.published or self._gone(n) for n in self.expected_publishers())
 
     def _given_up(self) -> bool:
+        if self.me.orchestrator_never_came():  # a run that never started: do not wait for ever
+            return True
         if self.end_event is not None:
             return time.monotonic() - self.end_seen > COUNTS_TIMEOUT_S
         if not self._gone("orchestrator", ORCHESTRATOR_LOSS_GRACE_S):
