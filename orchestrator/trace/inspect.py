@@ -45,7 +45,9 @@ def inspect_trace(path: Path, topic: str | None = None, t_from: float | None = N
     sound = not (contents.truncated or contents.damaged)
     indexed = None if (filtered or not sound) else _summary_counts(path)
     h = (contents.metadata.get("run") or {}).get("step")
-    if indexed is None:
+    if indexed is None or not metrics["simulated_time_s"]:
+        # filtered, damaged, or without the states steps are counted from (a cut of some
+        # topics): the span is that of the messages' own times
         counts, foreign, events, span = _scan(path, topic, t_from, t_to, h)
     else:
         counts, foreign = indexed
@@ -134,7 +136,8 @@ def _scan(path: Path, topic: str | None, t_from: float | None, t_to: float | Non
     counts: dict[str, int] = {}
     foreign: dict[str, int] = {}
     events: list[dict] = []
-    t_min = t_max = None
+    t_min = t_max = None  # of the clock's ticks
+    any_min = any_max = None  # of every message's own t, while no clock has been seen
     timed = t_from is not None or t_to is not None
     contents = TraceContents()
     for name, record in iter_records(path, contents, include_foreign=True):
@@ -142,11 +145,14 @@ def _scan(path: Path, topic: str | None, t_from: float | None, t_to: float | Non
             foreign[name] = foreign.get(name, 0) + 1
             continue
         kind = topic_kind(name)
-        if timed or kind in ("event", "clock"):
+        if timed or kind in ("event", "clock") or t_min is None:
             message = checked_message(name, record.data, contents)
             if message is None:
                 continue
             t = message.get("t")
+            if t_min is None and isinstance(t, int | float) and kind not in ("event", "count"):
+                any_min = t if any_min is None else min(any_min, t)
+                any_max = t if any_max is None else max(any_max, t)
             if timed and (t is None or (t_from is not None and t < t_from)
                           or (t_to is not None and t > t_to)):
                 continue
@@ -156,7 +162,9 @@ def _scan(path: Path, topic: str | None, t_from: float | None, t_to: float | Non
                 t_min = t if t_min is None else min(t_min, t)
                 t_max = t if t_max is None else max(t_max, t)
         counts[name] = counts.get(name, 0) + 1
-    span = None if t_max is None else t_max - t_min + (h or 0.0)
+    if t_max is None:  # no clock (a cut of some topics): the span of the messages' own times
+        t_min, t_max = any_min, any_max
+    span = None if t_max is None or t_min is None else t_max - t_min + (h or 0.0)
     return counts, foreign, events, span
 
 

@@ -70,3 +70,18 @@ def test_out_is_checked(reference: Path, tmp_path: Path) -> None:
     (tmp_path / "taken.mcap").write_bytes(b"x")
     assert main(["filter", str(reference), "--out", str(tmp_path / "taken.mcap")]) == 2
     assert (tmp_path / "taken.mcap").read_bytes() == b"x"
+
+
+def test_inspect_of_a_cut_reports_its_own_span(reference: Path, tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """A cut without the leader's and agents' states has no steps to count: its span and rates
+    come from its messages' own times (they read 0 s and no rate before)."""
+    cut = tmp_path / "plants.mcap"
+    assert main(["filter", str(reference), "--topic", "plant/*", "--from", "0.1", "--to", "0.2",
+                 "--out", str(cut)]) == 0
+    capsys.readouterr()
+    assert main(["inspect", str(cut), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["selection"]["span_s"] == pytest.approx(0.101)  # steps 100..200 of 1 ms
+    rates = {t["topic"]: t["rate_per_s"] for t in report["topics"]}
+    assert rates["cosim/default/plant/1/state"] == pytest.approx(101 / 0.101)
