@@ -81,7 +81,9 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
         "cosim.Event",
         _schema(
             "Fault or lifecycle event",
-            {"t": NUMBER, "step": {"type": ["integer", "null"]}, "level": {"type": "string"},
+            # t and step are null for an event between steps (an agent's fault, say)
+            {"t": {"type": ["number", "null"]}, "step": {"type": ["integer", "null"]},
+             "level": {"type": "string"},
              "source": {"type": "string"}, "kind": {"type": "string"},
              "message": {"type": "string"}},
             ["level", "source", "kind", "message"],
