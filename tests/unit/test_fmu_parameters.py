@@ -96,9 +96,14 @@ MAP = {"torque": "u", "position": "q", "velocity": "qd"}
 
 
 def _description_only(tmp_path: Path, name: str, xml: str) -> Path:
+    """An FMU of a model description and an empty stand-in for its binary: what `plan_fmu`
+    checks (the binary's presence, the variables) without ever loading it."""
     path = tmp_path / name
+    identifier = re.search(r'modelIdentifier="([^"]+)"', xml).group(1)  # type: ignore[union-attr]
     with zipfile.ZipFile(path, "w") as zf:
         zf.writestr("modelDescription.xml", xml)
+        for platform in ("linux64", "x86_64-linux"):  # FMI 2's and FMI 3's folder names
+            zf.writestr(f"binaries/{platform}/{identifier}.so", b"")
     return path
 
 
