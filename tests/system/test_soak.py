@@ -77,10 +77,14 @@ def soak(tmp_path_factory: pytest.TempPathFactory, fmus: Path) -> dict[str, Any]
     print(f"soak run folder: {out}", flush=True)
     run_id = "soak-" + str(os.getpid())
     started = time.monotonic()
+    out.mkdir(parents=True, exist_ok=True)
+    # into a file, not a pipe read only at the end: on a slow machine the progress lines of a
+    # 2-hour soak (one per 5 s) filled the pipe and blocked the launcher after the run
+    console = open(out.parent / f"{out.name}-console.log", "w+")  # noqa: SIM115 - closed below
     proc = subprocess.Popen(
         [sys.executable, "-m", "orchestrator.cli", "run", "default", "--duration", str(DURATION_S),
          "--loss", str(LOSS), "--run-id", run_id, "--out", str(out), "--force"],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
+        cwd=REPO, stdout=console, stderr=subprocess.STDOUT, text=True, stdin=subprocess.DEVNULL,
     )
     samples: dict[str, list[tuple[float, int]]] = {}
     try:
@@ -91,11 +95,14 @@ def soak(tmp_path_factory: pytest.TempPathFactory, fmus: Path) -> dict[str, Any]
                 if (rss := rss_of(pid)) is not None:
                     samples.setdefault(name, []).append((now, rss))
             time.sleep(SAMPLE_EVERY_S)
-        _stdout, stderr = proc.communicate(timeout=120)  # progress lines: one per 5 s, fits the pipe
+        proc.wait(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
-            proc.communicate()
+            proc.wait()
+        console.seek(0)
+        stderr = console.read()
+        console.close()
     wall = time.monotonic() - started
     # the run steps while the orchestrator lives; the launcher goes on to compute summary.json
     stepping_until = max(t for t, _ in samples.get("orchestrator", [(wall, 0)]))
