@@ -8,8 +8,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from agents.protocol import (
     Basis,
     State,
@@ -17,6 +15,7 @@ from agents.protocol import (
     control_law,
     local_position_error,
     local_velocity_error,
+    nn_estimate,
     sliding_mode_error,
     tuning_law_step,
 )
@@ -41,11 +40,11 @@ class ControllerConstants:
 class FollowerController:
     constants: ControllerConstants
     basis: Basis
-    weights: np.ndarray = field(default=None)  # type: ignore[assignment]
+    weights: list[float] = field(default=None)  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
-        if self.weights is None:
-            self.weights = np.zeros(self.basis.size)
+        # plain floats (see basis_phi); each step makes a new list, so a sent "W" never changes
+        self.weights = [0.0] * self.basis.size if self.weights is None else [float(w) for w in self.weights]
 
     def step(
         self, own: State, neighbours: list[tuple[float, State]], leader: State | None
@@ -61,7 +60,7 @@ class FollowerController:
         r = sliding_mode_error(e1, e2, k.lam)
         phi = basis_phi(self.basis, own)
         weights_used = self.weights
-        f_hat = float(weights_used @ phi)
+        f_hat = nn_estimate(weights_used, phi)
         u = control_law(r, e2, f_hat, k.c, k.lam, k.in_degree, k.pinning_gain)
         self.weights = tuning_law_step(
             weights_used, phi, r, k.adaptation_gain, k.kappa, k.lyapunov_weight,
@@ -73,5 +72,5 @@ class FollowerController:
             "e2": e2,
             "r": r,
             "f_hat": f_hat,
-            "W": weights_used.tolist(),
+            "W": weights_used,
         }

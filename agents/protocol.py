@@ -8,7 +8,9 @@ pinned, and its own constants (a_ij, d_i, b_i, p_i, λ, c, κ, Π).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -27,6 +29,12 @@ class Basis:
     def size(self) -> int:
         return len(self.biases)
 
+    @cached_property
+    def units(self) -> tuple[tuple[float, float, float], ...]:
+        """(v_q, v_qd, β) of each unit as plain floats, for `basis_phi`."""
+        return tuple(zip(self.input_weights[:, 0].tolist(), self.input_weights[:, 1].tolist(),
+                         self.biases.tolist(), strict=True))
+
 
 def make_basis(neurons: int, slope: float, seed: int, node: int, input_scale: float = 1.0) -> Basis:
     """Seeded fixed input layer of node ``node``: weights and biases ~ U(−s, s)."""
@@ -36,11 +44,30 @@ def make_basis(neurons: int, slope: float, seed: int, node: int, input_scale: fl
     return Basis(input_weights=input_weights, biases=biases, slope=slope)
 
 
-def basis_phi(basis: Basis, x: State) -> np.ndarray:
-    """φ_i(x_i) ∈ R^η, the log-sigmoid activations (docs/PROTOCOL.md §4)."""
-    s = basis.input_weights @ np.array(x) + basis.biases
-    with np.errstate(over="ignore"):  # e^{-k s} → inf for a huge state: φ → 0, which is right
-        return 1.0 / (1.0 + np.exp(-basis.slope * s))
+def basis_phi(basis: Basis, x: State) -> list[float]:
+    """φ_i(x_i) ∈ R^η, the log-sigmoid activations (docs/PROTOCOL.md §4).
+
+    Plain floats, not numpy: for η ≈ 10 numpy's cost per call is several times the
+    arithmetic, and this runs once per agent per step (docs/BENCHMARKS.md, "Inspection").
+    """
+    position, velocity = x
+    slope = basis.slope
+    phi = []
+    for v_q, v_qd, bias in basis.units:
+        try:
+            decay = math.exp(-slope * (v_q * position + v_qd * velocity + bias))
+        except OverflowError:  # e^{-k s} → inf for a huge state: φ → 0, which is right
+            decay = math.inf
+        phi.append(1.0 / (1.0 + decay))
+    return phi
+
+
+def nn_estimate(weights: Sequence[float], phi: Sequence[float]) -> float:
+    """f̂_i = Ŵ_iᵀ φ_i(x_i), the network's estimate of the unknown dynamics (docs/PROTOCOL.md §4)."""
+    estimate = 0.0
+    for w, p in zip(weights, phi, strict=True):
+        estimate += w * p
+    return estimate
 
 
 def _neighbourhood_error(
@@ -83,8 +110,8 @@ def control_law(
 
 
 def tuning_law_step(
-    weights: np.ndarray,
-    phi: np.ndarray,
+    weights: Sequence[float],
+    phi: Sequence[float],
     r: float,
     adaptation_gain: float,
     kappa: float,
@@ -92,7 +119,7 @@ def tuning_law_step(
     in_degree: float,
     pinning_gain: float,
     h: float,
-) -> np.ndarray:
+) -> list[float]:
     """Ŵ_i(t+h) from dŴ/dt = −F φ r p (d+b) − κ F Ŵ, F = Π I   (30).
 
     Integrated exactly over the control period with φ_i and r_i held (zero-order
@@ -101,9 +128,11 @@ def tuning_law_step(
     which tends to the forward-Euler step −Π h φ r p (d+b) as κ → 0. Exact
     integration stays stable for any κΠh, where Euler would not.
     """
-    drive = phi * (r * lyapunov_weight * (in_degree + pinning_gain))
+    drive_gain = r * lyapunov_weight * (in_degree + pinning_gain)  # drive = φ r p (d+b)
     decay_rate = kappa * adaptation_gain * h
     if decay_rate == 0.0:
-        return weights - (adaptation_gain * h) * drive
+        step = adaptation_gain * h
+        return [w - step * (p * drive_gain) for w, p in zip(weights, phi, strict=True)]
     decay = math.exp(-decay_rate)
-    return decay * weights - (-math.expm1(-decay_rate) / kappa) * drive
+    gain = -math.expm1(-decay_rate) / kappa
+    return [decay * w - gain * (p * drive_gain) for w, p in zip(weights, phi, strict=True)]

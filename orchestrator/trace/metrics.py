@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,7 +27,6 @@ WINDOW_S = 5.0
 # far, so memory stays bounded however long the trace (a 10-minute soak held 3 GB when
 # they were kept whole). The margin covers messages recorded a little out of step order.
 FORGET_MARGIN_S = 0.5
-_UNSEEN: Any = object()
 # the kinds of message the metrics read: every other one is passed over unread
 _MEASURED_KINDS = frozenset({"leader_state", "plant_state", "plant_truth", "agent_control"})
 
@@ -71,19 +71,23 @@ class _Series:
     plant: dict[int, dict[int, tuple[float, float]]] = field(default_factory=dict)
     truth: dict[int, dict[int, float]] = field(default_factory=dict)
     f_hat: dict[int, dict[int, float]] = field(default_factory=dict)
+    forgotten_to: int | None = None  # the steps before it are forgotten
 
     def forget_before(self, step: int) -> None:
-        """Drop the steps before ``step``; what is kept keeps its order (so the sums of
-        the metrics are the same as with nothing dropped). Rebuilt rather than deleted
-        from the front: a dict's first key is found by scanning past deleted slots."""
-        self.leader = _since(self.leader, step)
-        for by_node in (self.plant, self.truth, self.f_hat):
-            for node, by_step in by_node.items():
-                by_node[node] = _since(by_step, step)
+        """Drop the steps before ``step``. Deleted step by step from where the last call
+        stopped: a few thousand deletions a simulated second instead of rebuilding every
+        series (what is kept keeps its order, so the sums of the metrics are unchanged)."""
+        start = self.forgotten_to
+        if start is None:
+            start = min(self.leader, default=step)
+        for by_step in (self.leader, *self.plant.values(), *self.truth.values(), *self.f_hat.values()):
+            for old in range(start, step):
+                by_step.pop(old, None)
+        self.forgotten_to = max(start, step)
 
 
-def _since(by_step: dict[int, Any], step: int) -> dict[int, Any]:
-    return {k: v for k, v in by_step.items() if k >= step}
+def _ignore(_msg: dict[str, Any]) -> None:
+    """What reads a message of a kind the metrics do not use."""
 
 
 class SyncMetrics:
@@ -108,34 +112,42 @@ class SyncMetrics:
         self.last_step = -1
         self.trace_t: list[float] = []  # [first, last] leader time of the whole trace, for the error
         self.pruned_at = 0  # last_step when the series were last pruned
-        self._refs: dict[str, TopicRef | None] = {}  # parse_topic's answers: a run has few topics
+        self._handlers: dict[str, Callable[[dict[str, Any]], None]] = {}  # topic -> what reads it
 
     def add(self, topic: str, msg: dict[str, Any]) -> None:
+        handler = self._handlers.get(topic)
+        if handler is None:  # first sight of the topic: a run has few, each seen 10⁴–10⁶ times
+            handler = self._handlers[topic] = self._handler_for(parse_topic(topic))
         try:  # a message that does not fit the contract is left out, never trusted
-            self._add(topic, msg)
+            handler(msg)
         except (KeyError, TypeError, ValueError):
             return
-        if self.h and (self.last_step - self.pruned_at) * self.h > 1.0 and self.window is not None:
-            self.pruned_at = self.last_step  # once per simulated second
-            forget_step = math.floor((self.last_step * self.h - self.window - FORGET_MARGIN_S) / self.h)
-            self.series.forget_before(forget_step)
-            while self.recent_controls and self.recent_controls[0][0] < forget_step:
-                self.recent_controls.popleft()
 
-    def _add(self, topic: str, msg: dict[str, Any]) -> None:
-        ref = self._refs.get(topic, _UNSEEN)
-        if ref is _UNSEEN:
-            ref = self._refs[topic] = parse_topic(topic)
+    def _handler_for(self, ref: TopicRef | None) -> Callable[[dict[str, Any]], None]:
         if ref is None or ref.kind not in _MEASURED_KINDS:
-            return
-        t = msg.get("t")
+            return _ignore
+        if ref.kind == "leader_state":
+            return self._add_leader
+        node = ref.node
+        return {"plant_state": lambda msg: self._add_plant(node, msg),
+                "plant_truth": lambda msg: self._add_truth(node, msg),
+                "agent_control": lambda msg: self._add_control(node, msg)}[ref.kind]
+
+    def _selected_step(self, msg: dict[str, Any]) -> int | None:
+        """The message's step if it is in the selection; None if not, or if it has none
+        (the step keys every series and the window: a message without one is not trusted)."""
         step = msg.get("step")
-        # the step keys every series and the window: a message without one is not trusted
         if not isinstance(step, int) or isinstance(step, bool):
-            return
-        kind = ref.kind
-        is_leader = kind == "leader_state"
-        if is_leader:
+            return None
+        t = msg.get("t")
+        if t is None or (self.t_from is not None and t < self.t_from) or (
+                self.t_to is not None and t > self.t_to):
+            return None
+        return step
+
+    def _add_leader(self, msg: dict[str, Any]) -> None:
+        step, t = msg.get("step"), msg.get("t")
+        if isinstance(step, int) and not isinstance(step, bool):
             if step == 1:
                 self.h = t  # the control period, whatever window is asked for
             if isinstance(t, int | float):
@@ -144,33 +156,46 @@ class SyncMetrics:
                     self.trace_t = [t, t]
                 elif t < trace_t[0] or t > trace_t[1]:
                     self.trace_t = [min(trace_t[0], t), max(trace_t[1], t)]
-        if t is None or (self.t_from is not None and t < self.t_from) or (
-                self.t_to is not None and t > self.t_to):
+        if (step := self._selected_step(msg)) is None:
             return
-        series = self.series
-        if is_leader:
-            series.leader[step] = (msg["q"], msg["qd"])
-            self.last_step = max(self.last_step, step)
-            self.first_step = step if self.first_step is None else min(self.first_step, step)
+        self.series.leader[step] = (msg["q"], msg["qd"])
+        if step > self.last_step:
+            self.last_step = step
+            self._forget_old_steps()
+        if self.first_step is None or step < self.first_step:
+            self.first_step = step
+
+    def _forget_old_steps(self) -> None:
+        if self.h and (self.last_step - self.pruned_at) * self.h > 1.0 and self.window is not None:
+            self.pruned_at = self.last_step  # once per simulated second
+            forget_step = math.floor((self.last_step * self.h - self.window - FORGET_MARGIN_S) / self.h)
+            self.series.forget_before(forget_step)
+            while self.recent_controls and self.recent_controls[0][0] < forget_step:
+                self.recent_controls.popleft()
+
+    def _add_plant(self, node: int, msg: dict[str, Any]) -> None:
+        if (step := self._selected_step(msg)) is not None:
+            self.series.plant.setdefault(node, {})[step] = (msg["q"], msg["qd"])
+
+    def _add_truth(self, node: int, msg: dict[str, Any]) -> None:
+        if (step := self._selected_step(msg)) is not None:
+            self.series.truth.setdefault(node, {})[step] = msg["f"]
+
+    def _add_control(self, node: int, msg: dict[str, Any]) -> None:
+        if (step := self._selected_step(msg)) is None:
             return
-        node = ref.node
-        if kind == "plant_state":
-            series.plant.setdefault(node, {})[step] = (msg["q"], msg["qd"])
-        elif kind == "plant_truth":
-            series.truth.setdefault(node, {})[step] = msg["f"]
-        else:  # agent_control
-            series.f_hat.setdefault(node, {})[step] = msg["f_hat"]
-            u, w_max = msg["u"], max(map(abs, msg["W"]), default=0.0)
-            self.u_all.add(u)
-            self.w_all.add(w_max)
-            self.recent_controls.append((step, u, w_max))
-            for decision in msg.get("links", []):
-                source = decision["from"]
-                stats = self._link_of.get((source, node))
-                if stats is None:  # first sight of the edge: one LinkStats per edge name
-                    stats = self.links.setdefault(f"{source}->{node}", LinkStats())
-                    self._link_of[(source, node)] = stats
-                stats.record(decision["fate"], decision["age"])
+        self.series.f_hat.setdefault(node, {})[step] = msg["f_hat"]
+        u, w_max = msg["u"], max(map(abs, msg["W"]), default=0.0)
+        self.u_all.add(u)
+        self.w_all.add(w_max)
+        self.recent_controls.append((step, u, w_max))
+        for decision in msg.get("links", []):
+            source = decision["from"]
+            stats = self._link_of.get((source, node))
+            if stats is None:  # first sight of the edge: one LinkStats per edge name
+                stats = self.links.setdefault(f"{source}->{node}", LinkStats())
+                self._link_of[(source, node)] = stats
+            stats.record(decision["fate"], decision["age"])
 
     def result(self, metadata: dict[str, Any]) -> dict[str, Any]:
         """The metrics of everything added; ``metadata`` (the trace's) gives the window if

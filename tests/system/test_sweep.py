@@ -90,13 +90,15 @@ def test_a_diverging_point_is_a_row_not_a_crash(tmp_path: Path, fmus: Path) -> N
 
 def test_interrupted_sweep_resumes_where_it_stopped(tmp_path: Path, fmus: Path) -> None:
     argv = [sys.executable, "-m", "orchestrator.cli", "sweep", "default", "--vary",
-            "links.default.p=0:0.3:0.1", "--duration", "0.2", "--jobs", "1", "--out", str(tmp_path)]
+            "links.default.p=0:0.3:0.1", "--duration", "4", "--jobs", "1", "--out", str(tmp_path)]
+    # points of 4 simulated seconds (about a second of CPU each), so the Ctrl-C below lands
+    # while points remain: with 0.2 s points all four could finish before it was sent
     proc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     journal = tmp_path / "points.jsonl"
     deadline = time.monotonic() + 300
     while not (journal.exists() and journal.read_text().count("\n") >= 1) and time.monotonic() < deadline:
         assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
-        time.sleep(0.2)
+        time.sleep(0.05)
     proc.send_signal(signal.SIGINT)  # Ctrl-C
     _out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err

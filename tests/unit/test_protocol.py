@@ -118,7 +118,7 @@ def test_basis_shape_and_determinism() -> None:
     assert not np.array_equal(basis.input_weights, other_node.input_weights)
     assert not np.array_equal(basis.input_weights, other_seed.input_weights)
     x = (0.3, -0.7)
-    phi = basis_phi(basis, x)
+    phi = np.asarray(basis_phi(basis, x))
     s = basis.input_weights @ np.array(x) + basis.biases
     np.testing.assert_allclose(phi, 1 / (1 + np.exp(-2.0 * s)), rtol=1e-15)
     assert phi.shape == (7,) and ((phi > 0) & (phi < 1)).all()
@@ -130,6 +130,8 @@ def test_basis_phi_by_hand() -> None:
     # s = [q, 1 − qd] = [0, 0] at x = (0, 1): φ = [½, ½]
     np.testing.assert_allclose(basis_phi(basis, (0.0, 1.0)), [0.5, 0.5])
     np.testing.assert_allclose(basis_phi(basis, (1.0, 1.0))[0], 1 / (1 + math.exp(-3.0)))
+    # a huge state overflows e^{-k s}: the unit is off (0), the other is saturated (1), no error
+    assert basis_phi(basis, (-1e6, -1e6)) == [0.0, 1.0]
 
 
 def _controller(kappa: float = 0.0) -> FollowerController:
