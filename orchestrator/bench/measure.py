@@ -44,8 +44,13 @@ ZENOH_DEFAULT_RUNTIME = "(app: (worker_threads: 1))"  # zenoh's own default, sta
 SLOW_PERIOD_GAINS = ["control.c=5.0", "control.lambda=1.0", "control.adaptation_gain=0.0"]
 
 
-def ring_with_chords(followers: int) -> str:
-    """A scenario of N pendulums on a ring i → i+1 with chords i → i+3 every other node."""
+# the plants' map with no truth output: the orchestrator then publishes no plant/<i>/truth
+MAP_WITHOUT_TRUTH = '[plants.default]\nmap = { torque = "u", position = "q", velocity = "qd" }\n'
+
+
+def ring_with_chords(followers: int, truth: bool = True) -> str:
+    """A scenario of N pendulums on a ring i → i+1 with chords i → i+3 every other node
+    (without the truth messages f_i if not ``truth``)."""
     edges = [[i, i % followers + 1] for i in range(1, followers + 1)]
     if followers > 3:
         edges += [[i, (i + 2) % followers + 1] for i in range(1, followers + 1, 2)
@@ -56,7 +61,8 @@ def ring_with_chords(followers: int) -> str:
         for i in range(1, followers + 1)
     )
     return (f'name = "bench{followers}"\n[simulation]\nstep = 0.001\nduration = 1.0\n'
-            f"[graph]\nfollowers = {followers}\nedges = {edges}\npinned = {{ 1 = 1.0 }}\n{plants}\n")
+            f"[graph]\nfollowers = {followers}\nedges = {edges}\npinned = {{ 1 = 1.0 }}\n{plants}\n"
+            + ("" if truth else MAP_WITHOUT_TRUTH))
 
 
 def _cosim_process(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
@@ -308,6 +314,10 @@ LEVERS: list[tuple[str, dict[str, Any], dict[str, Any], str]] = [
      "the recorder as a client process of its own, each message crossing one more socket"),
     ("router-side recorder takes samples off Zenoh's threads", {"recorder": "router"},
      {"recorder": "router-callback"}, "samples taken in the Zenoh callback, on the router's threads"),
+    # what any other way for the truth values (kept from the agents) could gain at most: the
+    # same run with no truth messages at all (5 of the 22 messages per step at N = 5)
+    ("truth values off the bus", {"recorder": "router", "scenario": "ring5-no-truth.toml"},
+     {"recorder": "router"}, "the orchestrator publishing plant/<i>/truth every step, as it does"),
     ("Zenoh runtimes of each client process handed over to one (ZENOH_RUNTIME, 3 threads)",
      {"recorder": "router", "env": {"ZENOH_RUNTIME": CLIENT_RUNTIME}},
      {"recorder": "router", "env": {"ZENOH_RUNTIME": ZENOH_DEFAULT_RUNTIME}},
@@ -318,12 +328,15 @@ LEVERS: list[tuple[str, dict[str, Any], dict[str, Any], str]] = [
 def measure_levers(scenario: Path, steps: int, work: Path, rounds: int) -> list[dict[str, Any]]:
     """Each lever against its alternative, interleaved, ``rounds`` pairs; ratio = with / without."""
 
+    (scenario.parent / "ring5-no-truth.toml").write_text(ring_with_chords(5, truth=False))
+
     def run(variant: dict[str, Any]) -> Any:
         def go() -> dict[str, Any]:
             saved = {k: os.environ.get(k) for k in variant.get("env", {})}
             os.environ.update(variant.get("env", {}))  # the children inherit it
             try:
-                return lockstep(scenario, steps, work, variant["recorder"])
+                return lockstep(scenario.parent / variant.get("scenario", scenario.name), steps, work,
+                                variant["recorder"])
             finally:
                 for k, v in saved.items():
                     if v is None:
