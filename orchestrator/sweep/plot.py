@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.errors import UsageError
-from orchestrator.sweep.table import SPEC_FILE, read_table
+from orchestrator.sweep.table import COLUMN_LABELS, SPEC_FILE, read_table
 
 
 def _axes_of(folder: Path) -> list[list[str]]:
@@ -146,7 +146,7 @@ def _against_one(ax: Any, cells: dict[tuple, Cell], keys: list[str], metric: str
     if not numeric:
         ax.set_xticks(positions, [_tick(x) for x in xs], fontsize=8)
     ax.set_xlabel(_label(keys))
-    ax.set_ylabel(metric)
+    ax.set_ylabel(COLUMN_LABELS.get(metric, metric), fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
 
@@ -160,7 +160,7 @@ def _heat_map(fig: Any, ax: Any, cells: dict[tuple, Cell], axes: list[list[str]]
     finite = [v for line in grid for v in line if math.isfinite(v)]
     norm = LogNorm(min(finite), max(finite)) if finite and min(finite) < max(finite) else None
     image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis", norm=norm)
-    fig.colorbar(image, ax=ax, label=f"{metric} (median over seeds)")
+    fig.colorbar(image, ax=ax, label=f"{COLUMN_LABELS.get(metric, metric)}, median over seeds")
     for j, y in enumerate(ys):
         for i, x in enumerate(xs):
             cell = cells.get((x, y))

@@ -36,6 +36,19 @@ METRIC_COLUMNS = {
     "steps": ("steps",),
 }
 LINK_COLUMNS = ("sent", "dropped", "drop_rate", "longest_drop_burst", "mean_age_steps")
+# what each column is, with its unit, for the axes of `cosim plot-sweep`
+COLUMN_LABELS = {
+    "disagreement": "max_i |q_i - q_0| over the last window [rad]",
+    "rms_q_error": "rms(q_i - q_0) over the last window [rad]",
+    "max_abs_qd_error": "max_i |qd_i - qd_0| over the last window [rad/s]",
+    "nn_error": "rms(f_i - f_hat_i) over the last window [N m]",
+    "max_abs_u": "max |u_i| over the last window [N m]",
+    "max_abs_u_run": "max |u_i| over the whole run [N m]",
+    "max_abs_W": "max |W_i| over the last window",
+    "drop_rate": "share of messages dropped",
+    "longest_drop_burst": "longest run of drops on one link [steps]",
+    "mean_age_steps": "mean age of the values used [steps]",
+}
 
 
 def prepare_folder(out: Path, spec: dict[str, Any]) -> None:
