@@ -117,6 +117,8 @@ def _check_keys(source: str, table: dict[str, Any], schema: dict[str, Any], pref
                                             f"got {name!r}")
             continue
         _check_type(source, dotted, value, expected)
+        if isinstance(expected, float) and isinstance(value, int):
+            table[key] = float(value)  # `c = 101` is the real 101.0: one type per key in every record
 
 
 def _check_type(source: str, dotted: str, value: Any, expected: Any) -> None:

@@ -402,3 +402,15 @@ def test_trace_metadata_holds_the_resolved_scenario(tmp_path: Path) -> None:
                        "--set", "control.lambda=7")
     assert read_metadata(trace)["scenario"] == load(str(child), overrides=["control.lambda=7"],
                                                     duration=0.05).document
+
+
+def test_an_integer_for_a_real_key_is_recorded_as_a_real(tmp_path: Path) -> None:
+    """`--set control.c=101` or `c = 101` in a file: the scenario record says 101.0, as the
+    default's type does, so `cosim diff` of two runs compares like with like."""
+    from_set = load("default", ["control.c=101"])
+    path = _write(tmp_path, 'extends = "default"\n[control]\nc = 101\n', "int.toml")
+    from_file = load(str(path))
+    for scenario in (from_set, from_file):
+        assert scenario.document["control"]["c"] == 101.0
+        assert isinstance(scenario.document["control"]["c"], float)
+    assert isinstance(from_set.document["graph"]["followers"], int)  # an integer key stays one
