@@ -148,8 +148,9 @@ def _selection(r: dict[str, Any]) -> list[str]:
 def _topics(r: dict[str, Any], width: int) -> list[str]:
     out = [f"topics ({len(r['topics'])}; rate per simulated second over "
            f"{_g(r['selection']['span_s'])} s):"]
+    schema_width = max((len(t["schema"]) for t in r["topics"]), default=0)
     for t in r["topics"]:
-        out.append(f"  {t['topic']:<{width}}  {t['schema']:<20} {t['messages']:>8}  "
+        out.append(f"  {t['topic']:<{width}}  {t['schema']:<{schema_width}} {t['messages']:>8}  "
                    f"{_g(t['rate_per_s'], '.1f'):>8}/s")
     return out
 
