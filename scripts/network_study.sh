@@ -24,6 +24,9 @@ $COSIM sweep default --vary links.default.delay=0,5,10,20,50 --vary links.defaul
 # 5. NN on (adaptation gain 5000) and off (0) under loss
 $COSIM sweep default --vary control.adaptation_gain=0,5000 --vary links.default.p=0,0.3,0.6,0.9 $S \
   --out $OUT/nn
+#    and under delay (the tuning law then adapts on errors that are several steps old)
+$COSIM sweep default --vary control.adaptation_gain=0,5000 --vary links.default.delay=0,5,10,20 $S \
+  --out $OUT/nn_delay
 # 6. where tracking breaks, against the coupling gain c and lambda
 $COSIM sweep default --vary control.c=25,100,400 --vary links.default.p=0.6,0.8,0.9 $S --out $OUT/c
 $COSIM sweep default --vary control.lambda=2.5,10,40 --vary links.default.p=0.6,0.8,0.9 $S --out $OUT/lambda

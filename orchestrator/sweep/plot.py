@@ -160,7 +160,8 @@ def _heat_map(fig: Any, ax: Any, cells: dict[tuple, Cell], axes: list[list[str]]
     finite = [v for line in grid for v in line if math.isfinite(v)]
     norm = LogNorm(min(finite), max(finite)) if finite and min(finite) < max(finite) else None
     image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis", norm=norm)
-    fig.colorbar(image, ax=ax, label=f"{COLUMN_LABELS.get(metric, metric)}, median over seeds")
+    fig.colorbar(image, ax=ax).set_label(f"{COLUMN_LABELS.get(metric, metric)}\n(median over seeds)",
+                                         fontsize=7)
     for j, y in enumerate(ys):
         for i, x in enumerate(xs):
             cell = cells.get((x, y))
@@ -169,7 +170,8 @@ def _heat_map(fig: Any, ax: Any, cells: dict[tuple, Cell], axes: list[list[str]]
             text = f"{cell.median:.2g}" if math.isfinite(cell.median) else "-"
             if cell.diverged:
                 text += f"\n{cell.diverged}/{cell.seeds} div."
-            ax.text(i, j, text, ha="center", va="center", fontsize=7, color="w")
+            light = math.isfinite(cell.median) and norm is not None and norm(cell.median) > 0.6
+            ax.text(i, j, text, ha="center", va="center", fontsize=7, color="k" if light else "w")
     ax.set_xticks(range(len(xs)), [_tick(x) for x in xs], fontsize=8)
     ax.set_yticks(range(len(ys)), [_tick(y) for y in ys], fontsize=8)
     ax.set_xlabel(_label(axes[0]))
