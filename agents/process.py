@@ -17,6 +17,7 @@ from agents.links import LEADER
 from agents.node import FollowerNode, NumericalFault
 from agents.protocol import State
 from orchestrator.bus.codec import decode, encode, state_message
+from orchestrator.bus.handshake import Handshake
 from orchestrator.bus.participant import Participant
 from orchestrator.errors import EXIT_PEER_LOST
 
@@ -61,6 +62,10 @@ class AgentProcess:
             inbox.subscribe(key)
         inbox.subscribe(topics.end)  # the orchestrator's events: the end, lost agents
         self.me.watch_peers()
+
+    def _sources(self) -> set[str]:
+        """Every participant whose data this agent subscribes to (the step −1 handshake's)."""
+        return {"orchestrator", *(self._sender_of(key) for key in self.source_of)}
 
     def _sender_of(self, key: str) -> str:
         """The participant that may publish on ``key`` (for the nonce check)."""
@@ -131,7 +136,10 @@ class AgentProcess:
         k = 0
         try:
             self._subscribe()
+            handshake = Handshake(self.me, self._sources())
+            handshake.subscribe()
             self.me.announce()
+            handshake.until_go()  # step −1: every in-link has carried a hello
             while True:
                 while k not in self.own:
                     self._receive_one()

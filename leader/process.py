@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 
 from leader.generator import CommandGenerator
 from orchestrator.bus.codec import clock_message, encode
+from orchestrator.bus.handshake import Handshake
 from orchestrator.bus.participant import Participant
 from orchestrator.errors import EXIT_PEER_LOST
 
@@ -25,7 +26,10 @@ def run_leader(scenario: Scenario, run_id: str, endpoint: str,
         me.inbox.subscribe(topics.clock)
         me.inbox.subscribe(topics.end)
         me.watch_peers()
+        handshake = Handshake(me, {"orchestrator"})
+        handshake.subscribe()
         me.announce()
+        handshake.until_go()  # step −1: the orchestrator's messages reach us
         while True:
             received = me.receive(timeout=5.0)
             if received is None:

@@ -25,7 +25,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from orchestrator.bus.topics import ACK_ROOT, ALIVE_ROOT, ROOT
+from orchestrator.bus.topics import ACK_ROOT, ALIVE_ROOT, HELLO_ROOT, ROOT
 
 NAME = re.compile(r"(orchestrator|leader|recorder|agent-[1-9][0-9]*)")
 # what every logged-in user may do anywhere under the run's keys: subscribe, and be delivered to
@@ -50,7 +50,7 @@ def new_passwords(names: Iterable[str]) -> dict[str, str]:
 def owned_keys(name: str, run_id: str = "*") -> list[str]:
     """The keys ``name`` alone may put on (docs/ARCHITECTURE.md, "Topics")."""
     run = f"{ROOT}/{run_id}"
-    own = [f"{run}/events/{name}", f"{run}/count/{name}"]
+    own = [f"{run}/events/{name}", f"{run}/count/{name}", f"{HELLO_ROOT}/{run_id}/{name}"]
     if name == "orchestrator":
         return [f"{run}/clock", f"{run}/plant/**", *own]
     if name == "leader":
@@ -68,7 +68,8 @@ def access_control(names: Iterable[str], run_id: str = "*") -> dict[str, Any]:
     ``run_id`` "*" lets one router serve any run (``cosim router`` by hand).
     """
     names = list(names)
-    everywhere = [f"{ROOT}/{run_id}/**", f"{ALIVE_ROOT}/{run_id}/**", f"{ACK_ROOT}/{run_id}/**"]
+    everywhere = [f"{ROOT}/{run_id}/**", f"{ALIVE_ROOT}/{run_id}/**", f"{ACK_ROOT}/{run_id}/**",
+                  f"{HELLO_ROOT}/{run_id}/**"]
     rules: list[dict[str, Any]] = [
         {"id": "listen", "permission": "allow", "flows": ["ingress"], "messages": _LISTEN,
          "key_exprs": everywhere},

@@ -127,6 +127,11 @@ class Participant:
                 return received
             self._park(received)
 
+    def give_back(self, samples: list[Received]) -> None:
+        """Samples taken with `receive` and not used: the next `receive` calls return them first,
+        in the order they came."""
+        self._ready.extendleft(reversed(samples))
+
     def _park(self, received: Received) -> None:
         self._parked.setdefault(received.sender, []).append(received)
         self._n_parked += 1
@@ -199,7 +204,10 @@ class Participant:
              # samples still parked were never vouched for by any participant: rejected too
              "rejected": self.rejected + self._n_parked,
              **self.identity, "ended": time.time(), "rss_end_kb": rss_kb(),
-             "cpu_s": time.process_time()})
+             "cpu_s": time.process_time(),
+             # direct links to other peers at the end: 0 as a client of the router; in the mesh,
+             # every other process of the run
+             "peer_links": len(list(self.session.info.peers_zid()))})
         self.outbox.put(self.topics.count(self.name), counts)
         if receipts is None or recorder_tokens is None:
             return

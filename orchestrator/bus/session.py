@@ -72,19 +72,31 @@ class BusConnectError(zenoh.ZError, ConnectionError):
 
 
 _process_tls: TlsFiles | None = None  # this process's identity, set once by its command line
+_process_mesh = False  # whether this process joins the run's peer mesh (`use_mesh`)
 _process_login: dict[str, str] | None = None  # {"user", "password"} of this process, if any
+_process_users: dict[str, str] | None = None  # every participant's password: a mesh peer's only
 
 
-def use_credentials(user: str, password: str) -> None:
-    """Log every later `open_session` of this process in as ``user``."""
-    global _process_login
+def use_credentials(user: str, password: str, users: dict[str, str] | None = None) -> None:
+    """Log every later `open_session` of this process in as ``user``. ``users`` (name ->
+    password, everyone's): a peer of the mesh checks with them who connects to it, as the
+    router does; which means each peer then holds every participant's password."""
+    global _process_login, _process_users
     _process_login = {"user": user, "password": password}
+    _process_users = users
 
 
 def use_tls(tls: TlsFiles | None) -> None:
     """Make TLS the default of every later `open_session`/`open_router` of this process."""
     global _process_tls
     _process_tls = tls
+
+
+def use_mesh(mesh: bool) -> None:
+    """Make every later `open_session` of this process a loopback peer of the run's mesh
+    (``--mesh``; docs/ARCHITECTURE.md, "The peer mesh")."""
+    global _process_mesh
+    _process_mesh = mesh
 
 
 def tls_config(tls: TlsFiles) -> dict[str, Any]:
@@ -142,42 +154,68 @@ def _open(config: zenoh.Config, endpoint: str, login: str | None = None) -> zeno
                               f"{str(exc).split(' at ')[0]} ({', and '.join(checks)}?)") from exc
 
 
-def open_session(endpoint: str, tls: TlsFiles | None = None, mesh: bool = False,
+def open_session(endpoint: str, tls: TlsFiles | None = None, mesh: bool | None = None,
                  login: tuple[str, str] | None = None) -> zenoh.Session:
     """A client session of the run's router (or listening peer).
 
-    Every message takes two hops, through the router. ``mesh=True`` makes a
-    loopback process a peer with direct links to the others instead: one hop,
-    but not used by runs (why: docs/BENCHMARKS.md, "Levers"). ``login``
+    Every message takes two hops, through the router. ``mesh`` (default: the
+    process's `use_mesh`) makes a loopback process a peer with direct links to
+    the others instead: one hop, and the router no longer checks who publishes
+    what on those links (docs/ARCHITECTURE.md, "The peer mesh"). ``login``
     (user, password) instead of the process's own (`use_credentials`).
     """
     tls = tls or _process_tls
-    if mesh and is_loopback(endpoint):
+    if _process_mesh if mesh is None else mesh:
+        if not is_loopback(endpoint):
+            raise BusConnectError(f"{endpoint}: the peer mesh is for loopback runs only")
         config = session_config(connect=[endpoint], listen=["tcp/127.0.0.1:0"], mode="peer")
         config.insert_json5("scouting/gossip/enabled", "true")
     else:
         config = session_config(connect=[endpoint], mode="client")
     user = {"user": login[0], "password": login[1]} if login else _process_login
-    if user is not None:
-        config.insert_json5("transport/auth/usrpwd", json.dumps(user))
-    return _open(_with_tls(config, tls), endpoint, user["user"] if user else None)
+    config = _with_tls(config, tls)
+    if user is None:
+        return _open(config, endpoint)
+    if mode_of(config) == "peer" and _process_users is not None:
+        # other peers connect to this one: it admits only the run's users (Zenoh's usrpwd
+        # needs a dictionary on the side that listens)
+        return _open_with_users(config, _process_users, endpoint, user)
+    config.insert_json5("transport/auth/usrpwd", json.dumps(user))
+    return _open(config, endpoint, user["user"])
 
 
-def open_router(listen: str, tls: TlsFiles | None = None, users: dict[str, str] | None = None,
-                run_id: str = "*") -> zenoh.Session:
-    """The run's listening endpoint: a session in router mode (mutual TLS when given ``tls``).
+def mode_of(config: zenoh.Config) -> str:
+    return str(json.loads(config.get_json("mode")))
 
-    With ``users`` (name -> password) it admits only them, with the rights of
-    `orchestrator.bus.access.access_control` on run ``run_id``. Zenoh reads the
-    users from a file: it lives, readable by this user only, in a private folder
-    only while the router opens (Zenoh reads it then, once), and is removed at once.
-    """
-    config = _with_tls(session_config(listen=[listen], mode="router"), tls or _process_tls)
-    if users is None:
-        return _open(config, listen)
-    config.insert_json5("access_control", json.dumps(access_control(users, run_id)))
+
+def _open_with_users(config: zenoh.Config, users: dict[str, str], endpoint: str,
+                     login: dict[str, str] | None = None) -> zenoh.Session:
+    """Open a session that admits only ``users``. Zenoh reads them from a file: it lives,
+    readable by this user only, in a private folder only while the session opens (Zenoh reads
+    it then, once), and is removed at once."""
     with tempfile.TemporaryDirectory(prefix="cosim-users-") as private:  # mode 0700
         dictionary = Path(private) / "users"
         write_private(dictionary, users_text(users))
-        config.insert_json5("transport/auth/usrpwd", json.dumps({"dictionary_file": str(dictionary)}))
+        config.insert_json5("transport/auth/usrpwd",
+                            json.dumps({**(login or {}), "dictionary_file": str(dictionary)}))
+        return _open(config, endpoint, login["user"] if login else None)
+
+
+def open_router(listen: str, tls: TlsFiles | None = None, users: dict[str, str] | None = None,
+                run_id: str = "*", mesh: bool = False) -> zenoh.Session:
+    """The run's listening endpoint: a session in router mode (mutual TLS when given ``tls``).
+
+    ``mesh``: the run's processes are peers linked to each other directly, and the router never
+    forwards between two of them (no failover brokering), so that each message between peers
+    has one path only: the step −1 handshake then proves every pair's direct link before step 0.
+
+    With ``users`` (name -> password) it admits only them, with the rights of
+    `orchestrator.bus.access.access_control` on run ``run_id``.
+    """
+    config = _with_tls(session_config(listen=[listen], mode="router"), tls or _process_tls)
+    if mesh:
+        config.insert_json5("routing/router/peers_failover_brokering", "false")
+    if users is None:
         return _open(config, listen)
+    config.insert_json5("access_control", json.dumps(access_control(users, run_id)))
+    return _open_with_users(config, users, listen)

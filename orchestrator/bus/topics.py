@@ -16,7 +16,8 @@ Every message of run R is published under ``cosim/R/...``:
 
 Liveliness tokens live apart, under ``cosim-alive/R/<process>/<nonce>``, and so
 do the recorder's receipts of each process's counts, ``cosim-ack/R/<process>``
-(owner: recorder); neither is ever recorded. docs/ARCHITECTURE.md shows the step sequence.
+(owner: recorder), and the step −1 handshake, ``cosim-hello/R/<process>``
+(owner: <process>); none is ever recorded. docs/ARCHITECTURE.md shows the step sequence.
 Each key has one owner, so that the router can enforce who may publish it
 (`orchestrator.bus.access`); that is why every process has its own events key.
 Traces written before that have one ``cosim/R/events`` key; it still reads as
@@ -32,6 +33,7 @@ ROOT = "cosim"
 VIEWER = "viz"  # the viewer's channels: in traces and the live view, never on the bus
 ALIVE_ROOT = "cosim-alive"
 ACK_ROOT = "cosim-ack"  # the recorder's receipts of each publisher's counts (never recorded)
+HELLO_ROOT = "cosim-hello"  # the step -1 handshake (orchestrator/bus/handshake.py; never recorded)
 
 # (first part, last part) of a per-node key -> kind
 _NODE_KINDS = {("plant", "state"): "plant_state", ("plant", "truth"): "plant_truth",
@@ -163,6 +165,15 @@ class Topics:
         """The recorder's receipt of ``process``'s counts: outside the recorded prefix, so it is
         never part of the trace."""
         return f"{ACK_ROOT}/{self.run_id}/{process}"
+
+    def hello(self, process: str) -> str:
+        """``process``'s messages of the step −1 handshake: outside the recorded prefix."""
+        return f"{HELLO_ROOT}/{self.run_id}/{process}"
+
+    def hello_sender(self, key: str) -> str | None:
+        """The process a handshake key is about, or None for any other key."""
+        head = f"{HELLO_ROOT}/{self.run_id}/"
+        return key[len(head):] if key.startswith(head) else None
 
     def alive_of(self, process: str) -> str:
         """Every liveliness token ``process`` declares."""

@@ -49,6 +49,15 @@ def _process_arguments(p: argparse.ArgumentParser, bare: bool = True) -> None:
                    help="run id: letters, digits, _ and - (default: the scenario's name)")
     p.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
                    help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT})")
+    _mesh_argument(p)
+
+
+def _mesh_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--mesh", action="store_true",
+                   help="loopback only: the run's processes as Zenoh peers with direct links to each "
+                        "other (one hop instead of two through the router); the router then checks "
+                        "only what reaches it, not who publishes what on those links (README.md, "
+                        "The peer mesh)")
 
 
 def _realtime_arguments(p: argparse.ArgumentParser) -> None:
@@ -83,16 +92,29 @@ def _log_in(args: argparse.Namespace, name: str) -> None:
 
     if args.password_file is None:
         return
+    users = None
     if str(args.password_file) == "-":
         password = sys.stdin.readline().strip()
         if not password:
             raise UsageError("--password-file -: no password on stdin")
+        if args.mesh:  # a peer checks who connects to it: cosim run hands it the users file too
+            users = _users_of(sys.stdin.read())
+    elif args.mesh:
+        raise UsageError("--mesh with --password-file FILE: a peer of the mesh needs every "
+                         "participant's password; cosim run --mesh hands them over on stdin")
     else:
         try:
             password = read_password(args.password_file)
         except CredentialsError as exc:
             raise UsageError(f"--password-file: {exc}") from None
-    use_credentials(name, password)
+    use_credentials(name, password, users)
+
+
+def _users_of(text: str) -> dict[str, str]:
+    users = dict(line.partition(":")[::2] for line in text.splitlines() if ":" in line)
+    if not users:
+        raise UsageError("--mesh --password-file -: no users after the password on stdin")
+    return users
 
 
 def _secure_bus(args: argparse.Namespace, endpoint: str, option: str = "--endpoint") -> None:
@@ -110,6 +132,15 @@ def _secure_bus(args: argparse.Namespace, endpoint: str, option: str = "--endpoi
     use_tls(tls)
 
 
+def _use_mesh(args: argparse.Namespace, endpoint: str) -> None:
+    from orchestrator.bus.policy import is_loopback
+    from orchestrator.bus.session import use_mesh
+
+    if args.mesh and not is_loopback(endpoint):
+        raise UsageError(f"--mesh: {endpoint} is not on loopback; the peer mesh is for one machine only")
+    use_mesh(args.mesh)
+
+
 def _load(args: argparse.Namespace) -> tuple[Scenario, str]:
     scenario = load_scenario(args, loss=args.loss)
     return scenario, args.run_id or run_id_of(scenario.name)
@@ -120,6 +151,7 @@ def _start_process(args: argparse.Namespace, name: str) -> tuple[Scenario, str]:
     the scenario."""
     exit_cleanly_on_sigterm()
     _secure_bus(args, args.endpoint)  # before anything is loaded or opened
+    _use_mesh(args, args.endpoint)
     _log_in(args, name)
     return _load(args)
 
@@ -194,12 +226,13 @@ def cmd_router(args: argparse.Namespace) -> int:
 
     exit_cleanly_on_sigterm()
     _secure_bus(args, args.listen, option="--listen")
+    _use_mesh(args, args.listen)
     users = _users(args.users)
     recording = None
     if args.record is not None:
         scenario, run_id = _load(args)
         prepare_out(args.record, scenario.name, force=True, option="--record")
-    session = open_router(args.listen, users=users)
+    session = open_router(args.listen, users=users, mesh=args.mesh)
     how = ("mutual TLS" if args.tls_ca else "no TLS") + (
         f", {len(users)} users with their own keys" if users else ", no users: anyone may publish")
     print(f"zenoh router listening on {args.listen} ({how}); Ctrl-C to stop", flush=True)
@@ -260,6 +293,8 @@ def _child_arguments(args: argparse.Namespace, scenario: Scenario, run_id: str, 
         common += ["--loss", repr(args.loss)]
     if args.metrics_window is not None:
         common += ["--metrics-window", repr(args.metrics_window)]
+    if args.mesh:
+        common.append("--mesh")
     return common
 
 
@@ -286,7 +321,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         outcome = launch(RunRequest(scenario, run_id, out, endpoint,
                                     _child_arguments(args, scenario, run_id, endpoint), passwords,
                                     realtime=args.realtime, realtime_policy=args.realtime_policy,
-                                    live_port=args.live_port if args.live else None))
+                                    live_port=args.live_port if args.live else None, mesh=args.mesh))
         summary_path = write_summary(out, outcome.summary) if outcome.summary is not None else None
     for warning in outcome.warnings:
         print_error("run", warning)
@@ -381,5 +416,6 @@ def add_commands(sub: Any) -> None:
     p.add_argument("--users", type=Path, default=None, metavar="FILE",
                    help="admit only these users (cosim credentials), each publishing only its own "
                         "keys; without it anyone who reaches the router may publish anything")
+    _mesh_argument(p)
     _security_arguments(p)
     p.set_defaults(func=_bus_guarded(cmd_router, client=False))

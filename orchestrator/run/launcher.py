@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from orchestrator.bus.access import users_text
 from orchestrator.bus.faults import FaultPlan, fault_plan
 from orchestrator.bus.session import open_router
 from orchestrator.bus.topics import Topics
@@ -49,6 +50,7 @@ class RunRequest:
     realtime: bool = False
     realtime_policy: str = "warn"
     live_port: int | None = None  # serve --live on this port
+    mesh: bool = False  # the children are peers linked to each other (--mesh, in child_arguments too)
 
 
 @dataclass
@@ -67,7 +69,8 @@ def launch(request: RunRequest) -> Outcome:
     for stale in ("summary.json", "recording.json"):
         (out / stale).unlink(missing_ok=True)
     (out / "logs").mkdir(exist_ok=True)
-    router = open_router(request.endpoint, users=request.passwords, run_id=request.run_id)
+    router = open_router(request.endpoint, users=request.passwords, run_id=request.run_id,
+                         mesh=request.mesh)
     children = Children(out / "logs")
     previous = children.take_signals()
     progress = live = recorder = None
@@ -113,11 +116,14 @@ def launch(request: RunRequest) -> Outcome:
 
 def start_children(children: Children, request: RunRequest) -> None:
     """Each child gets its password on its stdin (``--password-file -``): not on its command
-    line, which every user of the machine can read, nor in a file or its environment."""
+    line, which every user of the machine can read, nor in a file or its environment. With
+    ``--mesh``, everyone's passwords follow it (see `orchestrator.bus.session.use_credentials`)."""
     common = [*request.child_arguments, "--password-file", "-"]
+    # a peer of the mesh checks who connects to it, so it gets everyone's password as well
+    users = "\n" + users_text(request.passwords).rstrip("\n") if request.mesh else ""
 
     def start(name: str, argv: list[str]) -> None:
-        children.start(name, argv, secret=request.passwords[name])
+        children.start(name, argv, secret=request.passwords[name] + users)
 
     start("leader", ["leader", *common])
     for i in request.scenario.followers:

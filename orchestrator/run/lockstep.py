@@ -15,6 +15,7 @@ from collections.abc import Callable
 from typing import Any
 
 from orchestrator.bus.codec import clock_message, control_message, decode, encode
+from orchestrator.bus.handshake import Handshake
 from orchestrator.bus.mailbox import Received
 from orchestrator.bus.participant import END, Participant
 from orchestrator.run.pacing import Pacing, RealtimeLost, percentiles_us
@@ -52,6 +53,8 @@ class Orchestrator:
         self.last_torque = {i: 0.0 for i in self.followers}
         self.event_prefix = self.me.topics.events("")
         self.leader_step = -1  # the last step the leader published x_0 for
+        self.handshake = Handshake(self.me, self.expected_participants())
+        self.handshake_s: float | None = None  # how long the step −1 handshake took
 
     def expected_participants(self) -> set[str]:
         core = {"recorder", "leader"} if self.recorder else {"leader"}
@@ -98,17 +101,32 @@ class Orchestrator:
         print(f"orchestrator: {message}; policy {self.policy}: continuing", file=sys.stderr)
 
     def wait_for_participants(self) -> None:
+        """Step −1: everyone's token is up and everyone has heard a hello from each of its sources
+        (orchestrator/bus/handshake.py); then say go. Anything else that came meanwhile is left
+        for the lockstep."""
+        expected, handshake = self.expected_participants(), self.handshake
         deadline = time.monotonic() + STARTUP_TIMEOUT_S
-        while not self.expected_participants() <= self.alive:
-            received = self.me.receive(timeout=self._wait_budget(deadline))
+        kept = []
+        while not (expected <= self.alive and handshake.ready(expected)):
+            budget = min(self._wait_budget(deadline), handshake.say())
+            received = self.me.receive(timeout=budget)
             self._confirm_losses()
             if received is None and time.monotonic() < deadline:
                 continue
             if received is None:
-                missing = ", ".join(sorted(self.expected_participants() - self.alive))
-                raise RunFault(f"startup: no sign of {missing} after {STARTUP_TIMEOUT_S:g} s")
+                if missing := ", ".join(sorted(expected - self.alive)):
+                    raise RunFault(f"startup: no sign of {missing} after {STARTUP_TIMEOUT_S:g} s")
+                raise RunFault(f"startup: the step -1 handshake did not complete after "
+                               f"{STARTUP_TIMEOUT_S:g} s; not heard: {handshake.unmatched(expected)}")
             if received.alive is not None:
                 self._note_liveliness(received)
+            elif not handshake.note(received):
+                kept.append(received)
+        handshake.say(go=True)
+        self.me.give_back(kept)
+        self.handshake_s = time.monotonic() - handshake.began
+        print(f"orchestrator: step -1 handshake complete in {self.handshake_s:.3f} s "
+              f"({len(expected)} participants)", file=sys.stderr, flush=True)
 
     def _check_agent_event(self, received: Received) -> None:
         """An agent's numerical fault stops the run whatever the loss policy."""
@@ -200,6 +218,7 @@ class Orchestrator:
         me.inbox.subscribe(topics.all_events)  # agents report their own numerical faults here
         me.inbox.subscribe(topics.leader_state)  # only to tell a hung leader from hung agents
         me.watch_peers()
+        self.handshake.subscribe(everyone=True)
         me.announce()
         plants: dict[int, Any] = {}
         code, k, h = 1, 0, self.scenario.h  # 1 unless the loop runs to its end

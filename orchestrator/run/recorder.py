@@ -25,6 +25,7 @@ from typing import Any
 import zenoh
 
 from orchestrator.bus.codec import decode
+from orchestrator.bus.handshake import Handshake
 from orchestrator.bus.mailbox import Received
 from orchestrator.bus.participant import Participant, rss_kb
 from orchestrator.bus.topics import is_viewer_topic, participant_of_token, topic_owner
@@ -74,6 +75,7 @@ class Recorder:
         self.end_seen = 0.0
         self.last_sample_at = 0.0  # monotonic time of the last data sample taken from the inbox
         self.backlog_max = 0  # the most samples waiting in the inbox, sampled every 1000
+        self.handshake = Handshake(self.me, self.expected_publishers())  # step −1: we hear everyone
 
     def expected_publishers(self) -> set[str]:
         return {"orchestrator", "leader", *(f"agent-{i}" for i in self.scenario.followers)}
@@ -114,6 +116,7 @@ class Recorder:
         me = self.me
         try:  # whatever happens from here on, the trace is finished and the session closed
             me.inbox.subscribe(me.topics.all, off_zenoh_threads=self.off_zenoh_threads)
+            self.handshake.subscribe(everyone=True)
             me.watch_peers()
             write_run_metadata(self.writer, self.scenario, self.run_id, mode="distributed")
             me.announce()
@@ -129,7 +132,7 @@ class Recorder:
                         self._release(received)
                     else:
                         self.vanished_at.setdefault(name, time.monotonic())
-                else:
+                elif not self.handshake.note(received):
                     self.last_sample_at = time.monotonic()
                     self._file(received, time.time_ns())
                     if self.writer.messages % 1000 == 0:
@@ -169,6 +172,8 @@ class Recorder:
     def _wait_budget(self) -> float:
         """Block (waking each second to see if asked to stop) while the run is on; poll
         briefly once it is ending."""
+        if not self.handshake.go and self.end_event is None:
+            return min(1.0, self.handshake.say())  # step −1: until the orchestrator says go
         if self.end_event is None and "orchestrator" not in self.vanished_at:
             return 1.0
         return 0.2

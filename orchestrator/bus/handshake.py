@@ -1,0 +1,124 @@
+"""The step −1 handshake: before step 0, every publisher–subscriber pair of the run has carried a message.
+
+A participant declares its data subscriptions first, then its handshake
+subscriptions (`Handshake.subscribe`), then its liveliness token. From then on
+it says hello on ``cosim-hello/<run>/<name>`` every HELLO_PERIOD_S, naming the
+sources it has not heard a hello from yet: its sources are the participants
+whose data it subscribes to (an agent: the orchestrator, its in-neighbours and,
+if pinned, the leader; the leader: the orchestrator; the orchestrator and the
+recorder: everyone). A subscriber's declarations reach a publisher in the order
+they were made, so a hello that got through says the data subscriptions before
+it are in place on the same path. The orchestrator starts step 0 only once
+every participant has said it is waiting for nobody; it then says go, and
+everyone stops saying hello.
+
+In the peer mesh the router forwards nothing between two peers
+(`orchestrator.bus.session.open_router`), so a hello between two processes
+travels their direct link and nothing else: the handshake proves each needed
+link is up before step 0, and a pair that never links up is named at start-up
+instead of stalling the run at step 0.
+
+Hellos are sent with ``session.put``, outside the recorded prefix and outside
+the outbox's counts: the trace of steps ≥ 0 is the same with or without them.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+
+from orchestrator.bus.codec import decode, encode
+from orchestrator.bus.mailbox import Received
+from orchestrator.bus.participant import Participant
+
+HELLO_PERIOD_S = 0.05  # how often a participant says hello until the orchestrator says go
+
+
+class Handshake:
+    """One participant's side of the step −1 handshake."""
+
+    def __init__(self, me: Participant, sources: Iterable[str]) -> None:
+        self.me = me
+        self.sources = set(sources)
+        self.heard: set[str] = set()  # sources whose hello reached us
+        self.waiting: dict[str, list[str]] = {}  # participant -> the sources it last said it waits for
+        self.go = False  # the orchestrator said go: step 0 is on its way
+        self.began = time.monotonic()
+        self._next_hello = 0.0
+
+    def subscribe(self, everyone: bool = False) -> None:
+        """Declared after the data subscriptions, before the token (see the module's docstring)."""
+        topics = self.me.topics
+        for key in [topics.hello("*")] if everyone else sorted(map(topics.hello, self.sources)):
+            self.me.inbox.subscribe(key)
+
+    def missing(self) -> list[str]:
+        return sorted(self.sources - self.heard)
+
+    def say(self, go: bool = False) -> float:
+        """Say hello if one is due (at once with ``go``); seconds until the next one is due."""
+        now = time.monotonic()
+        if go or now >= self._next_hello:
+            self.me.session.put(self.me.topics.hello(self.me.name),
+                                encode({"waiting": self.missing(), "go": go}),
+                                attachment=self.me.nonce.encode())
+            self._next_hello = now + HELLO_PERIOD_S
+        return max(0.0, self._next_hello - now)
+
+    def note(self, received: Received) -> bool:
+        """File ``received`` if it is a hello; whether it was one.
+
+        A hello counts only from the nonce of its sender's token; one that came
+        before the token (or from anyone else) is ignored: the next will do.
+        """
+        name = self.me.topics.hello_sender(received.key)
+        if name is None or received.alive is not None:
+            return False
+        message = decode(received.payload)
+        if not self.me.sent_by(received, name) or not isinstance(message, dict):
+            return True
+        self.heard.add(name)
+        waiting = message.get("waiting")
+        if isinstance(waiting, list):
+            self.waiting[name] = [str(source) for source in waiting]
+        if name == "orchestrator" and message.get("go") is True:
+            self.go = True
+        return True
+
+    def ready(self, names: Iterable[str]) -> bool:
+        """Whether each of ``names`` has said it waits for nobody, and we have heard all our sources."""
+        return not self.missing() and all(self.waiting.get(name) == [] for name in names)
+
+    def unmatched(self, names: Iterable[str]) -> str:
+        """Who has not heard from whom, in one line (for the start-up fault)."""
+        gaps = [f"{self.me.name} from {', '.join(self.missing())}"] if self.missing() else []
+        for name in sorted(names):
+            waiting = self.waiting.get(name)
+            if waiting is None:
+                gaps.append(f"{name} said no hello")
+            elif waiting:
+                gaps.append(f"{name} from {', '.join(waiting)}")
+        return "; ".join(gaps) or "nobody"
+
+    def until_go(self) -> None:
+        """Say hello until the orchestrator says go, sends anything else (the run has begun, or
+        ended), or vanishes. What arrives meanwhile is given back to the participant's
+        `receive`, in order, for the process's own loop."""
+        kept: list[Received] = []
+        try:
+            while not self.go:
+                received = self.me.receive(timeout=self.say())
+                if received is None:
+                    if self.me.orchestrator_never_came():
+                        return
+                    continue
+                if self.note(received):
+                    continue
+                kept.append(received)
+                if received.alive is None and self.me.sent_by(received, "orchestrator"):
+                    return
+                if received.alive is False and received.key.startswith(
+                        self.me.topics.alive_of("orchestrator")[:-1]):
+                    return
+        finally:
+            self.me.give_back(kept)
