@@ -27,7 +27,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from orchestrator.bus.session import CLIENT_RUNTIME, free_loopback_port, open_router
+from orchestrator.bus.session import CLIENT_RUNTIME, free_loopback_port, mesh_plan, open_router
 from orchestrator.errors import UsageError
 from orchestrator.scenario import REPO_ROOT
 from orchestrator.trace.metadata import software_versions
@@ -74,7 +74,7 @@ def _cosim_process(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
 
 
 def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "router", bare: bool = False,
-             period: float | None = None) -> dict[str, Any]:
+             period: float | None = None, mesh: bool = False) -> dict[str, Any]:
     """One distributed run of ``steps`` steps; the orchestrator's own step timings.
 
     ``recorder``: where the recorder runs: "router" (in the router's process, on its session,
@@ -82,6 +82,7 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
     taken in Zenoh's callback), "process" (a client process of its own), None. ``bare``: the same processes
     and messages without FMUs, controller maths or MCAP writing (`orchestrator.bench.bare`).
     ``period``: --realtime at this control period [s] (else as fast as the bus allows).
+    ``mesh``: the processes as loopback peers linked to each other (``--mesh``).
     """
     from orchestrator.bench.bare import CountingWriter
     from orchestrator.run.recorder import RecorderThread
@@ -96,10 +97,12 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
     loaded = load(str(scenario), sets, duration=steps * h)
     followers = loaded.graph.followers
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-    router = open_router(endpoint)
-    run_id = f"bench{os.getpid()}n{followers}{recorder or 'none'}{'bare' if bare else ''}".replace("-", "")
+    router = open_router(endpoint, mesh=mesh)
+    run_id = (f"bench{os.getpid()}n{followers}{recorder or 'none'}{'bare' if bare else ''}"
+              f"{'mesh' if mesh else ''}").replace("-", "")
     common = [str(scenario), "--run-id", run_id, "--endpoint", endpoint, "--duration", repr(steps * h),
-              *(arg for kv in sets for arg in ("--set", kv)), *(["--bare"] if bare else [])]
+              *(arg for kv in sets for arg in ("--set", kv)), *(["--bare"] if bare else []),
+              *(["--mesh"] if mesh else [])]
     out = work / run_id
     out.mkdir(parents=True, exist_ok=True)
     procs = []
@@ -109,13 +112,19 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
             in_router = RecorderThread(loaded, run_id, out, router,
                                        writer=CountingWriter() if bare else None,  # type: ignore[arg-type]
                                        off_zenoh_threads=recorder == "router")
-        elif recorder == "process":
-            procs.append(_cosim_process(["record", *common, "--out", str(out)], out / "recorder.log"))
-        procs.append(_cosim_process(["leader", *common], out / "leader.log"))
+        names = [*(["recorder"] if recorder == "process" else []), "leader",
+                 *(f"agent-{i}" for i in range(1, followers + 1)), "orchestrator"]
+        links = mesh_plan(names) if mesh else dict.fromkeys(names, [])  # in starting order
+        if recorder == "process":
+            procs.append(_cosim_process(["record", *common, *links["recorder"], "--out", str(out)],
+                                        out / "recorder.log"))
+        procs.append(_cosim_process(["leader", *common, *links["leader"]], out / "leader.log"))
         for i in range(1, followers + 1):
-            procs.append(_cosim_process(["agent", *common, "--id", str(i)], out / f"agent{i}.log"))
+            procs.append(_cosim_process(["agent", *common, *links[f"agent-{i}"], "--id", str(i)],
+                                        out / f"agent{i}.log"))
         stats = out / "stats.json"
-        orchestrator = [*common, "--stats", str(stats), *([] if recorder else ["--no-recorder"]),
+        orchestrator = [*common, *links["orchestrator"], "--stats", str(stats),
+                        *([] if recorder else ["--no-recorder"]),
                         *(["--realtime"] if period else [])]
         started = time.perf_counter()
         code = _cosim_process(["orchestrator", *orchestrator], out / "orchestrator.log").wait()
@@ -134,6 +143,7 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
     result = json.loads(stats.read_text())
     timing = result["step_time_us"]
     return {"followers": followers, "record": recorder is not None, "recorder": recorder, "bare": bare,
+            "mesh": mesh,
             "steps": steps, "steps_per_s": steps / timing["total_s"],  # lockstep only, start-up excluded
             "wall_s": wall, "step_p50_us": timing["p50"], "step_p99_us": timing["p99"],
             "period_s": period, "realtime": result.get("realtime")}
@@ -322,6 +332,8 @@ LEVERS: list[tuple[str, dict[str, Any], dict[str, Any], str]] = [
      {"recorder": "router", "env": {"ZENOH_RUNTIME": CLIENT_RUNTIME}},
      {"recorder": "router", "env": {"ZENOH_RUNTIME": ZENOH_DEFAULT_RUNTIME}},
      "zenoh's default runtimes (7 threads per process)"),
+    ("loopback peer mesh with the step -1 handshake (--mesh)", {"recorder": "router", "mesh": True},
+     {"recorder": "router"}, "clients of the router: every message between processes through the router"),
 ]
 
 
@@ -336,7 +348,7 @@ def measure_levers(scenario: Path, steps: int, work: Path, rounds: int) -> list[
             os.environ.update(variant.get("env", {}))  # the children inherit it
             try:
                 return lockstep(scenario.parent / variant.get("scenario", scenario.name), steps, work,
-                                variant["recorder"])
+                                variant["recorder"], mesh=variant.get("mesh", False))
             finally:
                 for k, v in saved.items():
                     if v is None:

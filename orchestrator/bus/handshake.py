@@ -45,12 +45,23 @@ class Handshake:
         self.go = False  # the orchestrator said go: step 0 is on its way
         self.began = time.monotonic()
         self._next_hello = 0.0
+        self._subscribers: list[object] = []
 
     def subscribe(self, everyone: bool = False) -> None:
         """Declared after the data subscriptions, before the token (see the module's docstring)."""
         topics = self.me.topics
         for key in [topics.hello("*")] if everyone else sorted(map(topics.hello, self.sources)):
-            self.me.inbox.subscribe(key)
+            self._subscribers.append(self.me.inbox.subscribe(key))
+
+    def finish(self) -> None:
+        """Step 0 is on: stop listening to hellos, and drop those still on their way. The number
+        of direct links to other peers goes into the participant's row of the trace's process
+        table (0 for a client of the router)."""
+        self.me.identity["peer_links_at_step0"] = len(list(self.me.session.info.peers_zid()))
+        for subscriber in self._subscribers:
+            self.me.inbox.unsubscribe(subscriber)
+        self._subscribers.clear()
+        self.me.dropped_prefixes += (self.me.topics.hello(""),)
 
     def missing(self) -> list[str]:
         return sorted(self.sources - self.heard)
@@ -122,3 +133,4 @@ class Handshake:
                     return
         finally:
             self.me.give_back(kept)
+            self.finish()

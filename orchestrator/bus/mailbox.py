@@ -44,7 +44,7 @@ class Inbox:
         self._subscribers: list[Any] = []
         self.fault = fault  # tests only (orchestrator/bus/faults.py)
 
-    def subscribe(self, key_expr: str, off_zenoh_threads: bool = False) -> None:
+    def subscribe(self, key_expr: str, off_zenoh_threads: bool = False) -> Any:
         """Samples on ``key_expr`` into the queue.
 
         ``off_zenoh_threads``: Zenoh hands each sample to a channel of its own (no Python, no
@@ -60,7 +60,7 @@ class Inbox:
 
         if not off_zenoh_threads:
             self._subscribers.append(self.session.declare_subscriber(key_expr, on_sample))
-            return
+            return self._subscribers[-1]
         subscriber = self.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(CHANNEL_CAPACITY))
 
         def pump() -> None:
@@ -72,6 +72,12 @@ class Inbox:
 
         threading.Thread(target=pump, name=f"inbox {key_expr}", daemon=True).start()
         self._subscribers.append(subscriber)
+        return subscriber
+
+    def unsubscribe(self, subscriber: Any) -> None:
+        """Undeclare one subscription (what it already queued stays queued)."""
+        subscriber.undeclare()
+        self._subscribers.remove(subscriber)
 
     def watch_liveliness(self, key_expr: str) -> None:
         """Liveliness tokens appearing (alive=True) and vanishing (alive=False), history included."""

@@ -68,6 +68,7 @@ class Participant:
         self._n_parked = 0
         self._ready: deque[Received] = deque()
         self.rejected = 0
+        self.dropped_prefixes: tuple[str, ...] = ()  # keys no longer listened to (`receive` drops them)
         self.opened = time.monotonic()
         self._token: Any = None
         self.identity = {"name": name, "pid": os.getpid(), "host": socket.gethostname(),
@@ -123,6 +124,8 @@ class Participant:
             if received.alive is not None:
                 self.track(received)
                 return received
+            if received.key.startswith(self.dropped_prefixes):
+                continue  # e.g. a handshake's last hellos, still queued after it ended
             if received.sender in self._known:
                 return received
             self._park(received)
@@ -204,10 +207,7 @@ class Participant:
              # samples still parked were never vouched for by any participant: rejected too
              "rejected": self.rejected + self._n_parked,
              **self.identity, "ended": time.time(), "rss_end_kb": rss_kb(),
-             "cpu_s": time.process_time(),
-             # direct links to other peers at the end: 0 as a client of the router; in the mesh,
-             # every other process of the run
-             "peer_links": len(list(self.session.info.peers_zid()))})
+             "cpu_s": time.process_time()})
         self.outbox.put(self.topics.count(self.name), counts)
         if receipts is None or recorder_tokens is None:
             return

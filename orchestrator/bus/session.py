@@ -72,7 +72,7 @@ class BusConnectError(zenoh.ZError, ConnectionError):
 
 
 _process_tls: TlsFiles | None = None  # this process's identity, set once by its command line
-_process_mesh = False  # whether this process joins the run's peer mesh (`use_mesh`)
+_process_mesh: tuple[str, list[str]] | None = None  # (listen, connect) in the run's peer mesh
 _process_login: dict[str, str] | None = None  # {"user", "password"} of this process, if any
 _process_users: dict[str, str] | None = None  # every participant's password: a mesh peer's only
 
@@ -92,11 +92,28 @@ def use_tls(tls: TlsFiles | None) -> None:
     _process_tls = tls
 
 
-def use_mesh(mesh: bool) -> None:
-    """Make every later `open_session` of this process a loopback peer of the run's mesh
-    (``--mesh``; docs/ARCHITECTURE.md, "The peer mesh")."""
+def use_mesh(listen: str, peers: list[str]) -> None:
+    """Make every later `open_session` of this process a loopback peer of the run's mesh,
+    listening on ``listen`` and linked to ``peers`` (``--mesh``; docs/ARCHITECTURE.md, "The
+    peer mesh")."""
     global _process_mesh
-    _process_mesh = mesh
+    _process_mesh = (listen, peers)
+
+
+def mesh_plan(names: list[str]) -> dict[str, list[str]]:
+    """The mesh's links, fixed before anyone starts: each process listens on a loopback port of
+    its own and connects to every process before it in ``names`` (the order they are started
+    in), so that every pair has one link, dialled by one side. Peers do not find each other by
+    gossip: with it, about one start in three here left a pair without its link (the other side
+    had dialled at the same time, or not yet listened). Returns each name's command-line
+    arguments (``--mesh-listen``, ``--mesh-peer``)."""
+    ports: set[int] = set()
+    while len(ports) < len(names):  # distinct, and free when asked
+        ports.add(free_loopback_port())
+    endpoints = [f"tcp/127.0.0.1:{port}" for port in sorted(ports)]
+    return {name: ["--mesh-listen", endpoints[i],
+                   *(arg for earlier in endpoints[:i] for arg in ("--mesh-peer", earlier))]
+            for i, name in enumerate(names)}
 
 
 def tls_config(tls: TlsFiles) -> dict[str, Any]:
@@ -154,22 +171,23 @@ def _open(config: zenoh.Config, endpoint: str, login: str | None = None) -> zeno
                               f"{str(exc).split(' at ')[0]} ({', and '.join(checks)}?)") from exc
 
 
-def open_session(endpoint: str, tls: TlsFiles | None = None, mesh: bool | None = None,
-                 login: tuple[str, str] | None = None) -> zenoh.Session:
+def open_session(endpoint: str, tls: TlsFiles | None = None, login: tuple[str, str] | None = None,
+                 mesh: tuple[str, list[str]] | None = None) -> zenoh.Session:
     """A client session of the run's router (or listening peer).
 
-    Every message takes two hops, through the router. ``mesh`` (default: the
-    process's `use_mesh`) makes a loopback process a peer with direct links to
-    the others instead: one hop, and the router no longer checks who publishes
-    what on those links (docs/ARCHITECTURE.md, "The peer mesh"). ``login``
+    Every message takes two hops, through the router. ``mesh`` (listen, peers;
+    default: the process's `use_mesh`) makes a loopback process a peer with direct
+    links to the others instead: one hop, and the router no longer checks who
+    publishes what on those links (docs/ARCHITECTURE.md, "The peer mesh"). ``login``
     (user, password) instead of the process's own (`use_credentials`).
     """
     tls = tls or _process_tls
-    if _process_mesh if mesh is None else mesh:
-        if not is_loopback(endpoint):
-            raise BusConnectError(f"{endpoint}: the peer mesh is for loopback runs only")
-        config = session_config(connect=[endpoint], listen=["tcp/127.0.0.1:0"], mode="peer")
-        config.insert_json5("scouting/gossip/enabled", "true")
+    mesh = mesh or _process_mesh
+    if mesh is not None:
+        listen, peers = mesh
+        if not all(map(is_loopback, [endpoint, listen, *peers])):
+            raise ValueError(f"{endpoint}: the peer mesh is for loopback runs only")
+        config = session_config(connect=[endpoint, *peers], listen=[listen], mode="peer")
     else:
         config = session_config(connect=[endpoint], mode="client")
     user = {"user": login[0], "password": login[1]} if login else _process_login

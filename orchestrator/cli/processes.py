@@ -50,6 +50,13 @@ def _process_arguments(p: argparse.ArgumentParser, bare: bool = True) -> None:
     p.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
                    help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT})")
     _mesh_argument(p)
+    if not bare:
+        return  # cosim run: the launcher gives each process its links
+    p.add_argument("--mesh-listen", default=None, metavar="ENDPOINT",
+                   help="with --mesh: the loopback endpoint this process listens on for its peers")
+    p.add_argument("--mesh-peer", action="append", default=[], metavar="ENDPOINT",
+                   help="with --mesh: a peer to link to (repeat it; each pair needs one side "
+                        "to dial the other)")
 
 
 def _mesh_argument(p: argparse.ArgumentParser) -> None:
@@ -136,9 +143,19 @@ def _use_mesh(args: argparse.Namespace, endpoint: str) -> None:
     from orchestrator.bus.policy import is_loopback
     from orchestrator.bus.session import use_mesh
 
-    if args.mesh and not is_loopback(endpoint):
-        raise UsageError(f"--mesh: {endpoint} is not on loopback; the peer mesh is for one machine only")
-    use_mesh(args.mesh)
+    if not args.mesh:
+        return
+    listen = getattr(args, "mesh_listen", None)
+    for where in [endpoint, *([listen] if listen else []), *getattr(args, "mesh_peer", [])]:
+        if not is_loopback(where):
+            raise UsageError(f"--mesh: {where} is not on loopback; the peer mesh is for one "
+                             "machine only")
+    if not hasattr(args, "mesh_listen"):
+        return  # the router (cosim router --mesh): it only stops brokering between peers
+    if listen is None:
+        raise UsageError("--mesh: give this process --mesh-listen ENDPOINT, and --mesh-peer for each "
+                         "process started before it (cosim run --mesh does it)")
+    use_mesh(listen, args.mesh_peer)
 
 
 def _load(args: argparse.Namespace) -> tuple[Scenario, str]:

@@ -22,7 +22,7 @@ from typing import Any
 
 from orchestrator.bus.access import users_text
 from orchestrator.bus.faults import FaultPlan, fault_plan
-from orchestrator.bus.session import open_router
+from orchestrator.bus.session import mesh_plan, open_router
 from orchestrator.bus.topics import Topics
 from orchestrator.errors import TRACE_FILE, interrupted_exit_code
 from orchestrator.run.children import Children, Progress
@@ -122,8 +122,11 @@ def start_children(children: Children, request: RunRequest) -> None:
     # a peer of the mesh checks who connects to it, so it gets everyone's password as well
     users = "\n" + users_text(request.passwords).rstrip("\n") if request.mesh else ""
 
+    names = ["leader", *(f"agent-{i}" for i in request.scenario.followers), "orchestrator"]
+    links = mesh_plan(names) if request.mesh else dict.fromkeys(names, [])  # in starting order
+
     def start(name: str, argv: list[str]) -> None:
-        children.start(name, argv, secret=request.passwords[name] + users)
+        children.start(name, [*argv, *links[name]], secret=request.passwords[name] + users)
 
     start("leader", ["leader", *common])
     for i in request.scenario.followers:

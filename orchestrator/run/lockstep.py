@@ -123,6 +123,7 @@ class Orchestrator:
             elif not handshake.note(received):
                 kept.append(received)
         handshake.say(go=True)
+        handshake.finish()
         self.me.give_back(kept)
         self.handshake_s = time.monotonic() - handshake.began
         print(f"orchestrator: step -1 handshake complete in {self.handshake_s:.3f} s "
