@@ -104,9 +104,9 @@ def mesh_plan(names: list[str]) -> dict[str, list[str]]:
     """The mesh's links, fixed before anyone starts: each process listens on a loopback port of
     its own and connects to every process before it in ``names`` (the order they are started
     in), so that every pair has one link, dialled by one side. Peers do not find each other by
-    gossip: with it, about one start in three here left a pair without its link (the other side
-    had dialled at the same time, or not yet listened). Returns each name's command-line
-    arguments (``--mesh-listen``, ``--mesh-peer``)."""
+    gossip: with it, 1 of 5 starts seen here left three agents unlinked to the orchestrator
+    (cause not found; two sides dialling each other at once is one candidate). Returns each
+    name's command-line arguments (``--mesh-listen``, ``--mesh-peer``)."""
     ports: set[int] = set()
     while len(ports) < len(names):  # distinct, and free when asked
         ports.add(free_loopback_port())

@@ -167,8 +167,8 @@ def _start_process(args: argparse.Namespace, name: str) -> tuple[Scenario, str]:
     """What every process of a run does first: SIGTERM as an exception, the bus policy and login,
     the scenario."""
     exit_cleanly_on_sigterm()
-    _secure_bus(args, args.endpoint)  # before anything is loaded or opened
-    _use_mesh(args, args.endpoint)
+    _use_mesh(args, args.endpoint)  # before anything is said, loaded or opened
+    _secure_bus(args, args.endpoint)
     _log_in(args, name)
     return _load(args)
 
@@ -242,8 +242,8 @@ def cmd_router(args: argparse.Namespace) -> int:
     from orchestrator.run.recorder import RecorderThread
 
     exit_cleanly_on_sigterm()
-    _secure_bus(args, args.listen, option="--listen")
     _use_mesh(args, args.listen)
+    _secure_bus(args, args.listen, option="--listen")
     users = _users(args.users)
     recording = None
     if args.record is not None:

@@ -5,7 +5,8 @@ the router's own session, so its copy of each message never crosses a
 socket; the router admits only the run's participants, each with a fresh
 password and rights on its own keys only), then the leader, the agents and
 the orchestrator as processes, each handed its password on its stdin. The orchestrator waits for everyone's
-liveliness token before step 0. When it exits, the others finish by
+liveliness token and the step −1 handshake (orchestrator/bus/handshake.py) before step 0;
+with ``--mesh`` the children are peers whose links `mesh_plan` fixes here. When it exits, the others finish by
 themselves (the end-of-run event); whatever is still running after a grace
 period is terminated, so no process is left. A signal during that clean-up
 kills what is left at once (`Children.on_signal`). The command line prints

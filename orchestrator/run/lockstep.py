@@ -1,8 +1,9 @@
 """`cosim orchestrator`: the lockstep master. It owns the FMUs and the clock.
 
-Step k (docs/ARCHITECTURE.md, "One step"): publish the clock tick and each plant's measured state at
-t_k, wait until every agent's control for step k has arrived, then step every
-FMU over [t_k, t_k + h] with those torques held. Waiting blocks on the inbox
+Before step 0, the step −1 handshake (orchestrator/bus/handshake.py): everyone has heard
+from each of its sources. Step k (docs/ARCHITECTURE.md, "One step"): publish the clock
+tick and each plant's measured state at t_k, wait until every agent's control for step k
+has arrived, then step every FMU over [t_k, t_k + h] with those torques held. Waiting blocks on the inbox
 with the step deadline as timeout; an agent whose liveliness token vanishes
 or that misses the deadline is a fault, handled by `on_agent_loss`.
 """
