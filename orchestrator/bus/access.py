@@ -104,17 +104,22 @@ def _private_text(path: Path, what: str) -> str:
 
 def read_users(path: Path) -> dict[str, str]:
     """A users file: name -> password."""
+    return parse_users(_private_text(path, "users file"), f"users file {path}")
+
+
+def parse_users(text: str, where: str) -> dict[str, str]:
+    """Users text (Zenoh's dictionary format): name -> password; ``where`` names it in errors."""
     users: dict[str, str] = {}
-    for number, line in enumerate(_private_text(path, "users file").splitlines(), 1):
+    for number, line in enumerate(text.splitlines(), 1):
         if not line.strip():
             continue
         name, sep, password = line.partition(":")
         if not sep or not password or not NAME.fullmatch(name):
-            raise CredentialsError(f"users file {path}, line {number}: not name:password with a "
+            raise CredentialsError(f"{where}, line {number}: not name:password with a "
                                    "name like orchestrator, leader, recorder or agent-3")
         users[name] = password
     if not users:
-        raise CredentialsError(f"users file {path}: no users")
+        raise CredentialsError(f"{where}: no users")
     return users
 
 

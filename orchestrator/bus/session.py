@@ -194,16 +194,12 @@ def open_session(endpoint: str, tls: TlsFiles | None = None, login: tuple[str, s
     config = _with_tls(config, tls)
     if user is None:
         return _open(config, endpoint)
-    if mode_of(config) == "peer" and _process_users is not None:
+    if mesh is not None and _process_users is not None:
         # other peers connect to this one: it admits only the run's users (Zenoh's usrpwd
         # needs a dictionary on the side that listens)
         return _open_with_users(config, _process_users, endpoint, user)
     config.insert_json5("transport/auth/usrpwd", json.dumps(user))
     return _open(config, endpoint, user["user"])
-
-
-def mode_of(config: zenoh.Config) -> str:
-    return str(json.loads(config.get_json("mode")))
 
 
 def _open_with_users(config: zenoh.Config, users: dict[str, str], endpoint: str,

@@ -94,7 +94,7 @@ def _security_arguments(p: argparse.ArgumentParser) -> None:
 
 def _log_in(args: argparse.Namespace, name: str) -> None:
     """This process's login, if it was given a password: its participant name is its user name."""
-    from orchestrator.bus.access import CredentialsError, read_password
+    from orchestrator.bus.access import CredentialsError, parse_users, read_password
     from orchestrator.bus.session import use_credentials
 
     if args.password_file is None:
@@ -105,7 +105,10 @@ def _log_in(args: argparse.Namespace, name: str) -> None:
         if not password:
             raise UsageError("--password-file -: no password on stdin")
         if args.mesh:  # a peer checks who connects to it: cosim run hands it the users file too
-            users = _users_of(sys.stdin.read())
+            try:
+                users = parse_users(sys.stdin.read(), "--mesh --password-file -: the users after it")
+            except CredentialsError as exc:
+                raise UsageError(str(exc)) from None
     elif args.mesh:
         raise UsageError("--mesh with --password-file FILE: a peer of the mesh needs every "
                          "participant's password; cosim run --mesh hands them over on stdin")
@@ -116,12 +119,6 @@ def _log_in(args: argparse.Namespace, name: str) -> None:
             raise UsageError(f"--password-file: {exc}") from None
     use_credentials(name, password, users)
 
-
-def _users_of(text: str) -> dict[str, str]:
-    users = dict(line.partition(":")[::2] for line in text.splitlines() if ":" in line)
-    if not users:
-        raise UsageError("--mesh --password-file -: no users after the password on stdin")
-    return users
 
 
 def _secure_bus(args: argparse.Namespace, endpoint: str, option: str = "--endpoint") -> None:
