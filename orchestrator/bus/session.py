@@ -104,9 +104,10 @@ def mesh_plan(names: list[str]) -> dict[str, list[str]]:
     """The mesh's links, fixed before anyone starts: each process listens on a loopback port of
     its own and connects to every process before it in ``names`` (the order they are started
     in), so that every pair has one link, dialled by one side. Peers do not find each other by
-    gossip: with it, 1 of 5 starts seen here left three agents unlinked to the orchestrator
-    (cause not found; two sides dialling each other at once is one candidate). Returns each
-    name's command-line arguments (``--mesh-listen``, ``--mesh-peer``)."""
+    gossip: with it, in 1 of 5 starts seen here the orchestrator never saw three agents'
+    tokens (a missing link is the likely cause, not proven; two sides dialling each other at
+    once is one candidate). Returns each name's command-line arguments (``--mesh-listen``,
+    ``--mesh-peer``)."""
     ports: set[int] = set()
     while len(ports) < len(names):  # distinct, and free when asked
         ports.add(free_loopback_port())
