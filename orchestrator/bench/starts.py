@@ -5,8 +5,11 @@ of a few dozen steps, by default in the peer mesh (``--mesh``), with a timeout
 of its own. A start that does not finish within it is a stall: its run is
 stopped with SIGTERM and its folder (trace, logs of every process, the
 launcher's console) kept. A start's time to step 0 is from the launch of
-`cosim run` to the recorder's arrival time of the first clock tick; its
-handshake time is what the orchestrator logs for step −1.
+`cosim run` to the recorder's arrival time of the first clock tick, both on the
+wall clock (the trace has no other); a tick outside the start's own wall-clock
+span means the machine's clock was set meanwhile, and that start's figure is
+left out (``clock_moved``). Its handshake time is what the orchestrator logs
+for step −1.
 
     .venv/bin/python scripts/starts.py [--starts 200] [--duration 0.03] [--no-mesh] [--out runs/starts]
 
@@ -46,6 +49,7 @@ class Start:
     to_step0_s: float | None  # from the launch to step 0's clock tick
     handshake_s: float | None  # the step −1 handshake, as the orchestrator logged it
     wall_s: float
+    clock_moved: bool = False  # the wall clock was set during the start: no time to step 0
     kept: str | None = None  # the folder of a start that went wrong
 
     @property
@@ -87,15 +91,17 @@ def one_start(number: int, out: Path, scenario: str = "default", duration: float
                 proc.kill()
                 proc.wait()
     wall = time.perf_counter() - started
+    ended_ns = time.time_ns()
     tick = first_tick_ns(out / TRACE_FILE)
+    clock_moved = tick is not None and not launched_ns <= tick <= ended_ns
     summary_file = out / "summary.json"
     summary = json.loads(summary_file.read_text()) if summary_file.exists() else {}
     log = out / "logs" / "orchestrator.log"
     handshake = HANDSHAKE_LINE.search(log.read_text(errors="replace")) if log.exists() else None
     start = Start(number, code, tick is not None, int(summary.get("steps") or 0),
                   bool((summary.get("recording") or {}).get("complete")),
-                  None if tick is None else (tick - launched_ns) / 1e9,
-                  float(handshake.group(1)) if handshake else None, wall)
+                  None if tick is None or clock_moved else (tick - launched_ns) / 1e9,
+                  float(handshake.group(1)) if handshake else None, wall, clock_moved)
     if out.exists():
         shutil.move(console, out / "console.log")
     if start.ok and not keep:
@@ -115,6 +121,7 @@ def report(starts: list[Start], mesh: bool) -> dict[str, object]:
             "completed": sum(s.ok for s in starts),
             "stalls": [s.number for s in starts if s.code is None],
             "failed": [s.number for s in starts if s.code is not None and not s.ok],
+            "clock_moved": [s.number for s in starts if s.clock_moved],
             "to_step0_s": {"median": times[len(times) // 2] if times else None,
                            "max": times[-1] if times else None,
                            "slowest_start": slowest.number if slowest else None},
