@@ -68,6 +68,7 @@ class Participant:
         self._n_parked = 0
         self._ready: deque[Received] = deque()
         self.rejected = 0
+        self.dropped_prefixes: tuple[str, ...] = ()  # keys no longer listened to (`receive` drops them)
         self.opened = time.monotonic()
         self._token: Any = None
         self.identity = {"name": name, "pid": os.getpid(), "host": socket.gethostname(),
@@ -123,9 +124,16 @@ class Participant:
             if received.alive is not None:
                 self.track(received)
                 return received
+            if received.key.startswith(self.dropped_prefixes):
+                continue  # e.g. a handshake's last hellos, still queued after it ended
             if received.sender in self._known:
                 return received
             self._park(received)
+
+    def give_back(self, samples: list[Received]) -> None:
+        """Samples taken with `receive` and not used: the next `receive` calls return them first,
+        in the order they came."""
+        self._ready.extendleft(reversed(samples))
 
     def _park(self, received: Received) -> None:
         self._parked.setdefault(received.sender, []).append(received)

@@ -49,6 +49,22 @@ def _process_arguments(p: argparse.ArgumentParser, bare: bool = True) -> None:
                    help="run id: letters, digits, _ and - (default: the scenario's name)")
     p.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
                    help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT})")
+    _mesh_argument(p)
+    if not bare:
+        return  # cosim run: the launcher gives each process its links
+    p.add_argument("--mesh-listen", default=None, metavar="ENDPOINT",
+                   help="with --mesh: the loopback endpoint this process listens on for its peers")
+    p.add_argument("--mesh-peer", action="append", default=[], metavar="ENDPOINT",
+                   help="with --mesh: a peer to link to (repeat it; each pair needs one side "
+                        "to dial the other)")
+
+
+def _mesh_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--mesh", action="store_true",
+                   help="loopback only: the run's processes as Zenoh peers with direct links to each "
+                        "other (one hop instead of two through the router); the router then checks "
+                        "only what reaches it, not who publishes what on those links (README.md, "
+                        "The peer mesh)")
 
 
 def _realtime_arguments(p: argparse.ArgumentParser) -> None:
@@ -78,21 +94,31 @@ def _security_arguments(p: argparse.ArgumentParser) -> None:
 
 def _log_in(args: argparse.Namespace, name: str) -> None:
     """This process's login, if it was given a password: its participant name is its user name."""
-    from orchestrator.bus.access import CredentialsError, read_password
+    from orchestrator.bus.access import CredentialsError, parse_users, read_password
     from orchestrator.bus.session import use_credentials
 
     if args.password_file is None:
         return
+    users = None
     if str(args.password_file) == "-":
         password = sys.stdin.readline().strip()
         if not password:
             raise UsageError("--password-file -: no password on stdin")
+        if args.mesh:  # a peer checks who connects to it: cosim run hands it the users file too
+            try:
+                users = parse_users(sys.stdin.read(), "--mesh --password-file -: the users after it")
+            except CredentialsError as exc:
+                raise UsageError(str(exc)) from None
+    elif args.mesh:
+        raise UsageError("--mesh with --password-file FILE: a peer of the mesh needs every "
+                         "participant's password; cosim run --mesh hands them over on stdin")
     else:
         try:
             password = read_password(args.password_file)
         except CredentialsError as exc:
             raise UsageError(f"--password-file: {exc}") from None
-    use_credentials(name, password)
+    use_credentials(name, password, users)
+
 
 
 def _secure_bus(args: argparse.Namespace, endpoint: str, option: str = "--endpoint") -> None:
@@ -110,6 +136,25 @@ def _secure_bus(args: argparse.Namespace, endpoint: str, option: str = "--endpoi
     use_tls(tls)
 
 
+def _use_mesh(args: argparse.Namespace, endpoint: str) -> None:
+    from orchestrator.bus.policy import is_loopback
+    from orchestrator.bus.session import use_mesh
+
+    if not args.mesh:
+        return
+    listen = getattr(args, "mesh_listen", None)
+    for where in [endpoint, *([listen] if listen else []), *getattr(args, "mesh_peer", [])]:
+        if not is_loopback(where):
+            raise UsageError(f"--mesh: {where} is not on loopback; the peer mesh is for one "
+                             "machine only")
+    if not hasattr(args, "mesh_listen"):
+        return  # the router (cosim router --mesh): it only stops brokering between peers
+    if listen is None:
+        raise UsageError("--mesh: give this process --mesh-listen ENDPOINT, and --mesh-peer for each "
+                         "process started before it (cosim run --mesh does it)")
+    use_mesh(listen, args.mesh_peer)
+
+
 def _load(args: argparse.Namespace) -> tuple[Scenario, str]:
     scenario = load_scenario(args, loss=args.loss)
     return scenario, args.run_id or run_id_of(scenario.name)
@@ -119,7 +164,8 @@ def _start_process(args: argparse.Namespace, name: str) -> tuple[Scenario, str]:
     """What every process of a run does first: SIGTERM as an exception, the bus policy and login,
     the scenario."""
     exit_cleanly_on_sigterm()
-    _secure_bus(args, args.endpoint)  # before anything is loaded or opened
+    _use_mesh(args, args.endpoint)  # before anything is said, loaded or opened
+    _secure_bus(args, args.endpoint)
     _log_in(args, name)
     return _load(args)
 
@@ -193,13 +239,14 @@ def cmd_router(args: argparse.Namespace) -> int:
     from orchestrator.run.recorder import RecorderThread
 
     exit_cleanly_on_sigterm()
+    _use_mesh(args, args.listen)
     _secure_bus(args, args.listen, option="--listen")
     users = _users(args.users)
     recording = None
     if args.record is not None:
         scenario, run_id = _load(args)
         prepare_out(args.record, scenario.name, force=True, option="--record")
-    session = open_router(args.listen, users=users)
+    session = open_router(args.listen, users=users, mesh=args.mesh)
     how = ("mutual TLS" if args.tls_ca else "no TLS") + (
         f", {len(users)} users with their own keys" if users else ", no users: anyone may publish")
     print(f"zenoh router listening on {args.listen} ({how}); Ctrl-C to stop", flush=True)
@@ -260,6 +307,8 @@ def _child_arguments(args: argparse.Namespace, scenario: Scenario, run_id: str, 
         common += ["--loss", repr(args.loss)]
     if args.metrics_window is not None:
         common += ["--metrics-window", repr(args.metrics_window)]
+    if args.mesh:
+        common.append("--mesh")
     return common
 
 
@@ -286,7 +335,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         outcome = launch(RunRequest(scenario, run_id, out, endpoint,
                                     _child_arguments(args, scenario, run_id, endpoint), passwords,
                                     realtime=args.realtime, realtime_policy=args.realtime_policy,
-                                    live_port=args.live_port if args.live else None))
+                                    live_port=args.live_port if args.live else None, mesh=args.mesh))
         summary_path = write_summary(out, outcome.summary) if outcome.summary is not None else None
     for warning in outcome.warnings:
         print_error("run", warning)
@@ -381,5 +430,6 @@ def add_commands(sub: Any) -> None:
     p.add_argument("--users", type=Path, default=None, metavar="FILE",
                    help="admit only these users (cosim credentials), each publishing only its own "
                         "keys; without it anyone who reaches the router may publish anything")
+    _mesh_argument(p)
     _security_arguments(p)
     p.set_defaults(func=_bus_guarded(cmd_router, client=False))

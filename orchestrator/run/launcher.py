@@ -5,7 +5,8 @@ the router's own session, so its copy of each message never crosses a
 socket; the router admits only the run's participants, each with a fresh
 password and rights on its own keys only), then the leader, the agents and
 the orchestrator as processes, each handed its password on its stdin. The orchestrator waits for everyone's
-liveliness token before step 0. When it exits, the others finish by
+liveliness token and the step −1 handshake (orchestrator/bus/handshake.py) before step 0;
+with ``--mesh`` the children are peers whose links `mesh_plan` fixes here. When it exits, the others finish by
 themselves (the end-of-run event); whatever is still running after a grace
 period is terminated, so no process is left. A signal during that clean-up
 kills what is left at once (`Children.on_signal`). The command line prints
@@ -20,8 +21,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from orchestrator.bus.access import users_text
 from orchestrator.bus.faults import FaultPlan, fault_plan
-from orchestrator.bus.session import open_router
+from orchestrator.bus.session import mesh_plan, open_router
 from orchestrator.bus.topics import Topics
 from orchestrator.errors import TRACE_FILE, interrupted_exit_code
 from orchestrator.run.children import Children, Progress
@@ -49,6 +51,7 @@ class RunRequest:
     realtime: bool = False
     realtime_policy: str = "warn"
     live_port: int | None = None  # serve --live on this port
+    mesh: bool = False  # the children are peers linked to each other (--mesh, in child_arguments too)
 
 
 @dataclass
@@ -67,7 +70,8 @@ def launch(request: RunRequest) -> Outcome:
     for stale in ("summary.json", "recording.json"):
         (out / stale).unlink(missing_ok=True)
     (out / "logs").mkdir(exist_ok=True)
-    router = open_router(request.endpoint, users=request.passwords, run_id=request.run_id)
+    router = open_router(request.endpoint, users=request.passwords, run_id=request.run_id,
+                         mesh=request.mesh)
     children = Children(out / "logs")
     previous = children.take_signals()
     progress = live = recorder = None
@@ -113,11 +117,17 @@ def launch(request: RunRequest) -> Outcome:
 
 def start_children(children: Children, request: RunRequest) -> None:
     """Each child gets its password on its stdin (``--password-file -``): not on its command
-    line, which every user of the machine can read, nor in a file or its environment."""
+    line, which every user of the machine can read, nor in a file or its environment. With
+    ``--mesh``, everyone's passwords follow it (see `orchestrator.bus.session.use_credentials`)."""
     common = [*request.child_arguments, "--password-file", "-"]
+    # a peer of the mesh checks who connects to it, so it gets everyone's password as well
+    users = "\n" + users_text(request.passwords).rstrip("\n") if request.mesh else ""
+
+    names = ["leader", *(f"agent-{i}" for i in request.scenario.followers), "orchestrator"]
+    links = mesh_plan(names) if request.mesh else dict.fromkeys(names, [])  # in starting order
 
     def start(name: str, argv: list[str]) -> None:
-        children.start(name, argv, secret=request.passwords[name])
+        children.start(name, [*argv, *links[name]], secret=request.passwords[name] + users)
 
     start("leader", ["leader", *common])
     for i in request.scenario.followers:
