@@ -86,7 +86,8 @@ class CountingWriter:
         self.messages = 0
         self.finished = False
 
-    def write(self, topic: str, _data: bytes, _log_time_ns: int, foreign: bool = False) -> None:
+    def write(self, topic: str, _data: bytes, _log_time_ns: int, foreign: bool = False,
+              message: dict[str, Any] | None = None) -> None:  # TraceWriter.write's signature
         self.messages += 1
         if foreign:
             self.foreign += 1

@@ -1,0 +1,41 @@
+"""`cosim bench`'s lockstep runs, each kind once, short: the full run, its ceiling (the bare
+run, whose recorder counts instead of writing) and the levers' variants all complete.
+The bench itself takes half an hour (`make bench`); nothing here is timed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from orchestrator.bench.measure import lockstep, ring_with_chords
+
+STEPS = 60
+
+
+@pytest.fixture(scope="module")
+def ring5(tmp_path_factory: pytest.TempPathFactory, fmus: Path) -> Path:
+    path = tmp_path_factory.mktemp("bench") / "ring5.toml"
+    path.write_text(ring_with_chords(5))
+    return path
+
+
+@pytest.mark.parametrize("variant", [
+    {"recorder": "router"},
+    {"recorder": "router", "bare": True},  # the ceiling: stand-in plants, agents and recorder
+    {"recorder": None, "bare": True},
+    {"recorder": "process"},
+    {"recorder": "router", "mesh": True},
+], ids=["full", "ceiling", "ceiling-no-recorder", "recorder-process", "mesh"])
+def test_each_kind_of_bench_run_completes(ring5: Path, tmp_path: Path, variant: dict) -> None:
+    result = lockstep(ring5, STEPS, tmp_path, **variant)
+    assert result["steps"] == STEPS and result["steps_per_s"] > 0
+    assert result["record"] == (variant["recorder"] is not None)
+
+
+def test_a_run_without_truth_messages_completes(tmp_path: Path, fmus: Path) -> None:
+    """The 'truth values off the bus' lever: the plants' map has no truth output."""
+    scenario = tmp_path / "ring5-no-truth.toml"
+    scenario.write_text(ring_with_chords(5, truth=False))
+    assert "truth" not in scenario.read_text().split("[plants.default]")[1]
+    assert lockstep(scenario, STEPS, tmp_path)["steps"] == STEPS
