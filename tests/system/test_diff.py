@@ -41,7 +41,7 @@ def test_configuration_differences_come_first(reference: Path, tmp_path: Path,
     assert main(["diff", str(reference), str(other), "--json"]) == 1
     configuration = json.loads(capsys.readouterr().out)["configuration"]
     assert configuration == [
-        {"key": "control.c", "a": 100.0, "b": 101},
+        {"key": "control.c", "a": 100.0, "b": 101.0},
         {"key": "simulation.duration", "a": 1.0, "b": 0.2},
         {"key": "simulation.seed", "a": 1, "b": 7},
         {"key": "seeds.seed", "a": 1, "b": 7},
@@ -49,7 +49,7 @@ def test_configuration_differences_come_first(reference: Path, tmp_path: Path,
     assert main(["diff", str(reference), str(other)]) == 1
     lines = capsys.readouterr().out.splitlines()
     first = lines.index("configured differently (4 scenario keys and seeds, from the metadata):")
-    assert lines[first + 1].split() == ["control.c", "A", "100.0", "B", "101"]
+    assert lines[first + 1].split() == ["control.c", "A", "100.0", "B", "101.0"]  # a real key stays real
     assert first < next(i for i, line in enumerate(lines) if line.startswith("compared "))
     assert main(["diff", str(reference), str(reference)]) == 0
     assert "configured the same" in capsys.readouterr().out
