@@ -14,7 +14,7 @@ from collections.abc import Callable
 from typing import Any
 
 from orchestrator.errors import UsageError
-from orchestrator.sweep.point import PointJob, run_point
+from orchestrator.sweep.point import PointJob, first_line, run_point
 
 OnDone = Callable[[dict[str, Any]], None]
 CONNECT_TIMEOUT_S = 10.0
@@ -53,8 +53,7 @@ def connect(address: str) -> Any:
     try:
         return Client(address, timeout=CONNECT_TIMEOUT_S)
     except (OSError, TimeoutError, ValueError) as exc:
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise UsageError(f"--scheduler {address}: cannot reach the scheduler ({reason})") from None
+        raise UsageError(f"--scheduler {address}: cannot reach the scheduler ({first_line(exc)})") from None
 
 
 def run_dask(jobs: list[PointJob], client: Any, on_done: OnDone) -> None:

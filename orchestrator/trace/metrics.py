@@ -86,6 +86,12 @@ class _Series:
         self.forgotten_to = max(start, step)
 
 
+def _step_of(msg: dict[str, Any]) -> int | None:
+    """The message's step, if it has a whole-number one (a bool is not)."""
+    step = msg.get("step")
+    return step if isinstance(step, int) and not isinstance(step, bool) else None
+
+
 def _ignore(_msg: dict[str, Any]) -> None:
     """What reads a message of a kind the metrics do not use."""
 
@@ -136,8 +142,8 @@ class SyncMetrics:
     def _selected_step(self, msg: dict[str, Any]) -> int | None:
         """The message's step if it is in the selection; None if not, or if it has none
         (the step keys every series and the window: a message without one is not trusted)."""
-        step = msg.get("step")
-        if not isinstance(step, int) or isinstance(step, bool):
+        step = _step_of(msg)
+        if step is None:
             return None
         t = msg.get("t")
         if t is None or (self.t_from is not None and t < self.t_from) or (
@@ -146,8 +152,8 @@ class SyncMetrics:
         return step
 
     def _add_leader(self, msg: dict[str, Any]) -> None:
-        step, t = msg.get("step"), msg.get("t")
-        if isinstance(step, int) and not isinstance(step, bool):
+        step, t = _step_of(msg), msg.get("t")
+        if step is not None:
             if step == 1:
                 self.h = t  # the control period, whatever window is asked for
             if isinstance(t, int | float):
