@@ -13,6 +13,7 @@ wrappers allocate arrays on every call, which would dominate the cost.
 from __future__ import annotations
 
 import ctypes
+import itertools
 import math
 import shutil
 import tempfile
@@ -35,6 +36,28 @@ __all__ = ["FMUError", "PlantFMU", "PlantOutputs", "ROLES", "check_fmu"]
 _STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
 _FATAL = 4
 _CTYPE = {"Real": ctypes.c_double, "Float64": ctypes.c_double, "Float32": ctypes.c_float}
+
+
+def _drop_embedded_python_state(fmu: Any) -> None:
+    """Let a pythonfmu binary drop its Python state now, while its statics are alive.
+
+    pythonfmu's C++ wrapper (pythonfmu 0.7, pythonfmu3 0.3) keeps a static
+    ``shared_ptr`` to its Python state and resets it again from a library
+    destructor at process exit, after the static itself was destroyed: a second
+    release of freed memory.  Now and then that corrupts the heap and the process
+    aborts at exit ("corrupted double-linked list", exit -6) after all its work
+    is done.  The wrapper exports that reset as ``finalizePythonInterpreter``;
+    calling it here, before the instance is freed, empties the static, so the
+    exit-time reset finds nothing to release.  The instance holds its own
+    reference, so the state lives until ``freeInstance``.  FMUs without the
+    symbol (every other exporter) are left alone.
+    """
+    try:
+        drop = fmu.dll.finalizePythonInterpreter
+    except AttributeError:
+        return
+    drop.argtypes, drop.restype = [], None
+    drop()
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,6 +85,25 @@ def _release(owner: weakref.ref[PlantFMU], key: int) -> None:
     plant = owner()
     if plant is not None:
         plant._free_state(key)
+
+
+# fmpy's native proxy for FMI 2's variadic logger keeps one logger for the whole
+# process: the one of the last instance that registered.  So every FMI 2 plant
+# registers this same logger, and it finds the plant that logged by the
+# componentEnvironment each plant passes at instantiation.  Otherwise a plant's
+# error lands in another plant's log, and a closed plant's logger dangles.
+_FMI2_PLANTS: weakref.WeakValueDictionary[int, PlantFMU] = weakref.WeakValueDictionary()
+_FMI2_ENVIRONMENTS = itertools.count(1)
+
+
+def _fmi2_log(environment: int | None, name: bytes, status: int, category: bytes,
+              message: bytes | None) -> None:
+    plant = _FMI2_PLANTS.get(environment or 0)
+    if plant is not None:
+        plant._on_log(status, message)
+
+
+_FMI2_LOGGER = fmi2CallbackLoggerTYPE(_fmi2_log)
 
 
 def _status(status: int) -> str:
@@ -131,9 +173,11 @@ class PlantFMU:
                 self._fmu.instantiate(
                     logMessage=lambda env, status, category, msg: self._on_log(status, msg))
             else:
+                environment = next(_FMI2_ENVIRONMENTS)
+                _FMI2_PLANTS[environment] = self
                 self._callbacks = fmi2CallbackFunctions()
-                self._callbacks.logger = fmi2CallbackLoggerTYPE(
-                    lambda env, name, status, category, msg: self._on_log(status, msg))
+                self._callbacks.logger = _FMI2_LOGGER
+                self._callbacks.componentEnvironment = environment
                 # FMI 2 loggers are variadic; fmpy's native proxy formats the message.
                 from fmpy.logging import addLoggerProxy
 
@@ -381,6 +425,7 @@ class PlantFMU:
                     fmu.terminate()
                 except Exception:
                     pass  # may fail after an error; freeing must still happen
+            _drop_embedded_python_state(fmu)
             try:
                 fmu.freeInstance()
             except Exception:

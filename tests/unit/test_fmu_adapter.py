@@ -66,6 +66,16 @@ def test_state_from_another_plant_is_rejected(pendulum: Path) -> None:
             b.set_state(a.get_state())
 
 
+def test_each_plant_reports_its_own_fmu_log(pendulum: Path) -> None:
+    # fmpy's FMI 2 logger proxy keeps one logger per process; before the plants
+    # shared one dispatching logger, the first plant's message went to the second's log
+    with PlantFMU(pendulum, MAPPING) as first, PlantFMU(pendulum, MAPPING) as second:
+        with pytest.raises(FMUError, match=r"h=-0\.001: communication step size must be finite"):
+            first.do_step(0.0, -1e-3)
+        assert second._log == []
+        second.do_step(0.0, 1e-3)
+
+
 def test_friction_plant_through_adapter() -> None:
     params = {"coulomb": 0.5, "stribeck": 0.0, "damping": 0.0, "q_start": 0.0}
     with PlantFMU(fmu_path("FrictionPendulum", 3), MAPPING, params) as plant:

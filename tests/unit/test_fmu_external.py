@@ -81,3 +81,27 @@ def test_state_events_of_a_model_exchange_fmu_are_handled_as_fmi_requires() -> N
     assert max(o.q for o in outputs) <= 0.5 + 1e-9  # never through the stop
     after = outputs[707]  # t = 0.708: bounced to -hit, then accelerated for 0.708 - hit
     assert after.qd == pytest.approx(-hit + 2.0 * (0.708 - hit), abs=1e-4)
+
+
+@pytest.mark.parametrize("generator", ["pythonfmu", "pythonfmu3"])
+def test_pythonfmu_state_is_dropped_at_close_and_a_new_plant_still_runs(generator: str) -> None:
+    """The adapter empties pythonfmu's static Python state at close.
+
+    Left to the library's exit-time destructor, that state is released a second
+    time after it was freed, which now and then aborts the process at exit
+    (plant_fmu.adapter._drop_embedded_python_state).  The hook must exist in these
+    binaries, and a plant opened after the drop must run as the first did.
+    """
+    def open_plant() -> PlantFMU:
+        if generator == "pythonfmu":
+            return _py_pendulum()
+        return PlantFMU(built_fmu_dir() / "pythonfmu3" / "PyStateSpace.fmu",
+                        {"torque": "u", "position": "y[1]", "velocity": "y[2]"},
+                        {"A": [[0.0, 1.0], [-4.0, -0.4]], "B": [0.0, 2.0], "x0": [0.1, -0.2]})
+
+    first = open_plant()
+    assert hasattr(first._fmu.dll, "finalizePythonInterpreter")
+    before = [first.do_step(_torque(k), 1e-3) for k in range(50)]
+    first.close()
+    with open_plant() as second:
+        assert [second.do_step(_torque(k), 1e-3) for k in range(50)] == before
