@@ -47,11 +47,11 @@ def _process_arguments(p: argparse.ArgumentParser, bare: bool = True) -> None:
     loss_argument(p)
     p.add_argument("--run-id", type=run_id_argument, default=None,
                    help="run id: letters, digits, _ and - (default: the scenario's name)")
-    p.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
-                   help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT})")
     _mesh_argument(p)
     if not bare:
-        return  # cosim run: the launcher gives each process its links
+        return  # cosim run: the launcher hosts the router (--port) and gives each process its links
+    p.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
+                   help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT})")
     p.add_argument("--mesh-listen", default=None, metavar="ENDPOINT",
                    help="with --mesh: the loopback endpoint this process listens on for its peers")
     p.add_argument("--mesh-peer", action="append", default=[], metavar="ENDPOINT",

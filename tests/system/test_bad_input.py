@@ -297,6 +297,13 @@ def test_port_outside_1_to_65535(tmp_path: Path, argv: list[str]) -> None:
     assert not (tmp_path / "out").exists()
 
 
+def test_run_refuses_an_endpoint_it_would_not_use(tmp_path: Path) -> None:
+    # cosim run hosts its own router on loopback (--port); it used to take --endpoint and ignore it
+    line = refused_here("run", "default", "--endpoint", "tcp/10.1.2.3:7447", "--out", str(tmp_path / "out"))
+    assert "unrecognized arguments: --endpoint tcp/10.1.2.3:7447" in line
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize("run_id", ["a/b", "a*", "**", "$x", "a#b", "a?b", "a b", ""])
 def test_run_id_with_key_expression_characters(tmp_path: Path, run_id: str) -> None:
     for command in (["run", "default", "--out", str(tmp_path / "out")], ["leader", "default"]):
