@@ -9,6 +9,8 @@ table is rewritten from the journal, so what finished is never lost.
 from __future__ import annotations
 
 import json
+import math
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +24,7 @@ from orchestrator.sweep.progress import Progress
 from orchestrator.sweep.table import Journal, prepare_folder, read_journal, write_tables
 
 TIMING_FILE = "timing.json"
+TABLES_EVERY_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -50,12 +53,14 @@ class SweepOutcome:
     interrupt: BaseException | None = None
 
 
-def check_points(request: SweepRequest, grid: list[Point]) -> str:
-    """Load every point's scenario (the checks of `cosim run`); the scenario file, absolute."""
+def check_points(request: SweepRequest, grid: list[Point]) -> tuple[str, str | None]:
+    """Load every point's scenario (the checks of `cosim run`): the scenario file, absolute, and
+    a warning if some points are too short for their metrics window."""
     from orchestrator.scenario import load
     from orchestrator.scenario.plants import check_plants
 
     source = ""
+    transient = []  # (duration, window) of the points no longer than their metrics window
     for point in grid:
         try:
             scenario = load(request.scenario, [*request.overrides, *point.overrides()], request.duration,
@@ -69,7 +74,17 @@ def check_points(request: SweepRequest, grid: list[Point]) -> str:
         if not source:
             check_plants(scenario)  # the FMUs are the same for every point
             source = str(Path(scenario.source).resolve())
-    return source
+        simulation = scenario.simulation
+        if simulation.duration <= simulation.metrics_window:
+            transient.append((simulation.duration, simulation.metrics_window))
+    warning = None
+    if transient:
+        duration, window = transient[0]
+        warning = (f"cosim sweep: warning: {len(transient)} of {len(grid)} points last {duration:g} s, "
+                   f"not longer than the {window:g} s metrics window: their window columns "
+                   f"(disagreement, nn_error, ...) cover the whole run, transient included "
+                   f"(column steady_state false)")
+    return source, warning
 
 
 def spec_of(request: SweepRequest) -> dict[str, Any]:
@@ -84,10 +99,12 @@ def spec_of(request: SweepRequest) -> dict[str, Any]:
 
 def run_sweep(request: SweepRequest) -> SweepOutcome:
     grid = points(list(request.axes), list(range(1, request.seeds + 1)))
-    source = check_points(request, grid)
+    source, warning = check_points(request, grid)
     client = engines.connect(request.scheduler) if request.scheduler else None  # unreachable: one line
     try:
         prepare_folder(request.out, spec_of(request))
+        if warning:  # once the sweep is sure to start: a refusal stays one line
+            print(warning, file=sys.stderr, flush=True)
         return _run(request, grid, source, client)
     finally:
         if client is not None:
@@ -107,12 +124,19 @@ def _run(request: SweepRequest, grid: list[Point], source: str, client: Any) -> 
     timings: list[dict[str, float]] = []
     started = time.perf_counter()
 
+    tables_written = -math.inf  # the first point's row is on disk at once
+
     def on_done(record: dict[str, Any]) -> None:
+        nonlocal tables_written
         journal.append(record)
         done[record["key"]] = record
         timings.append(record["timing"])
         outcome.ran += 1
-        write_tables(request.out, grid, done)  # the table is readable while the sweep runs
+        # the table is readable while the sweep runs, at most TABLES_EVERY_S old: rewriting it
+        # after every point would write n(n+1)/2 rows over a sweep of n points
+        if time.perf_counter() - tables_written >= TABLES_EVERY_S:
+            write_tables(request.out, grid, done)
+            tables_written = time.perf_counter()
         progress.point_done(record["outcome"])
 
     try:

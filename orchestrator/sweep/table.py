@@ -33,6 +33,9 @@ METRIC_COLUMNS = {
     "max_abs_u": ("last_5s", "max_abs_u"),
     "max_abs_u_run": ("whole_run", "max_abs_u"),
     "max_abs_W": ("last_5s", "max_abs_W"),
+    # False when the run is not longer than the window: the window columns then cover the
+    # whole run, its transient included
+    "steady_state": ("steady_state",),
     "steps": ("steps",),
 }
 LINK_COLUMNS = ("sent", "dropped", "drop_rate", "longest_drop_burst", "mean_age_steps")

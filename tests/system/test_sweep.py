@@ -84,6 +84,10 @@ def test_a_diverging_point_is_a_row_not_a_crash(tmp_path: Path, fmus: Path) -> N
     assert rows[1]["outcome"].startswith("diverged at step ")
     assert rows[1]["diverged_step"] == int(rows[1]["outcome"].rsplit(" ", 1)[1]) < 300
     assert "1 diverged, 1 ok" in done.stdout
+    # 0.3 s points against the 5 s window: said before the sweep starts, and in every row
+    assert ("warning: 2 of 2 points last 0.3 s, not longer than the 5 s metrics window"
+            in done.stderr)
+    assert [row["steady_state"] for row in rows] == [False, False]
     figure = cosim("plot-sweep", str(tmp_path)).stdout.strip()
     assert Path(figure).stat().st_size > 10_000
 
