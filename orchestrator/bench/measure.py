@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.bus.session import CLIENT_RUNTIME, free_loopback_port, mesh_plan, open_router
+from orchestrator.bus.truths import PER_PLANT_ENV
 from orchestrator.errors import UsageError
 from orchestrator.scenario import REPO_ROOT
 from orchestrator.trace.metadata import software_versions
@@ -324,10 +325,13 @@ LEVERS: list[tuple[str, dict[str, Any], dict[str, Any], str]] = [
      "the recorder as a client process of its own, each message crossing one more socket"),
     ("router-side recorder takes samples off Zenoh's threads", {"recorder": "router"},
      {"recorder": "router-callback"}, "samples taken in the Zenoh callback, on the router's threads"),
-    # what any other way for the truth values (kept from the agents) could gain at most: the
-    # same run with no truth messages at all (5 of the 22 messages per step at N = 5)
-    ("truth values off the bus", {"recorder": "router", "scenario": "ring5-no-truth.toml"},
-     {"recorder": "router"}, "the orchestrator publishing plant/<i>/truth every step, as it does"),
+    ("the plants' truth values as one bundle per step (orchestrator/bus/truths.py)",
+     {"recorder": "router"}, {"recorder": "router", "env": {PER_PLANT_ENV: "1"}},
+     "one plant/<i>/truth message per plant and step, as before the bundle"),
+    # what more any other way for the truth values could gain: no truth messages at all
+    ("no truth values on the bus at all (the bound of any other way)",
+     {"recorder": "router", "scenario": "ring5-no-truth.toml"}, {"recorder": "router"},
+     "the bundle"),
     ("Zenoh runtimes of each client process handed over to one (ZENOH_RUNTIME, 3 threads)",
      {"recorder": "router", "env": {"ZENOH_RUNTIME": CLIENT_RUNTIME}},
      {"recorder": "router", "env": {"ZENOH_RUNTIME": ZENOH_DEFAULT_RUNTIME}},

@@ -6,7 +6,10 @@ participant name: "orchestrator", "leader", "recorder", "agent-3") and a
 password (``transport/auth/usrpwd``), and the router's ``access_control``
 rules let each user publish only on the keys it owns (the owner column of
 `orchestrator.bus.topics`) and declare a liveliness token only under its own
-name. Everyone logged in may subscribe to everything of the run. A client
+name. Everyone logged in may subscribe to everything of the run, but the
+router delivers the plants' truth values (f_i, what the agents' networks
+learn) to the recorder alone: an agent subscribed to the whole run does not
+get them (`truth_keys`). A client
 with a wrong or no password never gets a session; a put or token on a key its
 user does not own is dropped by the router, so no other process receives it.
 
@@ -62,6 +65,12 @@ def owned_keys(name: str, run_id: str = "*") -> list[str]:
     return own
 
 
+def truth_keys(run_id: str = "*") -> list[str]:
+    """Where the plants' truth values travel: the bundle, and the per-plant keys the bench
+    measures it against (`orchestrator.bus.truths`)."""
+    return [f"{ROOT}/{run_id}/plant/truths", f"{ROOT}/{run_id}/plant/*/truth"]
+
+
 def access_control(names: Iterable[str], run_id: str = "*") -> dict[str, Any]:
     """The router's ``access_control`` section: everything denied but what is listed.
 
@@ -78,6 +87,13 @@ def access_control(names: Iterable[str], run_id: str = "*") -> dict[str, Any]:
     ]
     subjects: list[dict[str, Any]] = [{"id": "participants", "usernames": names}]
     policies: list[dict[str, Any]] = [{"rules": ["listen", "delivered"], "subjects": ["participants"]}]
+    # a deny overrides the allows above: the truth values reach no one but the recorder
+    not_recorder = [name for name in names if name != "recorder"]
+    if not_recorder:
+        rules.append({"id": "truth to the recorder only", "permission": "deny", "flows": ["egress"],
+                      "messages": ["put"], "key_exprs": truth_keys(run_id)})
+        subjects.append({"id": "not the recorder", "usernames": not_recorder})
+        policies.append({"rules": ["truth to the recorder only"], "subjects": ["not the recorder"]})
     for name in names:
         rules += [{"id": f"put {name}", "permission": "allow", "flows": ["ingress"],
                    "messages": ["put"], "key_exprs": owned_keys(name, run_id)},

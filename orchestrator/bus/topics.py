@@ -6,7 +6,8 @@ Every message of run R is published under ``cosim/R/...``:
 |------------------------------|-----------------|------------------------------------------|
 | ``cosim/R/clock``            | `clock`         | orchestrator |
 | ``cosim/R/plant/<i>/state``  | `plant_state`   | orchestrator |
-| ``cosim/R/plant/<i>/truth``  | `plant_truth`   | orchestrator |
+| ``cosim/R/plant/<i>/truth``  | `plant_truth`   | orchestrator (in the trace; on the bus as the bundle) |
+| ``cosim/R/plant/truths``     | none: a bundle  | orchestrator (`orchestrator.bus.truths`) |
 | ``cosim/R/leader/state``     | `leader_state`  | leader |
 | ``cosim/R/agent/<i>/state``  | `agent_state`   | agent-<i> |
 | ``cosim/R/agent/<i>/control``| `agent_control` | agent-<i> |
@@ -135,6 +136,11 @@ class Topics:
 
     def plant_truth(self, i: int) -> str:
         return f"{self.prefix}/plant/{i}/truth"
+
+    @property
+    def plant_truths(self) -> str:
+        """The bundle of every plant's truth of a step (`orchestrator.bus.truths`)."""
+        return f"{self.prefix}/plant/truths"
 
     def agent_state(self, i: int) -> str:
         return f"{self.prefix}/agent/{i}/state"

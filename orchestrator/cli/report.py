@@ -46,8 +46,9 @@ def print_summary(summary: dict[str, Any]) -> None:
 
 
 def print_recording(recording: dict[str, Any]) -> None:
+    # bus messages: a truth bundle is one, written to the trace as one message per plant
     print(f"recording: {recording.get('recorded')} of {recording.get('published')} messages "
-          f"({'complete' if recording.get('complete') else 'INCOMPLETE'})")
+          f"published on the bus ({'complete' if recording.get('complete') else 'INCOMPLETE'})")
 
 
 def print_realtime(realtime: dict[str, Any]) -> None:
@@ -132,7 +133,7 @@ def _run_section(meta: dict[str, Any]) -> list[str]:
     if recording:
         state = "complete" if recording.get("complete") else "INCOMPLETE"
         out.append(f"recording: {recording.get('recorded')} of {recording.get('published')} "
-                   f"published messages ({state})")
+                   f"messages published on the bus ({state})")
     return out
 
 

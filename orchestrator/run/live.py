@@ -21,6 +21,7 @@ import zenoh
 from orchestrator.bus.codec import decode, encode
 from orchestrator.bus.session import free_loopback_port
 from orchestrator.bus.topics import Topics, is_viewer_topic, topic_kind
+from orchestrator.bus.truths import expand_truths
 from orchestrator.run.live_relay import SubprotocolRelay
 from orchestrator.scenario import Scenario
 from orchestrator.trace.contract import SCHEMAS, foxglove_schema
@@ -77,11 +78,13 @@ class LiveView:
             topic, payload = item
             if is_viewer_topic(topic):
                 continue  # the viewer's channels are ours; nobody sends them on the bus
-            message = decode(payload)
-            ns = self.timeline.of(message)
-            self._channel(topic).log(payload, log_time=ns)
-            for name, derived, at in self.viewer.on_message(topic, message, ns) if message else []:
-                self._log_viewer(name, derived, at)
+            decoded = decode(payload)
+            truths = expand_truths(self.topics, decoded) if topic == self.topics.plant_truths else None
+            for record, body, message in truths or [(topic, payload, decoded)]:
+                ns = self.timeline.of(message)
+                self._channel(record).log(body, log_time=ns)
+                for name, derived, at in self.viewer.on_message(record, message, ns) if message else []:
+                    self._log_viewer(name, derived, at)
         for name, derived, at in self.viewer.flush():
             self._log_viewer(name, derived, at)
 

@@ -19,6 +19,7 @@ from orchestrator.bus.codec import clock_message, control_message, decode, encod
 from orchestrator.bus.handshake import Handshake
 from orchestrator.bus.mailbox import Received
 from orchestrator.bus.participant import END, Participant
+from orchestrator.bus.truths import per_plant, truth_bundle
 from orchestrator.run.pacing import Pacing, RealtimeLost, percentiles_us
 from orchestrator.run.plants import PlantFault, open_plants, plant_messages
 from orchestrator.run.timing import DurationHistogram
@@ -224,6 +225,7 @@ class Orchestrator:
         me.announce()
         plants: dict[int, Any] = {}
         code, k, h = 1, 0, self.scenario.h  # 1 unless the loop runs to its end
+        truth_per_plant = per_plant()  # the bench's alternative to the bundle
         started = time.perf_counter()
         try:  # whatever happens from here on, everyone hears the end of the run
             plants = self.open_plants(self.scenario)
@@ -239,8 +241,11 @@ class Orchestrator:
                 for i, out in outputs.items():
                     state, truth = plant_messages(k, t, out)
                     me.outbox.put(topics.plant_state(i), encode(state))
-                    if truth is not None:
+                    if truth is not None and truth_per_plant:
                         me.outbox.put(topics.plant_truth(i), encode(truth))
+                forces = {i: out.f for i, out in outputs.items() if out.f is not None}
+                if forces and not truth_per_plant:
+                    me.outbox.put(topics.plant_truths, truth_bundle(k, t, forces))
                 torques = self.gather_controls(k)
                 for i, plant in plants.items():
                     try:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from orchestrator.bus.truths import truth_message
 from orchestrator.scenario import Scenario
 from plant_fmu.adapter import FMUError, PlantFMU, PlantOutputs
 
@@ -36,5 +37,5 @@ def open_plants(scenario: Scenario) -> dict[int, PlantFMU]:
 
 def plant_messages(k: int, t: float, out: PlantOutputs) -> tuple[dict, dict | None]:
     """The state and truth messages of one plant at step k (no truth if the FMU has none)."""
-    truth = None if out.f is None else {"step": k, "t": t, "f": out.f}
+    truth = None if out.f is None else truth_message(k, t, out.f)
     return {"step": k, "t": t, "q": out.q, "qd": out.qd}, truth

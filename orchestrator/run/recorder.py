@@ -29,6 +29,7 @@ from orchestrator.bus.handshake import Handshake
 from orchestrator.bus.mailbox import Received
 from orchestrator.bus.participant import Participant, rss_kb
 from orchestrator.bus.topics import is_viewer_topic, participant_of_token, topic_owner
+from orchestrator.bus.truths import expand_truths
 from orchestrator.errors import TRACE_FILE
 from orchestrator.scenario import Scenario
 from orchestrator.trace.metadata import write_run_metadata
@@ -71,6 +72,7 @@ class Recorder:
         self.participants: dict[str, Any] = {}
         self.end_event: dict[str, Any] | None = None
         self.parked: dict[bytes, list[tuple[Received, int]]] = {}  # unknown sender -> (sample, ns)
+        self.truth_bundles = 0  # received and written as the plants' truth messages
         self.vanished_at: dict[str, float] = {}  # participant -> when its liveliness token went away
         self.end_seen = 0.0
         self.last_sample_at = 0.0  # monotonic time of the last data sample taken from the inbox
@@ -104,6 +106,13 @@ class Recorder:
         elif (event := self.me.is_end(received)) is not None:
             self.end_event = event
             self.end_seen = time.monotonic()
+        elif not foreign and key == self.me.topics.plant_truths:
+            records = expand_truths(self.me.topics, message)
+            if records is not None:  # the trace holds each plant's truth, not the bundle
+                for truth_key, truth_payload, truth in records:
+                    self.writer.write(truth_key, truth_payload, arrival_ns, message=truth)
+                self.truth_bundles += 1
+                return
         self.writer.write(key, payload, arrival_ns, foreign=foreign, message=message)
 
     def _release(self, received: Received) -> None:
@@ -189,7 +198,10 @@ class Recorder:
             for sample, arrival_ns in samples:
                 self.writer.write(sample.key, sample.payload, arrival_ns, foreign=True)
         self.parked.clear()
-        check = recording_check(self.published, self.writer.counts)
+        recorded = dict(self.writer.counts)  # what arrived: the bundles count as themselves
+        bundles = self.me.topics.plant_truths
+        recorded[bundles] = recorded.get(bundles, 0) + self.truth_bundles
+        check = recording_check(self.published, recorded)
         # on the run's keys but not from the key's owner; recorded on channels marked foreign
         check["foreign_messages"] = self.writer.foreign
         lost = set()

@@ -69,6 +69,32 @@ def test_each_user_puts_only_on_its_own_keys_and_tokens() -> None:
     assert set(tokens) == {f"cosim-alive/{RUN}/{name}/{name}" for name in NAMES}
 
 
+def test_the_truth_values_reach_the_recorder_alone() -> None:
+    """f_i is what the agents' networks learn: the router keeps it from them even when they
+    subscribe to the whole run; every other key of the run reaches everyone."""
+    passwords = new_passwords(NAMES)
+    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    router = open_router(endpoint, users=passwords, run_id=RUN)
+    heard: dict[str, list[str]] = {name: [] for name in NAMES}
+    sessions: dict[str, zenoh.Session] = {}
+    try:
+        for name in NAMES:
+            sessions[name] = open_session(endpoint, login=(name, passwords[name]))
+            sessions[name].declare_subscriber(f"cosim/{RUN}/**", lambda s, heard=heard[name]: heard.append(
+                str(s.key_expr).split("/", 2)[2]))
+        time.sleep(0.5)
+        for key in ("plant/truths", "plant/2/truth", "plant/1/state", "clock"):
+            sessions["orchestrator"].put(f"cosim/{RUN}/{key}", b"{}")
+        time.sleep(1.0)
+    finally:
+        for session in sessions.values():
+            session.close()
+        router.close()
+    assert sorted(heard["recorder"]) == ["clock", "plant/1/state", "plant/2/truth", "plant/truths"]
+    for name in ("leader", "agent-1", "agent-2"):  # (the orchestrator hears its own puts locally)
+        assert sorted(heard[name]) == ["clock", "plant/1/state"], name
+
+
 def test_a_users_file_others_can_read_is_refused_before_anything_starts(tmp_path: Path) -> None:
     users = tmp_path / "users"
     write_private(users, users_text(new_passwords(NAMES)))
