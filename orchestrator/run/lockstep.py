@@ -238,13 +238,15 @@ class Orchestrator:
                     self._realtime_lost(k, late)
                 step_started = time.perf_counter()
                 me.outbox.put(topics.clock, encode({"step": k, "t": t}))
+                forces: dict[int, float] = {}  # this step's truth values, for the bundle
                 for i, out in outputs.items():
                     state, truth = plant_messages(k, t, out)
                     me.outbox.put(topics.plant_state(i), encode(state))
                     if truth is not None and truth_per_plant:
                         me.outbox.put(topics.plant_truth(i), encode(truth))
-                forces = {i: out.f for i, out in outputs.items() if out.f is not None}
-                if forces and not truth_per_plant:
+                    elif truth is not None:
+                        forces[i] = truth["f"]
+                if forces:
                     me.outbox.put(topics.plant_truths, truth_bundle(k, t, forces))
                 torques = self.gather_controls(k)
                 for i, plant in plants.items():
