@@ -14,6 +14,7 @@ from collections.abc import Callable
 from typing import Any
 
 from agents.controller import FollowerController
+from agents.divergence import Diverged, nonfinite_control
 from agents.links import LEADER, HeldInput
 from agents.protocol import State
 
@@ -21,8 +22,9 @@ from agents.protocol import State
 Fetch = Callable[[int, int], State | None]
 
 
-class NumericalFault(RuntimeError):
-    """A NaN or inf in a control; the message names the agent and the step."""
+class NumericalFault(Diverged):
+    """A NaN or inf in a control: the run diverged (agents/divergence.py); the line names the
+    agent and the step."""
 
 
 class FollowerNode:
@@ -55,8 +57,5 @@ class FollowerNode:
         neighbours = [(a_ij, self.held[j]) for j, a_ij in self.in_edges if j in self.held]
         control = self.controller.step(own, neighbours, self.held.get(LEADER))
         if not math.isfinite(control["u"]):
-            raise NumericalFault(
-                f"agent {self.node}: control u is {control['u']} at step {k} (t = {t:g} s); "
-                "likely cause: gains too high for the control period (sampled loop unstable)"
-            )
+            raise NumericalFault(k, t, nonfinite_control(self.node, control["u"]))
         return {"step": k, "t": t, **control, "links": decisions}

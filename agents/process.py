@@ -19,7 +19,7 @@ from agents.protocol import State
 from orchestrator.bus.codec import decode, encode, state_message
 from orchestrator.bus.handshake import Handshake
 from orchestrator.bus.participant import Participant
-from orchestrator.errors import EXIT_PEER_LOST
+from orchestrator.errors import EXIT_DIVERGED, EXIT_PEER_LOST
 
 if TYPE_CHECKING:
     from orchestrator.scenario import Scenario
@@ -159,10 +159,11 @@ class AgentProcess:
         except NumericalFault as fault:
             # report, then stay until the orchestrator ends the run, so that it stops the
             # run with this reason rather than with "agent vanished"
-            self.me.event("error", "numerical", str(fault), step=k)
+            self.me.event("error", "numerical", str(fault), step=fault.step, t=fault.t,
+                          what=fault.what)
             print(f"cosim agent: {fault}", file=sys.stderr)
             self._wait_for_end(FAULT_LINGER_S)
-            code = 1
+            code = EXIT_DIVERGED
         finally:
             self.me.publish_counts()
             self.me.close()

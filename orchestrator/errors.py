@@ -15,6 +15,7 @@ EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2  # bad input: one line, nothing started
 EXIT_PEER_LOST = 3  # a process whose run ended without it (orchestrator gone, never came)
 EXIT_DAMAGED = 4  # a trace tool read a trace with parts that failed their check (CRC, zstd)
+EXIT_DIVERGED = 5  # a run diverged (agents/divergence.py): its trace up to then is kept
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
 EXIT_TERMINATED = 143  # SIGTERM (128 + SIGTERM)
 EXIT_BROKEN_PIPE = 141  # stdout closed by its reader (`| head`), as a SIGPIPE death (128 + 13)

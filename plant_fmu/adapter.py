@@ -27,7 +27,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Model, FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 from fmpy.fmi3 import FMU3Model, FMU3Slave
 
-from plant_fmu.errors import FMUError
+from plant_fmu.errors import FMUError, NonFiniteOutput
 from plant_fmu.exchange import ExchangeStepper
 from plant_fmu.validate import ROLES, Element, Plan, check_fmu, plan_fmu
 
@@ -321,7 +321,7 @@ class PlantFMU:
                       "velocity": (self._qd_buf, self._qd_i),
                       "truth": (self._f_buf, self._f_i)}[el.role]
             if not math.isfinite(buf[i]):
-                raise FMUError(f"{self._path}: output '{el.name}' (role {el.role}) is {buf[i]} "
+                raise NonFiniteOutput(f"{self._path}: output '{el.name}' (role {el.role}) is {buf[i]} "
                                f"at t={self._t!r}")
 
     def do_step(self, torque: float, h: float) -> PlantOutputs:

@@ -3,3 +3,7 @@
 
 class FMUError(Exception):
     """One clear line: names the file and the variable."""
+
+
+class NonFiniteOutput(FMUError):
+    """An output the FMU returned is NaN or inf (a run calls that a divergence)."""

@@ -21,6 +21,8 @@ from orchestrator.cli.report import print_error, print_summary, write_summary
 from orchestrator.errors import (
     EXIT_BAD_INPUT,
     EXIT_BROKEN_PIPE,
+    EXIT_DIVERGED,
+    EXIT_FAILED,
     TRACE_FILE,
     UsageError,
     interrupted_exit_code,
@@ -42,6 +44,7 @@ def cmd_build_fmu(args: argparse.Namespace) -> int:
 
 
 def cmd_reference(args: argparse.Namespace) -> int:
+    from agents.divergence import outcome_of
     from orchestrator.run.reference import run_reference
     from orchestrator.trace.metadata import gains_report
     from orchestrator.trace.metrics import trace_metrics
@@ -52,13 +55,14 @@ def cmd_reference(args: argparse.Namespace) -> int:
         metrics, _ = trace_metrics(out / TRACE_FILE, window_s=scenario.simulation.metrics_window)
         summary = {"mode": "reference", "scenario": scenario.name, **metrics,
                    "wall_time_s": result["wall_time_s"], "gains": gains_report(scenario),
-                   "error": result["error"]}
+                   "error": result["error"], "outcome": outcome_of(result["error"]),
+                   "diverged": result["diverged"]}
         summary_path = write_summary(out, summary)
     print_summary(summary)
     print(f"trace: {out / TRACE_FILE}\nsummary: {summary_path}")
     if result["error"]:
         print_error("reference", result["error"])
-        return 1
+        return EXIT_DIVERGED if result["diverged"] else EXIT_FAILED
     return 0
 
 

@@ -21,6 +21,13 @@ def window_label(metrics: dict[str, Any], scope: str = "run") -> str:
     if window is None:  # a summary written before the window was a setting
         return "last 5 s"
     bounds = f"t in [{window['from_s']:g}, {window['to_s']:g}] s"
+    ended = metrics.get("completion") or {}
+    if ended.get("state") == "diverged":
+        return f"diverged, not a steady state ({ended.get('outcome')}); window {bounds}"
+    if ended.get("state") == "incomplete":
+        total = "?" if ended.get("of") is None else ended["of"]
+        return (f"incomplete: {ended.get('steps')} of {total} steps ({ended.get('why')}), "
+                f"not a steady state; window {bounds}")
     if metrics.get("steady_state"):
         return f"steady state, {bounds}"
     span, length = window["to_s"] - window["from_s"], window["length_s"]

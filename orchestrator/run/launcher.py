@@ -21,11 +21,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agents.divergence import outcome_of
 from orchestrator.bus.access import users_text
 from orchestrator.bus.faults import FaultPlan, fault_plan
 from orchestrator.bus.session import mesh_plan, open_router
 from orchestrator.bus.topics import Topics
-from orchestrator.errors import TRACE_FILE, interrupted_exit_code
+from orchestrator.errors import EXIT_DIVERGED, TRACE_FILE, interrupted_exit_code
 from orchestrator.run.children import Children, Progress
 from orchestrator.run.recorder import RecorderThread
 from orchestrator.scenario import Scenario
@@ -167,6 +168,8 @@ def report(request: RunRequest, children: Children, problem: str | None, code: i
         return Outcome(code or 1, trace, problem=f"no trace was written ({problem})")
     meta = read_metadata(trace)
     end = meta.get("end") or {}
+    if end.get("diverged") and not code:  # the orchestrator's verdict, said as it is
+        problem, code = str(end.get("outcome")), EXIT_DIVERGED
     lost = {f"agent-{i}" for i in end.get("lost_agents", [])}
     for name in children.failed():
         if problem is None and name not in lost:
@@ -178,7 +181,8 @@ def report(request: RunRequest, children: Children, problem: str | None, code: i
                                "recording": recording, "processes": len(children.procs) + 1,
                                "pids": {n: p.pid for n, p in children.procs.items()},
                                "launcher_cpu_s": time.process_time(),  # router and recorder live here
-                               "error": problem}
+                               "error": problem, "outcome": outcome_of(problem),
+                               "diverged": end.get("diverged")}
     outcome = Outcome(code, trace, summary, problem)
     if request.realtime and end:
         summary["realtime"] = end.get("realtime")

@@ -15,16 +15,17 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from agents.divergence import Diverged, check_states
 from orchestrator.bus.codec import clock_message, control_message, decode, encode
 from orchestrator.bus.handshake import Handshake
 from orchestrator.bus.mailbox import Received
 from orchestrator.bus.participant import END, Participant
 from orchestrator.bus.truths import per_plant, truth_bundle
+from orchestrator.errors import EXIT_DIVERGED
 from orchestrator.run.pacing import Pacing, RealtimeLost, percentiles_us
-from orchestrator.run.plants import PlantFault, open_plants, plant_messages
+from orchestrator.run.plants import PlantFault, open_plants, plant_messages, step_plant
 from orchestrator.run.timing import DurationHistogram
 from orchestrator.scenario import Scenario
-from plant_fmu.adapter import FMUError
 
 STARTUP_TIMEOUT_S = 60.0
 LIVELINESS_GRACE_S = 0.3  # a token gone this long means its process is gone
@@ -132,11 +133,15 @@ class Orchestrator:
               f"({len(expected)} participants)", file=sys.stderr, flush=True)
 
     def _check_agent_event(self, received: Received) -> None:
-        """An agent's numerical fault stops the run whatever the loss policy."""
+        """An agent's numerical fault (a control not finite: the run diverged) stops the run
+        whatever the loss policy."""
         event = decode(received.payload) or {}
         source = received.key[len(self.event_prefix):]  # the key says who: the router checks it
         if (event.get("kind") == "numerical" and source.startswith("agent-")
                 and self.me.sent_by(received, source)):
+            step, t, what = event.get("step"), event.get("t"), event.get("what")
+            if isinstance(step, int) and isinstance(t, int | float) and isinstance(what, str):
+                raise Diverged(step, t, what)
             raise RunFault(str(event.get("message")))
 
     def hung_agents(self, missing: list[int]) -> list[int]:
@@ -225,6 +230,10 @@ class Orchestrator:
         me.announce()
         plants: dict[int, Any] = {}
         code, k, h = 1, 0, self.scenario.h  # 1 unless the loop runs to its end
+        diverged: Diverged | None = None
+        # x_0(t_k) for the divergence check: the leader's own generator, stepped here as in
+        # the leader process (deterministic: the same numbers, never waited for on the bus)
+        leader, bounds = self.scenario.leader_generator(), self.scenario.divergence_bounds
         truth_per_plant = per_plant()  # the bench's alternative to the bundle
         started = time.perf_counter()
         try:  # whatever happens from here on, everyone hears the end of the run
@@ -234,6 +243,8 @@ class Orchestrator:
             outputs = {i: plant.outputs() for i, plant in plants.items()}
             for k in range(self.scenario.steps):
                 t = k * h
+                # before anything of step k is said, as `cosim reference` does
+                check_states(k, t, outputs, (leader.q, leader.qd), bounds)
                 if self.pacing and (late := self.pacing.wait_for(k)) is not None:
                     self._realtime_lost(k, late)
                 step_started = time.perf_counter()
@@ -250,11 +261,9 @@ class Orchestrator:
                     me.outbox.put(topics.plant_truths, truth_bundle(k, t, forces))
                 torques = self.gather_controls(k)
                 for i, plant in plants.items():
-                    try:
-                        outputs[i] = plant.do_step(torques[i], h)
-                    except FMUError as exc:
-                        raise PlantFault(i, torques[i], exc) from None
+                    outputs[i] = step_plant(i, plant, torques[i], k, h)
                     self.last_torque[i] = torques[i]
+                leader.advance()
                 self.step_times.add(time.perf_counter() - step_started)
             k = self.scenario.steps
             code = 0
@@ -263,6 +272,11 @@ class Orchestrator:
                 me.event("error", "realtime_lost", str(fault), step=k, t=k * h)
             print(f"cosim orchestrator: {fault}", file=sys.stderr)
             code = 1
+        except Diverged as fault:  # an agent's NumericalFault included
+            diverged, k = fault, fault.step
+            me.event("error", "diverged", str(fault), step=k, t=fault.t)
+            print(f"cosim orchestrator: {fault}", file=sys.stderr)
+            code = EXIT_DIVERGED
         except PlantFault as fault:
             message = f"{fault} at step {k} (t = {k * h:g} s)"
             me.event("error", "numerical", message, step=k, t=k * h, agent=fault.node)
@@ -272,10 +286,11 @@ class Orchestrator:
             wall = time.perf_counter() - started
             for plant in plants.values():
                 plant.close()
+            verdict = {"outcome": str(diverged), "diverged": diverged.record()} if diverged else {}
             me.event("info", END, "run over" if code == 0 else "run aborted", step=k, t=k * h,
                      ok=code == 0, steps=k, wall_time_s=wall, realtime=self.realtime_report(),
                      lost_agents=sorted(self.lost), policy=self.policy,
-                     step_time_us=percentiles_us(self.step_times))
+                     step_time_us=percentiles_us(self.step_times), **verdict)
             me.publish_counts()
             me.close()
         return code

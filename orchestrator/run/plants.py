@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from agents.divergence import Diverged
 from orchestrator.bus.truths import truth_message
 from orchestrator.scenario import Scenario
 from plant_fmu.adapter import FMUError, PlantFMU, PlantOutputs
+from plant_fmu.errors import NonFiniteOutput
 
 
 class PlantFault(Exception):
@@ -39,3 +41,19 @@ def plant_messages(k: int, t: float, out: PlantOutputs) -> tuple[dict, dict | No
     """The state and truth messages of one plant at step k (no truth if the FMU has none)."""
     truth = None if out.f is None else truth_message(k, t, out.f)
     return {"step": k, "t": t, "q": out.q, "qd": out.qd}, truth
+
+
+def step_plant(i: int, plant: PlantFMU, torque: float, k: int, h: float) -> PlantOutputs:
+    """Step k's zero-order hold of follower i's plant: x_i(t_k + h).
+
+    An output that is NaN or inf is the state x_i(t_{k+1}) not being finite, so the run
+    diverged at step k + 1, as `agents.divergence.check_states` would say of it there (in
+    `cosim reference` and the lockstep alike); any other failure of the FMU is a PlantFault.
+    """
+    try:
+        return plant.do_step(torque, h)
+    except NonFiniteOutput as exc:
+        raise Diverged(k + 1, (k + 1) * h, f"follower {i}'s plant output is not finite under "
+                                           f"u = {torque:g} ({exc})") from None
+    except FMUError as exc:
+        raise PlantFault(i, torque, exc) from None

@@ -16,18 +16,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from agents.divergence import Diverged, check_states
 from agents.links import LEADER
-from agents.node import FollowerNode, NumericalFault
+from agents.node import FollowerNode
 from agents.protocol import State
 from leader.generator import CommandGenerator
 from orchestrator.bus.codec import encode
 from orchestrator.bus.topics import Topics
 from orchestrator.errors import TRACE_FILE
-from orchestrator.run.plants import PlantFault, open_plants, plant_messages
+from orchestrator.run.plants import PlantFault, open_plants, plant_messages, step_plant
 from orchestrator.scenario import Scenario
 from orchestrator.trace.metadata import write_run_metadata
 from orchestrator.trace.writer import TraceWriter
-from plant_fmu.adapter import FMUError, PlantFMU, PlantOutputs
+from plant_fmu.adapter import PlantFMU, PlantOutputs
 
 # Sees every message as it is made, (topic, message), besides or instead of the trace:
 # `cosim sweep` computes a point's metrics with it and writes no trace.
@@ -80,18 +81,21 @@ def link_horizon(nodes: dict[int, FollowerNode]) -> int:
 
 def run_reference(scenario: Scenario, out_dir: Path | None, run_id: str, tap: Tap | None = None) -> dict:
     """Run the scenario in-process; write out_dir/trace.mcap (none if out_dir is None) and
-    hand every message to ``tap``; return the wall time, the error if any, and the step it
-    happened at (None without an error). An error ends the run: a NaN or inf control, or a
-    plant that failed."""
+    hand every message to ``tap``; return the wall time, the error if any, the step it
+    happened at (None without an error), and the verdict if the run diverged
+    (`agents.divergence`: a state beyond the bounds, a NaN or inf). A plant that fails
+    otherwise is an error that ends the run too."""
     network = open_network(scenario, out_dir, run_id, tap)
     started = time.perf_counter()
     error: str | None = None
+    diverged: Diverged | None = None
     k = 0
     try:
         for k in range(scenario.steps):
             step(network, k)
-    except NumericalFault as exc:
-        error = str(exc)
+        k = scenario.steps
+    except Diverged as exc:  # NumericalFault (a control) included
+        diverged, error, k = exc, str(exc), exc.step
     except PlantFault as exc:
         error = f"{exc} at step {k} (t = {k * scenario.h:g} s)"
     finally:
@@ -101,10 +105,19 @@ def run_reference(scenario: Scenario, out_dir: Path | None, run_id: str, tap: Ta
         if error:
             network.write(network.topics.events("reference"),
                           {"t": k * scenario.h, "step": k, "level": "error", "source": "reference",
-                           "kind": "numerical", "message": error}, k)
+                           "kind": "diverged" if diverged else "numerical", "message": error}, k)
         if network.writer is not None:
+            network.writer.metadata("end", end_record(k, error, diverged and diverged.record()))
             network.writer.finish()
-    return {"wall_time_s": wall, "error": error, "error_step": k if error else None}
+    return {"wall_time_s": wall, "error": error, "error_step": k if error else None,
+            "diverged": diverged.record() if diverged else None}
+
+
+def end_record(steps: int, error: str | None, diverged: dict | None) -> dict:
+    """The trace's "end" metadata record of a reference run, as a distributed run's recorder
+    writes the orchestrator's end event: how many steps ran and how the run ended."""
+    return {"ok": error is None, "steps": steps, "outcome": "ok" if error is None else error,
+            **({"diverged": diverged} if diverged else {})}
 
 
 def open_network(scenario: Scenario, out_dir: Path | None, run_id: str, tap: Tap | None = None) -> Network:
@@ -123,6 +136,8 @@ def step(net: Network, k: int) -> None:
     """Step k of the lockstep, in the order the processes do it."""
     t = k * net.scenario.h
     topics = net.topics
+    # 0. has the run left the bounds? Checked before anything of step k is said (as the lockstep)
+    check_states(k, t, net.outputs, (net.leader.q, net.leader.qd), net.scenario.divergence_bounds)
     net.write(topics.clock, {"step": k, "t": t}, k)
     # 1. the plants' measured states and the leader's state at t_k
     for i, out in net.outputs.items():
@@ -145,8 +160,5 @@ def step(net: Network, k: int) -> None:
         torques[i] = control["u"]
     # 4. zero-order hold over [t_k, t_k + h]
     for i, plant in net.plants.items():
-        try:
-            net.outputs[i] = plant.do_step(torques[i], net.scenario.h)
-        except FMUError as exc:
-            raise PlantFault(i, torques[i], exc) from None
+        net.outputs[i] = step_plant(i, plant, torques[i], k, net.scenario.h)
     net.leader.advance()

@@ -213,6 +213,9 @@ def _check_values(source: str, data: dict[str, Any], graph: Graph) -> None:
     if not (math.isfinite(sim["viewer_rate"]) and sim["viewer_rate"] >= 0):
         raise ScenarioError(f"{source}: simulation.viewer_rate: must be finite and >= 0 "
                             f"(0: no 3D scene), got {sim['viewer_rate']}")
+    for key in ("divergence_bound", "divergence_velocity_bound"):
+        if not (math.isfinite(sim[key]) and sim[key] > 0):
+            raise ScenarioError(f"{source}: simulation.{key}: must be finite and > 0, got {sim[key]}")
     periods = duration / h
     if not math.isfinite(periods):  # 1e300 s in 1e-300 s periods
         raise ScenarioError(f"{source}: simulation.duration: {duration} s is too many {h} s periods")

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from agents.controller import ControllerConstants, FollowerController
+from agents.divergence import DivergenceBounds
 from agents.graph import Graph, lyapunov_p, theorem_gains
 from agents.links import LEADER, HeldInput, LinkModel, LinkSpec
 from agents.node import FollowerNode
@@ -49,6 +50,8 @@ class SimulationSettings:
     step_deadline: float  # [s] wall time a lockstep step may wait for a message
     metrics_window: float = 5.0  # [s] the summary's sync metrics: the last this many seconds
     viewer_rate: float = 50.0  # [Hz] of the trace's 3D scene; 0: none
+    divergence_bound: float = 100.0  # [rad] on |q_i - q_0|: beyond it the run has diverged
+    divergence_velocity_bound: float = 1e4  # [rad/s] on |qd_i - qd_0|
 
 
 @dataclass(frozen=True)
@@ -140,6 +143,11 @@ class Scenario:
     def leader_generator(self) -> CommandGenerator:
         return build_leader(self.leader, self.h)
 
+    @property
+    def divergence_bounds(self) -> DivergenceBounds:
+        sim = self.simulation
+        return DivergenceBounds(sim.divergence_bound, sim.divergence_velocity_bound)
+
 
 def build_scenario(source: str, document: dict[str, Any], graph: Graph) -> Scenario:
     """The typed scenario of a checked document."""
@@ -153,6 +161,8 @@ def build_scenario(source: str, document: dict[str, Any], graph: Graph) -> Scena
             on_agent_loss=sim["on_agent_loss"], step_deadline=float(sim["step_deadline"]),
             metrics_window=float(sim["metrics_window"]),
             viewer_rate=float(sim["viewer_rate"]),
+            divergence_bound=float(sim["divergence_bound"]),
+            divergence_velocity_bound=float(sim["divergence_velocity_bound"]),
         ),
         control=ControlSettings(
             c=float(control["c"]), lam=float(control["lambda"]), kappa=float(control["kappa"]),

@@ -139,9 +139,13 @@ def _against_one(ax: Any, cells: dict[tuple, Cell], keys: list[str], metric: str
     if diverged:
         ax.axvline(diverged[0][0], color="r", linestyle="--", linewidth=1,
                    label="divergence boundary (first value where a seed diverged)")
+        # a diverged seed has no value to draw (its disagreement is that of a run cut short):
+        # a red cross at the top of the axes at each value where any did
+        ax.plot([p for p, _ in diverged], [0.97] * len(diverged), "rx", markersize=8,
+                transform=ax.get_xaxis_transform(), label="diverged (outcome), not drawn as a value")
         for p, cell in diverged:
             ax.annotate(f"{cell.diverged}/{cell.seeds} div.", (p, 1), xycoords=("data", "axes fraction"),
-                        xytext=(0, -12), textcoords="offset points", ha="center", fontsize=7, color="r")
+                        xytext=(0, -18), textcoords="offset points", ha="center", fontsize=7, color="r")
     ax.set_yscale("log")
     if not numeric:
         ax.set_xticks(positions, [_tick(x) for x in xs], fontsize=8)

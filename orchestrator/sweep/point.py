@@ -12,7 +12,6 @@ fails, is a row like any other (`outcome`).
 from __future__ import annotations
 
 import json
-import re
 import shutil
 import subprocess
 import sys
@@ -27,9 +26,6 @@ from orchestrator.sweep.grid import Point
 
 PACKAGE_ROOT = Path(orchestrator.__file__).resolve().parents[1]  # where `python -m orchestrator.cli` runs
 OK = "ok"
-# what a distributed run's error says when the loop went unstable (agents.node.NumericalFault,
-# orchestrator.run.plants.PlantFault)
-_DIVERGED = re.compile(r"(control u is|plant of agent \d+ failed).*?at step (\d+)")
 
 
 @dataclass(frozen=True)
@@ -70,7 +66,8 @@ def _load(job: PointJob) -> Any:
 
 
 def _run_reference(job: PointJob) -> tuple[dict | None, str, dict[str, float]]:
-    from orchestrator.run.reference import run_reference
+    from agents.divergence import outcome_of
+    from orchestrator.run.reference import end_record, run_reference
     from orchestrator.trace.metrics import SyncMetrics
 
     scenario = _load(job)
@@ -87,8 +84,12 @@ def _run_reference(job: PointJob) -> tuple[dict | None, str, dict[str, float]]:
         out = Path(job.trace_dir)
         out.mkdir(parents=True, exist_ok=True)
     result = run_reference(scenario, out, "sweep", tap=tap)
-    outcome = OK if result["error"] is None else f"diverged at step {result['error_step']}"
-    return (metrics.result({"run": {"step": scenario.h}}), outcome,
+    outcome = outcome_of(result["error"])
+    # what the trace's own records would say, so the metrics are the trace's (`cosim inspect`)
+    held = {"run": {"step": scenario.h, "steps": scenario.steps},
+            "end": end_record(result["error_step"] if result["error"] else scenario.steps,
+                              result["error"], result["diverged"])}
+    return (metrics.result(held), outcome,
             {"run_s": result["wall_time_s"] - tapped[0], "metrics_s": tapped[0]})
 
 
@@ -113,15 +114,15 @@ def _run_distributed(job: PointJob) -> tuple[dict | None, str, dict[str, float]]
     if summary is None:
         last = (done.stderr.strip().splitlines() or [f"exit code {done.returncode}"])[-1]
         return None, f"error: {last}", {}
-    metrics = {key: summary[key] for key in ("window_s", "window", "steady_state", "last_5s", "whole_run",
-                                             "steps", "simulated_time_s", "links")}
+    metrics = {key: summary[key] for key in ("window_s", "window", "steady_state", "completion",
+                                             "last_5s", "whole_run", "steps", "simulated_time_s",
+                                             "links") if key in summary}
     timing = {"run_s": summary["wall_time_s"]}
     if done.returncode == 0 and not summary.get("error"):
         return metrics, OK, timing
-    error = summary.get("error") or f"exit code {done.returncode}"
-    if diverged := _DIVERGED.search(error):
-        return metrics, f"diverged at step {diverged.group(2)}", timing
-    return metrics, f"error: {error.splitlines()[0]}", timing
+    from agents.divergence import outcome_of
+
+    return metrics, outcome_of(summary.get("error") or f"exit code {done.returncode}"), timing
 
 
 def trace_folder(out: Path, index: int) -> Path:

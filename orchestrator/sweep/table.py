@@ -15,6 +15,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from agents.divergence import verdict_step
 from orchestrator.errors import UsageError
 from orchestrator.sweep.grid import Point
 
@@ -112,7 +113,7 @@ def row_of(point: Point, record: dict[str, Any]) -> dict[str, Any]:
     outcome = record["outcome"]
     row["seed"] = point.seed
     row["outcome"] = outcome
-    row["diverged_step"] = int(outcome.rsplit(" ", 1)[1]) if outcome.startswith("diverged") else None
+    row["diverged_step"] = verdict_step(outcome)
     metrics = record.get("metrics")
     for column, path in METRIC_COLUMNS.items():
         value: Any = metrics

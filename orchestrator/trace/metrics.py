@@ -42,6 +42,32 @@ def metrics_window_of(metadata: dict[str, Any]) -> float:
     return WINDOW_S
 
 
+def completion(metadata: dict[str, Any], steps: int, cut_short: bool = False,
+               selected: bool = False) -> dict[str, Any]:
+    """How the run of a trace ended, for the metrics' readers: "complete", "diverged" (the
+    end record holds the verdict, agents/divergence.py) or "incomplete" (aborted, cut short,
+    or fewer steps than the run's record says and no end). ``steps``: the steps the metrics
+    saw; ``selected``: only some of them were asked for (inspect --from/--to), so fewer
+    steps than the run's are no sign of a missing end."""
+    end = metadata.get("end")
+    end = end if isinstance(end, dict) else {}
+    run = metadata.get("run")
+    total = run.get("steps") if isinstance(run, dict) else None
+    total = total if isinstance(total, int) and not isinstance(total, bool) else None
+    state = {"steps": steps, "of": total}
+    if isinstance(end.get("diverged"), dict):
+        return {"state": "diverged", "outcome": str(end.get("outcome")), **state}
+    if cut_short:
+        why = "the trace is cut short"
+    elif end.get("ok") is False:
+        why = "the run was aborted"
+    elif not selected and "cut" not in metadata and total is not None and steps < total:
+        why = "the trace has no end" if not end else "fewer steps than the run's"
+    else:
+        return {"state": "complete", **state}
+    return {"state": "incomplete", "why": why, **state}
+
+
 def _selection_text(t_from: float | None, t_to: float | None) -> str:
     """The selection as the user gave it (`cosim inspect --from/--to`)."""
     parts = ([f"--from {t_from:g}"] if t_from is not None else []) + (
@@ -203,9 +229,10 @@ class SyncMetrics:
                 self._link_of[(source, node)] = stats
             stats.record(decision["fate"], decision["age"])
 
-    def result(self, metadata: dict[str, Any]) -> dict[str, Any]:
+    def result(self, metadata: dict[str, Any], cut_short: bool = False) -> dict[str, Any]:
         """The metrics of everything added; ``metadata`` (the trace's) gives the window if
-        none was given and the period of a one-step run."""
+        none was given, the period of a one-step run, and how the run ended (`completion`:
+        its "end" record; ``cut_short``, a trace read only up to where it was cut)."""
         window = self.window if self.window is not None else metrics_window_of(metadata)
         h = self.h
         if h is None:  # a one-step trace: the period from the run record
@@ -240,12 +267,17 @@ class SyncMetrics:
                     f_err.add(f - f_hat)
         # bounds as the time the window's steps cover: step k holds [t_k, t_k + h)
         bounds = [start * h, (last_step + 1) * h] if steps else [0.0, 0.0]
+        ended = completion(metadata, steps, cut_short,
+                           selected=self.t_from is not None or self.t_to is not None)
         return {
             "window_s": bounds,
             "window": {"from_s": bounds[0], "to_s": bounds[1], "steps": max(0, last_step + 1 - start),
                        "length_s": float(window)},
-            # the window is the tail of a longer span, not the whole of it (start included)
-            "steady_state": first_step is not None and start > first_step,
+            # the window is the tail of a longer span, not the whole of it (start included),
+            # of a run that did not diverge or stop short
+            "steady_state": first_step is not None and start > first_step
+            and ended["state"] == "complete",
+            "completion": ended,
             "last_5s": {
                 "max_abs_q_error": q_err.max_abs,
                 "rms_q_error": q_err.rms,
@@ -285,4 +317,4 @@ def trace_metrics(
         if metrics.window is None:  # the metadata records come before the first message
             metrics.window = metrics_window_of(contents.metadata)
         metrics.add(topic, msg)
-    return metrics.result(contents.metadata), contents
+    return metrics.result(contents.metadata, cut_short=contents.truncated), contents

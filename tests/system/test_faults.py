@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from orchestrator.errors import EXIT_DIVERGED
 from orchestrator.trace.reader import TraceContents, iter_messages, read_metadata
 from tests.helpers.cosim import pid_alive, plant_states, summary
 from tests.helpers.runs import finish, start_run, wait_until_stepping
@@ -130,11 +131,13 @@ def test_interrupted_run_stops_everything_and_finishes_the_trace(
 
 
 def test_unstable_gains_stop_within_one_step_naming_the_agent(tmp_path: Path, fmus: Path) -> None:
-    proc = start_run(tmp_path / "run", "fault-nan", "--set", "control.c=1e7", duration="5")
+    # c = 1e308: u is -inf at step 0 (agents.node.NumericalFault): the run diverged
+    proc = start_run(tmp_path / "run", "fault-nan", "--set", "control.c=1e308", duration="5")
     code, err = finish(proc, timeout=120)
-    assert code == 1
+    assert code == EXIT_DIVERGED
     last = err.strip().splitlines()[-1]
-    assert "agent" in last and "step" in last and "likely cause" in last
+    assert last.startswith("cosim run: diverged at step 0 (t = 0 s): agent ")
+    assert "control u = -inf is not finite" in last and "likely cause" in last
     errors = [e for e in events(tmp_path / "run" / "trace.mcap") if e["kind"] == "numerical"]
     assert errors
     fault_step = errors[0]["step"]

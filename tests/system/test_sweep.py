@@ -82,7 +82,7 @@ def test_a_diverging_point_is_a_row_not_a_crash(tmp_path: Path, fmus: Path) -> N
     rows = table(tmp_path).to_pylist()
     assert rows[0]["outcome"] == "ok"
     assert rows[1]["outcome"].startswith("diverged at step ")
-    assert rows[1]["diverged_step"] == int(rows[1]["outcome"].rsplit(" ", 1)[1]) < 300
+    assert rows[1]["diverged_step"] == int(rows[1]["outcome"].split(" ")[3]) < 300
     assert "1 diverged, 1 ok" in done.stdout
     # 0.3 s points against the 5 s window: said before the sweep starts, and in every row
     assert ("warning: 2 of 2 points last 0.3 s, not longer than the 5 s metrics window"

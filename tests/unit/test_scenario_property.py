@@ -14,8 +14,8 @@ as UTF-16 or Latin-1. Every document goes through the command line in this proce
   from it (every follower's controller and in-links, the leader, the messages and the
   trace writer), through the reference's own step: only the FMUs are stand-ins, since
   `cosim validate` has already checked them (a real run per example would take seconds).
-  Stepping may end in a NumericalFault (a leader.beta of 1e157 squares to infinity): that
-  is how a run reports a diverging loop (exit code 1, naming the agent), not a crash.
+  Stepping may end in `Diverged` (a leader.beta of 1e157 squares to infinity): that is how
+  a run reports a diverging loop (exit code 5, naming what crossed which bound), not a crash.
 
 The `plants.*.parameters` and `plants.*.structural_parameters` tables are left as they are:
 their values are checked with the FMU's variables (issue 13), not here.
@@ -132,7 +132,7 @@ def cosim(argv: list[str]) -> tuple[int, list[str]]:
 
 def step_every_part(path: Path) -> None:
     """What each process builds from an accepted document, stepped through the reference's loop."""
-    from agents.node import NumericalFault
+    from agents.divergence import Diverged
     from orchestrator.bench.bare import bare_plants
     from orchestrator.bus.topics import Topics
     from orchestrator.run.reference import History, Network, link_horizon, step
@@ -151,8 +151,8 @@ def step_every_part(path: Path) -> None:
     try:
         for k in range(min(3, scenario.steps)):
             step(network, k)
-    except NumericalFault:  # e.g. leader.beta = 1e157: β² overflows; a run reports it, exit code 1
-        event("accepted, then a numerical fault")
+    except Diverged:  # e.g. leader.beta = 1e157: β² overflows; a run reports it, exit code 5
+        event("accepted, then diverged")
     writer.finish()
 
 
