@@ -1,0 +1,84 @@
+"""A run that blows up ends with a verdict: `cosim reference`, `cosim run` and `cosim sweep` (both
+modes) stop at the same step with the same line and exit code 5; the trace up to it is kept,
+valid and says so; inspect, plot and plot-sweep read it without a traceback.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pyarrow.parquet as pq
+
+from orchestrator.errors import EXIT_DIVERGED
+from orchestrator.trace.reader import read_metadata
+from tests.helpers.cosim import cosim, plant_states, summary
+
+# The settings of a scenario that diverges: `default` sampled at 10 ms (it leaves the velocity
+# bound at step 7). Every test here takes them from this one place, so that a later check that
+# refuses such scenarios before they run can be told to let them run by adding its --set here.
+DIVERGING = ["--set", "simulation.step=0.01"]
+DIVERGED_STEP = 7
+
+
+def _verdict(stderr: str, command: str) -> str:
+    last = stderr.strip().splitlines()[-1]
+    prefix = f"cosim {command}: "
+    assert last.startswith(prefix + "diverged at step "), stderr
+    return last[len(prefix):]
+
+
+def test_reference_and_run_stop_at_the_same_step_with_the_same_line(tmp_path: Path, fmus: Path) -> None:
+    ref = cosim("reference", "default", *DIVERGING, "--duration", "5", "--out", str(tmp_path / "ref"),
+                check=False)
+    run = cosim("run", "default", *DIVERGING, "--duration", "5", "--out", str(tmp_path / "run"),
+                check=False)
+    assert ref.returncode == run.returncode == EXIT_DIVERGED, (ref.stderr, run.stderr)
+    line = _verdict(ref.stderr, "reference")
+    assert line == _verdict(run.stderr, "run")
+    assert line.startswith(f"diverged at step {DIVERGED_STEP} (t = 0.07 s): |qd_")
+    assert "is beyond simulation.divergence_velocity_bound = 10000 rad/s" in line
+    for out in (tmp_path / "ref", tmp_path / "run"):
+        said = summary(out)
+        assert said["outcome"] == said["error"] == line
+        assert said["diverged"]["step"] == DIVERGED_STEP
+        assert said["completion"]["state"] == "diverged" and said["steady_state"] is False
+        trace = out / "trace.mcap"
+        end = read_metadata(trace)["end"]  # through the summary section: the file was finished
+        assert end["ok"] is False and end["outcome"] == line and end["diverged"]["step"] == DIVERGED_STEP
+        # steps 0..k-1 whole, nothing of step k: the check comes before anything of it is said
+        steps = {step for (_node, step) in plant_states(trace)}
+        assert steps == set(range(DIVERGED_STEP))
+        report = cosim("inspect", str(trace)).stdout
+        assert f"sync metrics (recomputed; diverged, not a steady state ({line})" in report
+        assert "steady state," not in report
+    assert cosim("diff", str(tmp_path / "ref" / "trace.mcap"),
+                 str(tmp_path / "run" / "trace.mcap")).returncode == 0  # identical, bit for bit
+    assert summary(tmp_path / "run")["recording"]["complete"] is True
+
+
+def test_sweep_points_diverge_where_the_runs_do_in_both_modes(tmp_path: Path, fmus: Path) -> None:
+    sweep = ["sweep", "default", "--vary", "simulation.step=0.001,0.01", "--duration", "0.3",
+             "--jobs", "1"]
+    done = cosim(*sweep, "--out", str(tmp_path / "ref"))
+    cosim(*sweep, "--mode", "distributed", "--out", str(tmp_path / "dist"), timeout=600)
+    ref, dist = pq.read_table(tmp_path / "ref" / "results.parquet"), pq.read_table(
+        tmp_path / "dist" / "results.parquet")
+    assert ref.equals(dist)
+    rows = ref.to_pylist()
+    assert rows[0]["outcome"] == "ok" and rows[0]["diverged_step"] is None
+    assert rows[1]["diverged_step"] == DIVERGED_STEP
+    assert "1 diverged, 1 ok" in done.stdout
+    # the same line as `cosim reference` of that point, and as its summary.json
+    alone = cosim("reference", "default", *DIVERGING, "--duration", "0.3", "--out",
+                  str(tmp_path / "alone"), check=False)
+    assert alone.returncode == EXIT_DIVERGED
+    assert rows[1]["outcome"] == _verdict(alone.stderr, "reference") == summary(tmp_path / "alone")["outcome"]
+    journal = [json.loads(line) for line in (tmp_path / "ref" / "points.jsonl").read_text().splitlines()]
+    assert journal[1]["metrics"]["completion"]["state"] == "diverged"
+    # plot-sweep counts it as diverged and draws it
+    table = cosim("plot-sweep", str(tmp_path / "ref"), "--summary").stdout.splitlines()
+    assert table[2].startswith("| 0.001 | 1 | 0 |") and table[3].startswith("| 0.01 | 1 | 1 |")
+    drawn = cosim("plot-sweep", str(tmp_path / "ref"))
+    assert Path(drawn.stdout.strip()).stat().st_size > 10_000
+    assert "Traceback" not in drawn.stderr and "Warning" not in drawn.stderr
