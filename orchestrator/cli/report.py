@@ -46,10 +46,25 @@ def print_summary(summary: dict[str, Any]) -> None:
         return
     # None when the plants publish no truth output: no number rather than a perfect 0
     f_error = "n/a (no truth output)" if m["rms_f_error"] is None else f"{m['rms_f_error']:.4g} N m"
+    f_error += f_coverage(summary)
     print(f"{window_label(summary)}: max|q_i-q_0| = {m['max_abs_q_error']:.3e} rad, "
           f"max|qd_i-qd_0| = {m['max_abs_qd_error']:.3e} rad/s, "
           f"rms(f-f_hat) = {f_error}, "
           f"max|W| = {m['max_abs_W']:.3g}, max|u| = {m['max_abs_u']:.3g} N m")
+
+
+def _followers(nodes: list[int]) -> str:
+    return f"follower{'' if len(nodes) == 1 else 's'} {', '.join(map(str, nodes))}"
+
+
+def f_coverage(metrics: dict[str, Any]) -> str:
+    """Which followers rms(f - f_hat) covers, when some plant has no truth output; else ""."""
+    missing = metrics.get("followers_without_truth") or []
+    covered = metrics.get("f_error_followers") or []
+    if not missing or not covered:
+        return ""
+    verb = "has" if len(missing) == 1 else "have"
+    return f" over {_followers(covered)} only ({_followers(missing)} {verb} no truth output)"
 
 
 def print_recording(recording: dict[str, Any]) -> None:
@@ -205,7 +220,7 @@ def _sync_metrics(r: dict[str, Any]) -> list[str]:
         f"  max|q_i-q_0| {_g(last['max_abs_q_error'], '.3e')}  "
         f"rms {_g(last['rms_q_error'], '.3e')}  max|qd_i-qd_0| "
         f"{_g(last['max_abs_qd_error'], '.3e')}  rms {_g(last['rms_qd_error'], '.3e')}",
-        f"  rms(f-f_hat) {_g(last['rms_f_error'])}  max|W| {_g(last['max_abs_W'])}  "
+        f"  rms(f-f_hat) {_g(last['rms_f_error'])}{f_coverage(m)}  max|W| {_g(last['max_abs_W'])}  "
         f"max|u| {_g(last['max_abs_u'])}  (whole {scope}: max|W| "
         f"{_g(m['whole_run']['max_abs_W'])}, max|u| {_g(m['whole_run']['max_abs_u'])})",
     ]

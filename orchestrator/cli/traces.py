@@ -150,6 +150,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
         print(path)
     if data.skipped:
         print(f"note: {data.skipped}")
+    if data.clipped:
+        print(f"note: {data.clipped}")
     return damaged_exit("plot", args.trace, data.damage)
 
 

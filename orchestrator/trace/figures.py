@@ -161,8 +161,10 @@ def fig3_errors(f: Figures) -> Any:
     return fig
 
 
-def _span(*columns: np.ndarray) -> tuple[float, float]:
-    return float(min(c.min() for c in columns)), float(max(c.max() for c in columns))
+def _span(*columns: np.ndarray) -> tuple[float, float] | None:
+    """The range of the drawable values (clipped ones are NaN); None if there are none."""
+    kept = np.concatenate([c[np.isfinite(c)] for c in columns])
+    return (float(kept.min()), float(kept.max())) if kept.size else None
 
 
 def fig4_f_vs_fhat(f: Figures) -> Any:
@@ -177,19 +179,24 @@ def fig4_f_vs_fhat(f: Figures) -> Any:
             ax_t.plot(t, truth[:, 2], color=f.colour[i], lw=1.0, label=f"$f_{i}$ (true)")
             ax_t.plot(t, c[:, 3], color="black", lw=0.8, ls="--", label=f"$\\hat f_{i}$ (NN)")
             settled = t >= min(TRANSIENT_S, 0.5 * f.t_end)
-            if settled.any():
-                lo, hi = _span(truth[settled, 2], c[settled, 3])
+            if (span := _span(truth[settled, 2], c[settled, 3])) is not None:
+                lo, hi = span
                 pad = 0.15 * (hi - lo) + 1e-9
                 ax_t.set_ylim(lo - pad, hi + pad)
             late = t >= steady_from
             ax_s.plot(truth[late, 2], c[late, 3], ".", color=f.colour[i], ms=1.5, label=f"node {i}")
-            if late.any():
-                lo, hi = _span(truth[late, 2], c[late, 3])
+            if (span := _span(truth[late, 2], c[late, 3])) is not None:
+                lo, hi = span
                 ax_s.plot([lo, hi], [lo, hi], color="grey", lw=0.8, label=r"$\hat f = f$")
+            ax_t.legend(fontsize=7, loc="upper right")
+            ax_s.legend(fontsize=7, loc="upper left")
+        else:  # a plant without a truth output (README, swap-in): nothing to compare f̂ with
+            why = "no truth output" if i not in f.data.truth else "no control recorded"
+            for ax in (ax_t, ax_s):
+                ax.text(0.5, 0.5, f"node {i}: {why}", transform=ax.transAxes, ha="center",
+                        va="center", fontsize=9, color=f.colour[i])
         ax_t.set_ylabel(f"node {i} [N·m]")
         ax_s.set_ylabel(r"$\hat f_i$ [N·m]")
-        ax_t.legend(fontsize=7, loc="upper right")
-        ax_s.legend(fontsize=7, loc="upper left")
         for ax in (ax_t, ax_s):
             ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("time t [s]")

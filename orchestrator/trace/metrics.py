@@ -278,6 +278,10 @@ class SyncMetrics:
             "steady_state": first_step is not None and start > first_step
             and ended["state"] == "complete",
             "completion": ended,
+            # rms_f_error is over these followers only: a plant without a truth output has no f
+            "f_error_followers": sorted(node for node in series.plant if series.truth.get(node)),
+            "followers_without_truth": sorted(node for node in series.plant
+                                              if not series.truth.get(node)),
             "last_5s": {
                 "max_abs_q_error": q_err.max_abs,
                 "rms_q_error": q_err.rms,

@@ -21,6 +21,10 @@ from orchestrator.trace.metrics import metrics_window_of
 from orchestrator.trace.reader import TraceContents, checked_message, iter_records, read_metadata
 
 MAX_POINTS = 20_000  # samples kept per series
+# Values drawn at most this large: beyond it differences and squares of drawn values stop
+# being finite, and matplotlib's tickers overflow (a diverged run of 1e254 rad ended in
+# OverflowError). Such values, and NaN and inf, are left out of the figures as gaps.
+PLOT_LIMIT = 1e150
 _STEP_KEY = b'"step":'
 _PLOTTED = ("leader_state", "plant_state", "plant_truth", "agent_control")
 
@@ -61,6 +65,7 @@ class TraceData:
     metrics_window: float  # [s] the trace's simulation.metrics_window: the "late" panels' span
     damage: str | None  # what failed the file's checks and was skipped, in one line
     skipped: str | None  # what was read but did not fit the contract, in one line
+    clipped: str | None = None  # what was left out of the figures as not drawable, in one line
 
 
 def _step_of(data: bytes) -> int | None:
@@ -124,7 +129,7 @@ def read_trace(path: Path, max_points: int = MAX_POINTS) -> TraceData:
     if not leader or not plant.rows:
         raise UsageError(f"{path}: the trace holds no leader or plant states to plot")
     leader_array = np.array(leader, dtype=float)
-    return TraceData(
+    data = TraceData(
         leader=leader_array[np.argsort(leader_array[:, 0], kind="stable")],
         plant=plant.arrays(),
         truth=truth.arrays(),
@@ -136,6 +141,31 @@ def read_trace(path: Path, max_points: int = MAX_POINTS) -> TraceData:
         damage=contents.damage_note(),
         skipped=contents.skipped_note(),
     )
+    data.clipped = clip_undrawable(data)
+    return data
+
+
+def clip_undrawable(data: TraceData) -> str | None:
+    """Replace every value (not step or t) that is NaN, inf or beyond ±PLOT_LIMIT by NaN, which
+    the figures draw as a gap; say in one line how many there were and from when."""
+    clipped, first = 0, None
+    arrays = [data.leader, *data.plant.values(), *data.truth.values(), *data.control.values(),
+              *data.weights.values()]
+    for array in arrays:
+        values = array[:, 2:]
+        with np.errstate(invalid="ignore"):
+            bad = ~(np.abs(values) <= PLOT_LIMIT)
+        if not bad.any():
+            continue
+        clipped += int(bad.sum())
+        at = array[np.argmax(bad.any(axis=1))]
+        if first is None or at[0] < first[0]:
+            first = (float(at[0]), float(at[1]))
+        values[bad] = np.nan
+    if first is None:
+        return None
+    return (f"left out of the figures {clipped} values that are not finite or beyond "
+            f"±{PLOT_LIMIT:g} (from step {first[0]:.0f}, t = {first[1]:g} s): drawn as gaps")
 
 
 def aligned(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from agents import divergence
-from agents.divergence import DivergenceBounds, Diverged, check_states, crossing, outcome_of, verdict_step
+from agents.divergence import Diverged, DivergenceBounds, check_states, crossing, outcome_of, verdict_step
 from orchestrator.run import lockstep, reference
 from orchestrator.scenario import ScenarioError, load
 from plant_fmu.adapter import PlantOutputs
