@@ -34,7 +34,8 @@ DEFAULTS: dict[str, Any] = {
         # is not finite. 100 rad is ~280x the largest disagreement the network study measured
         # (0.36 rad at 50 steps of delay) and ~300 decades short of where doubles end
         "divergence_bound": 100.0,
-        # [rad/s] the same for |qd_i - qd_0| (a lossless run's transient peaks near 12 rad/s)
+        # [rad/s] the same for |qd_i - qd_0|: ~600x the largest measured (17 rad/s, the
+        # initial transient of default at 50 steps of delay)
         "divergence_velocity_bound": 1e4,
     },
     "graph": {
