@@ -86,7 +86,10 @@ def _run_reference(job: PointJob) -> tuple[dict | None, str, dict[str, float]]:
     result = run_reference(scenario, out, "sweep", tap=tap)
     outcome = outcome_of(result["error"])
     # what the trace's own records would say, so the metrics are the trace's (`cosim inspect`)
+    sim = scenario.simulation
     held = {"run": {"step": scenario.h, "steps": scenario.steps},
+            "scenario": {"simulation": {"divergence_bound": sim.divergence_bound,
+                                        "divergence_velocity_bound": sim.divergence_velocity_bound}},
             "end": end_record(result["error_step"] if result["error"] else scenario.steps,
                               result["error"], result["diverged"])}
     return (metrics.result(held), outcome,

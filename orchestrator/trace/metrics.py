@@ -18,6 +18,7 @@ from typing import Any
 from agents.links import LinkStats
 from orchestrator.bus.topics import TopicRef, parse_topic
 from orchestrator.errors import UsageError
+from orchestrator.scenario.defaults import DEFAULTS
 from orchestrator.trace.reader import TraceContents, iter_messages
 
 # The default of simulation.metrics_window, and the window of traces made before that key
@@ -42,13 +43,36 @@ def metrics_window_of(metadata: dict[str, Any]) -> float:
     return WINDOW_S
 
 
+def _bound_of(metadata: dict[str, Any], key: str) -> float:
+    """simulation.<key> of the trace's scenario record, or its default (traces from before it)."""
+    scenario = metadata.get("scenario")
+    simulation = scenario.get("simulation") if isinstance(scenario, dict) else None
+    value = simulation.get(key) if isinstance(simulation, dict) else None
+    if isinstance(value, int | float) and not isinstance(value, bool) and value > 0:
+        return float(value)
+    return float(DEFAULTS["simulation"][key])
+
+
+def beyond_bounds(metadata: dict[str, Any], q_error: float, qd_error: float) -> str | None:
+    """What of the window's largest errors is beyond the run's divergence bounds, or not finite
+    (a trace from before divergence was a verdict, run on to 1e254 rad); None if nothing is."""
+    for name, value, key, unit in (("max|q_i - q_0|", q_error, "divergence_bound", "rad"),
+                                   ("max|qd_i - qd_0|", qd_error, "divergence_velocity_bound",
+                                    "rad/s")):
+        bound = _bound_of(metadata, key)
+        if not value <= bound:  # NaN and inf included
+            return f"{name} = {value:.4g} {unit} is beyond simulation.{key} = {bound:g} {unit}"
+    return None
+
+
 def completion(metadata: dict[str, Any], steps: int, cut_short: bool = False,
-               selected: bool = False) -> dict[str, Any]:
+               selected: bool = False, beyond: str | None = None) -> dict[str, Any]:
     """How the run of a trace ended, for the metrics' readers: "complete", "diverged" (the
-    end record holds the verdict, agents/divergence.py) or "incomplete" (aborted, cut short,
-    or fewer steps than the run's record says and no end). ``steps``: the steps the metrics
-    saw; ``selected``: only some of them were asked for (inspect --from/--to), so fewer
-    steps than the run's are no sign of a missing end."""
+    end record holds the verdict, agents/divergence.py, or the values themselves are
+    ``beyond`` the bounds) or "incomplete" (aborted, cut short, or fewer steps than the
+    run's record says and no end). ``steps``: the steps the metrics saw; ``selected``: only
+    some of them were asked for (inspect --from/--to), so fewer steps than the run's are no
+    sign of a missing end."""
     end = metadata.get("end")
     end = end if isinstance(end, dict) else {}
     run = metadata.get("run")
@@ -57,6 +81,8 @@ def completion(metadata: dict[str, Any], steps: int, cut_short: bool = False,
     state = {"steps": steps, "of": total}
     if isinstance(end.get("diverged"), dict):
         return {"state": "diverged", "outcome": str(end.get("outcome")), **state}
+    if beyond is not None:
+        return {"state": "diverged", "outcome": f"no verdict recorded, but {beyond}", **state}
     if cut_short:
         why = "the trace is cut short"
     elif end.get("ok") is False:
@@ -267,8 +293,12 @@ class SyncMetrics:
                     f_err.add(f - f_hat)
         # bounds as the time the window's steps cover: step k holds [t_k, t_k + h)
         bounds = [start * h, (last_step + 1) * h] if steps else [0.0, 0.0]
+        # a NaN passes max() unseen, not the sum of squares
+        worst_q = math.nan if math.isnan(q_err.sum_sq) else q_err.max_abs
+        worst_qd = math.nan if math.isnan(qd_err.sum_sq) else qd_err.max_abs
         ended = completion(metadata, steps, cut_short,
-                           selected=self.t_from is not None or self.t_to is not None)
+                           selected=self.t_from is not None or self.t_to is not None,
+                           beyond=beyond_bounds(metadata, worst_q, worst_qd))
         return {
             "window_s": bounds,
             "window": {"from_s": bounds[0], "to_s": bounds[1], "steps": max(0, last_step + 1 - start),

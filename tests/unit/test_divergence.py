@@ -72,3 +72,28 @@ def test_the_bounds_are_scenario_keys_with_their_defaults() -> None:
         for value in ("0", "-1"):
             with pytest.raises(ScenarioError, match=rf"simulation\.{key}: must be finite and > 0"):
                 load("default", [f"simulation.{key}={value}"])
+
+
+def _metrics_of(q1: float, metadata: dict) -> dict:
+    """SyncMetrics of 3 steps of one follower at q1 against a leader at 0."""
+    from orchestrator.trace.metrics import SyncMetrics
+
+    metrics = SyncMetrics(window_s=5.0)
+    for k in range(3):
+        metrics.add("cosim/r/leader/state", {"step": k, "t": k * 0.01, "q": 0.0, "qd": 0.0})
+        metrics.add("cosim/r/plant/1/state", {"step": k, "t": k * 0.01, "q": q1, "qd": 0.0})
+    return metrics.result(metadata)
+
+
+def test_a_trace_without_a_verdict_whose_values_are_beyond_the_bounds_is_diverged() -> None:
+    # a trace from before divergence was a verdict: no end record, no bound in its scenario
+    legacy = {"run": {"step": 0.01, "steps": 3}}
+    assert _metrics_of(0.5, legacy)["completion"]["state"] == "complete"
+    for q1, said in ((2e254, "max|q_i - q_0| = 2e+254 rad"), (math.nan, "max|q_i - q_0| = nan rad")):
+        ended = _metrics_of(q1, legacy)["completion"]
+        assert ended["state"] == "diverged"
+        assert ended["outcome"] == (f"no verdict recorded, but {said} is beyond "
+                                    "simulation.divergence_bound = 100 rad")
+    # the trace's own bound, when its scenario record holds one
+    raised = {**legacy, "scenario": {"simulation": {"divergence_bound": 1e300}}}
+    assert _metrics_of(2e254, raised)["completion"]["state"] == "complete"
