@@ -6,19 +6,44 @@ valid and says so; inspect, plot and plot-sweep read it without a traceback.
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
+import jsonschema
 import pyarrow.parquet as pq
 
 from orchestrator.errors import EXIT_DIVERGED
-from orchestrator.trace.reader import read_metadata
+from orchestrator.trace.reader import TraceContents, iter_records, read_metadata
 from tests.helpers.cosim import cosim, plant_states, summary
+from tests.system.test_trace_validity import empty_summary_offsets
 
 # The settings of a scenario that diverges: `default` sampled at 10 ms (it leaves the velocity
 # bound at step 7). Every test here takes them from this one place, so that a later check that
 # refuses such scenarios before they run can be told to let them run by adding its --set here.
 DIVERGING = ["--set", "simulation.step=0.01"]
 DIVERGED_STEP = 7
+
+
+def _assert_valid(trace: Path) -> None:
+    """Every message fits its channel's JSON schema, and pymcap-cli's doctor (a validator this
+    project did not write; tests/system/test_trace_validity.py) finds the file whole."""
+    contents = TraceContents()
+    for _topic, record in iter_records(trace, contents):
+        schema = contents.schemas[contents.channels[record.channel_id].schema_id]
+        jsonschema.validate(json.loads(record.data), json.loads(schema.data))
+    assert not contents.truncated and not contents.damaged
+    doctor = Path(sys.executable).parent / "pymcap-cli"
+    if doctor.exists():
+        done = subprocess.run([str(doctor), "doctor", "--format", "jsonl", str(trace)],
+                              capture_output=True, text=True)
+        lines = [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
+        assert any(f.get("type") == "summary" and f.get("complete") for f in lines), done.stdout
+        errors = {f["code"] for f in lines if f.get("type") == "finding" and f.get("severity") == "error"}
+        # the known false positive of docs/TRACES.md, only where the group really is empty
+        if "SUMMARY_OFFSET_WITHOUT_GROUP" in errors:
+            assert empty_summary_offsets(trace) == [10]
+        assert errors <= {"SUMMARY_OFFSET_WITHOUT_GROUP"}, done.stdout
 
 
 def _verdict(stderr: str, command: str) -> str:
@@ -49,6 +74,7 @@ def test_reference_and_run_stop_at_the_same_step_with_the_same_line(tmp_path: Pa
         # steps 0..k-1 whole, nothing of step k: the check comes before anything of it is said
         steps = {step for (_node, step) in plant_states(trace)}
         assert steps == set(range(DIVERGED_STEP))
+        _assert_valid(trace)
         report = cosim("inspect", str(trace)).stdout
         assert f"sync metrics (recomputed; diverged, not a steady state ({line})" in report
         assert "steady state," not in report
