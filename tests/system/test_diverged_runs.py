@@ -15,7 +15,7 @@ import pyarrow.parquet as pq
 
 from orchestrator.errors import EXIT_DIVERGED
 from orchestrator.trace.reader import TraceContents, iter_records, read_metadata
-from tests.helpers.cosim import cosim, plant_states, summary
+from tests.helpers.cosim import cosim, plant_states, summary, write_scenario
 from tests.system.test_trace_validity import empty_summary_offsets
 
 # The settings of a scenario that diverges: `default` sampled at 10 ms (it leaves the velocity
@@ -108,3 +108,37 @@ def test_sweep_points_diverge_where_the_runs_do_in_both_modes(tmp_path: Path, fm
     drawn = cosim("plot-sweep", str(tmp_path / "ref"))
     assert Path(drawn.stdout.strip()).stat().st_size > 10_000
     assert "Traceback" not in drawn.stderr and "Warning" not in drawn.stderr
+
+
+BLOWING_PLANT = """
+name = "blowing"
+[simulation]
+step = 0.001
+duration = 0.05
+[graph]
+followers = 2
+edges = [[1, 2], [2, 1]]
+pinned = { 1 = 1.0 }
+[plants.default]
+fmu = "FMU"
+map = { torque = "u", position = "y[1]", velocity = "y[2]" }
+# x' = 1e308 x: the first period takes the state past the largest double
+parameters = { A = [[0.0, 1.0], [1e308, 0.0]], B = [0.0, 1.0], x0 = [0.1, 0.0] }
+"""
+
+
+def test_a_plant_output_not_finite_is_divergence_in_both_modes(tmp_path: Path, fmus: Path) -> None:
+    scenario = write_scenario(tmp_path / "blowing.toml", BLOWING_PLANT.replace(
+        "FMU", str(fmus / "pythonfmu3" / "PyStateSpace.fmu")))
+    lines = []
+    for command in ("reference", "run"):
+        done = cosim(command, str(scenario), "--out", str(tmp_path / command), check=False)
+        assert done.returncode == EXIT_DIVERGED, done.stderr
+        lines.append(_verdict(done.stderr, command))
+        # step 0 whole: the output of its period is x_1(t_1), so the run diverged at step 1
+        assert {step for (_node, step) in plant_states(tmp_path / command / "trace.mcap")} == {0}
+        assert summary(tmp_path / command)["outcome"] == lines[-1]
+    assert lines[0] == lines[1]
+    assert lines[0].startswith("diverged at step 1 (t = 0.001 s): follower 1's plant output is not "
+                               "finite under u = ")
+    assert "output 'y[1]' (role position) is nan" in lines[0]
