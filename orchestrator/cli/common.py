@@ -147,8 +147,12 @@ def claim_out(out: Path | None, name: str, force: bool, option: str = "--out") -
         os.close(lock)  # releases the lock
 
 
-def load_scenario(args: argparse.Namespace, loss: float | None = None) -> Scenario:
-    """The scenario of the command's arguments, with every check of it and its FMUs done."""
+def load_scenario(args: argparse.Namespace, loss: float | None = None,
+                  check_period: bool = False) -> Scenario:
+    """The scenario of the command's arguments, with every check of it and its FMUs done;
+    with ``check_period`` (the commands a user starts a run with: validate, reference, run) also
+    the sampling-period check, simulation.sampling_check (docs/PROTOCOL.md §7). The processes
+    `cosim run` starts load after it checked, and skip it."""
     if loss is not None and not 0.0 <= loss <= 1.0:
         raise UsageError(f"--loss {loss}: probability outside [0, 1]")
     from orchestrator.scenario.plants import check_plants  # loads fmpy: only for commands that run
@@ -156,4 +160,8 @@ def load_scenario(args: argparse.Namespace, loss: float | None = None) -> Scenar
     scenario = load(args.scenario, args.overrides, args.duration, args.seed, loss,
                     args.metrics_window)
     check_plants(scenario)
+    if check_period:
+        from orchestrator.scenario.sampling import check_sampling
+
+        args.sampling_report = check_sampling(scenario)
     return scenario

@@ -46,7 +46,7 @@ def cmd_reference(args: argparse.Namespace) -> int:
     from orchestrator.trace.metadata import gains_report
     from orchestrator.trace.metrics import trace_metrics
 
-    scenario = load_scenario(args, loss=args.loss)
+    scenario = load_scenario(args, loss=args.loss, check_period=True)
     with claim_out(args.out, scenario.name, args.force) as out:
         result = run_reference(scenario, out, run_id_of(scenario.name))
         metrics, _ = trace_metrics(out / TRACE_FILE, window_s=scenario.simulation.metrics_window)
@@ -63,7 +63,7 @@ def cmd_reference(args: argparse.Namespace) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args, loss=args.loss)
+    scenario = load_scenario(args, loss=args.loss, check_period=not args.print_resolved)
     if args.print_resolved:
         import tomli_w
 
@@ -72,7 +72,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
     lam, c = scenario.gains()
     print(f"{scenario.source}: ok ({scenario.graph.followers} followers, "
           f"{len(scenario.graph.edges)} edges, {scenario.steps} steps of {scenario.h:g} s, "
-          f"lambda = {lam:g}, c = {c:g})")
+          f"lambda = {lam:g}, c = {c:g}"
+          + (f", adaptation_gain = {scenario.control.adaptation_gain:g}, chosen for h"
+             if scenario.control.gains == "sampled" else "") + ")")
+    report = args.sampling_report
+    print(report.line() if report is not None
+          else "sampled loop: not checked (simulation.sampling_check = off)")
     return 0
 
 

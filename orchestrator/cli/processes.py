@@ -155,8 +155,8 @@ def _use_mesh(args: argparse.Namespace, endpoint: str) -> None:
     use_mesh(listen, args.mesh_peer)
 
 
-def _load(args: argparse.Namespace) -> tuple[Scenario, str]:
-    scenario = load_scenario(args, loss=args.loss)
+def _load(args: argparse.Namespace, check_period: bool = False) -> tuple[Scenario, str]:
+    scenario = load_scenario(args, loss=args.loss, check_period=check_period)
     return scenario, args.run_id or run_id_of(scenario.name)
 
 
@@ -317,7 +317,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from orchestrator.run.launcher import RunRequest, launch
 
     exit_cleanly_on_sigterm()
-    scenario, run_id = _load(args)  # every check of the input happens here, before any process
+    scenario, run_id = _load(args, check_period=True)  # every check of the input, before any process
     if args.port is not None and port_in_use("127.0.0.1", args.port):
         raise UsageError(f"--port {args.port}: port already in use on 127.0.0.1")
     # the live view's listener sets SO_REUSEADDR (orchestrator/run/live_relay.py), so a port in

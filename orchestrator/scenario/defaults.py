@@ -29,6 +29,10 @@ DEFAULTS: dict[str, Any] = {
         # [Hz of simulated time] how often the trace's 3D scene (viz/scene, viz/tf) is drawn;
         # derived from the recorded messages, nothing more on the bus. 0: no scene
         "viewer_rate": 50.0,
+        # before a run: the spectral radius of the sampled closed loop at h, linearised at the
+        # initial state (docs/PROTOCOL.md §7). "refuse": an unstable loop is one line and exit
+        # 2, naming the largest stable c; "warn": that line on stderr, then run; "off": no check
+        "sampling_check": "refuse",
     },
     "graph": {
         "followers": 5,  # N, numbered 1..N; the leader is 0
@@ -44,7 +48,9 @@ DEFAULTS: dict[str, Any] = {
         "neurons": 10,  # η_i, log-sigmoid units
         "slope": 1.0,  # k of 1/(1+e^{-k s})
         "input_scale": 1.0,  # input weights and biases ~ U(-s, s), seeded
-        "gains": "scenario",  # "scenario" or "theorem" (λ, c from (31)-(32))
+        # "scenario", "theorem" (λ, c from (31)-(32)), or "sampled": λ, c and Π chosen for h with
+        # a gain margin of 2 (docs/PROTOCOL.md §7, (S7)); the file's λ and Π are upper bounds
+        "gains": "scenario",
         # p_i of (30): "corrected" (docs/PROTOCOL.md §1), "chapter", or "local" (p_i = 1)
         "lyapunov_weights": "corrected",
     },
@@ -102,7 +108,8 @@ LINK_KEYS = DEFAULTS["links"]["default"]
 FREE_TABLES = {"pinned", "map", "parameters", "structural_parameters"}  # keys chosen by the user
 CHOICES = {
     "simulation.on_agent_loss": ("abort", "hold", "zero"),
-    "control.gains": ("scenario", "theorem"),
+    "simulation.sampling_check": ("refuse", "warn", "off"),
+    "control.gains": ("scenario", "theorem", "sampled"),
     "control.lyapunov_weights": ("corrected", "chapter", "local"),
     "leader.signal": ("sine", "step", "square", "sines"),
     "links.model": ("bernoulli", "gilbert_elliott"),

@@ -402,4 +402,9 @@ def load(
         _apply_loss(source, data["links"], loss)
     graph = _build_graph(source, data["graph"])
     _check_values(source, data, graph)
-    return build_scenario(source, data, graph)
+    scenario = build_scenario(source, data, graph)
+    if scenario.control.gains == "sampled":  # every process resolves them alike, from the FMUs
+        from orchestrator.scenario.sampling import resolve_sampled_gains
+
+        scenario = resolve_sampled_gains(scenario)
+    return scenario

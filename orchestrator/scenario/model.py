@@ -49,6 +49,7 @@ class SimulationSettings:
     step_deadline: float  # [s] wall time a lockstep step may wait for a message
     metrics_window: float = 5.0  # [s] the summary's sync metrics: the last this many seconds
     viewer_rate: float = 50.0  # [Hz] of the trace's 3D scene; 0: none
+    sampling_check: str = "refuse"  # "refuse" | "warn" | "off" (docs/PROTOCOL.md §7)
 
 
 @dataclass(frozen=True)
@@ -62,7 +63,7 @@ class ControlSettings:
     neurons: int
     slope: float
     input_scale: float
-    gains: str  # "scenario" | "theorem"
+    gains: str  # "scenario" | "theorem" | "sampled" (c, lam, adaptation_gain resolved at load)
     lyapunov_weights: str  # "corrected" | "chapter" | "local"
 
 
@@ -105,7 +106,8 @@ class Scenario:
         return self.links[(src, dst)]
 
     def gains(self) -> tuple[float, float]:
-        """(λ, c) in force: the scenario's, or those of Theorem 1 (31)-(32)."""
+        """(λ, c) in force: the scenario's (for "sampled", as resolved at load for h,
+        orchestrator.scenario.sampling), or those of Theorem 1 (31)-(32)."""
         if self.control.gains == "theorem":
             form = "chapter" if self.control.lyapunov_weights == "chapter" else "corrected"
             tg = theorem_gains(self.graph, form)
@@ -152,7 +154,7 @@ def build_scenario(source: str, document: dict[str, Any], graph: Graph) -> Scena
             step=float(sim["step"]), duration=sim["duration"], seed=int(sim["seed"]),
             on_agent_loss=sim["on_agent_loss"], step_deadline=float(sim["step_deadline"]),
             metrics_window=float(sim["metrics_window"]),
-            viewer_rate=float(sim["viewer_rate"]),
+            viewer_rate=float(sim["viewer_rate"]), sampling_check=sim["sampling_check"],
         ),
         control=ControlSettings(
             c=float(control["c"]), lam=float(control["lambda"]), kappa=float(control["kappa"]),

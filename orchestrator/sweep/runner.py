@@ -54,10 +54,12 @@ class SweepOutcome:
 
 
 def check_points(request: SweepRequest, grid: list[Point]) -> tuple[str, str | None]:
-    """Load every point's scenario (the checks of `cosim run`): the scenario file, absolute, and
-    a warning if some points are too short for their metrics window."""
+    """Load every point's scenario (the checks of `cosim run`, the sampling period's included):
+    the scenario file, absolute, and a warning if some points are too short for their metrics
+    window."""
     from orchestrator.scenario import load
     from orchestrator.scenario.plants import check_plants
+    from orchestrator.scenario.sampling import check_sampling
 
     source = ""
     transient = []  # (duration, window) of the points no longer than their metrics window
@@ -65,15 +67,16 @@ def check_points(request: SweepRequest, grid: list[Point]) -> tuple[str, str | N
         try:
             scenario = load(request.scenario, [*request.overrides, *point.overrides()], request.duration,
                             point.seed, None, request.metrics_window)
+            if not source:
+                check_plants(scenario)  # the FMUs are the same for every point
+                source = str(Path(scenario.source).resolve())
+            check_sampling(scenario)  # the period or the gains may be what the point varies
         except ScenarioError as exc:
             given = set(point.overrides())
             message = str(exc)
             if any(message.startswith(f"--set {text}:") for text in given):
                 message = "--vary " + message.removeprefix("--set ")
             raise ScenarioError(message) from None
-        if not source:
-            check_plants(scenario)  # the FMUs are the same for every point
-            source = str(Path(scenario.source).resolve())
         simulation = scenario.simulation
         if simulation.duration <= simulation.metrics_window:
             transient.append((simulation.duration, simulation.metrics_window))

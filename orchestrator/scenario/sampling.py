@@ -1,0 +1,228 @@
+"""The sampling-period check and the "sampled" gains of a scenario (docs/PROTOCOL.md §7).
+
+The maths is agents/sampling.py; this module measures each plant's (Φ_i, Γ_i)
+by stepping its real FMU over one period h from its initial state (S2), and
+turns ρ into the one line `cosim validate`, `run`, `reference` and `sweep` print
+or refuse with.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from agents.protocol import basis_phi, make_basis
+from agents.sampling import (
+    LoopGains,
+    NetworkModel,
+    NotIdentifiable,
+    SampledPlant,
+    largest_stable,
+    loop_radius,
+    phi_norm2,
+    plant_from_impulse_response,
+    sampled_gains,
+)
+from orchestrator.errors import ScenarioError
+from orchestrator.scenario.model import PlantConfig, Scenario
+
+if TYPE_CHECKING:
+    from plant_fmu.adapter import PlantFMU
+
+# "sampled" gains (S7): c is half the largest stable c (a gain margin of 2, 6 dB), and the
+# sliding surface's pole λ at most a tenth of the sampling rate 1/h
+SAMPLED_GAIN_MARGIN = 2.0
+SAMPLED_LAMBDA_FRACTION = 0.1
+# the impulse of (S2) is scaled so that the state moves about this much [SI]: far above
+# rounding, far below where the plant's nonlinearity shows (central differences cancel its
+# second order)
+IMPULSE_STATE_SIZE = 1e-6
+
+
+@dataclass(frozen=True)
+class SamplingReport:
+    """The check's verdict on one scenario at its period."""
+
+    h: float
+    lam: float
+    c: float
+    radius: float
+    largest_c: float | None  # at this λ and h; None: no c is stable
+    largest_h: float | None = None  # when no c is stable: the largest h for these gains
+
+    @property
+    def stable(self) -> bool:
+        return self.radius < 1.0
+
+    def line(self) -> str:
+        verdict = "stable" if self.stable else "UNSTABLE"
+        text = (f"sampled loop at h = {self.h:g} s: spectral radius {self.radius:.6g} ({verdict}; "
+                f"c = {self.c:g}, lambda = {self.lam:g}")
+        if self.largest_c is None:
+            period = ("" if self.largest_h is None
+                      else f"; these gains are stable up to h = {self.largest_h:.3g} s")
+            return text + f"; no c is stable at this h, lambda and adaptation_gain{period})"
+        if math.isinf(self.largest_c):
+            return text + "; stable for every c)"
+        return text + f"; the largest stable c at this h and lambda is {self.largest_c:.4g})"
+
+
+def _impulse_response(plant: PlantFMU, start: object | None, reopen: Callable[[], PlantFMU],
+                      h: float, size: float) -> tuple[np.ndarray, PlantFMU]:
+    """∂x_{k+1}/∂u_0, k = 0..2, by central differences of two runs of the FMU from its initial
+    state: torque ±size over the first period, 0 over the next two (S2). The state is rewound
+    with the FMU's own get/set state (``start``), or, for an FMU without it, by a fresh instance."""
+    runs = []
+    for sign in (1.0, -1.0):
+        if start is not None:
+            plant.set_state(start)
+        elif plant.time != 0.0:
+            plant.close()
+            plant = reopen()
+        states = []
+        for u in (sign * size, 0.0, 0.0):
+            out = plant.do_step(u, h)
+            states.append((out.q, out.qd))
+        runs.append(np.asarray(states))
+    return (runs[0] - runs[1]) / (2.0 * size), plant
+
+
+def _measure(config: PlantConfig, h: float) -> tuple[SampledPlant, tuple[float, float]]:
+    """(Φ, Γ) of one plant at h and its initial state (q, qd), from its FMU (S2)."""
+    from plant_fmu.adapter import FMUError, PlantFMU
+
+    def reopen() -> PlantFMU:
+        return PlantFMU(config.fmu, config.mapping, config.parameters, config.structural_parameters,
+                        solver=config.solver, instance_name="sampling-check")
+
+    plant = reopen()
+    try:
+        initial = plant.outputs()
+        try:
+            start: object | None = plant.get_state()
+        except FMUError:
+            start = None
+        probe, plant = _impulse_response(plant, start, reopen, h, 1.0)
+        moved = float(np.max(np.abs(probe)))
+        size = IMPULSE_STATE_SIZE / moved if moved > 0 and math.isfinite(moved) else 1.0
+        response, plant = _impulse_response(plant, start, reopen, h, size)
+    finally:
+        plant.close()
+    return plant_from_impulse_response(response), (initial.q, initial.qd)
+
+
+# a sweep's points share their plants: measured once per plant and period in a process
+_MEASURED: dict[tuple[str, float], tuple[SampledPlant, tuple[float, float]]] = {}
+
+
+def measure_plant(config: PlantConfig, h: float) -> tuple[SampledPlant, tuple[float, float]]:
+    """Follower's (Φ, Γ) at its initial state over one period h, measured on its FMU (S2), and
+    that initial state."""
+    key = (repr((str(config.fmu), config.mapping, config.parameters, config.structural_parameters,
+                 config.solver)), h)
+    if key not in _MEASURED:
+        _MEASURED[key] = _measure(config, h)
+    return _MEASURED[key]
+
+
+def network_model(scenario: Scenario, h: float | None = None) -> NetworkModel:
+    """The network of (S5) for this scenario at period h (default: its own)."""
+    from plant_fmu.adapter import FMUError
+
+    h = scenario.h if h is None else h
+    plants = []
+    norms = []
+    for i in scenario.followers:
+        config = scenario.plant(i)
+        try:
+            plant, start = measure_plant(config, h)
+        except (FMUError, NotIdentifiable) as exc:
+            raise ScenarioError(f"{scenario.source}: simulation.sampling_check: plant of follower "
+                                f"{i} cannot be linearised at h = {h:g} s: {exc} (set "
+                                f"simulation.sampling_check = \"off\" to run unchecked)") from None
+        basis = make_basis(scenario.control.neurons, scenario.control.slope, scenario.seed, i,
+                           scenario.control.input_scale)
+        plants.append(plant)
+        norms.append(phi_norm2(basis_phi(basis, start)))
+    return NetworkModel(adjacency=scenario.graph.A, pinning=np.asarray(scenario.graph.pinning),
+                        lyapunov_weights=scenario.lyapunov_weights(), phi_norm2=np.asarray(norms),
+                        plants=tuple(plants))
+
+
+def loop_gains(scenario: Scenario, lam: float, c: float, h: float | None = None) -> LoopGains:
+    return LoopGains(c=c, lam=lam, kappa=scenario.control.kappa,
+                     adaptation_gain=scenario.control.adaptation_gain, h=scenario.h if h is None else h)
+
+
+def largest_period(scenario: Scenario, lam: float, c: float) -> float | None:
+    """The largest h below the scenario's at which these gains are stable, each plant measured
+    again at every h tried (halving, then bisecting to 2 %). None if none down to h/2¹⁰."""
+    def stable(h: float) -> bool:
+        return loop_radius(network_model(scenario, h), loop_gains(scenario, lam, c, h)) < 1.0
+
+    low = scenario.h
+    for _ in range(10):
+        low /= 2.0
+        if stable(low):
+            break
+    else:
+        return None
+    high = 2.0 * low
+    while high - low > 0.02 * low:
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if stable(middle) else (low, middle)
+    return low
+
+
+def sampling_report(scenario: Scenario) -> SamplingReport:
+    """ρ of the scenario's sampled loop with the gains in force, and the largest stable c."""
+    network = network_model(scenario)
+    lam, c = scenario.gains()
+    radius = loop_radius(network, loop_gains(scenario, lam, c))
+    largest = largest_stable(lambda c_try: loop_radius(network, loop_gains(scenario, lam, c_try)),
+                             max(c, 1.0))
+    period = None
+    if radius >= 1.0 and largest is None:  # no c helps: say which period these gains need
+        period = largest_period(scenario, lam, c)
+    return SamplingReport(h=scenario.h, lam=lam, c=c, radius=radius, largest_c=largest,
+                          largest_h=period)
+
+
+def check_sampling(scenario: Scenario) -> SamplingReport | None:
+    """simulation.sampling_check: "refuse" raises a ScenarioError (exit 2) when the sampled loop
+    is unstable; "warn" prints the line on stderr and goes on; "off" computes nothing."""
+    mode = scenario.simulation.sampling_check
+    if mode == "off":
+        return None
+    report = sampling_report(scenario)
+    if report.stable:
+        return report
+    advice = ('control.gains = "sampled" chooses gains for this period; '
+              'simulation.sampling_check = "warn" runs it anyway')
+    if mode == "refuse":
+        raise ScenarioError(f"{scenario.source}: simulation.sampling_check: {report.line()}; {advice}")
+    print(f"cosim: warning: {scenario.source}: {report.line()}; running anyway "
+          "(simulation.sampling_check = \"warn\")", file=sys.stderr, flush=True)
+    return report
+
+
+def resolve_sampled_gains(scenario: Scenario) -> Scenario:
+    """The scenario with control.gains = "sampled" resolved for its h (S7): λ, c and Π replaced
+    by the chosen ones, in every process alike (the FMUs step deterministically)."""
+    control = scenario.control
+    chosen = sampled_gains(network_model(scenario), loop_gains(scenario, control.lam, control.c),
+                           SAMPLED_GAIN_MARGIN, SAMPLED_LAMBDA_FRACTION)
+    if chosen is None:
+        raise ScenarioError(
+            f"{scenario.source}: control.gains = \"sampled\": no c is stable at h = {scenario.h:g} s "
+            f"with lambda = {min(control.lam, SAMPLED_LAMBDA_FRACTION / scenario.h):g} even without "
+            "adaptation: shorten the period")
+    resolved = dataclasses.replace(control, c=chosen.c, lam=chosen.lam,
+                                   adaptation_gain=chosen.adaptation_gain)
+    return dataclasses.replace(scenario, control=resolved)
