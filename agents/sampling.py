@@ -122,6 +122,8 @@ def closed_loop_matrix(network: NetworkModel, gains: LoopGains) -> np.ndarray:
 
 def spectral_radius(matrix: np.ndarray) -> float:
     """ρ(M) = max |eig M|; the sampled loop is stable when ρ < 1   (S6)."""
+    if not np.all(np.isfinite(matrix)):  # gains so large the map overflows: nothing is stable
+        return math.inf
     eigenvalues = np.linalg.eigvals(matrix)
     if not np.all(np.isfinite(eigenvalues)):
         return math.inf
@@ -130,7 +132,8 @@ def spectral_radius(matrix: np.ndarray) -> float:
 
 def loop_radius(network: NetworkModel, gains: LoopGains) -> float:
     """ρ of the sampled loop with these gains (S5, S6)."""
-    return spectral_radius(closed_loop_matrix(network, gains))
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is an answer here: ρ = inf
+        return spectral_radius(closed_loop_matrix(network, gains))
 
 
 def largest_stable(radius: Callable[[float], float], start: float, limit: float = 1.0,

@@ -34,6 +34,8 @@ def gains_report(scenario: Scenario) -> dict[str, Any]:
     """The gains in force and those of Theorem 1 (31)-(32), for every run."""
     lam, c = scenario.gains()
     report: dict[str, Any] = {"in_force": {"lambda": lam, "c": c}}
+    if scenario.control.gains == "sampled":  # Π is chosen for h too (docs/PROTOCOL.md §7)
+        report["in_force"]["adaptation_gain"] = scenario.control.adaptation_gain
     for form in ("corrected", "chapter"):
         tg = theorem_gains(scenario.graph, form)
         report[f"theorem_{form}_P"] = {

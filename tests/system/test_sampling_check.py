@@ -1,0 +1,151 @@
+"""The sampling-period check (docs/PROTOCOL.md §7) against what the simulation does.
+
+Each point is judged twice: by `cosim validate` (the check's verdict, with
+sampling_check = "warn" so that it reports instead of refusing) and by a real
+`cosim reference` run forced past the check (sampling_check = "off").
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+
+import pytest
+
+from orchestrator.trace.reader import TraceContents, iter_messages
+from tests.helpers.cosim import cosim
+
+pytestmark = pytest.mark.system
+
+DIVERGED_RAD = 100.0  # far beyond any tracking error, far below where doubles stop meaning anything
+RADIUS = re.compile(r"spectral radius (\S+) \((stable|UNSTABLE);")
+
+
+def run_diverged(trace: Path) -> bool:
+    """Whether a run left tracking for good: a non-finite state or max|q_i − q_0| > 100 rad.
+
+    The one place this test judges divergence: once runs end with their own `diverged`
+    outcome, this reads that instead.
+    """
+    leader: dict[int, float] = {}
+    followers: list[tuple[int, float]] = []
+    for topic, message in iter_messages(trace, TraceContents()):
+        parts = topic.split("/")
+        if topic.endswith("/leader/state"):
+            leader[message["step"]] = message["q"]
+        elif len(parts) == 5 and parts[2] == "plant" and parts[4] == "state":
+            followers.append((message["step"], message["q"]))
+    for step, q in followers:
+        if not math.isfinite(q) or abs(q - leader[step]) > DIVERGED_RAD:
+            return True
+    return False
+
+
+def _sets(sets: tuple[str, ...]) -> list[str]:
+    return [arg for kv in sets for arg in ("--set", kv)]
+
+
+def check_verdict(scenario: str, *sets: str) -> tuple[float, bool]:
+    """(ρ, stable) as `cosim validate` reports them for the scenario with these --set."""
+    done = cosim("validate", scenario, *_sets(sets), "--set", "simulation.sampling_check=warn")
+    found = RADIUS.search(done.stdout)
+    assert found, done.stdout
+    return float(found.group(1)), found.group(2) == "stable"
+
+
+def simulated_divergence(out: Path, scenario: str, *sets: str) -> bool:
+    """Whether `cosim reference`, forced past the check, diverges in 3 simulated seconds."""
+    done = cosim("reference", scenario, *_sets(sets), "--set", "simulation.sampling_check=off",
+                 "--duration", "3", "--out", str(out), check=False)
+    assert done.returncode in (0, 1), done.stderr  # 1: the run ended in a numerical fault
+    return run_diverged(out / "trace.mcap")
+
+
+# (scenario, h, c): c across the boundary the check puts at c ≈ 644 for `paper` at 1 ms, the
+# two nearest points within 5 % of it; and h on both sides of the boundary of `default`'s gains
+# (1.6 ms), away from the band 1.6-2.5 ms where the linearised loop is unstable but the run
+# settles into a bounded oscillation (docs/PROTOCOL.md §7).
+POINTS = [
+    ("paper", 0.001, 550.0), ("paper", 0.001, 620.0), ("paper", 0.001, 670.0), ("paper", 0.001, 750.0),
+    ("default", 0.001, 100.0), ("default", 0.0025, 100.0), ("default", 0.004, 100.0),
+]
+
+
+def test_the_check_predicts_which_runs_diverge(tmp_path: Path) -> None:
+    verdicts = []
+    for scenario, h, c in POINTS:
+        sets = (f"simulation.step={h}", f"control.c={c}")
+        radius, stable = check_verdict(scenario, *sets)
+        diverged = simulated_divergence(tmp_path / f"{scenario}-{h}-{c}", scenario, *sets)
+        verdicts.append((scenario, h, c, radius, stable, diverged))
+    assert {stable for *_, stable, _ in verdicts} == {True, False}, verdicts  # both sides sampled
+    for scenario, h, c, radius, stable, diverged in verdicts:
+        assert stable != diverged, (f"{scenario} at h = {h}, c = {c}: the check says rho = {radius} "
+                                    f"but the run {'diverged' if diverged else 'stayed bounded'}")
+
+
+def _one_line(done: object) -> str:
+    lines = done.stderr.strip().splitlines()  # type: ignore[attr-defined]
+    assert len(lines) == 1, lines
+    return lines[0]
+
+
+def test_an_unstable_period_is_refused_in_one_line_before_anything_starts(tmp_path: Path) -> None:
+    at_10ms = ("--set", "simulation.step=0.01", "--duration", "0.5")
+    for command, extra in (("validate", ()), ("reference", ("--out", str(tmp_path / "ref"))),
+                           ("run", ("--out", str(tmp_path / "run")))):
+        done = cosim(command, "default", *at_10ms, *extra, check=False)
+        assert done.returncode == 2, done.stderr
+        line = _one_line(done)
+        assert line.startswith(f"cosim {command}: ") and "simulation.sampling_check" in line
+        assert "spectral radius 3.33" in line and "UNSTABLE" in line
+        # no c helps at Π = 5000 and 10 ms: the line names the period these gains need
+        largest_h = float(re.search(r"stable up to h = (\S+) s", line).group(1))
+        assert 0.0012 < largest_h < 0.002
+    assert not (tmp_path / "ref" / "trace.mcap").exists()
+    assert not (tmp_path / "run" / "logs").exists()  # no child was started
+    done = cosim("sweep", "default", "--vary", "simulation.step=0.001,0.01", "--duration", "0.5",
+                 "--out", str(tmp_path / "sweep"), check=False)
+    assert done.returncode == 2 and "h = 0.01 s" in _one_line(done)
+    # where a smaller c is stable, the line names the largest: the edge the first test runs across
+    done = cosim("validate", "paper", "--set", "simulation.step=0.001", check=False)
+    largest_c = float(re.search(r"the largest stable c at this h and lambda is (\S+)\)",
+                                _one_line(done)).group(1))
+    assert 620 < largest_c < 670
+
+
+def test_warn_runs_anyway_and_off_says_nothing(tmp_path: Path) -> None:
+    at_10ms = ("default", "--set", "simulation.step=0.01", "--duration", "0.5")
+    done = cosim("reference", *at_10ms, "--set", "simulation.sampling_check=warn",
+                 "--out", str(tmp_path / "warn"), check=False)
+    assert done.returncode in (0, 1)  # it ran (1: it ended in a numerical fault)
+    warnings = [line for line in done.stderr.splitlines() if "spectral radius" in line]
+    assert len(warnings) == 1 and warnings[0].startswith("cosim: warning: ")
+    assert (tmp_path / "warn" / "trace.mcap").exists()
+    done = cosim("reference", *at_10ms, "--set", "simulation.sampling_check=off",
+                 "--out", str(tmp_path / "off"), check=False)
+    assert done.returncode in (0, 1) and "spectral radius" not in done.stderr + done.stdout
+    assert (tmp_path / "off" / "trace.mcap").exists()
+
+
+def test_the_shipped_scenarios_pass_the_check() -> None:
+    for scenario in sorted(p.stem for p in (Path(__file__).parents[2] / "scenarios").glob("*.toml")):
+        radius, stable = check_verdict(scenario)
+        assert stable and radius < 1.0, (scenario, radius)
+
+
+def test_sampled_gains_track_default_at_10_ms(tmp_path: Path) -> None:
+    """control.gains = "sampled": `default` at h = 10 ms, whose own gains diverge there, tracks
+    to under 0.05 rad over the last 5 s of 20 s."""
+    sets = ("--set", "simulation.step=0.01", "--set", "control.gains=sampled")
+    radius, stable = check_verdict("default", "simulation.step=0.01", "control.gains=sampled")
+    assert stable
+    cosim("reference", "default", *sets, "--duration", "20", "--out", str(tmp_path / "sampled"))
+    summary = json.loads((tmp_path / "sampled" / "summary.json").read_text())
+    assert summary["steady_state"] and summary["window"]["from_s"] == 15.0
+    assert summary["last_5s"]["max_abs_q_error"] < 0.05, summary["last_5s"]
+    in_force = summary["gains"]["in_force"]
+    assert in_force["c"] < 100.0 and in_force["lambda"] == 10.0  # chosen for h, not the file's
+    assert in_force["adaptation_gain"] < 5000.0
