@@ -85,17 +85,34 @@ def _impulse_response(plant: PlantFMU, start: object | None, reopen: Callable[[]
         elif plant.time != 0.0:
             plant.close()
             plant = reopen()
-        states = []
-        for u in (sign * size, 0.0, 0.0):
-            out = plant.do_step(u, h)
-            states.append((out.q, out.qd))
-        runs.append(np.asarray(states))
+        runs.append(np.asarray(_steps(plant, (sign * size, 0.0, 0.0), h)))
     return (runs[0] - runs[1]) / (2.0 * size), plant
+
+
+def _steps(plant: PlantFMU, torques: tuple[float, ...], h: float) -> list[tuple[float, float]]:
+    return [(out.q, out.qd) for out in (plant.do_step(u, h) for u in torques)]
+
+
+def _rewind_point(plant: PlantFMU, h: float) -> object | None:
+    """The FMU's initial state, if it can be rewound to it: the same three steps after
+    set_state must give the same states bit for bit (some FMUs return a state they cannot
+    take back, or take it back only in part). None: open a fresh instance for every run."""
+    from plant_fmu.adapter import FMUError
+
+    try:
+        start = plant.get_state()
+        first = _steps(plant, (1.0, 0.0, 0.0), h)
+        plant.set_state(start)
+        again = _steps(plant, (1.0, 0.0, 0.0), h)
+        plant.set_state(start)
+    except FMUError:
+        return None
+    return start if first == again else None
 
 
 def _measure(config: PlantConfig, h: float) -> tuple[SampledPlant, tuple[float, float]]:
     """(Φ, Γ) of one plant at h and its initial state (q, qd), from its FMU (S2)."""
-    from plant_fmu.adapter import FMUError, PlantFMU
+    from plant_fmu.adapter import PlantFMU
 
     def reopen() -> PlantFMU:
         return PlantFMU(config.fmu, config.mapping, config.parameters, config.structural_parameters,
@@ -104,10 +121,10 @@ def _measure(config: PlantConfig, h: float) -> tuple[SampledPlant, tuple[float, 
     plant = reopen()
     try:
         initial = plant.outputs()
-        try:
-            start: object | None = plant.get_state()
-        except FMUError:
-            start = None
+        start = _rewind_point(plant, h)
+        if start is None:
+            plant.close()
+            plant = reopen()
         probe, plant = _impulse_response(plant, start, reopen, h, 1.0)
         moved = float(np.max(np.abs(probe)))
         size = IMPULSE_STATE_SIZE / moved if moved > 0 and math.isfinite(moved) else 1.0
