@@ -42,7 +42,6 @@ PERIODS = (0.0005, 0.00075, 0.001, 0.0015, 0.002, 0.003, 0.004, 0.005, 0.0075, 0
            0.03, 0.05, 0.075, 0.1)
 REALTIME_LATENESS_FRACTION = 0.2  # sustainable: p99 lateness under 20 % of the period
 ZENOH_DEFAULT_RUNTIME = "(app: (worker_threads: 1))"  # zenoh's own default, stated (overrides ours)
-SLOW_PERIOD_GAINS = ["control.c=5.0", "control.lambda=1.0", "control.adaptation_gain=0.0"]
 
 
 # the plants' map with no truth output: the orchestrator then publishes no plant/<i>/truth
@@ -74,6 +73,17 @@ def _cosim_process(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
 
 
 
+def gains_for_period(scenario: Path, sets: list[str]) -> list[str]:
+    """--set of the gains control.gains = "sampled" chooses for the probe's period (docs/PROTOCOL.md
+    §7): the scenario's own diverge at the slower periods. Resolved once here and handed to every
+    process as numbers (repr: the same doubles), so that N agents do not each measure all N plants."""
+    from orchestrator.scenario import load
+
+    chosen = load(str(scenario), [*sets, "control.gains=sampled"]).control
+    return [f"control.c={chosen.c!r}", f"control.lambda={chosen.lam!r}",
+            f"control.adaptation_gain={chosen.adaptation_gain!r}"]
+
+
 def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "router", bare: bool = False,
              period: float | None = None, mesh: bool = False) -> dict[str, Any]:
     """One distributed run of ``steps`` steps; the orchestrator's own step timings.
@@ -91,10 +101,8 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
 
     h = period or 0.001
     sets = [f"simulation.step={h!r}"] if period else []
-    if period and period > 0.0015:
-        # the scenario's gains make the sampled loop diverge at slower periods; these keep it
-        # finite (it tracks poorly, which a pacing probe does not mind): same arithmetic per step
-        sets += SLOW_PERIOD_GAINS
+    if period:
+        sets += gains_for_period(scenario, sets)
     loaded = load(str(scenario), sets, duration=steps * h)
     followers = loaded.graph.followers
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"

@@ -39,3 +39,20 @@ def test_a_run_without_truth_messages_completes(tmp_path: Path, fmus: Path) -> N
     scenario.write_text(ring_with_chords(5, truth=False))
     assert "truth" not in scenario.read_text().split("[plants.default]")[1]
     assert lockstep(scenario, STEPS, tmp_path)["steps"] == STEPS
+
+
+def test_the_real_time_probe_runs_slow_periods_with_the_gains_chosen_for_them(
+        ring5: Path, tmp_path: Path) -> None:
+    """At 10 ms the scenario's own gains are refused by the sampling check; the probe's are
+    those of control.gains = "sampled", which pass it, and the paced run completes."""
+    from orchestrator.bench.measure import gains_for_period
+    from orchestrator.scenario import load
+    from orchestrator.scenario.sampling import sampling_report
+
+    at_10ms = ["simulation.step=0.01"]
+    assert not sampling_report(load(str(ring5), at_10ms)).stable
+    chosen = gains_for_period(ring5, at_10ms)
+    assert [kv.split("=")[0] for kv in chosen] == ["control.c", "control.lambda", "control.adaptation_gain"]
+    assert sampling_report(load(str(ring5), [*at_10ms, *chosen])).stable
+    result = lockstep(ring5, STEPS, tmp_path, period=0.01)
+    assert result["steps"] == STEPS
