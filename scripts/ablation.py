@@ -41,7 +41,10 @@ def run(name: str, out: Path, force: bool) -> dict:
     folder = out / name
     summary = folder / "summary.json"
     if force or not summary.exists():
-        command = [str(COSIM), "reference", scenario, "--out", str(folder), "--force"]
+        # "warn": some configurations compared here (theorem gains with Π = 5000) are ones the
+        # sampling check calls unstable (docs/PROTOCOL.md §7); the ablation runs them anyway
+        command = [str(COSIM), "reference", scenario, "--out", str(folder), "--force",
+                   "--set", "simulation.sampling_check=warn"]
         for override in overrides:
             command += ["--set", override]
         print("$", " ".join(command[1:]), file=sys.stderr, flush=True)

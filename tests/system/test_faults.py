@@ -130,7 +130,9 @@ def test_interrupted_run_stops_everything_and_finishes_the_trace(
 
 
 def test_unstable_gains_stop_within_one_step_naming_the_agent(tmp_path: Path, fmus: Path) -> None:
-    proc = start_run(tmp_path / "run", "fault-nan", "--set", "control.c=1e7", duration="5")
+    # deliberately unstable: past the sampling check (docs/PROTOCOL.md §7), which would refuse it
+    proc = start_run(tmp_path / "run", "fault-nan", "--set", "control.c=1e7",
+                     "--set", "simulation.sampling_check=off", duration="5")
     code, err = finish(proc, timeout=120)
     assert code == 1
     last = err.strip().splitlines()[-1]

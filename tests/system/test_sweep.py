@@ -77,8 +77,9 @@ def test_kept_traces_give_the_metrics_the_sweep_computed_in_memory(tmp_path: Pat
 
 
 def test_a_diverging_point_is_a_row_not_a_crash(tmp_path: Path, fmus: Path) -> None:
+    # deliberately unstable at c = 1e6: past the sampling check (docs/PROTOCOL.md §7)
     done = cosim("sweep", "default", "--vary", "control.c=100,1e6", "--duration", "0.3", "--jobs", "1",
-                 "--out", str(tmp_path))
+                 "--set", "simulation.sampling_check=off", "--out", str(tmp_path))
     rows = table(tmp_path).to_pylist()
     assert rows[0]["outcome"] == "ok"
     assert rows[1]["outcome"].startswith("diverged at step ")

@@ -397,7 +397,8 @@ def test_trace_metadata_holds_the_resolved_scenario(tmp_path: Path) -> None:
     from orchestrator.trace.reader import read_metadata
     from tests.helpers.cosim import make_trace
 
-    child = _write(tmp_path, 'extends = "default"\n[control]\nc = 50.0\n', "child.toml")
+    # c = 200: the sampling check refuses c = 50 at lambda = 7 (the weights' loop, docs/PROTOCOL.md §7)
+    child = _write(tmp_path, 'extends = "default"\n[control]\nc = 200.0\n', "child.toml")
     trace = make_trace(tmp_path / "run", "reference", str(child), "--duration", "0.05",
                        "--set", "control.lambda=7")
     assert read_metadata(trace)["scenario"] == load(str(child), overrides=["control.lambda=7"],
