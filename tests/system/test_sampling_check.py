@@ -149,3 +149,18 @@ def test_sampled_gains_track_default_at_10_ms(tmp_path: Path) -> None:
     in_force = summary["gains"]["in_force"]
     assert in_force["c"] < 100.0 and in_force["lambda"] == 10.0  # chosen for h, not the file's
     assert in_force["adaptation_gain"] < 5000.0
+
+
+def test_a_distributed_run_with_sampled_gains_equals_the_reference_bit_for_bit(tmp_path: Path) -> None:
+    """Every process resolves control.gains = "sampled" from the FMUs itself: the agents'
+    controls, and so every plant state, are those of the in-process reference exactly."""
+    from tests.helpers.cosim import plant_states
+
+    extra = ["--duration", "1", "--set", "simulation.step=0.01", "--set", "control.gains=sampled"]
+    cosim("reference", "default", *extra, "--out", str(tmp_path / "ref"))
+    cosim("run", "default", *extra, "--out", str(tmp_path / "run"))
+    reference = plant_states(tmp_path / "ref" / "trace.mcap")
+    assert len(reference) == 5 * 100
+    assert plant_states(tmp_path / "run" / "trace.mcap") == reference
+    in_force = json.loads((tmp_path / "run" / "summary.json").read_text())["gains"]["in_force"]
+    assert in_force == json.loads((tmp_path / "ref" / "summary.json").read_text())["gains"]["in_force"]
