@@ -21,7 +21,7 @@ from tests.system.test_trace_validity import empty_summary_offsets
 # The settings of a scenario that diverges: `default` sampled at 10 ms (it leaves the velocity
 # bound at step 7). Every test here takes them from this one place, so that a later check that
 # refuses such scenarios before they run can be told to let them run by adding its --set here.
-DIVERGING = ["--set", "simulation.step=0.01"]
+DIVERGING = ["--set", "simulation.step=0.01", "--set", "simulation.sampling_check=off"]
 DIVERGED_STEP = 7
 
 
