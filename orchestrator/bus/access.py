@@ -28,8 +28,10 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from bounded_files import MIB, FileRefused, open_regular
 from orchestrator.bus.topics import ACK_ROOT, ALIVE_ROOT, HELLO_ROOT, ROOT
 
+MAX_CREDENTIALS_BYTES = 1 * MIB  # the users file of 1000 followers is about 45 KiB
 NAME = re.compile(r"(orchestrator|leader|recorder|agent-[1-9][0-9]*)")
 # what every logged-in user may do anywhere under the run's keys: subscribe, and be delivered to
 _LISTEN = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
@@ -107,15 +109,21 @@ def access_control(names: Iterable[str], run_id: str = "*") -> dict[str, Any]:
 
 
 def _private_text(path: Path, what: str) -> str:
+    """The text of an owner-only regular file of at most MAX_CREDENTIALS_BYTES, checked on the
+    file that is read (a FIFO or /dev/zero is refused before a byte is read)."""
     try:
-        mode = path.stat().st_mode
-        text = path.read_text(encoding="utf-8")
+        with open_regular(path, MAX_CREDENTIALS_BYTES) as stream:
+            if os.fstat(stream.fileno()).st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+                raise CredentialsError(f"{what} {path}: readable by others than its owner "
+                                       f"(chmod 600 {path})")
+            data = stream.read(MAX_CREDENTIALS_BYTES + 1)
+        if len(data) > MAX_CREDENTIALS_BYTES:
+            raise FileRefused(path, "grew while it was read")
+        return data.decode("utf-8")
+    except FileRefused as exc:
+        raise CredentialsError(f"{what} {path}: {exc.reason}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise CredentialsError(f"{what} {path}: cannot read it ({exc})") from None
-    if mode & (stat.S_IRWXG | stat.S_IRWXO):
-        raise CredentialsError(f"{what} {path}: readable by others than its owner "
-                               f"(chmod 600 {path})")
-    return text
 
 
 def read_users(path: Path) -> dict[str, str]:

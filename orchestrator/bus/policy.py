@@ -18,6 +18,8 @@ import ssl
 from dataclasses import dataclass
 from pathlib import Path
 
+from bounded_files import MIB, read_regular
+
 # never leave the machine: a Unix socket or pipe is a file. (vsock/ is not here: it links a
 # virtual machine and its host, which are different machines to this policy.)
 LOCAL_SCHEMES = ("unixsock-stream", "unixpipe")
@@ -109,9 +111,9 @@ def check_tls_files(tls: TlsFiles) -> None:
     """Refuse files that are missing, unreadable, not PEM, or a key that does not match its certificate."""
     for option, path, marker in (("--tls-ca", tls.ca, "CERTIFICATE"), ("--tls-cert", tls.cert, "CERTIFICATE"),
                                  ("--tls-key", tls.key, "PRIVATE KEY")):
-        try:
-            text = path.read_text(errors="replace")
-        except OSError as exc:
+        try:  # a regular file of at most 1 MiB: a FIFO or /dev/zero is refused before reading
+            text = read_regular(path, MIB).decode(errors="replace")
+        except OSError as exc:  # bounded_files.FileRefused included
             raise EndpointRefused(f"{option} {path}: cannot read it ({exc.strerror or exc})") from None
         if f"{marker}-----" not in text:  # BEGIN CERTIFICATE, BEGIN [EC |RSA ]PRIVATE KEY
             raise EndpointRefused(f"{option} {path}: not a PEM {marker.lower()}")

@@ -14,6 +14,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from bounded_files import FileRefused, open_regular
 from orchestrator.cli.common import make_folder, writable_file
 from orchestrator.cli.report import format_report, print_error
 from orchestrator.errors import EXIT_DAMAGED, UsageError
@@ -23,12 +24,16 @@ PLOT_FOLDER = "figures"  # `cosim plot` without --out: next to the trace, in its
 
 
 def check_trace(path: Path) -> None:
-    """One-line UsageError unless `path` is an MCAP file."""
-    if not path.is_file():
+    """One-line UsageError unless `path` is an MCAP file (a regular file: a FIFO would block
+    every reader after this one, /dev/zero never end)."""
+    if not path.exists():
         raise UsageError(f"{path}: no such trace")
-    with open(path, "rb") as stream:
-        if stream.read(len(MAGIC)) != MAGIC:
-            raise UsageError(f"{path}: not an MCAP file")
+    try:
+        with open_regular(path, None) as stream:
+            if stream.read(len(MAGIC)) != MAGIC:
+                raise UsageError(f"{path}: not an MCAP file")
+    except FileRefused as exc:
+        raise UsageError(f"{exc} (a trace is an MCAP file)") from None
 
 
 def damaged_exit(command: str, path: Path, note: str | None, code: int = 0) -> int:
@@ -140,8 +145,7 @@ def cmd_filter(args: argparse.Namespace) -> int:
 def cmd_plot(args: argparse.Namespace) -> int:
     from orchestrator.trace.figures import plot_trace
 
-    if not args.trace.exists():
-        raise UsageError(f"{args.trace}: no such trace")
+    check_trace(args.trace)
     from orchestrator.trace.series import read_trace
 
     out = args.out if args.out is not None else args.trace.parent / PLOT_FOLDER

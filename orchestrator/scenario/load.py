@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.graph import Graph, GraphError, check_spanning_tree
+from bounded_files import MIB, read_regular
 from orchestrator.errors import ScenarioError
 from orchestrator.scenario.defaults import (
     CHOICES,
@@ -32,6 +33,8 @@ MAX_FOLLOWERS = 1000  # each one an OS process with its own Zenoh session
 MAX_NEURONS = 100_000  # per follower; each step is O(neurons)
 MAX_DELAY_STEPS = 2**31  # the jitter is drawn as a 64-bit integer; no run is this long
 MAX_STEP_DEADLINE_S = 86_400.0  # a day; wait timeouts overflow far beyond
+MAX_SCENARIO_BYTES = 1 * MIB  # the largest shipped scenario is 2 KiB; /dev/zero never ends
+MAX_NESTING = 16  # tables and arrays inside each other; the defaults go 4 deep (graph.edges)
 
 
 def resolve_path(name_or_path: str | None) -> Path:
@@ -54,14 +57,55 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     if "=" not in text:
         raise ScenarioError(f"--set {text}: expected key=value")
     key, raw = text.split("=", 1)
-    try:
-        value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw
+    value = parse_toml_value(raw, f"--set {text}")
     parts = [p for p in key.strip().split(".") if p]
     if not parts:
         raise ScenarioError(f"--set {text}: empty key")
     return parts, value
+
+
+def nesting_depth(value: Any) -> int:
+    """How many tables and arrays deep VALUE goes, without recursion (a hostile file nests 10**5)."""
+    deepest, stack = 0, [(value, 0)]
+    while stack:
+        item, depth = stack.pop()
+        if isinstance(item, dict | list):
+            depth += 1
+            deepest = max(deepest, depth)
+            stack.extend((v, depth) for v in (item.values() if isinstance(item, dict) else item))
+    return deepest
+
+
+def _check_nesting(source: str, document: Any) -> None:
+    if nesting_depth(document) > MAX_NESTING:
+        raise ScenarioError(f"{source}: tables and arrays nested more than {MAX_NESTING} deep; "
+                            "no scenario key holds that")
+
+
+def parse_toml(text: str, source: str) -> dict[str, Any]:
+    """TOML text as a table, refused in one line if it is not TOML or nests too deep (tomllib
+    recurses once per level: 1000 arrays deep end in RecursionError)."""
+    try:
+        document = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{source}: tables and arrays nested more than {MAX_NESTING} deep; "
+                            "no scenario key holds that") from None
+    _check_nesting(source, document)
+    return document
+
+
+def parse_toml_value(raw: str, source: str) -> Any:
+    """The value of `--set key=RAW` or `--vary key=RAW`: read as TOML, else as a string."""
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        return raw
+    except RecursionError:
+        raise ScenarioError(f"{source}: nested more than {MAX_NESTING} deep") from None
+    _check_nesting(source, value)
+    return value
 
 
 def _is_number(value: Any) -> bool:
@@ -314,14 +358,13 @@ def read_document(path: Path, extended_by: tuple[Path, ...] = ()) -> dict[str, A
         chain = " -> ".join(p.name for p in (*extended_by, path.resolve()))
         raise ScenarioError(f"{source}: extends itself ({chain})")
     try:
-        raw = tomllib.loads(path.read_bytes().decode("utf-8"))
+        text = read_regular(path, MAX_SCENARIO_BYTES).decode("utf-8")  # a FIFO or /dev/zero: refused
     except UnicodeDecodeError as exc:  # TOML is UTF-8; Latin-1 and UTF-16 files end here
         raise ScenarioError(f"{source}: not UTF-8 text (byte {exc.start}); save the scenario "
                             "as UTF-8") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
-    except OSError as exc:
+    except OSError as exc:  # bounded_files.FileRefused included
         raise ScenarioError(f"{source}: cannot read: {exc.strerror}") from None
+    raw = parse_toml(text, source)
     parent = raw.pop("extends", None)
     _check_keys(source, raw, DEFAULTS, "")
     _resolve_fmus(raw, path.absolute().parent)

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import itertools
 import json
-import tomllib
 from dataclasses import dataclass
 from decimal import Decimal, InvalidOperation
 from typing import Any
 
 from orchestrator.errors import UsageError
+from orchestrator.scenario.load import parse_toml_value
 
 SEED_KEY = "simulation.seed"  # set by --seeds, never varied
 
@@ -57,10 +57,7 @@ def _scalar(text: str, where: str) -> Any:
     text = text.strip()
     if not text:
         raise UsageError(f"--vary {where}: an empty value")
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text  # a bare word, e.g. gilbert_elliott
+    return parse_toml_value(text, f"--vary {where}")  # a bare word (gilbert_elliott) stays a string
 
 
 def _number(text: str, where: str) -> Decimal:
