@@ -15,18 +15,16 @@ from __future__ import annotations
 import ctypes
 import itertools
 import math
-import shutil
-import tempfile
 import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import fmpy
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Model, FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 from fmpy.fmi3 import FMU3Model, FMU3Slave
 
+from plant_fmu.archive import instance_folder, remove_instance
 from plant_fmu.errors import FMUError
 from plant_fmu.exchange import ExchangeStepper
 from plant_fmu.validate import ROLES, Element, Plan, check_fmu, plan_fmu
@@ -126,7 +124,8 @@ class PlantFMU:
         self._states: dict[int, Any] = {}
         self._next_key = 0
         self._t = float(start_time)
-        self._unzip_dir = tempfile.mkdtemp(prefix="plant_fmu_")
+        # links into this process's one unpacked copy of the FMU, and binaries of its own
+        self._unzip_dir = str(instance_folder(plan.path))
         self._fmu: FMU2Slave | FMU3Slave | FMU2Model | FMU3Model | None = None
         self._stepper: ExchangeStepper | None = None  # model exchange only
         try:
@@ -158,7 +157,6 @@ class PlantFMU:
     def _open(self, instance_name: str) -> None:
         md = self._plan.model_description
         try:
-            fmpy.extract(str(self._path), unzipdir=self._unzip_dir)
             if self._plan.model_exchange:
                 cls = FMU3Model if self._fmi3 else FMU2Model
             else:
@@ -430,7 +428,7 @@ class PlantFMU:
                 fmu.freeInstance()
             except Exception:
                 pass
-        shutil.rmtree(self._unzip_dir, ignore_errors=True)
+        remove_instance(Path(self._unzip_dir))
 
     def __enter__(self) -> PlantFMU:
         return self

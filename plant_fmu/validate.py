@@ -16,6 +16,7 @@ from typing import Any
 import fmpy
 from fmpy.model_description import ModelDescription, ModelVariable
 
+from plant_fmu.archive import check_archive, open_fmu
 from plant_fmu.errors import FMUError
 from plant_fmu.exchange import SolverSettings
 from plant_fmu.values import FLOAT_TYPES, SETTABLE_TYPES, ValueProblem, describe, typed_value
@@ -58,19 +59,9 @@ def _names(md: ModelDescription, limit: int = 20) -> str:
 
 
 def read_description(path: Path) -> ModelDescription:
-    if not path.exists():
-        raise FMUError(f"{path}: FMU file not found")
-    if not path.is_file():
-        raise FMUError(f"{path}: not a file")
-    if not zipfile.is_zipfile(path):
-        raise FMUError(f"{path}: not an FMU (not a zip archive)")
+    check_archive(path)  # a regular file, every member safe to unpack, the unpacked size capped
     try:
-        with zipfile.ZipFile(path) as zf:
-            if "modelDescription.xml" not in zf.namelist():
-                raise FMUError(f"{path}: not an FMU (no modelDescription.xml in the archive)")
         return fmpy.read_model_description(str(path), validate=False)
-    except FMUError:
-        raise
     except Exception as e:  # fmpy raises bare Exceptions and lxml errors
         reason = " ".join(str(e).split()) or type(e).__name__
         raise FMUError(f"{path}: cannot read modelDescription.xml: {reason}") from e
@@ -197,7 +188,7 @@ def _check_binary(path: Path, model_identifier: str, major: int) -> None:
     their platform folders differently: linux64, x86_64-linux)."""
     folder = fmpy.platform if major == 2 else fmpy.platform_tuple
     wanted = f"binaries/{folder}/{model_identifier}{fmpy.sharedLibraryExtension}"
-    with zipfile.ZipFile(path) as zf:
+    with open_fmu(path) as stream, zipfile.ZipFile(stream) as zf:
         names = zf.namelist()
     if wanted not in names:
         present = sorted({n.split("/")[1] for n in names
