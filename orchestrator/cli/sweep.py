@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 from pathlib import Path
 from typing import Any
 
 from orchestrator.cli.report import print_error
-from orchestrator.errors import EXIT_FAILED, interrupted_exit_code
+from orchestrator.errors import EXIT_FAILED, UsageError, interrupted_exit_code
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -20,7 +21,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                            args.duration, args.metrics_window, args.mode, args.out.absolute(),
                            jobs=args.jobs, scheduler=args.scheduler, keep_traces=args.keep_traces)
     refuse_bad_request(request)
-    outcome = run_sweep(request)
+    try:
+        outcome = run_sweep(request)
+    except OSError as exc:  # the journal, the tables, sweep.json: a full disk, mostly
+        print_error("sweep", write_failure(args.out, exc))
+        return EXIT_FAILED
     counts = ", ".join(f"{n} {kind}" for kind, n in sorted(outcome.counts.items())) or "none finished"
     print(f"{outcome.done}/{outcome.total} points in the table ({counts}); "
           f"{outcome.ran} run now in {outcome.wall_s:.1f} s")
@@ -28,7 +33,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         speed = f"{60 * outcome.ran / outcome.wall_s:.2f} points per minute"
         # not after an interrupt: the wall time then holds the points that were cut short
         whole = args.scheduler is None and outcome.interrupt is None
-        overhead = overhead_fraction(outcome, args.jobs) if whole else None
+        overhead = overhead_fraction(outcome, outcome.jobs) if whole else None
         print(speed + (f", sweep overhead {100 * overhead:.1f} % of the pool's time"
                        if overhead is not None else ""))
     print(f"results: {args.out / PARQUET_FILE}, {args.out / CSV_FILE}")
@@ -39,13 +44,26 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return EXIT_FAILED if outcome.counts.get("error") else 0
 
 
+def write_failure(out: Path, exc: OSError) -> str:
+    """The one line of a sweep that could not write into its folder; what it had recorded stays."""
+    full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
+    return (f"{'disk full' if full else 'cannot write'}: {exc.filename or out} ({exc.strerror or exc}); "
+            "the points already recorded are kept, and the same command resumes the sweep once it "
+            "can write again")
+
+
 def cmd_plot_sweep(args: argparse.Namespace) -> int:
     from orchestrator.sweep.plot import plot_sweep, summary_table
 
     if args.summary:
         print("\n".join(summary_table(args.folder, args.metric)))
         return 0
-    for path in plot_sweep(args.folder, args.out, threshold=args.threshold, metric=args.metric):
+    from orchestrator.cli.common import make_folder
+
+    if not args.folder.is_dir():
+        raise UsageError(f"{args.folder}: not a folder (give the sweep's --out folder)")
+    out = make_folder(args.out) if args.out is not None else make_folder(args.folder, "the sweep's folder")
+    for path in plot_sweep(args.folder, out, threshold=args.threshold, metric=args.metric):
         print(path)
     return 0
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 from dataclasses import dataclass
 from decimal import Decimal, InvalidOperation
 from typing import Any
@@ -18,6 +19,9 @@ from orchestrator.errors import UsageError
 from orchestrator.scenario.load import parse_toml_value
 
 SEED_KEY = "simulation.seed"  # set by --seeds, never varied
+# A sweep's points are each checked (a scenario load) before any runs, and each run takes
+# seconds at least: 10,000 points is hours of runs already; more is refused before any is made.
+MAX_POINTS = 10_000
 
 
 @dataclass(frozen=True)
@@ -81,6 +85,9 @@ def parse_range(text: str, where: str) -> list[int | float]:
         raise UsageError(f"--vary {where}: the step {step} goes away from STOP {stop} "
                          f"(wrong sign: the range is empty)")
     count = int((stop - start) / step) + 1
+    if count > MAX_POINTS:  # refused before a value is made: 1:1e12:1 would fill the memory
+        raise UsageError(f"--vary {where}: {count} values, more than the {MAX_POINTS} points a sweep "
+                         "may have; take a coarser STEP")
     whole = all("." not in p and "e" not in p.lower() for p in parts)
     values = [start + i * step for i in range(count)]
     return [int(v) for v in values] if whole else [float(v) for v in values]
@@ -123,8 +130,18 @@ def parse_axes(texts: list[str]) -> list[Axis]:
     return axes
 
 
+def point_count(axes: list[Axis], seeds: list[int]) -> int:
+    return math.prod(len(axis.values) for axis in axes) * len(seeds)
+
+
 def points(axes: list[Axis], seeds: list[int]) -> list[Point]:
-    """Every combination of the axes' values, each for every seed; in a fixed order."""
+    """Every combination of the axes' values, each for every seed; in a fixed order. At most
+    MAX_POINTS: more is refused in one line, before any point is made."""
+    count = point_count(axes, seeds)
+    if count > MAX_POINTS:
+        sizes = " x ".join(str(len(axis.values)) for axis in axes)
+        raise UsageError(f"--vary, --seeds: {sizes} values x {len(seeds)} seeds = {count} points, more "
+                         f"than the {MAX_POINTS} a sweep may have")
     grid = []
     for combination in itertools.product(*(axis.values for axis in axes)):
         values = tuple((key, value) for axis, entry in zip(axes, combination, strict=True)

@@ -15,16 +15,20 @@ import statistics
 from pathlib import Path
 from typing import Any
 
+from bounded_files import read_regular
 from orchestrator.errors import UsageError
-from orchestrator.sweep.table import COLUMN_LABELS, SPEC_FILE, read_table
+from orchestrator.sweep.table import COLUMN_LABELS, MAX_SPEC_BYTES, SPEC_FILE, read_table
 
 
 def _axes_of(folder: Path) -> list[list[str]]:
     try:
-        spec = json.loads((folder / SPEC_FILE).read_text())
-    except (OSError, ValueError):
+        spec = json.loads(read_regular(folder / SPEC_FILE, MAX_SPEC_BYTES))
+        axes = [list(axis["keys"]) for axis in spec["vary"]]
+    except (OSError, ValueError, KeyError, TypeError):  # bounded_files.FileRefused included
         raise UsageError(f"{folder}: no readable {SPEC_FILE} (not a sweep folder)") from None
-    return [axis["keys"] for axis in spec["vary"]]
+    if not all(isinstance(key, str) for keys in axes for key in keys):
+        raise UsageError(f"{folder}: {SPEC_FILE} names no varied keys (not a sweep folder)")
+    return axes
 
 
 def _label(keys: list[str]) -> str:
@@ -75,6 +79,10 @@ def _cells(rows: list[dict[str, Any]], axes: list[list[str]], metric: str) -> di
 def _read(folder: Path, metric: str) -> tuple[list[dict[str, Any]], list[list[str]]]:
     rows = read_table(folder)
     axes = _axes_of(folder)
+    missing = sorted({key for keys in axes for key in keys} - set(rows[0]))
+    if missing:
+        raise UsageError(f"{folder}: the table has no column {', '.join(missing)}, which {SPEC_FILE} "
+                         "says was varied")
     if metric not in rows[0]:
         raise UsageError(f"--metric {metric}: not a column of the table "
                          f"(columns: {', '.join(k for k in rows[0] if k != 'links')})")
@@ -107,8 +115,7 @@ def plot_sweep(folder: Path, out: Path | None = None, threshold: float | None = 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    out = out or folder
-    out.mkdir(parents=True, exist_ok=True)
+    out = out or folder  # made and shown writable by the command line (--out)
     cells = _cells(rows, axes, metric)
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
     if len(axes) == 1:
@@ -118,8 +125,12 @@ def plot_sweep(folder: Path, out: Path | None = None, threshold: float | None = 
     ax.set_title(f"{folder.name}: {metric}, median over seeds", fontsize=10)
     fig.tight_layout()
     path = out / f"sweep-{metric}.png"
-    fig.savefig(path)
-    plt.close(fig)
+    try:
+        fig.savefig(path)
+    except OSError as exc:  # a folder named like the figure, a full disk
+        raise UsageError(f"{path}: cannot write the figure ({exc.strerror or exc})") from None
+    finally:
+        plt.close(fig)
     return [path]
 
 

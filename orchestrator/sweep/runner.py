@@ -25,6 +25,7 @@ from orchestrator.sweep.table import Journal, prepare_folder, read_journal, writ
 
 TIMING_FILE = "timing.json"
 TABLES_EVERY_S = 5.0
+CHECKING_SAID_FROM = 1000  # points; fewer are checked in a few seconds at most
 
 
 @dataclass(frozen=True)
@@ -50,21 +51,27 @@ class SweepOutcome:
     counts: dict[str, int] = field(default_factory=dict)  # ok / diverged / error, of the whole table
     wall_s: float = 0.0
     run_s: float = 0.0  # the points' own simulation time, summed
+    jobs: int = 1  # the local pool's processes (--jobs, capped at the usable CPUs and the points)
     interrupt: BaseException | None = None
 
 
 def check_points(request: SweepRequest, grid: list[Point]) -> tuple[str, str | None]:
     """Load every point's scenario (the checks of `cosim run`): the scenario file, absolute, and
     a warning if some points are too short for their metrics window."""
-    from orchestrator.scenario import load
+    from orchestrator.scenario import load, resolve_path
+    from orchestrator.scenario.load import read_document
     from orchestrator.scenario.plants import check_plants
 
     source = ""
     transient = []  # (duration, window) of the points no longer than their metrics window
+    document = read_document(resolve_path(request.scenario))  # read and parsed once, not per point
+    if len(grid) >= CHECKING_SAID_FROM:  # a few ms each: say why nothing else shows yet
+        print(f"cosim sweep: checking the scenario of each of the {len(grid)} points before any runs",
+              file=sys.stderr, flush=True)
     for point in grid:
         try:
             scenario = load(request.scenario, [*request.overrides, *point.overrides()], request.duration,
-                            point.seed, None, request.metrics_window)
+                            point.seed, None, request.metrics_window, document=document)
         except ScenarioError as exc:
             given = set(point.overrides())
             message = str(exc)
@@ -119,6 +126,10 @@ def _run(request: SweepRequest, grid: list[Point], source: str, client: Any) -> 
                      request.mode, str(trace_folder(request.out, i)) if request.keep_traces else None)
             for i in order if grid[i].key not in done]
     outcome = SweepOutcome(total=len(grid), done=len(grid) - len(jobs), ran=0)
+    if client is None:
+        outcome.jobs, note = engines.pool_size(request.jobs, len(jobs))
+        if note:
+            print(note, file=sys.stderr, flush=True)
     journal = Journal(request.out)
     progress = Progress(len(grid), outcome.done)
     timings: list[dict[str, float]] = []
@@ -143,7 +154,7 @@ def _run(request: SweepRequest, grid: list[Point], source: str, client: Any) -> 
         if client is not None:
             engines.run_dask(jobs, client, on_done)
         else:
-            engines.run_local(jobs, request.jobs, on_done)
+            engines.run_local(jobs, outcome.jobs, on_done)
     except KeyboardInterrupt as interrupt:  # Ctrl-C, or SIGTERM (errors.Terminated)
         outcome.interrupt = interrupt
     finally:
@@ -184,7 +195,7 @@ def run_order(grid: list[Point]) -> list[int]:
 def _write_timing(request: SweepRequest, outcome: SweepOutcome, timings: list[dict[str, float]]) -> None:
     """How long this run of the command took, and how much of it the points' simulations."""
     outcome.run_s = sum(t.get("run_s", 0.0) for t in timings)
-    record = {"engine": f"dask {request.scheduler}" if request.scheduler else f"local, {request.jobs} jobs",
+    record = {"engine": f"dask {request.scheduler}" if request.scheduler else f"local, {outcome.jobs} jobs",
               "mode": request.mode, "points_run": outcome.ran, "wall_s": outcome.wall_s,
               "points_per_minute": 60 * outcome.ran / outcome.wall_s if outcome.wall_s else None,
               "run_s": outcome.run_s,  # the simulations alone (reference: without the metrics)

@@ -15,6 +15,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from bounded_files import MIB, FileRefused, open_regular, read_regular
 from orchestrator.errors import UsageError
 from orchestrator.sweep.grid import Point
 
@@ -22,6 +23,9 @@ SPEC_FILE = "sweep.json"
 JOURNAL_FILE = "points.jsonl"
 PARQUET_FILE = "results.parquet"
 CSV_FILE = "results.csv"
+MAX_SPEC_BYTES = 1 * MIB  # sweep.json: the command's arguments
+MAX_JOURNAL_BYTES = 1024 * MIB  # points.jsonl: about 2 KiB a point, at most MAX_POINTS points
+MAX_TABLE_BYTES = 1024 * MIB  # results.parquet, read whole by plot-sweep
 
 # The columns after the varied keys and the seed, and where each comes from in the
 # metrics of `orchestrator.trace.metrics` (the window is simulation.metrics_window, 5 s).
@@ -55,39 +59,80 @@ COLUMN_LABELS = {
 
 
 def prepare_folder(out: Path, spec: dict[str, Any]) -> None:
-    """Make the folder, or check it holds this very sweep; one line if not."""
+    """Make the folder, or check it holds this very sweep; one line if not.
+
+    sweep.json is written whole or not at all (a partial file renamed into place), so a sweep
+    that stopped at its start (a full disk) leaves a folder the same command starts again in;
+    a sweep.json left empty or cut short by an older cosim, with no point recorded, is
+    written again rather than refused."""
     path = out / SPEC_FILE
-    if path.exists():
+    if out.is_dir():  # what a start that failed while writing sweep.json may have left
+        (out / f".{SPEC_FILE}.partial").unlink(missing_ok=True)
+    if path.exists() and not _started_without_points(out):
         try:
-            held = json.loads(path.read_text())
-        except (OSError, ValueError) as exc:
+            held = json.loads(read_regular(path, MAX_SPEC_BYTES))
+        except (OSError, ValueError) as exc:  # bounded_files.FileRefused included
             raise UsageError(f"--out {out}: {SPEC_FILE} cannot be read ({exc})") from None
         if held != spec:
             differ = sorted(k for k in set(held) | set(spec) if held.get(k) != spec.get(k))
             raise UsageError(f"--out {out}: holds a different sweep (its {', '.join(differ)} differ); "
                              f"give another --out, or the same command as before to resume it")
         return
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+    if out.exists() and (not out.is_dir() or any(p.name != SPEC_FILE for p in out.iterdir())):
         raise UsageError(f"--out {out}: exists and holds something other than a sweep")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UsageError(f"--out {out}: cannot make this folder ({exc.strerror or exc})") from None
-    path.write_text(json.dumps(spec, indent=1) + "\n")
+    write_whole(path, json.dumps(spec, indent=1) + "\n")
+
+
+def _started_without_points(out: Path) -> bool:
+    """A sweep.json that does not parse, in a folder with no point recorded: a start that failed
+    while writing it (a full disk), not another sweep."""
+    try:
+        json.loads(read_regular(out / SPEC_FILE, MAX_SPEC_BYTES))
+        return False
+    except (OSError, ValueError):
+        journal = out / JOURNAL_FILE
+        return not journal.exists() or journal.stat().st_size == 0
+
+
+def write_whole(path: Path, text: str) -> None:
+    """PATH holding TEXT, or (on any error: a full disk) left as it was, with no partial file."""
+    partial = path.with_name(f".{path.name}.partial")
+    try:
+        with open(partial, "w") as out:
+            out.write(text)
+            out.flush()
+            os.fsync(out.fileno())
+        partial.replace(path)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
 
 
 def read_journal(out: Path) -> dict[str, dict[str, Any]]:
-    """The finished points by key; a last line cut short by an interrupt is left out."""
+    """The finished points by key. A last line cut short (SIGKILL, a full disk) is cut off the
+    file here, so that the next record starts on a line of its own instead of joining it."""
     done: dict[str, dict[str, Any]] = {}
     path = out / JOURNAL_FILE
     if not path.exists():
         return done
-    for line in path.read_text().splitlines():
+    try:
+        data = read_regular(path, MAX_JOURNAL_BYTES)
+    except OSError as exc:  # bounded_files.FileRefused included
+        raise UsageError(f"--out {out}: {JOURNAL_FILE} cannot be read ({exc.strerror or exc})") from None
+    whole = data.rfind(b"\n") + 1  # the torn tail after the last newline, if any
+    if whole < len(data):
+        os.truncate(path, whole)
+    for line in data[:whole].decode(errors="replace").splitlines():
         try:
             record = json.loads(line)
         except ValueError:
             continue
-        done[record["key"]] = record
+        if isinstance(record, dict) and isinstance(record.get("key"), str):
+            done[record["key"]] = record
     return done
 
 
@@ -150,16 +195,34 @@ def write_tables(out: Path, grid: list[Point], done: dict[str, dict[str, Any]]) 
     table = pa.Table.from_pylist(rows)
     for name, write in ((PARQUET_FILE, pq.write_table), (CSV_FILE, pacsv.write_csv)):
         partial = out / f".{name}.partial"
-        write(table, partial)
-        partial.replace(out / name)  # never a half-written table, even if interrupted here
+        try:
+            write(table, partial)
+            partial.replace(out / name)  # never a half-written table, even if interrupted here
+        except BaseException:
+            partial.unlink(missing_ok=True)  # a full disk: leave no partial table behind
+            raise
     return len(rows)
 
 
 def read_table(out: Path) -> list[dict[str, Any]]:
-    """The rows of DIR/results.parquet, for `cosim plot-sweep`."""
+    """The rows of DIR/results.parquet, for `cosim plot-sweep`: one line if it is not a regular
+    file of at most MAX_TABLE_BYTES, not a parquet table, or one with no rows or no outcome."""
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
     path = out / PARQUET_FILE
     if not path.exists():
         raise UsageError(f"{out}: no {PARQUET_FILE} (not a sweep folder, or no point finished yet)")
-    return pq.read_table(path).to_pylist()
+    try:
+        with open_regular(path, MAX_TABLE_BYTES) as stream:
+            rows = pq.read_table(stream).to_pylist()
+    except FileRefused as exc:
+        raise UsageError(f"{exc} (a sweep's table is a parquet file)") from None
+    except (pa.ArrowException, OSError, ValueError) as exc:  # a damaged or foreign file
+        reason = " ".join(str(exc).split())[:200]
+        raise UsageError(f"{path}: not a readable parquet table ({reason})") from None
+    if not rows:
+        raise UsageError(f"{path}: the table has no rows (no point finished yet)")
+    if not all(isinstance(row.get("outcome"), str) for row in rows):
+        raise UsageError(f"{path}: not a sweep's table (no text column 'outcome')")
+    return rows
