@@ -413,16 +413,18 @@ def load(
     seed: int | None = None,
     loss: float | None = None,
     metrics_window: float | None = None,
+    document: dict[str, Any] | None = None,
 ) -> Scenario:
     """Read, merge with the defaults, apply overrides, check, resolve.
 
     The shortcut arguments each set one key, over the file and --set: `duration` and
     `metrics_window` their simulation.* key, `seed` simulation.seed, and `loss` the p of
-    every Bernoulli link (`_apply_loss`).
+    every Bernoulli link (`_apply_loss`). ``document``: the file's `read_document`, read once
+    by a caller that loads it many times (a sweep's points); it is not changed here.
     """
     path = resolve_path(name_or_path)
     source = str(path)
-    data = merge(DEFAULTS, read_document(path))
+    data = merge(DEFAULTS, read_document(path) if document is None else document)
     for text in overrides or []:
         keys, value = parse_override(text)
         patch: dict[str, Any] = {}
