@@ -24,6 +24,7 @@ from orchestrator.scenario.defaults import (
     FREE_TABLES,
     LINK_KEYS,
     PLANT_KEYS,
+    REPO_ROOT,
     SCENARIO_DIR,
     merge,
 )
@@ -384,7 +385,34 @@ def read_document(path: Path, extended_by: tuple[Path, ...] = ()) -> dict[str, A
             parent_path = resolve_path(parent)
         except ScenarioError as exc:
             raise ScenarioError(f"{source}: extends: {exc}") from None
-    return merge(read_document(parent_path, (*extended_by, path.resolve())), raw)
+    base = read_document(parent_path, (*extended_by, path.resolve()))
+    _forget_swapped_plants(base, raw)
+    return merge(base, raw)
+
+
+FMU_OWNED = ("parameters", "structural_parameters", "map")  # a plant's keys that name its FMU's variables
+
+
+def _effective_fmu(plants: dict[str, Any], name: str) -> str:
+    """The FMU plant table ``name`` runs: its own, else the default table's, else the built-in."""
+    fmu = (plants.get(name) or {}).get("fmu") or (plants.get("default") or {}).get("fmu") \
+        or DEFAULTS["plants"]["default"]["fmu"]
+    return os.path.realpath(REPO_ROOT / fmu)  # an absolute path stays itself, links followed
+
+
+def _forget_swapped_plants(base: dict[str, Any], over: dict[str, Any]) -> None:
+    """Where ``over`` (a file that extends ``base``) gives a plant another FMU, drop the
+    parameters, structural parameters and map that ``base`` wrote for the FMU it had: they name
+    that FMU's variables, and TOML cannot delete a key. This holds for a plant table that names
+    the new FMU itself and for one that had the default's, when ``over`` changes the default's."""
+    base_plants, over_plants = base.get("plants") or {}, over.get("plants") or {}
+    if not over_plants:
+        return
+    merged = merge(base_plants, over_plants)
+    for name, table in base_plants.items():
+        if isinstance(table, dict) and _effective_fmu(merged, name) != _effective_fmu(base_plants, name):
+            for key in FMU_OWNED:
+                table.pop(key, None)
 
 
 def _apply_loss(source: str, links: dict[str, Any], loss: float) -> None:
