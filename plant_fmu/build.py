@@ -23,6 +23,8 @@ from plant_fmu.model_description import (
 from plant_fmu.variables import ALL_PLANTS, ARRAY_TEST, ModelSpec
 
 SRC_DIR = Path(__file__).resolve().parent / "src"
+# where the shipped scenarios look (../build/fmus from scenarios/), whatever the current folder
+CHECKOUT_FMUS = Path(__file__).resolve().parents[1] / "build" / "fmus"
 INCLUDE_DIR = SRC_DIR / "include"
 _PLATFORM_DIR = {2: "linux64", 3: "x86_64-linux"}
 
@@ -99,7 +101,7 @@ def build_fmu(spec: ModelSpec, version: int, out_dir: Path, force: bool = False)
     return fmu
 
 
-def build_all(out_dir: Path = Path("build/fmus"), force: bool = False) -> list[Path]:
+def build_all(out_dir: Path = CHECKOUT_FMUS, force: bool = False) -> list[Path]:
     """Build Pendulum, FrictionPendulum and PendulumME for FMI 2.0 and 3.0, and the plants
     of plant_fmu/external with their own generators; returns the FMU paths."""
     from plant_fmu.external.build import build_external
@@ -116,7 +118,7 @@ def build_array_test_fmu(out_dir: Path, force: bool = False) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m plant_fmu.build", description=__doc__)
-    parser.add_argument("out_dir", nargs="?", type=Path, default=Path("build/fmus"))
+    parser.add_argument("out_dir", nargs="?", type=Path, default=CHECKOUT_FMUS)
     parser.add_argument("--force", action="store_true", help="rebuild even if up to date")
     args = parser.parse_args(argv)
     try:
@@ -125,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 1
     for path in paths:
-        print(path)
+        print(Path(path).absolute())
     return 0
 
 

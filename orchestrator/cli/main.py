@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from typing import NoReturn
+from pathlib import Path
+from typing import Any, NoReturn
 
 from agents.graph import GraphError
 from orchestrator.cli import fmu, processes, sweep, traces
@@ -13,6 +14,7 @@ from orchestrator.cli.common import (
     claim_out,
     load_scenario,
     loss_argument,
+    make_folder,
     out_arguments,
     run_id_of,
     scenario_arguments,
@@ -29,15 +31,16 @@ from plant_fmu.errors import FMUError
 
 
 def cmd_build_fmu(args: argparse.Namespace) -> int:
-    from plant_fmu.build import BuildError, build_all
+    from plant_fmu.build import CHECKOUT_FMUS, BuildError, build_all
 
+    out = CHECKOUT_FMUS if args.out is None else make_folder(args.out.absolute())
     try:
-        paths = build_all(force=args.force)
+        paths = build_all(out, force=args.force)
     except BuildError as exc:
         print_error("build-fmu", str(exc))
         return 1
     for path in paths:
-        print(path)
+        print(path.absolute())  # the same file from any folder a user runs this in
     return 0
 
 
@@ -98,6 +101,32 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: {message} (see {self.prog} --help)\n")
 
+    def parse_args(self, args: Any = None, namespace: Any = None) -> argparse.Namespace:  # type: ignore[override]
+        """As argparse's, but an argument the subcommand does not take is named with that
+        subcommand and its --help (argparse names the top level: "cosim: unrecognized ...")."""
+        parsed, extras = self.parse_known_args(args, namespace)
+        if extras:
+            words = [self.prog, getattr(parsed, "command", None), getattr(parsed, "fmu_command", None)]
+            command = " ".join(word for word in words if word)
+            elsewhere = _commands_with(self, [e.split("=", 1)[0] for e in extras if e.startswith("-")],
+                                       getattr(parsed, "command", None))
+            self.exit(EXIT_BAD_INPUT, f"{command}: unrecognized arguments: {' '.join(extras)} "
+                      f"(see {command} --help{elsewhere})\n")
+        return parsed
+
+
+def _commands_with(parser: argparse.ArgumentParser, options: list[str], command: str | None) -> str:
+    """", OPTION is an option of cosim run, ..." for the options other subcommands take."""
+    subcommands = next((a.choices for a in parser._actions  # argparse keeps them here only
+                        if isinstance(a, argparse._SubParsersAction)), {})
+    said = []
+    for option in options:
+        owners = [name for name, sub in subcommands.items()
+                  if name != command and option in sub._option_string_actions]
+        if owners:
+            said.append(f"{option} is an option of {', '.join(f'cosim {o}' for o in owners[:4])}")
+    return "; " + "; ".join(said) if said else ""
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="cosim", description=__doc__)
@@ -106,7 +135,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True,  # sub-parsers are _Parser too
                                 help="what to do; `cosim COMMAND --help` for its options")
 
-    p = sub.add_parser("build-fmu", help="build the plant FMUs (FMI 2.0 and 3.0) and print their paths")
+    p = sub.add_parser("build-fmu", help="build the plant FMUs (FMI 2.0 and 3.0) and print their "
+                       "absolute paths")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="build into DIR/fmi2, DIR/fmi3, ... (default: the checkout's build/fmus, where "
+                        "the shipped scenarios look, from whatever folder this runs in)")
     p.add_argument("--force", action="store_true", help="rebuild even if up to date")
     p.set_defaults(func=cmd_build_fmu)
 

@@ -72,10 +72,18 @@ def _realtime_arguments(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--realtime", action="store_true",
                    help="pace step k to start at k x the control period on the wall clock (monotonic)")
-    p.add_argument("--realtime-policy", choices=POLICIES, default="warn",
-                   help="when a step starts more than one period late: warn (keep the schedule and "
-                        "catch up), abort (stop the run), skip (move the schedule on by the lost time); "
-                        "default warn")
+    p.add_argument("--realtime-policy", choices=POLICIES, default=None,
+                   help="with --realtime: when a step starts more than one period late: warn (keep the "
+                        "schedule and catch up), abort (stop the run), skip (move the schedule on by "
+                        "the lost time); default warn")
+
+
+def realtime_policy(args: argparse.Namespace) -> str:
+    """--realtime-policy, refused without --realtime (it would be accepted and do nothing)."""
+    if args.realtime_policy is not None and not args.realtime:
+        raise UsageError(f"--realtime-policy {args.realtime_policy}: only with --realtime (a run "
+                         "that is not paced is never late)")
+    return args.realtime_policy or "warn"
 
 
 def _security_arguments(p: argparse.ArgumentParser) -> None:
@@ -174,6 +182,7 @@ def cmd_orchestrator(args: argparse.Namespace) -> int:
     from orchestrator.run.lockstep import Orchestrator
     from orchestrator.run.pacing import percentiles_us
 
+    policy = realtime_policy(args)
     scenario, run_id = _start_process(args, "orchestrator")
     extra: dict[str, Any] = {}
     if args.bare:
@@ -181,7 +190,7 @@ def cmd_orchestrator(args: argparse.Namespace) -> int:
 
         extra["plants"] = bare_plants
     orchestrator = Orchestrator(scenario, run_id, args.endpoint, realtime=args.realtime,
-                                recorder=not args.no_recorder, realtime_policy=args.realtime_policy,
+                                recorder=not args.no_recorder, realtime_policy=policy,
                                 **extra)
     code = orchestrator.run()
     if args.stats:
@@ -280,11 +289,28 @@ def _users(path: Path | None) -> dict[str, str] | None:
         raise UsageError(f"--users: {exc}") from None
 
 
+def _credentials_in(folder: Path) -> list[str]:
+    """The users file and password files already in FOLDER (none if it is not a folder)."""
+    if not folder.is_dir():
+        return []
+    return sorted(p.name for p in folder.iterdir() if p.name == "users" or p.name.endswith(".password"))
+
+
 def cmd_credentials(args: argparse.Namespace) -> int:
     from orchestrator.bus.access import new_passwords, participant_names, users_text, write_private
 
     scenario = load_scenario(args, loss=None)
-    args.out.mkdir(mode=0o700, parents=True, exist_ok=True)
+    held = _credentials_in(args.out)
+    if held and not args.force:
+        what = [name for name in held if name == "users"]
+        if passwords_held := len(held) - len(what):
+            what.append(f"{passwords_held} password file{'s' if passwords_held > 1 else ''}")
+        raise UsageError(f"--out {args.out}: already holds credentials ({' and '.join(what)}); use --force "
+                         "to replace them (the runs that use them then need the new ones)")
+    try:
+        args.out.mkdir(mode=0o700, parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--out {args.out}: cannot make this folder ({exc.strerror or exc})") from None
     passwords = new_passwords(participant_names(scenario.followers))
     write_private(args.out / "users", users_text(passwords))
     for name, password in passwords.items():
@@ -317,6 +343,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from orchestrator.run.launcher import RunRequest, launch
 
     exit_cleanly_on_sigterm()
+    policy = realtime_policy(args)
     scenario, run_id = _load(args)  # every check of the input happens here, before any process
     if args.port is not None and port_in_use("127.0.0.1", args.port):
         raise UsageError(f"--port {args.port}: port already in use on 127.0.0.1")
@@ -334,7 +361,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         endpoint = f"tcp/127.0.0.1:{args.port or free_loopback_port()}"
         outcome = launch(RunRequest(scenario, run_id, out, endpoint,
                                     _child_arguments(args, scenario, run_id, endpoint), passwords,
-                                    realtime=args.realtime, realtime_policy=args.realtime_policy,
+                                    realtime=args.realtime, realtime_policy=policy,
                                     live_port=args.live_port if args.live else None, mesh=args.mesh))
         summary_path = write_summary(out, outcome.summary) if outcome.summary is not None else None
     for warning in outcome.warnings:
@@ -389,6 +416,7 @@ def add_commands(sub: Any) -> None:
                        "file per process (--password-file), for runs started by hand")
     scenario_arguments(p)
     p.add_argument("--out", type=Path, required=True, help="folder for users and NAME.password")
+    p.add_argument("--force", action="store_true", help="replace the credentials already in --out")
     p.set_defaults(func=cmd_credentials)
 
     p = sub.add_parser("orchestrator", help="the lockstep master (one process of a run)")
