@@ -24,7 +24,7 @@ def _axes_of(folder: Path) -> list[list[str]]:
     try:
         spec = json.loads(read_regular(folder / SPEC_FILE, MAX_SPEC_BYTES))
         axes = [list(axis["keys"]) for axis in spec["vary"]]
-    except (OSError, ValueError, KeyError, TypeError):  # bounded_files.FileRefused included
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):  # FileRefused included
         raise UsageError(f"{folder}: no readable {SPEC_FILE} (not a sweep folder)") from None
     if not all(isinstance(key, str) for keys in axes for key in keys):
         raise UsageError(f"{folder}: {SPEC_FILE} names no varied keys (not a sweep folder)")

@@ -71,7 +71,7 @@ def prepare_folder(out: Path, spec: dict[str, Any]) -> None:
     if path.exists() and not _started_without_points(out):
         try:
             held = json.loads(read_regular(path, MAX_SPEC_BYTES))
-        except (OSError, ValueError) as exc:  # bounded_files.FileRefused included
+        except (OSError, ValueError, RecursionError) as exc:  # FileRefused included; nested too deep
             raise UsageError(f"--out {out}: {SPEC_FILE} cannot be read ({exc})") from None
         if held != spec:
             differ = sorted(k for k in set(held) | set(spec) if held.get(k) != spec.get(k))
@@ -93,7 +93,7 @@ def _started_without_points(out: Path) -> bool:
     try:
         json.loads(read_regular(out / SPEC_FILE, MAX_SPEC_BYTES))
         return False
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         journal = out / JOURNAL_FILE
         return not journal.exists() or journal.stat().st_size == 0
 
@@ -129,7 +129,7 @@ def read_journal(out: Path) -> dict[str, dict[str, Any]]:
     for line in data[:whole].decode(errors="replace").splitlines():
         try:
             record = json.loads(line)
-        except ValueError:
+        except (ValueError, RecursionError):  # a damaged line: that point runs again
             continue
         if isinstance(record, dict) and isinstance(record.get("key"), str):
             done[record["key"]] = record

@@ -306,7 +306,7 @@ def _add_metadata(contents: TraceContents, record: Metadata) -> None:
     contents.metadata_records.append(record)
     try:
         value = _metadata_value(record.metadata)
-    except ValueError:  # not JSON
+    except (ValueError, RecursionError):  # not JSON, or nested deeper than json parses
         value = None
     expected = METADATA_TYPES.get(record.name)
     if value is None or (expected is not None and not isinstance(value, expected)):

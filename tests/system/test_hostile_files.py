@@ -105,3 +105,27 @@ def test_read_regular_checks_before_it_reads(tmp_path: Path, fifo: Path) -> None
         read_regular(fifo, 10)  # returns at once: the FIFO is opened without waiting for a writer
     with pytest.raises(FileRefused, match="No such file"):
         read_regular(tmp_path / "absent", 10)
+
+
+def test_json_nested_100000_deep_in_a_sweep_folder_or_a_trace_is_no_traceback(tmp_path: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from mcap.writer import Writer
+
+    deep = nested(100_000)
+    folder = tmp_path / "sweep"
+    folder.mkdir()
+    (folder / "sweep.json").write_text(f'{{"vary": {deep}}}')
+    (folder / "points.jsonl").write_text(deep + "\n")
+    assert "sweep.json cannot be read" in refused("sweep", "--vary", "control.c=1", "--out", str(folder))
+    pq.write_table(pa.table({"outcome": ["ok"], "control.c": [1]}), folder / "results.parquet")
+    assert "no readable sweep.json" in refused("plot-sweep", str(folder))
+    trace = tmp_path / "deep.mcap"
+    with open(trace, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        writer.add_metadata("scenario", {"json": deep})
+        writer.finish()
+    done = subprocess.run([sys.executable, "-m", "orchestrator.cli", "inspect", str(trace)], cwd=REPO,
+                          capture_output=True, text=True, timeout=TIMEOUT_S, stdin=subprocess.DEVNULL)
+    assert "Traceback" not in done.stderr and "RecursionError" not in done.stderr, done.stderr
