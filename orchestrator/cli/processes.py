@@ -102,19 +102,26 @@ def _security_arguments(p: argparse.ArgumentParser) -> None:
 
 def _log_in(args: argparse.Namespace, name: str) -> None:
     """This process's login, if it was given a password: its participant name is its user name."""
-    from orchestrator.bus.access import CredentialsError, parse_users, read_password
+    from orchestrator.bus.access import MAX_CREDENTIALS_BYTES, CredentialsError, parse_users, read_password
     from orchestrator.bus.session import use_credentials
 
     if args.password_file is None:
         return
     users = None
     if str(args.password_file) == "-":
-        password = sys.stdin.readline().strip()
+        # bounded like a password file: stdin may be /dev/zero or a pipe that never ends
+        password = sys.stdin.readline(MAX_CREDENTIALS_BYTES).strip()
         if not password:
             raise UsageError("--password-file -: no password on stdin")
+        if not password.isprintable() or len(password) >= MAX_CREDENTIALS_BYTES - 1:
+            raise UsageError("--password-file -: what stdin holds is not one line of a password")
         if args.mesh:  # a peer checks who connects to it: cosim run hands it the users file too
+            text = sys.stdin.read(MAX_CREDENTIALS_BYTES + 1)
+            if len(text) > MAX_CREDENTIALS_BYTES:
+                raise UsageError(f"--mesh --password-file -: more than {MAX_CREDENTIALS_BYTES} bytes of "
+                                 "users on stdin")
             try:
-                users = parse_users(sys.stdin.read(), "--mesh --password-file -: the users after it")
+                users = parse_users(text, "--mesh --password-file -: the users after it")
             except CredentialsError as exc:
                 raise UsageError(str(exc)) from None
     elif args.mesh:

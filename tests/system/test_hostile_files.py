@@ -129,3 +129,13 @@ def test_json_nested_100000_deep_in_a_sweep_folder_or_a_trace_is_no_traceback(tm
     done = subprocess.run([sys.executable, "-m", "orchestrator.cli", "inspect", str(trace)], cwd=REPO,
                           capture_output=True, text=True, timeout=TIMEOUT_S, stdin=subprocess.DEVNULL)
     assert "Traceback" not in done.stderr and "RecursionError" not in done.stderr, done.stderr
+
+
+def test_a_password_on_stdin_that_never_ends_is_refused() -> None:
+    with open("/dev/zero", "rb") as zeros:
+        done = subprocess.run([sys.executable, "-m", "orchestrator.cli", "leader", "--run-id", "x",
+                               "--endpoint", "tcp/127.0.0.1:1", "--password-file", "-"], cwd=REPO,
+                              capture_output=True, text=True, timeout=TIMEOUT_S, stdin=zeros)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip() == ("cosim leader: --password-file -: what stdin holds is not one line "
+                                   "of a password")
