@@ -20,7 +20,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from orchestrator.sweep.engines import usable_cpus
+from orchestrator.sweep.engines import WORKER_DIED, usable_cpus
 from orchestrator.sweep.grid import MAX_POINTS
 from tests.helpers.cosim import REPO
 
@@ -118,6 +118,10 @@ def pool_workers(pid: int) -> list[int]:
     return found
 
 
+needs_a_pool = pytest.mark.skipif(usable_cpus() < 2, reason="one usable CPU: --jobs 2 runs in-process")
+
+
+@needs_a_pool
 def test_a_pool_process_killed_does_not_leave_the_sweep_waiting(tmp_path: Path, fmus: Path) -> None:
     out = tmp_path / "s"
     proc = subprocess.Popen([*COSIM, "sweep", "--vary", "control.c=40:90:10", "--duration", "2",
@@ -189,3 +193,23 @@ def test_a_sweep_onto_a_full_disk_is_one_line_and_resumes(small_disk: Path, fmus
     done = sweep(*argv)  # the sweep that failed at its start resumes in the same folder
     assert done.returncode == 0, done.stderr
     assert len(rows(out)) == 2
+
+
+@needs_a_pool
+def test_a_point_whose_process_dies_every_time_is_an_error_row(tmp_path: Path, fmus: Path) -> None:
+    """A point whose FMU kills the process it runs in: its pool breaks twice, then the points
+    left run one at a time, and that point alone becomes an error row; the others are rows too."""
+    from pythonfmu.builder import FmuBuilder
+
+    fmu = Path(FmuBuilder.build_FMU(REPO / "tests" / "helpers" / "killer_arm.py", dest=tmp_path))
+    scenario = tmp_path / "killer.toml"
+    scenario.write_text(f'name = "killer"\n[plants.default]\nfmu = "{fmu}"\n'
+                        'map = { torque = "tau", position = "q", velocity = "qd" }\n')
+    out = tmp_path / "s"
+    done = sweep(str(scenario), "--vary", "plants.default.parameters.die=0.0,1.0,2.0,3.0",
+                 "--duration", "0.2", "--jobs", "2", "--out", str(out))
+    assert done.returncode == 1, done.stderr  # a point that could not run: exit 1, as documented
+    assert "Traceback" not in done.stderr
+    assert "a pool process died again; running the" in done.stderr
+    table = {row["plants.default.parameters.die"]: row["outcome"] for row in rows(out)}
+    assert table == {0.0: "ok", 1.0: f"error: {WORKER_DIED}", 2.0: "ok", 3.0: "ok"}
