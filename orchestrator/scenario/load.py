@@ -23,15 +23,19 @@ from orchestrator.scenario.defaults import (
     FREE_TABLES,
     LINK_KEYS,
     PLANT_KEYS,
+    REPO_ROOT,
     SCENARIO_DIR,
     merge,
 )
 from orchestrator.scenario.model import Scenario, build_scenario
+from plant_fmu.bounded_files import MIB, read_regular
 
 MAX_FOLLOWERS = 1000  # each one an OS process with its own Zenoh session
 MAX_NEURONS = 100_000  # per follower; each step is O(neurons)
 MAX_DELAY_STEPS = 2**31  # the jitter is drawn as a 64-bit integer; no run is this long
 MAX_STEP_DEADLINE_S = 86_400.0  # a day; wait timeouts overflow far beyond
+MAX_SCENARIO_BYTES = 1 * MIB  # the largest shipped scenario is 2 KiB; /dev/zero never ends
+MAX_NESTING = 16  # tables and arrays inside each other; the defaults go 4 deep (graph.edges)
 
 
 def resolve_path(name_or_path: str | None) -> Path:
@@ -54,14 +58,55 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     if "=" not in text:
         raise ScenarioError(f"--set {text}: expected key=value")
     key, raw = text.split("=", 1)
-    try:
-        value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw
+    value = parse_toml_value(raw, f"--set {text}")
     parts = [p for p in key.strip().split(".") if p]
     if not parts:
         raise ScenarioError(f"--set {text}: empty key")
     return parts, value
+
+
+def nesting_depth(value: Any) -> int:
+    """How many tables and arrays deep VALUE goes, without recursion (a hostile file nests 10**5)."""
+    deepest, stack = 0, [(value, 0)]
+    while stack:
+        item, depth = stack.pop()
+        if isinstance(item, dict | list):
+            depth += 1
+            deepest = max(deepest, depth)
+            stack.extend((v, depth) for v in (item.values() if isinstance(item, dict) else item))
+    return deepest
+
+
+def _check_nesting(source: str, document: Any) -> None:
+    if nesting_depth(document) > MAX_NESTING:
+        raise ScenarioError(f"{source}: tables and arrays nested more than {MAX_NESTING} deep; "
+                            "no scenario key holds that")
+
+
+def parse_toml(text: str, source: str) -> dict[str, Any]:
+    """TOML text as a table, refused in one line if it is not TOML or nests too deep (tomllib
+    recurses once per level: 1000 arrays deep end in RecursionError)."""
+    try:
+        document = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{source}: tables and arrays nested more than {MAX_NESTING} deep; "
+                            "no scenario key holds that") from None
+    _check_nesting(source, document)
+    return document
+
+
+def parse_toml_value(raw: str, source: str) -> Any:
+    """The value of `--set key=RAW` or `--vary key=RAW`: read as TOML, else as a string."""
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        return raw
+    except RecursionError:
+        raise ScenarioError(f"{source}: nested more than {MAX_NESTING} deep") from None
+    _check_nesting(source, value)
+    return value
 
 
 def _is_number(value: Any) -> bool:
@@ -317,14 +362,13 @@ def read_document(path: Path, extended_by: tuple[Path, ...] = ()) -> dict[str, A
         chain = " -> ".join(p.name for p in (*extended_by, path.resolve()))
         raise ScenarioError(f"{source}: extends itself ({chain})")
     try:
-        raw = tomllib.loads(path.read_bytes().decode("utf-8"))
+        text = read_regular(path, MAX_SCENARIO_BYTES).decode("utf-8")  # a FIFO or /dev/zero: refused
     except UnicodeDecodeError as exc:  # TOML is UTF-8; Latin-1 and UTF-16 files end here
         raise ScenarioError(f"{source}: not UTF-8 text (byte {exc.start}); save the scenario "
                             "as UTF-8") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
-    except OSError as exc:
+    except OSError as exc:  # plant_fmu.bounded_files.FileRefused included
         raise ScenarioError(f"{source}: cannot read: {exc.strerror}") from None
+    raw = parse_toml(text, source)
     parent = raw.pop("extends", None)
     _check_keys(source, raw, DEFAULTS, "")
     _resolve_fmus(raw, path.absolute().parent)
@@ -344,7 +388,34 @@ def read_document(path: Path, extended_by: tuple[Path, ...] = ()) -> dict[str, A
             parent_path = resolve_path(parent)
         except ScenarioError as exc:
             raise ScenarioError(f"{source}: extends: {exc}") from None
-    return merge(read_document(parent_path, (*extended_by, path.resolve())), raw)
+    base = read_document(parent_path, (*extended_by, path.resolve()))
+    _forget_swapped_plants(base, raw)
+    return merge(base, raw)
+
+
+FMU_OWNED = ("parameters", "structural_parameters", "map")  # a plant's keys that name its FMU's variables
+
+
+def _effective_fmu(plants: dict[str, Any], name: str) -> str:
+    """The FMU plant table ``name`` runs: its own, else the default table's, else the built-in."""
+    fmu = (plants.get(name) or {}).get("fmu") or (plants.get("default") or {}).get("fmu") \
+        or DEFAULTS["plants"]["default"]["fmu"]
+    return os.path.realpath(REPO_ROOT / fmu)  # an absolute path stays itself, links followed
+
+
+def _forget_swapped_plants(base: dict[str, Any], over: dict[str, Any]) -> None:
+    """Where ``over`` (a file that extends ``base``) gives a plant another FMU, drop the
+    parameters, structural parameters and map that ``base`` wrote for the FMU it had: they name
+    that FMU's variables, and TOML cannot delete a key. This holds for a plant table that names
+    the new FMU itself and for one that had the default's, when ``over`` changes the default's."""
+    base_plants, over_plants = base.get("plants") or {}, over.get("plants") or {}
+    if not over_plants:
+        return
+    merged = merge(base_plants, over_plants)
+    for name, table in base_plants.items():
+        if isinstance(table, dict) and _effective_fmu(merged, name) != _effective_fmu(base_plants, name):
+            for key in FMU_OWNED:
+                table.pop(key, None)
 
 
 def _apply_loss(source: str, links: dict[str, Any], loss: float) -> None:
@@ -373,16 +444,18 @@ def load(
     seed: int | None = None,
     loss: float | None = None,
     metrics_window: float | None = None,
+    document: dict[str, Any] | None = None,
 ) -> Scenario:
     """Read, merge with the defaults, apply overrides, check, resolve.
 
     The shortcut arguments each set one key, over the file and --set: `duration` and
     `metrics_window` their simulation.* key, `seed` simulation.seed, and `loss` the p of
-    every Bernoulli link (`_apply_loss`).
+    every Bernoulli link (`_apply_loss`). ``document``: the file's `read_document`, read once
+    by a caller that loads it many times (a sweep's points); it is not changed here.
     """
     path = resolve_path(name_or_path)
     source = str(path)
-    data = merge(DEFAULTS, read_document(path))
+    data = merge(DEFAULTS, read_document(path) if document is None else document)
     for text in overrides or []:
         keys, value = parse_override(text)
         patch: dict[str, Any] = {}

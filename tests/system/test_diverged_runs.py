@@ -85,7 +85,7 @@ def test_reference_and_run_stop_at_the_same_step_with_the_same_line(tmp_path: Pa
 
 def test_sweep_points_diverge_where_the_runs_do_in_both_modes(tmp_path: Path, fmus: Path) -> None:
     sweep = ["sweep", "default", "--vary", "simulation.step=0.001,0.01", "--duration", "0.3",
-             "--jobs", "1"]
+             "--set", "simulation.sampling_check=off", "--jobs", "1"]
     done = cosim(*sweep, "--out", str(tmp_path / "ref"))
     cosim(*sweep, "--mode", "distributed", "--out", str(tmp_path / "dist"), timeout=600)
     ref, dist = pq.read_table(tmp_path / "ref" / "results.parquet"), pq.read_table(
