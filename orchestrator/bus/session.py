@@ -9,19 +9,34 @@ client logs in with the process's credentials (`use_credentials`).
 
 from __future__ import annotations
 
+import contextlib
 import json
+import resource
+import shutil
 import socket
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
 from orchestrator.bus.access import access_control, users_text, write_private
-from orchestrator.bus.policy import TlsFiles, is_loopback
+from orchestrator.bus.policy import TlsFiles, is_local, scheme_and_host
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 HANDSHAKE_TIMEOUT_MS = 60_000  # for a session's opening handshake (Zenoh's default: 10 s)
+# A TCP port, even on loopback, is open to every user of the machine (`ss -ltn` shows it). A
+# link that has not logged in within this time is dropped: measured, a router's close waits for
+# every link still in its handshake, so an idle connection held it for the handshake's whole
+# time (60 s, longer than close's own 10 s: `close operation timed out!`). Zenoh's default.
+REACHABLE_ACCEPT_TIMEOUT_MS = 10_000
+# Links in their handshake at once (Zenoh's default: 100, beyond which it drops new links at
+# once). 100 random-byte connections then locked every participant out, so room for this many
+# (measured here: about 10 KiB each, so at most ~20 MiB); a flood must outnumber it.
+MAX_PENDING_LINKS = 2048
+UNIX_SOCKET = "unixsock-stream"
+SOCKET_PATH_MAX = 107  # bytes of a Unix socket's path (sun_path: 108 with its NUL)
 # Zenoh's runtimes of a client process all handed over to one ("app"): 3 threads instead of 7,
 # measured 1.14x the lockstep's steps/s on a 2-core machine (docs/BENCHMARKS.md, "Levers").
 # Zenoh reads ZENOH_RUNTIME when a process's first session opens: `cosim orchestrator`, `agent`,
@@ -63,8 +78,31 @@ def session_config(connect: list[str] | None = None, listen: list[str] | None = 
     # processes of runs with logins failed to connect now and then; a slow handshake is the
     # likely cause (not proven). A refusal (wrong password, no router) still ends at once.
     config.insert_json5("transport/unicast/open_timeout", str(HANDSHAKE_TIMEOUT_MS))
-    config.insert_json5("transport/unicast/accept_timeout", str(HANDSHAKE_TIMEOUT_MS))
+    reachable = any(scheme_and_host(endpoint)[0] != UNIX_SOCKET for endpoint in listen or [])
+    config.insert_json5("transport/unicast/accept_timeout",
+                        str(REACHABLE_ACCEPT_TIMEOUT_MS if reachable else HANDSHAKE_TIMEOUT_MS))
+    config.insert_json5("transport/unicast/accept_pending", str(MAX_PENDING_LINKS))
     return config
+
+
+@contextlib.contextmanager
+def private_socket_folder() -> Iterator[Path]:
+    """A fresh folder only this user can enter (mode 0700), for the Unix sockets of a run on one
+    machine: another user cannot even connect to a socket in it, let alone hold a link open or
+    flood it; removed afterwards."""
+    folder = Path(tempfile.mkdtemp(prefix="cosim-"))
+    if len(str(folder).encode()) + len("/orchestrator.sock") > SOCKET_PATH_MAX:
+        folder.rmdir()  # a long TMPDIR: a socket path must fit in 107 bytes
+        folder = Path(tempfile.mkdtemp(prefix="cosim-", dir="/tmp"))
+    try:
+        yield folder
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def unix_socket_endpoint(folder: Path, name: str) -> str:
+    """The Zenoh endpoint of the Unix socket ``name`` in ``folder`` (`private_socket_folder`)."""
+    return f"{UNIX_SOCKET}/{folder / name}.sock"
 
 
 class BusConnectError(zenoh.ZError, ConnectionError):
@@ -100,18 +138,22 @@ def use_mesh(listen: str, peers: list[str]) -> None:
     _process_mesh = (listen, peers)
 
 
-def mesh_plan(names: list[str]) -> dict[str, list[str]]:
-    """The mesh's links, fixed before anyone starts: each process listens on a loopback port of
-    its own and connects to every process before it in ``names`` (the order they are started
-    in), so that every pair has one link, dialled by one side. Peers do not find each other by
+def mesh_plan(names: list[str], sockets: Path | None = None) -> dict[str, list[str]]:
+    """The mesh's links, fixed before anyone starts: each process listens on a Unix socket of
+    its own in ``sockets`` (`private_socket_folder`; a loopback port if None) and connects to
+    every process before it in ``names`` (the order they are started in), so that every pair has
+    one link, dialled by one side. Peers do not find each other by
     gossip: with it, in 1 of 5 starts seen here the orchestrator never saw three agents'
     tokens (a missing link is the likely cause, not proven; two sides dialling each other at
     once is one candidate). Returns each name's command-line arguments (``--mesh-listen``,
     ``--mesh-peer``)."""
-    ports: set[int] = set()
-    while len(ports) < len(names):  # distinct, and free when asked
-        ports.add(free_loopback_port())
-    endpoints = [f"tcp/127.0.0.1:{port}" for port in sorted(ports)]
+    if sockets is not None:
+        endpoints = [unix_socket_endpoint(sockets, name) for name in names]
+    else:
+        ports: set[int] = set()
+        while len(ports) < len(names):  # distinct, and free when asked
+            ports.add(free_loopback_port())
+        endpoints = [f"tcp/127.0.0.1:{port}" for port in sorted(ports)]
     return {name: ["--mesh-listen", endpoints[i],
                    *(arg for earlier in endpoints[:i] for arg in ("--mesh-peer", earlier))]
             for i, name in enumerate(names)}
@@ -186,8 +228,8 @@ def open_session(endpoint: str, tls: TlsFiles | None = None, login: tuple[str, s
     mesh = mesh or _process_mesh
     if mesh is not None:
         listen, peers = mesh
-        if not all(map(is_loopback, [endpoint, listen, *peers])):
-            raise ValueError(f"{endpoint}: the peer mesh is for loopback runs only")
+        if not all(map(is_local, [endpoint, listen, *peers])):
+            raise ValueError(f"{endpoint}: the peer mesh is for runs on one machine only")
         config = session_config(connect=[endpoint, *peers], listen=[listen], mode="peer")
     else:
         config = session_config(connect=[endpoint], mode="client")
@@ -216,6 +258,30 @@ def _open_with_users(config: zenoh.Config, users: dict[str, str], endpoint: str,
         return _open(config, endpoint, login["user"] if login else None)
 
 
+def _room_for_pending_links() -> None:
+    """Let this process hold MAX_PENDING_LINKS links beside its own files: a flood of
+    connections to a TCP router whose descriptors run out (a soft limit of 1024 is common) locks
+    the run's participants out as a full pending queue would. Up to the hard limit only."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    wanted = MAX_PENDING_LINKS + 1024
+    if soft != resource.RLIM_INFINITY and soft < wanted:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (wanted if hard == resource.RLIM_INFINITY
+                                                    else min(wanted, hard), hard))
+
+
+def close_router(router: zenoh.Session) -> str | None:
+    """Close the router's session; what went wrong, in one line, if it did not close in time.
+
+    Zenoh's close waits (10 s at most) for links still in their handshake, which a connection
+    that never logs in holds open: what the run recorded stands whatever happens here."""
+    try:
+        router.close()
+    except zenoh.ZError as exc:
+        return (f"the router's session did not close cleanly ({str(exc).split(' at ')[0]}); a "
+                "connection that never logged in may have held it; the run's result stands")
+    return None
+
+
 def open_router(listen: str, tls: TlsFiles | None = None, users: dict[str, str] | None = None,
                 run_id: str = "*", mesh: bool = False) -> zenoh.Session:
     """The run's listening endpoint: a session in router mode (mutual TLS when given ``tls``).
@@ -228,6 +294,8 @@ def open_router(listen: str, tls: TlsFiles | None = None, users: dict[str, str] 
     `orchestrator.bus.access.access_control` on run ``run_id``.
     """
     config = _with_tls(session_config(listen=[listen], mode="router"), tls or _process_tls)
+    if scheme_and_host(listen)[0] != UNIX_SOCKET:
+        _room_for_pending_links()
     if mesh:
         config.insert_json5("routing/router/peers_failover_brokering", "false")
     if users is None:

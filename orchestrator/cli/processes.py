@@ -27,7 +27,6 @@ from orchestrator.cli.report import (
     print_realtime,
     print_recording,
     print_summary,
-    write_summary,
 )
 from orchestrator.errors import (
     EXIT_FAILED,
@@ -53,7 +52,8 @@ def _process_arguments(p: argparse.ArgumentParser, bare: bool = True) -> None:
     p.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
                    help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT})")
     p.add_argument("--mesh-listen", default=None, metavar="ENDPOINT",
-                   help="with --mesh: the loopback endpoint this process listens on for its peers")
+                   help="with --mesh: the endpoint (Unix socket or loopback) this process listens "
+                        "on for its peers")
     p.add_argument("--mesh-peer", action="append", default=[], metavar="ENDPOINT",
                    help="with --mesh: a peer to link to (repeat it; each pair needs one side "
                         "to dial the other)")
@@ -137,16 +137,16 @@ def _secure_bus(args: argparse.Namespace, endpoint: str, option: str = "--endpoi
 
 
 def _use_mesh(args: argparse.Namespace, endpoint: str) -> None:
-    from orchestrator.bus.policy import is_loopback
+    from orchestrator.bus.policy import is_local
     from orchestrator.bus.session import use_mesh
 
     if not args.mesh:
         return
     listen = getattr(args, "mesh_listen", None)
     for where in [endpoint, *([listen] if listen else []), *getattr(args, "mesh_peer", [])]:
-        if not is_loopback(where):
-            raise UsageError(f"--mesh: {where} is not on loopback; the peer mesh is for one "
-                             "machine only")
+        if not is_local(where):
+            raise UsageError(f"--mesh: {where} is neither a Unix socket nor on loopback; the peer "
+                             "mesh is for one machine only")
     if not hasattr(args, "mesh_listen"):
         return  # the router (cosim router --mesh): it only stops brokering between peers
     if listen is None:
@@ -313,7 +313,7 @@ def _child_arguments(args: argparse.Namespace, scenario: Scenario, run_id: str, 
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from orchestrator.bus.session import free_loopback_port, port_in_use
+    from orchestrator.bus.session import port_in_use, private_socket_folder, unix_socket_endpoint
     from orchestrator.run.launcher import RunRequest, launch
 
     exit_cleanly_on_sigterm()
@@ -330,13 +330,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     passwords = _users(args.users) or new_passwords(names)
     if missing := [n for n in names if n not in passwords]:
         raise UsageError(f"--users {args.users}: no password for {', '.join(missing)}")
-    with claim_out(args.out, scenario.name, args.force) as out:
-        endpoint = f"tcp/127.0.0.1:{args.port or free_loopback_port()}"
+    with claim_out(args.out, scenario.name, args.force) as out, private_socket_folder() as sockets:
+        # a Unix socket in a folder only this user can enter, unless TCP was asked for: another
+        # user of the machine cannot reach it (README.md, "Who may publish what")
+        endpoint = (f"tcp/127.0.0.1:{args.port}" if args.port is not None
+                    else unix_socket_endpoint(sockets, "router"))
         outcome = launch(RunRequest(scenario, run_id, out, endpoint,
                                     _child_arguments(args, scenario, run_id, endpoint), passwords,
                                     realtime=args.realtime, realtime_policy=args.realtime_policy,
-                                    live_port=args.live_port if args.live else None, mesh=args.mesh))
-        summary_path = write_summary(out, outcome.summary) if outcome.summary is not None else None
+                                    live_port=args.live_port if args.live else None, mesh=args.mesh,
+                                    sockets=sockets))
+        summary_path = outcome.summary_path
     for warning in outcome.warnings:
         print_error("run", warning)
     if outcome.summary is not None:
@@ -379,7 +383,9 @@ def add_commands(sub: Any) -> None:
                    help="serve the run over the Foxglove WebSocket protocol on localhost")
     p.add_argument("--live-port", type=port_argument, default=8765, help="port of --live (default 8765)")
     p.add_argument("--port", type=port_argument, default=None,
-                   help="loopback port to listen on (default: free)")
+                   help="listen on this loopback TCP port, e.g. to attach a process of your own "
+                        "(default: a Unix socket in a folder only you can enter; every user of the "
+                        "machine can connect to a TCP port)")
     p.add_argument("--users", type=Path, default=None, metavar="FILE",
                    help="the run's users and passwords (cosim credentials; owner-only) instead of "
                         "fresh ones, e.g. to attach a process of your own as one of them")

@@ -10,12 +10,16 @@ with ``--mesh`` the children are peers whose links `mesh_plan` fixes here. When 
 themselves (the end-of-run event); whatever is still running after a grace
 period is terminated, so no process is left. A signal during that clean-up
 kills what is left at once (`Children.on_signal`). The command line prints
-what `launch` returns (`Outcome`).
+what `launch` returns (`Outcome`); summary.json is written first, before the router closes, so
+that nothing a router close does (one that an outsider's half-open TCP link holds until it times
+out) can lose it or change the run's outcome.
 """
 
 from __future__ import annotations
 
+import json
 import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,7 +27,7 @@ from typing import Any
 
 from orchestrator.bus.access import users_text
 from orchestrator.bus.faults import FaultPlan, fault_plan
-from orchestrator.bus.session import mesh_plan, open_router
+from orchestrator.bus.session import close_router, mesh_plan, open_router
 from orchestrator.bus.topics import Topics
 from orchestrator.errors import TRACE_FILE, interrupted_exit_code
 from orchestrator.run.children import Children, Progress
@@ -45,13 +49,14 @@ class RunRequest:
     scenario: Scenario
     run_id: str
     out: Path
-    endpoint: str  # the loopback endpoint the router listens on
+    endpoint: str  # the endpoint the router listens on: a Unix socket in `sockets`, or loopback TCP
     child_arguments: list[str]  # what every child gets: scenario, run id, endpoint, overrides...
     passwords: dict[str, str]  # participant -> its password for this run (bus/access.py)
     realtime: bool = False
     realtime_policy: str = "warn"
     live_port: int | None = None  # serve --live on this port
     mesh: bool = False  # the children are peers linked to each other (--mesh, in child_arguments too)
+    sockets: Path | None = None  # a private folder for the mesh's Unix sockets (else loopback ports)
 
 
 @dataclass
@@ -63,15 +68,37 @@ class Outcome:
     summary: dict[str, Any] | None = None
     problem: str | None = None
     warnings: list[str] = field(default_factory=list)
+    summary_path: Path | None = None  # summary.json, written before the router closed
+
+
+def write_summary(out: Path, summary: dict[str, Any]) -> Path:
+    path = out / "summary.json"
+    path.write_text(json.dumps(summary, indent=2) + "\n")
+    return path
 
 
 def launch(request: RunRequest) -> Outcome:
-    scenario, out = request.scenario, request.out
     for stale in ("summary.json", "recording.json"):
-        (out / stale).unlink(missing_ok=True)
-    (out / "logs").mkdir(exist_ok=True)
+        (request.out / stale).unlink(missing_ok=True)
+    (request.out / "logs").mkdir(exist_ok=True)
     router = open_router(request.endpoint, users=request.passwords, run_id=request.run_id,
                          mesh=request.mesh)
+    outcome: Outcome | None = None
+    try:
+        outcome = _run_on(router, request)
+        return outcome
+    finally:
+        # last: the summary is on disk and the recording closed, whatever the close does
+        if (trouble := close_router(router)) is not None:
+            if outcome is not None:
+                outcome.warnings.append(f"warning: {trouble}")
+            else:
+                print(f"cosim run: warning: {trouble}", file=sys.stderr, flush=True)
+
+
+def _run_on(router: Any, request: RunRequest) -> Outcome:
+    """The run on the router's session, up to its summary.json written."""
+    scenario, out = request.scenario, request.out
     children = Children(out / "logs")
     previous = children.take_signals()
     progress = live = recorder = None
@@ -108,9 +135,11 @@ def launch(request: RunRequest) -> Outcome:
         children.stop()
         if recorder is not None:
             recorder.finish(RECORDER_FINISH_S)
-        router.close()
     try:
-        return report(request, children, problem, code, time.perf_counter() - started)
+        outcome = report(request, children, problem, code, time.perf_counter() - started)
+        if outcome.summary is not None:
+            outcome.summary_path = write_summary(out, outcome.summary)
+        return outcome
     finally:
         children.give_back_signals(previous)
 
@@ -124,7 +153,8 @@ def start_children(children: Children, request: RunRequest) -> None:
     users = "\n" + users_text(request.passwords).rstrip("\n") if request.mesh else ""
 
     names = ["leader", *(f"agent-{i}" for i in request.scenario.followers), "orchestrator"]
-    links = mesh_plan(names) if request.mesh else dict.fromkeys(names, [])  # in starting order
+    # in starting order
+    links = mesh_plan(names, request.sockets) if request.mesh else dict.fromkeys(names, [])
 
     def start(name: str, argv: list[str]) -> None:
         children.start(name, [*argv, *links[name]], secret=request.passwords[name] + users)
