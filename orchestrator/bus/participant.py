@@ -238,6 +238,15 @@ class Participant:
             time.sleep(0.002)
             now = time.monotonic()
 
+    def router_answers(self, timeout_s: float) -> bool:
+        """Whether the router answers a liveliness query of the run within ``timeout_s``.
+
+        Measured here: a live router answers at once, even when no token matches; a stopped
+        one (SIGSTOP) not at all, and the query ends in a timeout error. Its answer needs no
+        other process of the run, so it tells a silent bus from silent participants."""
+        replies = self.session.liveliness().get(self.topics.alive_all, timeout=timeout_s)
+        return all(reply.ok is not None for reply in replies)
+
     def acknowledge_counts(self, process: str) -> None:
         """The recorder's receipt of ``process``'s counts (see `publish_counts`)."""
         self.session.put(self.topics.counts_ack(process), b"", attachment=self.nonce.encode())

@@ -5,7 +5,8 @@ from each of its sources. Step k (docs/ARCHITECTURE.md, "One step"): publish the
 tick and each plant's measured state at t_k, wait until every agent's control for step k
 has arrived, then step every FMU over [t_k, t_k + h] with those torques held. Waiting blocks on the inbox
 with the step deadline as timeout; an agent whose liveliness token vanishes
-or that misses the deadline is a fault, handled by `on_agent_loss`.
+or that misses the deadline is a fault, handled by `on_agent_loss`, unless the router itself
+answers nothing (orchestrator/run/stalls.py).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from orchestrator.bus.participant import END, Participant
 from orchestrator.bus.truths import per_plant, truth_bundle
 from orchestrator.run.pacing import Pacing, RealtimeLost, percentiles_us
 from orchestrator.run.plants import PlantFault, open_plants, plant_messages
+from orchestrator.run.stalls import PROBE_TIMEOUT_S, launcher_note, silent_router
 from orchestrator.run.timing import DurationHistogram
 from orchestrator.scenario import Scenario
 from plant_fmu.adapter import FMUError
@@ -40,6 +42,7 @@ class Orchestrator:
                  realtime_policy: str = "warn") -> None:
         self.scenario = scenario
         self.me = Participant("orchestrator", run_id, endpoint)
+        self.endpoint = endpoint
         self.followers = scenario.followers
         self.graph = scenario.graph
         self.policy = scenario.simulation.on_agent_loss
@@ -83,8 +86,10 @@ class Orchestrator:
             self.alive.discard(name)
             if name.startswith("agent-"):
                 self._agent_lost(int(name.split("-")[1]), "its liveliness token vanished (process gone)")
-            elif name in ("leader", "recorder"):
-                raise RunFault(f"the {name} process vanished")
+            elif name == "leader":
+                raise RunFault("the leader process vanished")
+            elif name == "recorder":  # a thread of the launcher's, in cosim run
+                raise RunFault(f"the recorder vanished{launcher_note()}")
 
     def _wait_budget(self, deadline: float) -> float:
         """Seconds to wait for the next sample: until the deadline or the next loss to confirm."""
@@ -179,6 +184,8 @@ class Orchestrator:
             if received is None and time.monotonic() < step_deadline:
                 continue  # woke up to confirm a loss, not at the deadline
             if received is None:
+                if not self.me.router_answers(PROBE_TIMEOUT_S):  # the bus, not a process, is silent
+                    raise RunFault(silent_router(self.endpoint, k, self.deadline))
                 self._check_leader(k, missing)
                 for i in self.hung_agents(missing):
                     waiting = [j for j in missing if j != i and j in self.graph.out_neighbours(i)]

@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from orchestrator.bus.faults import ENV
+from orchestrator.run.stalls import process_state
 from tests.helpers.cosim import REPO
 from tests.helpers.runs import finish, pids_of, wait_until_stepping
 
@@ -98,3 +99,29 @@ def test_a_stopped_leader_is_blamed_on_the_leader(tmp_path: Path, fmus: Path) ->
     assert code == 1
     last = err.strip().splitlines()[-1]
     assert "leader" in last and "agent 3 lost" not in err, last
+
+
+@pytest.mark.parametrize("mesh", [False, True], ids=["router", "mesh"])
+def test_a_stopped_launcher_is_named_not_the_leader(tmp_path: Path, fmus: Path, mesh: bool) -> None:
+    """The launcher hosts the router and the recorder: stopped, it silences the bus, and the
+    verdict must name it (and say it is stopped), not the leader the pinned agents wait on."""
+    run_id = f"bounded-launcher-stopped-{int(mesh)}"
+    out = tmp_path / "run"
+    proc = run_with_faults(out, run_id, "", "--set", "simulation.step_deadline=3.0",
+                           *(["--mesh"] if mesh else []), duration="60")
+    wait_until_stepping(out, run_id, timeout=BOUND_S)
+    log = out / "logs" / "orchestrator.log"
+    os.kill(proc.pid, signal.SIGSTOP)
+    try:  # the orchestrator's verdict comes while the launcher is still stopped
+        deadline = time.monotonic() + BOUND_S
+        while "cosim orchestrator:" not in log.read_text(errors="replace"):
+            assert time.monotonic() < deadline, f"no verdict within {BOUND_S} s: {log.read_text()}"
+            time.sleep(0.2)
+        assert process_state(proc.pid) == "T"
+    finally:
+        os.kill(proc.pid, signal.SIGCONT)
+    code, err = ends_with_nothing_left(proc, run_id)
+    assert code == 1
+    last = err.strip().splitlines()[-1]
+    assert f"the launcher (cosim run, pid {proc.pid}), which is stopped" in last, last
+    assert "leader sent no state" not in err and "lost" not in last, last
