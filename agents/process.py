@@ -136,7 +136,7 @@ class AgentProcess:
         k = 0
         try:
             self._subscribe()
-            handshake = Handshake(self.me, self._sources())
+            handshake = Handshake(self.me, self._sources(), self.scenario.leaves)
             handshake.subscribe()
             self.me.announce()
             handshake.until_go()  # step −1: every in-link has carried a hello

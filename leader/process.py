@@ -26,7 +26,7 @@ def run_leader(scenario: Scenario, run_id: str, endpoint: str,
         me.inbox.subscribe(topics.clock)
         me.inbox.subscribe(topics.end)
         me.watch_peers()
-        handshake = Handshake(me, {"orchestrator"})
+        handshake = Handshake(me, {"orchestrator"}, scenario.leaves)
         handshake.subscribe()
         me.announce()
         handshake.until_go()  # step −1: the orchestrator's messages reach us

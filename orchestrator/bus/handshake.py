@@ -18,28 +18,42 @@ travels their direct link and nothing else: the handshake proves each needed
 link is up before step 0, and a pair that never links up is named at start-up
 instead of stalling the run at step 0.
 
+Every hello also carries the sender's resolved scenario, key by key (``scenario``: the
+leaves of `orchestrator.scenario.fingerprint`). Each process resolves it from its own
+command line, so the orchestrator starts step 0 only with participants whose scenario
+equals its own, and otherwise names the participant and the keys that differ
+(`disagreement`).
+
 Hellos are sent with ``session.put``, outside the recorded prefix and outside
 the outbox's counts: the trace of steps ≥ 0 is the same with or without them.
 """
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Iterable
+from typing import Any
 
 from orchestrator.bus.codec import decode, encode
 from orchestrator.bus.mailbox import Received
 from orchestrator.bus.participant import Participant
 
 HELLO_PERIOD_S = 0.05  # how often a participant says hello until the orchestrator says go
+NAMED_KEYS = 3  # keys a disagreement names with their values
+LISTED_KEYS = 8  # and the next ones it names without; the rest are only counted
 
 
 class Handshake:
     """One participant's side of the step −1 handshake."""
 
-    def __init__(self, me: Participant, sources: Iterable[str]) -> None:
+    def __init__(self, me: Participant, sources: Iterable[str],
+                 scenario: dict[str, Any] | None = None) -> None:
+        """``scenario``: this process's resolved scenario, key by key (`Scenario.leaves`)."""
         self.me = me
         self.sources = set(sources)
+        self.scenario = scenario
+        self.scenarios: dict[str, Any] = {}  # participant -> the scenario its hello carried
         self.heard: set[str] = set()  # sources whose hello reached us
         self.waiting: dict[str, list[str]] = {}  # participant -> the sources it last said it waits for
         self.go = False  # the orchestrator said go: step 0 is on its way
@@ -71,7 +85,8 @@ class Handshake:
         now = time.monotonic()
         if go or now >= self._next_hello:
             self.me.session.put(self.me.topics.hello(self.me.name),
-                                encode({"waiting": self.missing(), "go": go}),
+                                encode({"waiting": self.missing(), "go": go,
+                                        "scenario": self.scenario}),
                                 attachment=self.me.nonce.encode())
             self._next_hello = now + HELLO_PERIOD_S
         return max(0.0, self._next_hello - now)
@@ -89,6 +104,7 @@ class Handshake:
         if not self.me.sent_by(received, name) or not isinstance(message, dict):
             return True
         self.heard.add(name)
+        self.scenarios[name] = message.get("scenario")
         waiting = message.get("waiting")
         if isinstance(waiting, list):
             self.waiting[name] = [str(source) for source in waiting]
@@ -99,6 +115,19 @@ class Handshake:
     def ready(self, names: Iterable[str]) -> bool:
         """Whether each of ``names`` has said it waits for nobody, and we have heard all our sources."""
         return not self.missing() and all(self.waiting.get(name) == [] for name in names)
+
+    def disagreement(self) -> str | None:
+        """The first participant heard whose scenario is not ours, and how, in one line."""
+        if self.scenario is None:
+            return None
+        for name in sorted(self.scenarios):
+            theirs = self.scenarios[name]
+            if not isinstance(theirs, dict):
+                return f"{name}'s hello carried no scenario to compare (another version of cosim?)"
+            if differing := scenario_differences(self.scenario, theirs):
+                return (f"{name} resolved another scenario than the {self.me.name}: "
+                        f"{differing}; start every process with the same scenario and options")
+        return None
 
     def unmatched(self, names: Iterable[str]) -> str:
         """Who has not heard from whom, in one line (for the start-up fault)."""
@@ -134,3 +163,20 @@ class Handshake:
         finally:
             self.me.give_back(kept)
             self.finish()
+
+
+def _shown(value: Any) -> str:
+    return "(absent)" if value is None else json.dumps(value)
+
+
+def scenario_differences(mine: dict[str, Any], theirs: dict[str, Any]) -> str:
+    """The keys on which two resolved scenarios differ, the first few with both values
+    (``links.default.p = 0.0 there, 0.1 here``); '' if none."""
+    keys = sorted(key for key in mine.keys() | theirs.keys()
+                  if json.dumps(mine.get(key)) != json.dumps(theirs.get(key)))
+    named = [f"{key} = {_shown(theirs.get(key))} there, {_shown(mine.get(key))} here"
+             for key in keys[:NAMED_KEYS]]
+    rest = keys[NAMED_KEYS:]
+    listed = ", ".join(rest[:LISTED_KEYS]) + (", ..." if len(rest) > LISTED_KEYS else "")
+    more = f" (and {len(rest)} more keys: {listed})" if rest else ""
+    return "; ".join(named) + more

@@ -58,7 +58,7 @@ class Orchestrator:
         self.last_torque = {i: 0.0 for i in self.followers}
         self.event_prefix = self.me.topics.events("")
         self.leader_step = -1  # the last step the leader published x_0 for
-        self.handshake = Handshake(self.me, self.expected_participants())
+        self.handshake = Handshake(self.me, self.expected_participants(), scenario.leaves)
         self.handshake_s: float | None = None  # how long the step −1 handshake took
 
     def expected_participants(self) -> set[str]:
@@ -129,6 +129,8 @@ class Orchestrator:
                 self._note_liveliness(received)
             elif not handshake.note(received):
                 kept.append(received)
+            elif problem := handshake.disagreement():  # before step 0, never after
+                raise RunFault(f"startup: {problem}")
         handshake.say(go=True)
         handshake.finish()
         self.me.give_back(kept)

@@ -77,7 +77,8 @@ class Recorder:
         self.end_seen = 0.0
         self.last_sample_at = 0.0  # monotonic time of the last data sample taken from the inbox
         self.backlog_max = 0  # the most samples waiting in the inbox, sampled every 1000
-        self.handshake = Handshake(self.me, self.expected_publishers())  # step −1: we hear everyone
+        # step −1: we hear everyone
+        self.handshake = Handshake(self.me, self.expected_publishers(), scenario.leaves)
 
     def expected_publishers(self) -> set[str]:
         return {"orchestrator", "leader", *(f"agent-{i}" for i in self.scenario.followers)}

@@ -8,6 +8,7 @@ written into the trace's metadata.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,7 @@ from agents.node import FollowerNode
 from agents.protocol import make_basis
 from leader.generator import CommandGenerator, LeaderSettings, build_leader
 from orchestrator.scenario.defaults import REPO_ROOT, merge
+from orchestrator.scenario.fingerprint import scenario_leaves
 
 
 @dataclass(frozen=True)
@@ -84,6 +86,11 @@ class Scenario:
     @property
     def h(self) -> float:
         return self.simulation.step
+
+    @functools.cached_property
+    def leaves(self) -> dict[str, Any]:
+        """The resolved scenario key by key, as the step −1 hellos carry it (`fingerprint`)."""
+        return scenario_leaves(self.document, REPO_ROOT)
 
     @property
     def steps(self) -> int:
