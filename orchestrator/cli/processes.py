@@ -235,7 +235,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    from orchestrator.bus.session import open_router
+    from orchestrator.bus.session import close_router, open_router
     from orchestrator.run.recorder import RecorderThread
 
     exit_cleanly_on_sigterm()
@@ -265,7 +265,8 @@ def cmd_router(args: argparse.Namespace) -> int:
     finally:
         if recording is not None:
             recording.finish(timeout=0.0)
-        session.close()
+        if (trouble := close_router(session)) is not None:  # the trace is finished by now
+            print_error("router", f"warning: {trouble}")
     return 0
 
 
