@@ -32,8 +32,8 @@ HANDSHAKE_TIMEOUT_MS = 60_000  # for a session's opening handshake (Zenoh's defa
 # time (60 s, longer than close's own 10 s: `close operation timed out!`). Zenoh's default.
 REACHABLE_ACCEPT_TIMEOUT_MS = 10_000
 # Links in their handshake at once (Zenoh's default: 100, beyond which it drops new links at
-# once). 100 random-byte connections then locked every participant out, so room for this many
-# (measured here: about 10 KiB each, so at most ~20 MiB); a flood must outnumber it.
+# once). At 100, 1000 random-byte connections locked every participant out: room for this many
+# (measured here: 3000 pending links took 29 MiB, so ~20 MiB at most); a flood must outnumber it.
 MAX_PENDING_LINKS = 2048
 UNIX_SOCKET = "unixsock-stream"
 SOCKET_PATH_MAX = 107  # bytes of a Unix socket's path (sun_path: 108 with its NUL)
