@@ -83,24 +83,26 @@ def launch(request: RunRequest) -> Outcome:
     (request.out / "logs").mkdir(exist_ok=True)
     router = open_router(request.endpoint, users=request.passwords, run_id=request.run_id,
                          mesh=request.mesh)
+    children = Children(request.out / "logs")
+    previous = children.take_signals()
     outcome: Outcome | None = None
     try:
-        outcome = _run_on(router, request)
+        outcome = _run_on(router, children, request)
         return outcome
     finally:
-        # last: the summary is on disk and the recording closed, whatever the close does
+        # last: the summary is on disk and the recording closed, whatever the close does (a
+        # signal meanwhile kills what is left, as in the rest of the clean-up)
         if (trouble := close_router(router)) is not None:
             if outcome is not None:
                 outcome.warnings.append(f"warning: {trouble}")
             else:
                 print(f"cosim run: warning: {trouble}", file=sys.stderr, flush=True)
+        children.give_back_signals(previous)
 
 
-def _run_on(router: Any, request: RunRequest) -> Outcome:
+def _run_on(router: Any, children: Children, request: RunRequest) -> Outcome:
     """The run on the router's session, up to its summary.json written."""
     scenario, out = request.scenario, request.out
-    children = Children(out / "logs")
-    previous = children.take_signals()
     progress = live = recorder = None
     started = time.perf_counter()
     code, problem = 0, None
@@ -135,13 +137,10 @@ def _run_on(router: Any, request: RunRequest) -> Outcome:
         children.stop()
         if recorder is not None:
             recorder.finish(RECORDER_FINISH_S)
-    try:
-        outcome = report(request, children, problem, code, time.perf_counter() - started)
-        if outcome.summary is not None:
-            outcome.summary_path = write_summary(out, outcome.summary)
-        return outcome
-    finally:
-        children.give_back_signals(previous)
+    outcome = report(request, children, problem, code, time.perf_counter() - started)
+    if outcome.summary is not None:
+        outcome.summary_path = write_summary(out, outcome.summary)
+    return outcome
 
 
 def start_children(children: Children, request: RunRequest) -> None:
