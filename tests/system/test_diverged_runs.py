@@ -115,6 +115,7 @@ name = "blowing"
 [simulation]
 step = 0.001
 duration = 0.05
+sampling_check = "off"  # the check's own linearisation would meet the non-finite output first
 [graph]
 followers = 2
 edges = [[1, 2], [2, 1]]

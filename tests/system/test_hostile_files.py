@@ -117,7 +117,7 @@ def test_json_nested_100000_deep_in_a_sweep_folder_or_a_trace_is_no_traceback(tm
     folder.mkdir()
     (folder / "sweep.json").write_text(f'{{"vary": {deep}}}')
     (folder / "points.jsonl").write_text(deep + "\n")
-    assert "sweep.json cannot be read" in refused("sweep", "--vary", "control.c=1", "--out", str(folder))
+    assert "sweep.json cannot be read" in refused("sweep", "--vary", "control.c=200", "--out", str(folder))
     pq.write_table(pa.table({"outcome": ["ok"], "control.c": [1]}), folder / "results.parquet")
     assert "no readable sweep.json" in refused("plot-sweep", str(folder))
     trace = tmp_path / "deep.mcap"

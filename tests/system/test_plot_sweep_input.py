@@ -34,7 +34,7 @@ def refused(*args: str) -> str:
 @pytest.fixture(scope="module")
 def sweep_folder(tmp_path_factory: pytest.TempPathFactory, fmus: Path) -> Path:
     out = tmp_path_factory.mktemp("plot") / "sweep"
-    done = subprocess.run([*COSIM, "sweep", "--vary", "control.c=50,100", "--duration", "0.2", "--jobs", "1",
+    done = subprocess.run([*COSIM, "sweep", "--vary", "control.c=100,200", "--duration", "0.2", "--jobs", "1",
                            "--out", str(out)], cwd=REPO, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     return out

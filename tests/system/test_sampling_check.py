@@ -101,7 +101,7 @@ def test_warn_runs_anyway_and_off_says_nothing(tmp_path: Path) -> None:
     at_10ms = ("default", "--set", "simulation.step=0.01", "--duration", "0.5")
     done = cosim("reference", *at_10ms, "--set", "simulation.sampling_check=warn",
                  "--out", str(tmp_path / "warn"), check=False)
-    assert done.returncode in (0, 1)  # it ran (1: it ended in a numerical fault)
+    assert done.returncode in (0, EXIT_DIVERGED)  # it ran, whether or not it diverged
     warnings = [line for line in done.stderr.splitlines() if "spectral radius" in line]
     assert len(warnings) == 1 and warnings[0].startswith("cosim: warning: ")
     assert (tmp_path / "warn" / "trace.mcap").exists()

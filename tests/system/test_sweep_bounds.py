@@ -55,7 +55,7 @@ def test_too_many_points_are_refused_at_once(tmp_path: Path) -> None:
 
 
 def test_jobs_beyond_the_cpus_are_capped_with_one_line(tmp_path: Path, fmus: Path) -> None:
-    done = sweep("--vary", "control.c=50,100", "--duration", "0.2", "--jobs", "10000",
+    done = sweep("--vary", "control.c=200,100", "--duration", "0.2", "--jobs", "10000",
                  "--out", str(tmp_path / "s"))
     assert done.returncode == 0, done.stderr
     cpus = usable_cpus()
@@ -95,7 +95,7 @@ def stranger(request: pytest.FixtureRequest) -> Iterator[str]:
 
 
 def test_a_scheduler_address_where_something_else_listens_is_one_line(tmp_path: Path, stranger: str) -> None:
-    line = one_line(sweep("--vary", "control.c=50", "--duration", "0.2", "--scheduler", stranger,
+    line = one_line(sweep("--vary", "control.c=200", "--duration", "0.2", "--scheduler", stranger,
                           "--out", str(tmp_path / "s"), timeout=120), 2)
     assert f"--scheduler {stranger}: cannot reach the scheduler" in line
     assert not (tmp_path / "s").exists()
@@ -124,7 +124,7 @@ needs_a_pool = pytest.mark.skipif(usable_cpus() < 2, reason="one usable CPU: --j
 @needs_a_pool
 def test_a_pool_process_killed_does_not_leave_the_sweep_waiting(tmp_path: Path, fmus: Path) -> None:
     out = tmp_path / "s"
-    proc = subprocess.Popen([*COSIM, "sweep", "--vary", "control.c=40:90:10", "--duration", "2",
+    proc = subprocess.Popen([*COSIM, "sweep", "--vary", "control.c=140:190:10", "--duration", "2",
                              "--jobs", "2", "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     try:
@@ -145,7 +145,7 @@ def test_a_pool_process_killed_does_not_leave_the_sweep_waiting(tmp_path: Path, 
 
 def test_a_torn_last_journal_line_is_cut_off_on_resume(tmp_path: Path, fmus: Path) -> None:
     out = tmp_path / "s"
-    argv = ["--vary", "control.c=50,100,150", "--duration", "0.2", "--jobs", "1", "--out", str(out)]
+    argv = ["--vary", "control.c=200,100,150", "--duration", "0.2", "--jobs", "1", "--out", str(out)]
     assert sweep(*argv).returncode == 0
     journal = out / "points.jsonl"
     lines = journal.read_text().splitlines(keepends=True)
@@ -185,7 +185,7 @@ def test_a_sweep_onto_a_full_disk_is_one_line_and_resumes(small_disk: Path, fmus
     finally:
         os.close(fd)
     out = small_disk / "s"
-    argv = ["--vary", "control.c=50,100", "--duration", "0.2", "--jobs", "1", "--out", str(out)]
+    argv = ["--vary", "control.c=200,100", "--duration", "0.2", "--jobs", "1", "--out", str(out)]
     line = one_line(sweep(*argv), 1)
     assert line.startswith("cosim sweep: disk full: ") and "No space left on device" in line
     assert "the same command resumes the sweep" in line
