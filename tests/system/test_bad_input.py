@@ -374,11 +374,16 @@ def test_second_run_into_a_locked_folder_is_refused(tmp_path: Path) -> None:
     """Two `cosim run --out D --force` at once: the second is refused; the first keeps its trace.
 
     The first run is paced in real time (--realtime, 60 s) so that it is surely still
-    running while the second starts, and is then stopped with SIGTERM.
+    running while the second starts, and is then stopped with SIGTERM. The test waits for
+    what it asserts, not for a time: the lock held, and the first run stepping (its progress
+    line shows the simulated time), so that its recorder has begun the trace. On a loaded
+    machine `logs/` appears seconds before the trace does: a SIGTERM in between leaves no
+    trace at all, correctly.
     """
     import fcntl
     import os
     import signal
+    import threading
     import time
 
     from orchestrator.trace.reader import read_metadata
@@ -388,9 +393,14 @@ def test_second_run_into_a_locked_folder_is_refused(tmp_path: Path) -> None:
                               "--realtime", "--run-id", "first", "--out", str(out), "--force"],
                              cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                              stdin=subprocess.DEVNULL, text=True)
+    said: list[str] = []  # the first run's stderr, line by line (a thread drains the pipe)
+    drain = threading.Thread(target=lambda: said.extend(iter(first.stderr.readline, "")), daemon=True)
+    drain.start()
     try:
-        while not (out / "logs").exists():  # the launcher makes logs/ under the lock, then starts
-            assert first.poll() is None, first.stderr.read() if first.stderr else ""
+        deadline = time.monotonic() + 180
+        while not any(line.startswith("t = ") for line in said):  # step 0 is done: it records
+            assert first.poll() is None, "".join(said)
+            assert time.monotonic() < deadline, f"the first run never began stepping: {said}"
             time.sleep(0.1)
         with open(out / ".cosim.lock", "rb") as lock, pytest.raises(BlockingIOError):
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)  # held by the first run
@@ -407,7 +417,8 @@ def test_second_run_into_a_locked_folder_is_refused(tmp_path: Path) -> None:
         if first.poll() is None:
             os.kill(first.pid, signal.SIGTERM)
         first.wait(timeout=120)
-    assert first.returncode == 143
+        drain.join(timeout=10)
+    assert first.returncode == 143, said
     assert read_metadata(out / "trace.mcap")["run"]["run_id"] == "first"
     assert json.loads((out / "summary.json").read_text())["run_id"] == "first"
 

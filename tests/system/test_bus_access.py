@@ -26,6 +26,19 @@ KEYS = ["clock", "plant/1/state", "plant/2/truth", "leader/state", "agent/1/cont
         "agent/12/state", "events/orchestrator", "events/agent-1", "count/recorder", "count/agent-2",
         "events", "foreign/key"]
 RUN = "acl"
+OWN_KEY = {"orchestrator": "clock", "leader": "leader/state", "recorder": "count/recorder",
+           "agent-1": "agent/1/control", "agent-2": "agent/2/state"}  # one key each may put on
+PROBE = b"probe"  # put until every subscriber hears it: their subscriptions have reached the router
+END = b"end"  # a marker's payload: a session's messages reach the router in order, so once its
+# marker has arrived, everything that session put before it has been let through or refused
+WAIT_S = 60.0  # for what a test waits on: generous, as CI is a loaded 2-core machine
+
+
+def wait_until(condition, what: str) -> None:
+    deadline = time.monotonic() + WAIT_S
+    while not condition():
+        assert time.monotonic() < deadline, f"never: {what}"
+        time.sleep(0.02)
 
 
 def test_each_user_puts_only_on_its_own_keys_and_tokens() -> None:
@@ -37,8 +50,16 @@ def test_each_user_puts_only_on_its_own_keys_and_tokens() -> None:
     acks: list[str] = []  # who sent a receipt of counts: the recorder alone may
     sessions: dict[str, zenoh.Session] = {}
     try:
-        router.declare_subscriber(f"cosim/{RUN}/**", lambda s: arrived.append(
-            (s.attachment.to_bytes().decode(), str(s.key_expr).split("/", 2)[2])))
+        ended: set[str] = set()  # who sent its end marker
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            sender = sample.attachment.to_bytes().decode()
+            if sample.payload.to_bytes() == END:
+                ended.add(sender)
+            else:
+                arrived.append((sender, str(sample.key_expr).split("/", 2)[2]))
+
+        router.declare_subscriber(f"cosim/{RUN}/**", on_sample)
         router.liveliness().declare_subscriber(f"cosim-alive/{RUN}/**", lambda s: tokens.append(
             str(s.key_expr)), history=True)
         for name in NAMES:
@@ -56,7 +77,8 @@ def test_each_user_puts_only_on_its_own_keys_and_tokens() -> None:
             session.put(f"cosim-ack/{RUN}/agent-1", b"", attachment=name.encode())
             for owner in ("agent-1", name):
                 held.append(session.liveliness().declare_token(f"cosim-alive/{RUN}/{owner}/{name}"))
-        time.sleep(1.0)
+            session.put(f"cosim/{RUN}/{OWN_KEY[name]}", END, attachment=name.encode())
+        wait_until(lambda: ended == set(NAMES), "every session's end marker arrived")
     finally:
         for session in sessions.values():
             session.close()
@@ -76,16 +98,30 @@ def test_the_truth_values_reach_the_recorder_alone() -> None:
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
     router = open_router(endpoint, users=passwords, run_id=RUN)
     heard: dict[str, list[str]] = {name: [] for name in NAMES}
+    marks: dict[str, list[bytes]] = {name: [] for name in NAMES}  # the probes and markers heard
+
+    def on_sample(name: str, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        if payload in (PROBE, END):
+            marks[name].append(payload)
+        else:
+            heard[name].append(str(sample.key_expr).split("/", 2)[2])
     sessions: dict[str, zenoh.Session] = {}
     try:
         for name in NAMES:
             sessions[name] = open_session(endpoint, login=(name, passwords[name]))
-            sessions[name].declare_subscriber(f"cosim/{RUN}/**", lambda s, heard=heard[name]: heard.append(
-                str(s.key_expr).split("/", 2)[2]))
-        time.sleep(0.5)
+            sessions[name].declare_subscriber(f"cosim/{RUN}/**", lambda s, name=name: on_sample(name, s))
+
+        def everyone_heard(mark: bytes) -> bool:
+            return all(mark in marks[name] for name in NAMES if name != "orchestrator")
+
+        clock = f"cosim/{RUN}/clock"
+        wait_until(lambda: sessions["orchestrator"].put(clock, PROBE) or everyone_heard(PROBE),
+                   "every subscription reached the router")
         for key in ("plant/truths", "plant/2/truth", "plant/1/state", "clock"):
             sessions["orchestrator"].put(f"cosim/{RUN}/{key}", b"{}")
-        time.sleep(1.0)
+        sessions["orchestrator"].put(clock, END)
+        wait_until(lambda: everyone_heard(END), "every session heard the end marker")
     finally:
         for session in sessions.values():
             session.close()
