@@ -7,6 +7,7 @@ alone turns it into one line on stderr and exit code 2.
 
 from __future__ import annotations
 
+import errno
 import signal
 from typing import Any
 
@@ -15,11 +16,29 @@ EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2  # bad input: one line, nothing started
 EXIT_PEER_LOST = 3  # a process whose run ended without it (orchestrator gone, never came)
 EXIT_DAMAGED = 4  # a trace tool read a trace with parts that failed their check (CRC, zstd)
+EXIT_WRITE_FAILED = 5  # what a command writes could not be written (disk full): one line;
+# a run whose recording fails this way stops at once, its trace cut short where the disk filled
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
 EXIT_TERMINATED = 143  # SIGTERM (128 + SIGTERM)
 EXIT_BROKEN_PIPE = 141  # stdout closed by its reader (`| head`), as a SIGPIPE death (128 + 13)
 
 TRACE_FILE = "trace.mcap"  # the name of a run's trace in its output folder
+
+
+DISK_FULL = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)  # no room left for what is written
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    return isinstance(exc, OSError) and exc.errno in DISK_FULL
+
+
+def write_failure(exc: OSError, path: object = None) -> str:
+    """One line for a failed write: 'disk full' when it is, naming the file (a write to an
+    open file carries no name: ``path`` gives it)."""
+    what = "disk full" if is_disk_full(exc) else "cannot write"
+    name = exc.filename or path
+    where = f" writing {name}" if name else ""
+    return f"{what}{where} ({exc.strerror or exc})"
 
 
 class UsageError(Exception):

@@ -21,9 +21,12 @@ from orchestrator.cli.report import print_error, print_summary, write_summary
 from orchestrator.errors import (
     EXIT_BAD_INPUT,
     EXIT_BROKEN_PIPE,
+    EXIT_WRITE_FAILED,
     TRACE_FILE,
     UsageError,
     interrupted_exit_code,
+    is_disk_full,
+    write_failure,
 )
 from plant_fmu.errors import FMUError
 
@@ -150,6 +153,11 @@ def _run(argv: list[str] | None) -> int:
         return EXIT_BAD_INPUT
     except KeyboardInterrupt as interrupt:  # Ctrl-C, or SIGTERM (errors.Terminated)
         return interrupted_exit_code(interrupt)
+    except OSError as exc:
+        if not is_disk_full(exc):
+            raise  # anything else is a fault of ours: its traceback is the report
+        print_error(args.command, write_failure(exc))
+        return EXIT_WRITE_FAILED
     finally:
         _close_sessions()
 

@@ -31,10 +31,12 @@ from orchestrator.cli.report import (
 )
 from orchestrator.errors import (
     EXIT_FAILED,
+    EXIT_WRITE_FAILED,
     TRACE_FILE,
     UsageError,
     exit_cleanly_on_sigterm,
     interrupted_exit_code,
+    write_failure,
 )
 from orchestrator.scenario import Scenario
 
@@ -336,7 +338,14 @@ def cmd_run(args: argparse.Namespace) -> int:
                                     _child_arguments(args, scenario, run_id, endpoint), passwords,
                                     realtime=args.realtime, realtime_policy=args.realtime_policy,
                                     live_port=args.live_port if args.live else None, mesh=args.mesh))
-        summary_path = write_summary(out, outcome.summary) if outcome.summary is not None else None
+        summary_path = None
+        if outcome.summary is not None:
+            try:
+                summary_path = write_summary(out, outcome.summary)
+            except OSError as exc:  # one line below, with the run's own problem, if any
+                unwritten = f"summary.json not written: {write_failure(exc, out / 'summary.json')}"
+                outcome.problem = f"{outcome.problem}; {unwritten}" if outcome.problem else unwritten
+                outcome.code = outcome.code or EXIT_WRITE_FAILED
     for warning in outcome.warnings:
         print_error("run", warning)
     if outcome.summary is not None:
@@ -344,7 +353,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         print_recording(outcome.summary["recording"])
         if outcome.summary.get("realtime"):
             print_realtime(outcome.summary["realtime"])
-        print(f"trace: {outcome.trace}\nsummary: {summary_path}")
+        print(f"trace: {outcome.trace}" + (f"\nsummary: {summary_path}" if summary_path else ""))
     if outcome.problem:
         print_error("run", outcome.problem)
     return outcome.code

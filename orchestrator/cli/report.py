@@ -9,8 +9,15 @@ from typing import Any
 
 
 def write_summary(out: Path, summary: dict[str, Any]) -> Path:
+    """summary.json, whole or not at all: a disk that fills up leaves no file cut short."""
     path = out / "summary.json"
-    path.write_text(json.dumps(summary, indent=2) + "\n")
+    partial = out / ".summary.json.partial"
+    try:
+        partial.write_text(json.dumps(summary, indent=2) + "\n")
+        partial.replace(path)
+    except OSError:
+        partial.unlink(missing_ok=True)
+        raise
     return path
 
 
@@ -20,6 +27,8 @@ def window_label(metrics: dict[str, Any], scope: str = "run") -> str:
     window = metrics.get("window")
     if window is None:  # a summary written before the window was a setting
         return "last 5 s"
+    if window["from_s"] is None:  # no step to measure: no window either
+        return f"no step in the {scope}"
     bounds = f"t in [{window['from_s']:g}, {window['to_s']:g}] s"
     if metrics.get("steady_state"):
         return f"steady state, {bounds}"
@@ -39,14 +48,20 @@ def print_summary(summary: dict[str, Any]) -> None:
         return
     # None when the plants publish no truth output: no number rather than a perfect 0
     f_error = "n/a (no truth output)" if m["rms_f_error"] is None else f"{m['rms_f_error']:.4g} N m"
-    print(f"{window_label(summary)}: max|q_i-q_0| = {m['max_abs_q_error']:.3e} rad, "
-          f"max|qd_i-qd_0| = {m['max_abs_qd_error']:.3e} rad/s, "
+    print(f"{window_label(summary)}: max|q_i-q_0| = {_g(m['max_abs_q_error'], '.3e')} rad, "
+          f"max|qd_i-qd_0| = {_g(m['max_abs_qd_error'], '.3e')} rad/s, "
           f"rms(f-f_hat) = {f_error}, "
-          f"max|W| = {m['max_abs_W']:.3g}, max|u| = {m['max_abs_u']:.3g} N m")
+          f"max|W| = {_g(m['max_abs_W'], '.3g')}, max|u| = {_g(m['max_abs_u'], '.3g')} N m")
 
 
 def print_recording(recording: dict[str, Any]) -> None:
     # bus messages: a truth bundle is one, written to the trace as one message per plant
+    if recording.get("failed"):
+        print(f"recording: FAILED ({recording['failed']}); the trace is cut short where it failed")
+        return
+    if recording.get("published") is None:
+        print("recording: not checked (the recorder did not finish the trace)")
+        return
     print(f"recording: {recording.get('recorded')} of {recording.get('published')} messages "
           f"published on the bus ({'complete' if recording.get('complete') else 'INCOMPLETE'})")
 
@@ -129,10 +144,17 @@ def _run_section(meta: dict[str, Any]) -> list[str]:
     if participants:
         names = [f"{p.get('name') or p.get('role')} (pid {p.get('pid')})" for p in participants]
         out.append(f"participants ({len(names)}): " + ", ".join(names))
+    cut = meta.get("cut")
+    if isinstance(cut, dict):  # a `cosim filter` output: what it holds is what was selected
+        start = "start" if cut.get("from_s") is None else _g(cut.get("from_s"))
+        end = "end" if cut.get("to_s") is None else _g(cut.get("to_s"))
+        out.append(f"cut of {cut.get('source')}: topic {cut.get('topic') or '*'}, t in "
+                   f"[{start}, {end}] s, {cut.get('messages')} messages kept")
     recording = meta.get("recording")
     if recording:
         state = "complete" if recording.get("complete") else "INCOMPLETE"
-        out.append(f"recording: {recording.get('recorded')} of {recording.get('published')} "
+        whose = " of the source run, before the cut" if isinstance(cut, dict) else ""
+        out.append(f"recording{whose}: {recording.get('recorded')} of {recording.get('published')} "
                    f"messages published on the bus ({state})")
     return out
 
@@ -187,11 +209,15 @@ def _faults(faults: list[dict[str, Any]]) -> list[str]:
 def _sync_metrics(r: dict[str, Any]) -> list[str]:
     m, sel = r["metrics"], r["selection"]
     timed = sel["from_s"] is not None or sel["to_s"] is not None
-    scope = "selection" if timed else "run"
+    scope = "selection" if timed else "cut" if "cut" in r["metadata"] else "run"
     last = m["last_5s"]
     # the sync metrics need the leader and every plant: --topic does not narrow them
     followers = "; every follower, whatever --topic" if sel["topic"] else ""
     steps = m["window"]["steps"]
+    if not m["steps"]:  # no leader state in the selection: no window, nothing to measure
+        return [f"sync metrics: none (no step in the {scope}: it holds no leader states{followers}; "
+                f"whole {scope}: max|W| {_g(m['whole_run']['max_abs_W'])}, "
+                f"max|u| {_g(m['whole_run']['max_abs_u'])})"]
     return [
         f"sync metrics (recomputed; {window_label(m, scope)}, {steps} step{'' if steps == 1 else 's'}"
         f"{followers}):",

@@ -16,7 +16,7 @@ from typing import Any
 
 from orchestrator.cli.common import make_folder, writable_file
 from orchestrator.cli.report import format_report, print_error
-from orchestrator.errors import EXIT_DAMAGED, UsageError
+from orchestrator.errors import EXIT_DAMAGED, UsageError, is_disk_full
 
 MAGIC = b"\x89MCAP0\r\n"
 PLOT_FOLDER = "figures"  # `cosim plot` without --out: next to the trace, in its run folder
@@ -47,6 +47,21 @@ def check_new_trace_file(out: Path, source: Path, force: bool) -> None:
         raise UsageError(f"--out {out}: is the trace itself (the same file); give a new file")
     if exists and not force:
         raise UsageError(f"{out}: exists; use --force to overwrite")
+
+
+def write_whole(out: Path, text: str) -> None:
+    """OUT written whole or not at all (under a temporary name, then renamed): a disk that
+    fills up leaves no file cut short; "disk full" is then main's one line."""
+    partial = out.with_name(f".{out.name}.partial")
+    try:
+        partial.write_text(text)
+        partial.replace(out)
+    except OSError as exc:
+        if is_disk_full(exc):
+            raise OSError(exc.errno, exc.strerror, str(out)) from None
+        raise UsageError(f"--out {out}: {exc.strerror}") from None
+    finally:
+        partial.unlink(missing_ok=True)
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
@@ -110,16 +125,25 @@ def cmd_layout(args: argparse.Namespace) -> int:
     from orchestrator.trace.layout import make_layout
 
     check_trace(args.trace)
+    check_new_trace_file(args.out, args.trace, args.force)
     try:
         layout = make_layout(args.trace)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    try:
-        args.out.write_text(json.dumps(layout, indent=2) + "\n")
-    except OSError as exc:
-        raise UsageError(f"--out {args.out}: {exc.strerror}") from None
+    write_whole(args.out, json.dumps(layout, indent=2) + "\n")
     print(f"{args.out}: Foxglove layout (Layouts > Import from file) for {len(layout['configById'])} panels")
-    return 0
+    return damaged_exit("layout", args.trace, _checked(args.trace).damage_note())
+
+
+def _checked(path: Path) -> Any:
+    """What one checked pass over every record finds (damaged parts): for a command that
+    reads only part of the trace, so that it sees damage where the others do."""
+    from orchestrator.trace.reader import TraceContents, iter_records
+
+    contents = TraceContents()
+    for _record in iter_records(path, contents, include_foreign=True):
+        pass
+    return contents
 
 
 def cmd_filter(args: argparse.Namespace) -> int:
@@ -176,6 +200,7 @@ def add_commands(sub: Any) -> None:
                        "the Log panel, link fates")
     p.add_argument("trace", type=Path, help=trace_help)
     p.add_argument("--out", type=Path, required=True, metavar="LAYOUT.json", help="the layout file")
+    p.add_argument("--force", action="store_true", help="overwrite LAYOUT.json if it exists")
     p.set_defaults(func=cmd_layout)
 
     p = sub.add_parser("inspect", help="what a trace holds: metadata, topics, links, faults, "

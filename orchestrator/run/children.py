@@ -135,6 +135,10 @@ class Progress:
         print(("\r" + self._line(now)) if self.tty else self._line(now), end="" if self.tty else "\n",
               file=sys.stderr, flush=True)
 
+    def simulated_s(self) -> float:
+        """The simulated time the run's clock has reached."""
+        return (self.last_step + 1) * self.h
+
     def _line(self, now: float) -> str:
         if self.last_step < 0:
             return f"starting {self.processes} processes..."

@@ -25,7 +25,7 @@ from orchestrator.bus.access import users_text
 from orchestrator.bus.faults import FaultPlan, fault_plan
 from orchestrator.bus.session import mesh_plan, open_router
 from orchestrator.bus.topics import Topics
-from orchestrator.errors import TRACE_FILE, interrupted_exit_code
+from orchestrator.errors import EXIT_WRITE_FAILED, TRACE_FILE, interrupted_exit_code
 from orchestrator.run.children import Children, Progress
 from orchestrator.run.recorder import RecorderThread
 from orchestrator.scenario import Scenario
@@ -90,8 +90,11 @@ def launch(request: RunRequest) -> Outcome:
             progress.say(f"live view: Foxglove WebSocket on ws://127.0.0.1:{live.port}")
         recorder = RecorderThread(scenario, request.run_id, out, router)
         start_children(children, request)
-        problem = supervise(children, progress, scenario.simulation.on_agent_loss == "abort", fault)
-        if children.procs["orchestrator"].poll() is not None:  # else it is stuck: stop it now
+        problem = supervise(children, progress, scenario.simulation.on_agent_loss == "abort", fault,
+                            recorder)
+        if recorder.failure() is not None:
+            code = EXIT_WRITE_FAILED  # the others are stopped at once, below
+        elif children.procs["orchestrator"].poll() is not None:  # else it is stuck: stop it now
             children.wait_all(GRACE_S)
     except KeyboardInterrupt as interrupt:
         code = interrupted_exit_code(interrupt)
@@ -110,7 +113,8 @@ def launch(request: RunRequest) -> Outcome:
             recorder.finish(RECORDER_FINISH_S)
         router.close()
     try:
-        return report(request, children, problem, code, time.perf_counter() - started)
+        failed = recorder.failure() if recorder is not None else None
+        return report(request, children, problem, code, time.perf_counter() - started, failed)
     finally:
         children.give_back_signals(previous)
 
@@ -137,12 +141,16 @@ def start_children(children: Children, request: RunRequest) -> None:
 
 
 def supervise(children: Children, progress: Progress, abort_on_loss: bool,
-              fault: FaultPlan | None = None) -> str | None:
-    """Wait for the orchestrator, showing progress; return what went wrong, if anything."""
+              fault: FaultPlan | None = None, recorder: RecorderThread | None = None) -> str | None:
+    """Wait for the orchestrator, showing progress; return what went wrong, if anything.
+    A recording that failed (disk full) ends the wait at once: a run on would record nothing."""
     orchestrator = children.procs["orchestrator"]
     while orchestrator.poll() is None:
         if fault is not None:
             fault.tick()
+        if recorder is not None and (failure := recorder.failure()) is not None:
+            return (f"the recording failed at t = {progress.simulated_s():.3f} s: {failure}; "
+                    "the run was stopped, its trace cut short there (cosim repair mends it)")
         # under hold/zero a lost agent is the orchestrator's business, not a failure
         failed = [n for n in children.failed()
                   if n != "orchestrator" and (abort_on_loss or not n.startswith("agent-"))]
@@ -160,7 +168,7 @@ def supervise(children: Children, progress: Progress, abort_on_loss: bool,
 
 
 def report(request: RunRequest, children: Children, problem: str | None, code: int,
-           wall: float) -> Outcome:
+           wall: float, recording_failed: str | None = None) -> Outcome:
     """summary.json's content from the trace, and the exit code."""
     scenario, trace = request.scenario, request.out / TRACE_FILE
     if not trace.exists():
@@ -173,6 +181,8 @@ def report(request: RunRequest, children: Children, problem: str | None, code: i
             problem = children.failure(name)
     metrics, _ = trace_metrics(trace, window_s=scenario.simulation.metrics_window)
     recording = meta.get("recording", {"published": None, "recorded": None, "complete": False})
+    if recording_failed is not None:  # no check: the recorder stopped where the disk filled
+        recording = {**recording, "complete": False, "failed": recording_failed}
     summary: dict[str, Any] = {"mode": "distributed", "scenario": scenario.name, "run_id": request.run_id,
                                **metrics, "wall_time_s": wall, "gains": gains_report(scenario),
                                "recording": recording, "processes": len(children.procs) + 1,

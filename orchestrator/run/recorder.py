@@ -30,7 +30,7 @@ from orchestrator.bus.mailbox import Received
 from orchestrator.bus.participant import Participant, rss_kb
 from orchestrator.bus.topics import is_viewer_topic, participant_of_token, topic_owner
 from orchestrator.bus.truths import expand_truths
-from orchestrator.errors import TRACE_FILE
+from orchestrator.errors import EXIT_WRITE_FAILED, TRACE_FILE, write_failure
 from orchestrator.scenario import Scenario
 from orchestrator.trace.metadata import write_run_metadata
 from orchestrator.trace.writer import TraceWriter
@@ -78,6 +78,7 @@ class Recorder:
         self.last_sample_at = 0.0  # monotonic time of the last data sample taken from the inbox
         self.backlog_max = 0  # the most samples waiting in the inbox, sampled every 1000
         self.handshake = Handshake(self.me, self.expected_publishers())  # step −1: we hear everyone
+        self.write_error: OSError | None = None  # the trace could not be written (disk full)
 
     def expected_publishers(self) -> set[str]:
         return {"orchestrator", "leader", *(f"agent-{i}" for i in self.scenario.followers)}
@@ -143,11 +144,17 @@ class Recorder:
                         self.vanished_at.setdefault(name, time.monotonic())
                 elif not self.handshake.note(received):
                     self.last_sample_at = time.monotonic()
-                    self._file(received, time.time_ns())
+                    try:
+                        self._file(received, time.time_ns())
+                    except OSError as exc:  # disk full: recording on would record nothing
+                        self.write_error = exc
+                        break
                     if self.writer.messages % 1000 == 0:
                         self.backlog_max = max(self.backlog_max, me.inbox.backlog())
         finally:
             self.finish()
+        if self.write_error is not None:
+            return EXIT_WRITE_FAILED
         if self.end_event is None:
             print("recorder: the orchestrator vanished before the end of the run; "
                   "trace finished", file=sys.stderr)
@@ -191,9 +198,26 @@ class Recorder:
         """Finish the trace with what was recorded so far (from another thread)."""
         self._stop.set()
 
+    def failure(self) -> str | None:
+        """One line if the trace could not be written, else None."""
+        if self.write_error is None:
+            return None
+        return write_failure(self.write_error, self.writer.path)
+
     def finish(self) -> None:
         if self.writer.finished:
             return
+        if self.write_error is None:
+            try:
+                self._finish_trace()
+            except OSError as exc:  # the disk filled up as the summary and index went in
+                self.write_error = exc
+        if self.write_error is not None:
+            self.writer.abandon()
+        self.me.publish_counts()
+        self.me.close()
+
+    def _finish_trace(self) -> None:
         for samples in self.parked.values():  # senders that never announced themselves
             for sample, arrival_ns in samples:
                 self.writer.write(sample.key, sample.payload, arrival_ns, foreign=True)
@@ -223,8 +247,6 @@ class Recorder:
             self.writer.metadata("end", self.end_event)
         self.writer.finish()
         (self.out / "recording.json").write_text(json.dumps(check, indent=2) + "\n")
-        self.me.publish_counts()
-        self.me.close()
 
 
 class RecorderThread:
@@ -240,13 +262,17 @@ class RecorderThread:
 
     def _run(self) -> None:
         try:
-            self.code = self.recorder.run()
+            self.code = self.recorder.run()  # a write failure is the owner's to say (failure())
         except BaseException as exc:  # a recorder fault must not pass unseen in another thread
             print(f"recorder: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
             self.code = 1
 
     def running(self) -> bool:
         return self._thread.is_alive()
+
+    def failure(self) -> str | None:
+        """One line once the recording has failed to write its trace, else None."""
+        return None if self._thread.is_alive() else self.recorder.failure()
 
     def finish(self, timeout: float) -> int | None:
         """Wait up to ``timeout`` for the recorder to finish by itself, then make it finish."""

@@ -51,14 +51,21 @@ def _selection_text(t_from: float | None, t_to: float | None) -> str:
 
 @dataclass
 class _Accumulator:
+    """Sum of squares and largest magnitude; both None until a value is added (a metric
+    with no data is absent, never a perfect 0)."""
+
     sum_sq: float = 0.0
     count: int = 0
-    max_abs: float = 0.0
+    largest: float = 0.0
 
     def add(self, value: float) -> None:
         self.sum_sq += value * value
         self.count += 1
-        self.max_abs = max(self.max_abs, abs(value))
+        self.largest = max(self.largest, abs(value))
+
+    @property
+    def max_abs(self) -> float | None:
+        return self.largest if self.count else None
 
     @property
     def rms(self) -> float | None:
@@ -223,7 +230,7 @@ class SyncMetrics:
         start = 0 if first_step is None else max(first_step, last_step + 1 - window_steps)
         u_win, w_win = _Accumulator(), _Accumulator()
         for step, u, w_max in self.recent_controls:
-            if step >= start:
+            if steps and step >= start:  # no step, no window: nothing is in it
                 u_win.add(u)
                 w_win.add(w_max)
         q_err, qd_err, f_err = _Accumulator(), _Accumulator(), _Accumulator()
@@ -238,11 +245,13 @@ class SyncMetrics:
                 f_hat = series.f_hat.get(node, {}).get(step)
                 if f is not None and f_hat is not None:
                     f_err.add(f - f_hat)
-        # bounds as the time the window's steps cover: step k holds [t_k, t_k + h)
-        bounds = [start * h, (last_step + 1) * h] if steps else [0.0, 0.0]
+        # bounds as the time the window's steps cover: step k holds [t_k, t_k + h); none
+        # without a step (no leader state: a cut of some topics, a file of other data)
+        bounds = [start * h, (last_step + 1) * h] if steps else None
         return {
             "window_s": bounds,
-            "window": {"from_s": bounds[0], "to_s": bounds[1], "steps": max(0, last_step + 1 - start),
+            "window": {"from_s": bounds and bounds[0], "to_s": bounds and bounds[1],
+                       "steps": max(0, last_step + 1 - start) if steps else 0,
                        "length_s": float(window)},
             # the window is the tail of a longer span, not the whole of it (start included)
             "steady_state": first_step is not None and start > first_step,

@@ -117,6 +117,10 @@ def rewrite(source: Path, target: Path, keep: Keep | None = None,
                 copy.metadata += 1
             copy.writer.finish()
         os.replace(partial, target)
+    except OSError as exc:
+        if exc.filename is None:  # a write to the open file: name it (disk full, say)
+            raise OSError(exc.errno, exc.strerror, str(target)) from exc
+        raise
     finally:
         partial.unlink(missing_ok=True)
     return Rewritten(copy.messages, len(copy.schema_ids) - 1, len(copy.channel_ids),

@@ -186,3 +186,13 @@ class TraceWriter:
         self._writer.finish()
         self._chunk_indexes.close()
         self._file.close()
+
+    def abandon(self) -> None:
+        """Stop after a write failed (disk full): what reached the disk stays, cut short where
+        it failed, for `cosim repair`; nothing more is written, not even the summary."""
+        self.finished = True
+        self._chunk_indexes.close()
+        try:
+            self._file.close()  # flushes its buffer: the disk may still take part of it
+        except OSError:
+            pass

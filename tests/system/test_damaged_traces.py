@@ -66,6 +66,7 @@ def run_tools(trace: Path, reference: Path, tmp: Path, capsys: pytest.CaptureFix
         "diff": ["diff", str(reference), str(trace)],
         "repair": ["repair", str(trace), "--out", str(tmp / "fixed.mcap")],
         "filter": ["filter", str(trace), "--topic", "plant/*", "--out", str(tmp / "cut.mcap")],
+        "layout": ["layout", str(trace), "--out", str(tmp / "layout.json")],  # exited 0 before
     }
     results = {}
     for name, argv in commands.items():

@@ -85,3 +85,28 @@ def test_inspect_of_a_cut_reports_its_own_span(reference: Path, tmp_path: Path,
     assert report["selection"]["span_s"] == pytest.approx(0.101)  # steps 100..200 of 1 ms
     rates = {t["topic"]: t["rate_per_s"] for t in report["topics"]}
     assert rates["cosim/default/plant/1/state"] == pytest.approx(101 / 0.101)
+
+
+def test_inspect_of_a_cut_without_states_shows_no_metric_and_the_cut(
+        distributed: Path, tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 24 item 2. Before: "0 steps: max|q_i-q_0| 0.000e+00 ... max|W| 0.232", in JSON
+    max_abs_q_error 0.0 beside rms_q_error null, a window from = to = 0; and the source run's
+    recording verdict printed as if it were the cut's."""
+    cut = tmp_path / "agents.mcap"
+    assert main(["filter", str(distributed), "--topic", "agent/*", "--out", str(cut)]) == 0
+    capsys.readouterr()
+    assert main(["inspect", str(cut), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    metrics = report["metrics"]
+    assert metrics["steps"] == 0 and metrics["window_s"] is None
+    assert metrics["window"]["from_s"] is None and metrics["window"]["to_s"] is None
+    assert set(metrics["last_5s"].values()) == {None}  # absent, not 0
+    assert metrics["whole_run"]["max_abs_W"] > 0  # the controls are there: their own figures stay
+    assert main(["inspect", str(cut)]) == 0
+    text = capsys.readouterr().out
+    assert "max|q_i-q_0|" not in text and "0.000e+00" not in text
+    assert "sync metrics: none (no step in the cut" in text
+    assert f"cut of {distributed}: topic agent/*, t in [start, end] s" in text
+    assert "recording of the source run, before the cut:" in text
+    assert "\nrecording:" not in text
