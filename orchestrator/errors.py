@@ -45,6 +45,19 @@ class UsageError(Exception):
     """Bad input found by a command itself; printed as one line, exit code 2."""
 
 
+class DamagedSelection(Exception):
+    """A selection (--topic, --from/--to) that matches nothing in a trace with damaged parts,
+    which may hold it: one line, exit EXIT_DAMAGED, as for any damage (not bad input)."""
+
+
+def empty_selection(problem: str, damage: str | None) -> Exception:
+    """The one rule of an empty selection: bad input (exit 2) on a sound trace; on a damaged
+    one, damage (exit 4), since the damaged parts may hold what was asked for."""
+    if damage is None:
+        return UsageError(problem)
+    return DamagedSelection(f"{problem}; the damaged parts may hold it: {damage}")
+
+
 class ScenarioError(UsageError, ValueError):
     """A scenario that cannot run: one line naming the file, the key and the problem."""
 

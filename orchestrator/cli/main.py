@@ -21,8 +21,10 @@ from orchestrator.cli.report import print_error, print_summary, write_summary
 from orchestrator.errors import (
     EXIT_BAD_INPUT,
     EXIT_BROKEN_PIPE,
+    EXIT_DAMAGED,
     EXIT_WRITE_FAILED,
     TRACE_FILE,
+    DamagedSelection,
     UsageError,
     interrupted_exit_code,
     is_disk_full,
@@ -151,6 +153,9 @@ def _run(argv: list[str] | None) -> int:
     except (UsageError, GraphError, FMUError) as exc:  # ScenarioError is a UsageError
         print_error(args.command, str(exc))
         return EXIT_BAD_INPUT
+    except DamagedSelection as exc:
+        print_error(args.command, str(exc))
+        return EXIT_DAMAGED
     except KeyboardInterrupt as interrupt:  # Ctrl-C, or SIGTERM (errors.Terminated)
         return interrupted_exit_code(interrupt)
     except OSError as exc:

@@ -20,6 +20,7 @@ from mcap.reader import make_reader
 
 from orchestrator.bus.codec import decode
 from orchestrator.bus.topics import parse_topic, short_topic, topic_kind
+from orchestrator.errors import empty_selection
 from orchestrator.trace.contract import FOREIGN
 from orchestrator.trace.metrics import trace_metrics
 from orchestrator.trace.reader import TraceContents, checked_message, iter_records
@@ -60,6 +61,11 @@ def inspect_trace(path: Path, topic: str | None = None, t_from: float | None = N
          "messages": n, "rate_per_s": n / span if span else None}
         for name, n in sorted(counts.items()) if topic_matches(name, topic)
     ]
+    if topic is not None and not topics and not any(topic_matches(name, topic) for name in foreign):
+        # one rule with `cosim filter` and --from/--to: a selection of nothing is refused
+        raise empty_selection(f"--topic {topic}: no topic of the trace matches "
+                              f"(it has {len(counts)} topics, e.g. {_example(counts)})",
+                              contents.damage_note())
     links = {edge: stats for edge, stats in metrics["links"].items()
              if _edge_selected(edge, topic, counts)}
     return {
@@ -87,6 +93,11 @@ def inspect_trace(path: Path, topic: str | None = None, t_from: float | None = N
         "faults": events,
         "metrics": metrics,
     }
+
+
+def _example(counts: dict[str, int]) -> str:
+    """A topic to show how --topic is written (without the cosim/<run>/ prefix)."""
+    return short_topic(min(counts)) if counts else "none"
 
 
 def _edge_selected(edge: str, topic: str | None, counts: dict[str, int]) -> bool:

@@ -17,7 +17,7 @@ from typing import Any
 
 from agents.links import LinkStats
 from orchestrator.bus.topics import TopicRef, parse_topic
-from orchestrator.errors import UsageError
+from orchestrator.errors import UsageError, empty_selection
 from orchestrator.trace.reader import TraceContents, iter_messages
 
 # The default of simulation.metrics_window, and the window of traces made before that key
@@ -294,4 +294,7 @@ def trace_metrics(
         if metrics.window is None:  # the metadata records come before the first message
             metrics.window = metrics_window_of(contents.metadata)
         metrics.add(topic, msg)
-    return metrics.result(contents.metadata), contents
+    try:
+        return metrics.result(contents.metadata), contents
+    except UsageError as exc:  # an empty selection: damage, if the trace has damaged parts
+        raise empty_selection(str(exc), contents.damage_note()) from None

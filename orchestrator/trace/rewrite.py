@@ -21,7 +21,7 @@ from mcap.records import Chunk, Header, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from orchestrator.errors import UsageError
+from orchestrator.errors import empty_selection
 from orchestrator.trace.contract import CHUNK_SIZE, DATA_CRC, INDEXES
 from orchestrator.trace.reader import READ_ERRORS, TraceContents, iter_records
 
@@ -110,7 +110,8 @@ def rewrite(source: Path, target: Path, keep: Keep | None = None,
                 if keep is None or keep(topic, record):
                     copy.message(record)
             if keep is not None and copy.messages == 0:
-                raise UsageError(f"{source}: no message matches the selection; nothing written")
+                raise empty_selection(f"{source}: no message matches the selection; nothing written",
+                                      contents.damage_note())
             copy.flush_metadata()
             for name, value in (extra_metadata(copy.messages) if extra_metadata else {}).items():
                 copy.writer.add_metadata(name, value)

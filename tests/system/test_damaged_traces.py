@@ -250,3 +250,29 @@ def test_sound_trace_reads_as_sound(reference: Path) -> None:
     contents = TraceContents()
     assert sum(1 for _ in iter_records(reference, contents)) == messages_in(reference)
     assert not contents.damaged and not contents.truncated and contents.error is None
+
+
+def test_a_selection_inside_damaged_chunks_is_reported_as_damage(reference: Path, tmp_path: Path,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 24 item 20: a --from/--to window that lies inside a damaged chunk was reported as
+    "no message matches" (exit 2, bad input) by filter and inspect, as if the run had none."""
+    with open(reference, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    index = summary.chunk_indexes[1]
+    start, end = index.chunk_start_offset, index.chunk_start_offset + index.chunk_length
+    bad = damaged_copy(reference, tmp_path / "bad.mcap", start + (end - start) // 3,
+                       {i: 0xFF for i in range(64)})
+    t_from = index.message_start_time / 1e9 + 0.002  # well inside the chunk's steps
+    t_to = index.message_end_time / 1e9 - 0.002
+    assert t_to > t_from
+    window = ["--from", f"{t_from:.4f}", "--to", f"{t_to:.4f}"]
+    for argv in (["inspect", str(bad), *window],
+                 ["filter", str(bad), *window, "--out", str(tmp_path / "cut.mcap")]):
+        assert main(argv) == EXIT_DAMAGED, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "the damaged parts may hold it" in err[0], err
+        assert f"chunk at bytes {start}-{end}" in err[0], err
+    # the same window of the sound trace is not empty: the rule is only about what is missing
+    assert main(["inspect", str(reference), *window]) == 0
+    capsys.readouterr()

@@ -96,3 +96,18 @@ def test_closed_pipe_ends_quietly(reference: Path, argv: list[str]) -> None:
     assert proc.wait(timeout=120) in expected, err
     assert err == ""  # neither a traceback nor "Exception ignored ... BrokenPipeError"
 
+
+
+@pytest.mark.parametrize("selection", [["--topic", "agent/9/*"], ["--from", "10"],
+                                       ["--from", "0.5", "--to", "0.2"]])
+def test_an_empty_selection_is_refused_alike_by_inspect_and_filter(
+        reference: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], selection: list[str]) -> None:
+    """Issue 24 item 11, one rule: a selection that matches nothing is refused in one line,
+    exit 2 (exit 4 when the trace has damaged parts: test_damaged_traces.py). Before,
+    `inspect --topic 'agent/9/*'` (no such follower) exited 0 with "topics (0)"."""
+    for argv in (["inspect", str(reference), *selection],
+                 ["filter", str(reference), *selection, "--out", str(tmp_path / "cut.mcap")]):
+        assert main(argv) == 2, argv
+        captured = capsys.readouterr()
+        assert captured.out == "" and len(captured.err.strip().splitlines()) == 1, captured
+    assert not (tmp_path / "cut.mcap").exists()
