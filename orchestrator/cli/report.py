@@ -108,7 +108,8 @@ def _header(r: dict[str, Any]) -> list[str]:
                    f"{r['messages_read']} messages ({r['read_error']}); "
                    f"`cosim repair` rewrites it as a valid file")
     for d in r.get("damaged", []):
-        lost = "" if d["messages"] is None else f", {d['messages']} messages lost"
+        lost = "" if d["messages"] is None else (
+            ", no message lost" if d["messages"] == 0 else f", {d['messages']} messages lost")
         out.append(f"  DAMAGED {d['record']} at bytes {d['start']}-{d['end']} ({d['error']}{lost}): "
                    f"skipped; `cosim repair` keeps every part that passes its check")
     skipped = r.get("skipped") or {}

@@ -44,7 +44,7 @@ from mcap.records import (
     Metadata,
     Schema,
 )
-from mcap.stream_reader import MAGIC_SIZE, breakup_chunk
+from mcap.stream_reader import MAGIC_SIZE, breakup_chunk, get_chunk_data_stream
 
 from orchestrator.bus.codec import decode
 from orchestrator.bus.topics import topic_kind
@@ -77,7 +77,8 @@ class Damage:
                 "error": self.error, "messages": self.messages}
 
     def describe(self) -> str:
-        lost = "" if self.messages is None else f", {self.messages} messages"
+        lost = "" if self.messages is None else (
+            ", no message lost" if self.messages == 0 else f", {self.messages} messages")
         return f"{self.record} at bytes {self.start}-{self.end} ({self.error}{lost})"
 
 
@@ -176,6 +177,49 @@ def _next_chunk(stream: IO[bytes], start: int, size: int) -> int | None:
     return None
 
 
+def _indexes_of(chunk: Chunk) -> dict[int, list[tuple[int, int]]]:
+    """What the chunk's message indexes must hold: per channel, (log time, offset of the
+    message in the chunk's uncompressed records), in the chunk's order."""
+    stream, size = get_chunk_data_stream(chunk)
+    data = stream.read(size)
+    indexes: dict[int, list[tuple[int, int]]] = {}
+    at = 0
+    while at + 9 <= len(data):
+        opcode, length = struct.unpack_from("<BQ", data, at)
+        if opcode == Opcode.MESSAGE:
+            channel_id, _sequence, log_time = struct.unpack_from("<HIQ", data, at + 9)
+            indexes.setdefault(channel_id, []).append((log_time, at))
+        at += 9 + length
+    return indexes
+
+
+def _mismatched_indexes(stream: IO[bytes], chunks: list[tuple[int, int, list[tuple[int, int]]]]
+                        ) -> list[Damage]:
+    """The message indexes that do not match the sound chunk they follow. A message index has
+    no CRC of its own: only the data section's catches it, and only this says it was the
+    index, which no reader here uses, and that every message was read."""
+    found = []
+    for start, end, indexes in chunks:
+        stream.seek(start + 9)
+        chunk = _parse(Opcode.CHUNK, stream.read(end - start - 9))
+        assert isinstance(chunk, Chunk)  # it was read as one, sound, before
+        expected = _indexes_of(chunk)
+        for index_start, index_end in indexes:
+            stream.seek(index_start + 9)
+            try:
+                index = _parse(Opcode.MESSAGE_INDEX, stream.read(index_end - index_start - 9))
+                matches = isinstance(index, MessageIndex) and \
+                    sorted(index.records) == expected.get(index.channel_id)
+            except READ_ERRORS:
+                matches = False
+            if not matches:
+                found.append(Damage(index_start, index_end, "message index",
+                                    f"does not match the chunk at bytes {start}-{end} it indexes, "
+                                    f"so the data section's CRC fails; every message of that "
+                                    f"chunk was read", messages=0))
+    return found
+
+
 def iter_file(path: Path, contents: TraceContents) -> Iterator[McapRecord]:
     """Every record that passes its check, in file order, the records of each sound chunk
     in place of the chunk; damage and a file cut short noted in `contents`."""
@@ -190,6 +234,7 @@ def iter_file(path: Path, contents: TraceContents) -> Iterator[McapRecord]:
         summary_crc: int | None = None  # running from the end of Data End
         offset = MAGIC_SIZE
         last_chunk: Damage | None = None  # the chunk just skipped, for its message indexes
+        sound_chunks: list[tuple[int, int, list[tuple[int, int]]]] = []  # with their indexes
         while True:
             stream.seek(offset)
             head = stream.read(9)
@@ -235,15 +280,21 @@ def iter_file(path: Path, contents: TraceContents) -> Iterator[McapRecord]:
                     last_chunk = Damage(end - 9 - length, end, "chunk", f"{type(exc).__name__}: {exc}")
                     contents.damaged.append(last_chunk)
                 else:
+                    sound_chunks.append((end - 9 - length, end, []))
                     yield from inner
             elif isinstance(record, MessageIndex):
                 if last_chunk is not None:
                     last_chunk.messages = (last_chunk.messages or 0) + len(record.records)
+                elif sound_chunks:
+                    sound_chunks[-1][2].append((end - 9 - length, end))
             elif isinstance(record, DataEnd):
                 if crc_before is not None and record.data_section_crc not in (0, crc_before) \
                         and not contents.damaged:
-                    contents.damaged.append(Damage(MAGIC_SIZE, end - 9 - length, "data section",
-                                                   "CRC mismatch: a record outside the chunks changed"))
+                    # a record outside the chunks changed: a message index can be told by its
+                    # chunk; a metadata record (no CRC of its own) cannot
+                    contents.damaged += _mismatched_indexes(stream, sound_chunks) or [
+                        Damage(MAGIC_SIZE, end - 9 - length, "data section",
+                               "CRC mismatch: a record outside the chunks changed")]
                 summary_crc = 0
             elif isinstance(record, Footer):
                 if record.summary_start and summary_crc is not None \

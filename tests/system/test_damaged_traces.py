@@ -176,6 +176,29 @@ def test_changed_metadata_fails_the_data_section_crc(reference: Path, tmp_path: 
     assert report["messages_read"] == messages_in(reference)
 
 
+def test_a_damaged_message_index_is_named_and_loses_nothing(reference: Path, tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 24 item 4. Before: "data section at bytes 8-... was skipped" and exit 4, though
+    every message was read and repair kept them all. Now the index is named, and nothing lost."""
+    with open(reference, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    index = summary.chunk_indexes[1]
+    at = min(index.message_index_offsets.values())  # opcode, length, channel id, records' length
+    bad = damaged_copy(reference, tmp_path / "index.mcap", at + 1 + 8 + 2 + 4 + 3, {0: 0x10})
+    assert main(["inspect", str(bad), "--json"]) == EXIT_DAMAGED
+    report = json.loads(capsys.readouterr().out)
+    assert [(d["record"], d["messages"]) for d in report["damaged"]] == [("message index", 0)]
+    assert report["damaged"][0]["start"] == at
+    assert report["messages_read"] == messages_in(reference)
+    assert main(["inspect", str(bad)]) == EXIT_DAMAGED
+    err = capsys.readouterr().err
+    assert "no message lost" in err and "data section at" not in err, err
+    assert main(["repair", str(bad), "--out", str(tmp_path / "fixed.mcap")]) == 0
+    out = capsys.readouterr().out
+    assert "dropped the message index" in out and "no message lost" in out, out
+    assert_repaired(tmp_path / "fixed.mcap", messages_in(reference), 0)
+
 def lookalike(path: Path, bad_messages: dict[str, list[dict]], metadata: dict[str, str]) -> Path:
     """A small trace in our format with some messages or metadata records that do not fit."""
     writer = TraceWriter(path)
