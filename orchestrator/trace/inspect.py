@@ -52,7 +52,7 @@ def inspect_trace(path: Path, topic: str | None = None, t_from: float | None = N
         counts, foreign, events, span = _scan(path, topic, t_from, t_to, h)
     else:
         counts, foreign = indexed
-        events = _events_indexed(path, topic, counts)
+        events = _events_indexed(path, topic, counts, h)
         span = metrics["simulated_time_s"]
     schemas = {s.id: s.name for s in contents.schemas.values()}
     channel_schema = {c.topic: schemas.get(c.schema_id, "") for c in contents.channels.values()}
@@ -129,7 +129,8 @@ def _summary_counts(path: Path) -> tuple[dict[str, int], dict[str, int]] | None:
     return counts, foreign
 
 
-def _events_indexed(path: Path, topic: str | None, counts: dict[str, int]) -> list[dict]:
+def _events_indexed(path: Path, topic: str | None, counts: dict[str, int],
+                    h: float | None) -> list[dict]:
     """Warning and error events, read through the chunk index (only their chunks)."""
     wanted = [name for name in counts if topic_kind(name) == "event" and topic_matches(name, topic)]
     if not wanted:
@@ -137,7 +138,7 @@ def _events_indexed(path: Path, topic: str | None, counts: dict[str, int]) -> li
     with open(path, "rb") as stream:
         found = [(channel.topic, decode(message.data)) for _s, channel, message
                  in make_reader(stream).iter_messages(topics=wanted)]
-    return [_fault(name, event) for name, event in found if _is_fault(event)]
+    return [_fault(name, event, h) for name, event in found if _is_fault(event)]
 
 
 def _scan(path: Path, topic: str | None, t_from: float | None, t_to: float | None,
@@ -168,7 +169,7 @@ def _scan(path: Path, topic: str | None, t_from: float | None, t_to: float | Non
                           or (t_to is not None and t > t_to)):
                 continue
             if kind == "event" and _is_fault(message) and topic_matches(name, topic):
-                events.append(_fault(name, message))
+                events.append(_fault(name, message, h))
             if kind == "clock" and t is not None:
                 t_min = t if t_min is None else min(t_min, t)
                 t_max = t if t_max is None else max(t_max, t)
@@ -183,5 +184,12 @@ def _is_fault(event: Any) -> bool:
     return isinstance(event, dict) and event.get("level") in REPORTED_LEVELS
 
 
-def _fault(topic: str, event: dict[str, Any]) -> dict[str, Any]:
-    return {"topic": topic, **event}
+def _fault(topic: str, event: dict[str, Any], h: float | None) -> dict[str, Any]:
+    """The event, with its time from its step (t_k = k h) when it was sent without one (an
+    agent's numerical fault): the time is known, so the report shows it."""
+    fault = {"topic": topic, **event}
+    step = event.get("step")
+    if event.get("t") is None and isinstance(step, int) and not isinstance(step, bool) \
+            and isinstance(h, int | float):
+        fault["t"] = step * h
+    return fault

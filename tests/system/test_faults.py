@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import time
 from pathlib import Path
@@ -10,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from orchestrator.trace.reader import TraceContents, iter_messages, read_metadata
-from tests.helpers.cosim import pid_alive, plant_states, summary
+from tests.helpers.cosim import cosim, pid_alive, plant_states, summary
 from tests.helpers.runs import finish, start_run, wait_until_stepping
 
 
@@ -142,3 +143,8 @@ def test_unstable_gains_stop_within_one_step_naming_the_agent(tmp_path: Path, fm
     steps = {step for (_node, step) in plant_states(tmp_path / "run" / "trace.mcap")}
     assert max(steps) <= fault_step
     assert max(steps) >= fault_step - 1
+    # issue 24 item 5: each fault line of inspect shows its time (an agent's numerical fault
+    # is sent with its step only; it read `t=- [error] agent-3 numerical ...`)
+    report = cosim("inspect", str(tmp_path / "run" / "trace.mcap")).stdout
+    lines = [line for line in report.splitlines() if "[error]" in line and "numerical" in line]
+    assert lines and all(re.match(r"\s+t=\d", line) for line in lines), lines
