@@ -88,9 +88,13 @@ def cmd_export(args: argparse.Namespace) -> int:
     else:
         result = export_csv(args.trace, make_folder(args.out))
     for name, path in sorted(result.tables.items()):
-        print(f"{name}: {path}")
+        print(f"{name}: {path} ({result.rows.get(name, 0)} rows)")
     note = " (the trace is cut short; exported what it holds)" if result.truncated else ""
-    print(f"{result.messages} messages into {len(result.tables)} tables{note}")
+    rows = sum(result.rows.values())
+    print(f"{result.messages} messages read, {rows} exported as rows of {len(result.tables)} "
+          f"tables (one row per message){note}")
+    if left_out := result.left_out_note():
+        print(f"left out: {left_out}")
     return damaged_exit("export", args.trace, result.damage)
 
 

@@ -13,13 +13,13 @@ import csv
 import json
 import shutil
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from operator import itemgetter
 from pathlib import Path
 from typing import IO, Any
 
 from orchestrator.bus.codec import decode
-from orchestrator.bus.topics import parse_topic, topic_kind
+from orchestrator.bus.topics import is_viewer_topic, parse_topic, topic_kind
 from orchestrator.trace.reader import TraceContents, iter_records
 
 TABLE_NAMES = {"event": "events", "count": "counts"}
@@ -189,6 +189,16 @@ class CsvTable:
                 writer.writerow(next(reader) + pad)
 
 
+# why a message read from the trace is in no table, as `cosim export` says it
+LEFT_OUT = {
+    "viewer": "on the viewer's viz/* topics (drawn for Foxglove from the states and link "
+              "fates, which are in the tables)",
+    "foreign": "foreign (on the run's keys, not from the key's owner: see cosim inspect)",
+    "other": "on topics that are not the run's",
+    "unreadable": "that are not JSON objects",
+}
+
+
 @dataclass
 class ExportResult:
     tables: dict[str, Path]
@@ -196,36 +206,45 @@ class ExportResult:
     truncated: bool
     error: str | None
     damage: str | None  # what failed the reader's checks and was skipped, in one line
+    rows: dict[str, int] = field(default_factory=dict)  # per table: one per message exported
+    left_out: dict[str, int] = field(default_factory=dict)  # read, in no table: per LEFT_OUT reason
+
+    def left_out_note(self) -> str:
+        """What was read but is in no table, and why; '' if nothing."""
+        return "; ".join(f"{n} messages {LEFT_OUT[why]}" for why, n in self.left_out.items() if n)
 
 
 def export_csv(trace: Path, out: Path) -> ExportResult:
     """Write <kind>.csv files into `out`, streaming, in one pass over the trace."""
     out.mkdir(parents=True, exist_ok=True)
-    return _export_kinds(trace, out, None, None)
+    return _export_kinds(trace, out)
 
 
-def _export_kinds(trace: Path, out: Path, only: set[str] | None,
-                  exclude: set[str] | None) -> ExportResult:
+def _export_kinds(trace: Path, out: Path) -> ExportResult:
     contents = TraceContents()
     tables: dict[str, CsvTable] = {}
     by_topic: dict[str, tuple[CsvTable, int | None] | None] = {}
+    left_out = dict.fromkeys(LEFT_OUT, 0)
     try:
         for topic, record in iter_records(trace, contents):
             target = by_topic.get(topic, False)
             if target is False:
-                kind = topic_kind(topic)
-                wanted = kind is not None and (only is None or kind in only) and (
-                    exclude is None or kind not in exclude)
-                target = by_topic[topic] = _table_for(topic, out, tables) if wanted else None
+                target = by_topic[topic] = _table_for(topic, out, tables)
             if target is None:
+                left_out["viewer" if is_viewer_topic(topic) else "other"] += 1
                 continue
             message = decode(record.data)
             if message is not None:
                 target[0].add(topic, target[1], message)
+            else:
+                left_out["unreadable"] += 1
     finally:
         paths = {name: table.close() for name, table in tables.items()}
+    # read (and counted in contents.messages) but left out by iter_records
+    left_out["foreign"] = contents.messages - sum(t.rows for t in tables.values()) - sum(
+        left_out.values())
     return ExportResult(paths, contents.messages, contents.truncated, contents.error,
-                        contents.damage_note())
+                        contents.damage_note(), {n: t.rows for n, t in tables.items()}, left_out)
 
 
 def _table_for(topic: str, out: Path, tables: dict[str, CsvTable]
@@ -260,4 +279,5 @@ def export_parquet(trace: Path, out: Path) -> ExportResult:
             pq.write_table(table, paths[name], compression="zstd")
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-    return ExportResult(paths, result.messages, result.truncated, result.error, result.damage)
+    return ExportResult(paths, result.messages, result.truncated, result.error, result.damage,
+                        result.rows, result.left_out)
