@@ -11,8 +11,9 @@ Foxglove's own schemas on the `viz/*` topics (docs/TRACES.md, "Foxglove"):
   labelled with their gain b_i.
 - `viz/tf` (`foxglove.FrameTransforms`): one frame per arm (`arm_<i>`,
   `leader`), rotated by q about the joint's axis.
-- `viz/log` (`foxglove.Log`): every event, the traffic the recorder marked
-  foreign and the messages a process rejected.
+- `viz/log` (`foxglove.Log`): the run's start and end with its outcome (in
+  every mode, so that the Log panel of a clean run is not empty), every event,
+  the traffic the recorder marked foreign and the messages a process rejected.
 
 Scene and frames are decimated to `simulation.viewer_rate` (Hz of simulated
 time; 0: none); the log is never decimated. The messages are plain dicts in
@@ -193,6 +194,31 @@ class ViewerChannels:
         self.fates: dict[int, dict[int, str]] = {}  # receiver -> source -> fate, of the pending step
         self.pending: tuple[int, int] | None = None  # (step, ns) of the scene still to make
         self.foreign = 0
+        self.steps, self.h = scenario.steps, scenario.h
+        self.last_step = -1  # the latest step of a message seen: how far the run got
+        self.end: dict[str, Any] | None = None  # the orchestrator's end event, if seen
+        self.first_error: str | None = None  # the first error event, "source: message"
+
+    def started(self, run: dict[str, Any], ns: int) -> tuple[str, dict, int]:
+        """The Log panel's first line: which run, in which mode, for how long."""
+        return (LOG, log_message(ns, "info", "trace",
+                                 f"start: run {run.get('run_id')} ({run.get('mode')}), "
+                                 f"{self.steps} steps of {self.h:g} s, "
+                                 f"{sum(i != LEADER for i in self.arms)} followers"), ns)
+
+    def ended(self, ns: int) -> tuple[str, dict, int]:
+        """The Log panel's last line: how far the run got and how it ended."""
+        done = self.last_step + 1
+        reached = f"{done} of {self.steps} steps (t = {done * self.h:g} s)"
+        if self.first_error is not None:
+            level, outcome = "error", f"failed at {reached}: {self.first_error}"
+        elif self.end is not None and not self.end.get("ok", False):
+            level, outcome = "error", f"aborted at {reached}: {self.end.get('message')}"
+        elif done < self.steps:
+            level, outcome = "warning", f"stopped at {reached}, before its end"
+        else:
+            level, outcome = "info", f"completed: {reached}"
+        return (LOG, log_message(ns, level, "trace", f"end: {outcome}"), ns)
 
     def on_message(self, topic: str, message: dict[str, Any], ns: int) -> list[tuple[str, dict, int]]:
         ref = parse_topic(topic)
@@ -200,8 +226,14 @@ class ViewerChannels:
             return []
         out: list[tuple[str, dict, int]] = []
         step = message.get("step")
+        if isinstance(step, int) and ref.kind != "event" and step > self.last_step:
+            self.last_step = step
         if ref.kind == "event":
             out.append((LOG, event_log(message, ns), ns))
+            if message.get("kind") == "end" and message.get("source") == "orchestrator":
+                self.end = message
+            elif message.get("level") == "error" and self.first_error is None:
+                self.first_error = f"{message.get('source')}: {message.get('message')}"
         elif ref.kind == "count" and isinstance(rejected := message.get("rejected"), int) and rejected:
             out.append((LOG, log_message(ns, "warning", str(ref.process),
                                          f"rejected: {rejected} messages it could not use"), ns))

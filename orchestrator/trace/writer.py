@@ -176,16 +176,22 @@ class TraceWriter:
     def metadata(self, name: str, value: Any) -> None:
         """A metadata record; values are JSON text so nested data survives."""
         self._writer.add_metadata(name, {"json": json.dumps(value, sort_keys=True)})
+        if name == "run" and self.viewer is not None and isinstance(value, dict):
+            self._write_viewer([self.viewer.started(value, self._now_ns())])
 
     def finish(self) -> None:
         if self.finished:
             return
         self.finished = True
         if self.viewer is not None:
-            self._write_viewer(self.viewer.flush())
+            self._write_viewer([*self.viewer.flush(), self.viewer.ended(self._now_ns())])
         self._writer.finish()
         self._chunk_indexes.close()
         self._file.close()
+
+    def _now_ns(self) -> int:
+        """The latest time on the trace's simulated timeline (0 before any step)."""
+        return self.timeline.now_ns if self.timeline is not None else 0
 
     def abandon(self) -> None:
         """Stop after a write failed (disk full): what reached the disk stays, cut short where

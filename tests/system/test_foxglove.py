@@ -52,10 +52,14 @@ def test_viewer_channels_validate_against_foxglove_published_schemas(
     trace = messages(request.getfixturevalue(kind))
     viewer = {topic: items for topic, items in trace.items() if "/viz/" in topic}
     expected = {"cosim/default/viz/scene": "foxglove.SceneUpdate",
-                "cosim/default/viz/tf": "foxglove.FrameTransforms"}
-    if kind == "distributed":
-        expected["cosim/default/viz/log"] = "foxglove.Log"  # start and end at least
+                "cosim/default/viz/tf": "foxglove.FrameTransforms",
+                "cosim/default/viz/log": "foxglove.Log"}  # in every mode: start and end at least
     assert {topic: items[0][0] for topic, items in viewer.items()} == expected
+    # issue 24 item 12: a clean reference trace had no Log channel at all
+    log = [message for _name, message, _ in viewer["cosim/default/viz/log"]]
+    assert log[0]["message"].startswith(f"start: run default ({kind}), 1000 steps of 0.001 s")
+    assert log[-1]["message"] == "end: completed: 1000 of 1000 steps (t = 1 s)"
+    assert log[-1]["level"] == 2  # info
     for items in viewer.values():
         for name, message, _ in items:
             jsonschema.validate(message, foxglove_schemas[name])
@@ -84,9 +88,12 @@ def test_the_arms_move_and_the_links_show_their_fate(distributed: Path) -> None:
 
 def test_every_event_is_in_the_log_panel(distributed: Path) -> None:
     logs = [m for _, m, _ in messages(distributed)["cosim/default/viz/log"]]
-    assert logs[0]["message"].startswith("start: ") and logs[0]["name"] == "orchestrator"
-    assert logs[-1]["message"].startswith("end: run over") and logs[-1]["level"] == 2
-    assert logs[-1]["timestamp"] == {"sec": 1, "nsec": 0}  # at the end of the simulated second
+    # the orchestrator's start and end events, inside the trace's own first and last lines
+    assert logs[0]["message"].startswith("start: run default") and logs[0]["name"] == "trace"
+    assert logs[1]["message"].startswith("start: ") and logs[1]["name"] == "orchestrator"
+    assert logs[-2]["message"].startswith("end: run over") and logs[-2]["level"] == 2
+    assert logs[-2]["timestamp"] == {"sec": 1, "nsec": 0}  # at the end of the simulated second
+    assert logs[-1]["message"].startswith("end: completed") and logs[-1]["name"] == "trace"
 
 
 def test_log_time_is_simulated_time_and_publish_time_the_arrival(distributed: Path) -> None:
@@ -164,3 +171,13 @@ def test_shipped_layout_is_the_one_generated_for_default(reference: Path) -> Non
 def test_layout_of_a_missing_trace_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["layout", str(tmp_path / "none.mcap"), "--out", str(tmp_path / "l.json")]) == 2
     assert capsys.readouterr().err.count("\n") == 1
+
+
+def test_the_log_of_a_failed_reference_run_ends_with_its_error(tmp_path: Path) -> None:
+    """The outcome, not only the start and end: unstable gains end the run at a NaN."""
+    out = tmp_path / "nan"
+    assert main(["reference", "default", "--duration", "1", "--set", "control.c=1e7",
+                 "--out", str(out)]) == 1
+    log = [message for _name, message, _ in messages(out / "trace.mcap")["cosim/default/viz/log"]]
+    assert log[-1]["level"] == 4 and log[-1]["message"].startswith("end: failed at ")
+    assert "reference: " in log[-1]["message"]
