@@ -128,21 +128,34 @@ def claim_out(out: Path | None, name: str, force: bool, option: str = "--out") -
     stale lock. Children do not inherit it (subprocess closes their descriptors).
     """
     out = prepare_out(out, name, force, option)
+    with folder_lock(out, option):
+        _refuse_a_trace(out, force)  # again, now that no other run can be writing one
+        yield out
+
+
+@contextmanager
+def folder_lock(folder: Path, option: str = "--out") -> Iterator[None]:
+    """FOLDER locked for this command while the block runs: every command that writes (a run,
+    a reference, repair, filter, export, plot, layout) takes it on the folder it writes into,
+    so that two never write into one folder at once; the second is refused in one line."""
     try:
-        lock = os.open(out / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+        lock = os.open(folder / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
     except OSError as exc:
-        raise UsageError(f"{option} {out}: cannot write into this folder ({exc.strerror or exc})") from None
+        raise UsageError(f"{option} {folder}: cannot write into this folder "
+                         f"({exc.strerror or exc})") from None
     try:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = os.pread(lock, 32, 0).decode(errors="replace").strip() or "unknown"
-            raise UsageError(f"{option} {out}: another run is writing into this folder (pid {holder}); "
-                             "wait for it to end or choose another --out") from None
-        os.ftruncate(lock, 0)
-        os.pwrite(lock, f"{os.getpid()}\n".encode(), 0)
-        _refuse_a_trace(out, force)  # again, now that no other run can be writing one
-        yield out
+            raise UsageError(f"{option} {folder}: another cosim command is writing into this folder "
+                             f"(pid {holder}); wait for it to end or choose another --out") from None
+        try:
+            os.ftruncate(lock, 0)
+            os.pwrite(lock, f"{os.getpid()}\n".encode(), 0)
+        except OSError as exc:  # a full disk: named, for main's one line
+            raise OSError(exc.errno, exc.strerror, str(folder / LOCK_FILE)) from None
+        yield
     finally:
         os.close(lock)  # releases the lock
 

@@ -14,12 +14,13 @@ import math
 from pathlib import Path
 from typing import Any
 
-from orchestrator.cli.common import make_folder, writable_file
+from orchestrator.cli.common import folder_lock, make_folder, writable_file
 from orchestrator.cli.report import format_report, print_error
 from orchestrator.errors import EXIT_DAMAGED, UsageError, is_disk_full
 
 MAGIC = b"\x89MCAP0\r\n"
 PLOT_FOLDER = "figures"  # `cosim plot` without --out: next to the trace, in its run folder
+FIGURES = "fig[0-9]_*.png"  # what `cosim plot` writes (orchestrator/trace/figures.py)
 
 
 def check_trace(path: Path) -> None:
@@ -47,6 +48,15 @@ def check_new_trace_file(out: Path, source: Path, force: bool) -> None:
         raise UsageError(f"--out {out}: is the trace itself (the same file); give a new file")
     if exists and not force:
         raise UsageError(f"{out}: exists; use --force to overwrite")
+
+
+def refuse_outputs(folder: Path, pattern: str, force: bool, what: str) -> None:
+    """One-line UsageError if FOLDER already holds files a command would replace (the rule
+    of every command that writes: an existing output is replaced only with --force)."""
+    if folder.is_dir() and not force and (found := sorted(folder.glob(pattern))):
+        raise UsageError(f"--out {folder}: already holds {what} ({found[0].name}"
+                         f"{f' and {len(found) - 1} more' if len(found) > 1 else ''}); "
+                         f"use --force to overwrite")
 
 
 def write_whole(out: Path, text: str) -> None:
@@ -84,9 +94,12 @@ def cmd_export(args: argparse.Namespace) -> int:
             import pyarrow  # noqa: F401
         except ImportError:
             raise UsageError("--format parquet needs pyarrow: pip install pyarrow") from None
-        result = export_parquet(args.trace, make_folder(args.out))
-    else:
-        result = export_csv(args.trace, make_folder(args.out))
+    if args.out.exists():
+        refuse_outputs(args.out, f"*.{args.format}", args.force, "tables")
+    out = make_folder(args.out)
+    with folder_lock(out):
+        refuse_outputs(out, f"*.{args.format}", args.force, "tables")  # again, under the lock
+        result = (export_parquet if args.format == "parquet" else export_csv)(args.trace, out)
     for name, path in sorted(result.tables.items()):
         print(f"{name}: {path} ({result.rows.get(name, 0)} rows)")
     note = " (the trace is cut short; exported what it holds)" if result.truncated else ""
@@ -117,7 +130,9 @@ def cmd_repair(args: argparse.Namespace) -> int:
 
     check_trace(args.trace)
     check_new_trace_file(args.out, args.trace, args.force)
-    result = repair(args.trace, args.out)
+    with folder_lock(args.out.parent):
+        check_new_trace_file(args.out, args.trace, args.force)  # again, under the lock
+        result = repair(args.trace, args.out)
     print(f"{args.trace}: {source_state(result)}")
     print(f"{args.out}: {result.messages} messages, {result.channels} channels, "
           f"{result.schemas} schemas, {result.metadata} metadata records, "
@@ -134,7 +149,9 @@ def cmd_layout(args: argparse.Namespace) -> int:
         layout = make_layout(args.trace)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    write_whole(args.out, json.dumps(layout, indent=2) + "\n")
+    with folder_lock(args.out.parent):
+        check_new_trace_file(args.out, args.trace, args.force)  # again, under the lock
+        write_whole(args.out, json.dumps(layout, indent=2) + "\n")
     print(f"{args.out}: Foxglove layout (Layouts > Import from file) for {len(layout['configById'])} panels")
     return damaged_exit("layout", args.trace, _checked(args.trace).damage_note())
 
@@ -158,7 +175,9 @@ def cmd_filter(args: argparse.Namespace) -> int:
         raise UsageError(f"--from {args.t_from:g} --to {args.t_to:g}: the selection is empty "
                          f"(--from is after --to)")
     check_new_trace_file(args.out, args.trace, args.force)
-    result = cut_trace(args.trace, args.out, args.topic, args.t_from, args.t_to)
+    with folder_lock(args.out.parent):
+        check_new_trace_file(args.out, args.trace, args.force)  # again, under the lock
+        result = cut_trace(args.trace, args.out, args.topic, args.t_from, args.t_to)
     print(f"{args.out}: {result.messages} of {result.source.messages} messages, "
           f"{result.channels} channels, {result.metadata} metadata records "
           f"(the source's and `cut`), indexed")
@@ -173,8 +192,13 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from orchestrator.trace.series import read_trace
 
     out = args.out if args.out is not None else args.trace.parent / PLOT_FOLDER
+    if out.exists():
+        refuse_outputs(out, FIGURES, args.force, "figures")
     data = read_trace(args.trace)
-    for path in plot_trace(args.trace, make_folder(out), data):
+    with folder_lock(make_folder(out)):
+        refuse_outputs(out, FIGURES, args.force, "figures")  # again, under the lock
+        paths = plot_trace(args.trace, out, data)
+    for path in paths:
         print(path)
     if data.skipped:
         print(f"note: {data.skipped}")
@@ -198,6 +222,7 @@ def add_commands(sub: Any) -> None:
     p.add_argument("trace", type=Path, help=trace_help)
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help=f"folder for the PNGs (default: {PLOT_FOLDER}/ next to the trace)")
+    p.add_argument("--force", action="store_true", help="overwrite the figures already in DIR")
     p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("layout", help="a Foxglove layout for a trace: Figs 2-6, the arms in 3D, "
@@ -224,6 +249,7 @@ def add_commands(sub: Any) -> None:
     p.add_argument("--format", choices=["csv", "parquet"], default="csv",
                    help="csv (default) or parquet (needs pyarrow)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--force", action="store_true", help="overwrite the tables already in --out")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("diff", help="first step and topic at which two traces differ")

@@ -411,7 +411,7 @@ def test_second_run_into_a_locked_folder_is_refused(tmp_path: Path) -> None:
         assert first.poll() is None  # the refusal below happened while the first was running
         assert second.returncode == 2, second.stderr
         lines = second.stderr.strip().splitlines()
-        assert len(lines) == 1 and "another run is writing into this folder" in lines[0], lines
+        assert len(lines) == 1 and "another cosim command is writing into this folder" in lines[0], lines
         assert f"pid {first.pid}" in lines[0]
     finally:
         if first.poll() is None:
