@@ -102,7 +102,7 @@ def format_report(r: dict[str, Any]) -> str:
 
 
 def _header(r: dict[str, Any]) -> list[str]:
-    out = [f"trace {r['trace']} ({r['bytes'] / 1e6:.1f} MB, {r['messages_read']} messages)"]
+    out = [f"trace {r['trace']} ({r['bytes'] / 1e6:.1f} MB, {r['messages_read']} messages in the trace)"]
     if r["truncated"]:
         out.append(f"  CUT SHORT: read up to the last complete chunk, recovered "
                    f"{r['messages_read']} messages ({r['read_error']}); "

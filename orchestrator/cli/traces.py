@@ -134,7 +134,7 @@ def cmd_repair(args: argparse.Namespace) -> int:
         check_new_trace_file(args.out, args.trace, args.force)  # again, under the lock
         result = repair(args.trace, args.out)
     print(f"{args.trace}: {source_state(result)}")
-    print(f"{args.out}: {result.messages} messages, {result.channels} channels, "
+    print(f"{args.out}: {result.messages} messages in the trace, {result.channels} channels, "
           f"{result.schemas} schemas, {result.metadata} metadata records, "
           f"{result.compression or 'no'} compression, indexed")
     return 0
@@ -178,7 +178,7 @@ def cmd_filter(args: argparse.Namespace) -> int:
     with folder_lock(args.out.parent):
         check_new_trace_file(args.out, args.trace, args.force)  # again, under the lock
         result = cut_trace(args.trace, args.out, args.topic, args.t_from, args.t_to)
-    print(f"{args.out}: {result.messages} of {result.source.messages} messages, "
+    print(f"{args.out}: {result.messages} of {result.source.messages} messages in the trace, "
           f"{result.channels} channels, {result.metadata} metadata records "
           f"(the source's and `cut`), indexed")
     return damaged_exit("filter", args.trace, result.source.damage_note())

@@ -111,3 +111,29 @@ def test_an_empty_selection_is_refused_alike_by_inspect_and_filter(
         captured = capsys.readouterr()
         assert captured.out == "" and len(captured.err.strip().splitlines()) == 1, captured
     assert not (tmp_path / "cut.mcap").exists()
+
+
+def test_one_vocabulary_for_counting_messages(distributed: Path, tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 24 item 6 (docs/TRACES.md, "Counting messages"): published, recorded, messages in
+    the trace, read and rows are different things, each named alike by every command, and
+    they add up as the table there says."""
+    recording = json.loads((distributed.parent / "summary.json").read_text())["recording"]
+    steps = json.loads((distributed.parent / "summary.json").read_text())["steps"]
+    assert recording["published"] == recording["recorded"]
+    report = inspect_json(distributed, capsys)
+    by_kind: dict[str | None, int] = {}
+    for topic in report["topics"]:
+        by_kind[topic["kind"]] = by_kind.get(topic["kind"], 0) + topic["messages"]
+    in_trace = report["messages_read"]
+    assert in_trace == sum(by_kind.values()) + sum(f["messages"] for f in report["foreign"])
+    truths, bundles = by_kind["plant_truth"], steps  # one bundle per step on the bus
+    viewer = by_kind[None]  # the viz/* topics have no kind of the run's
+    assert in_trace == recording["recorded"] + (truths - bundles) + by_kind["count"] + viewer
+    assert main(["inspect", str(distributed)]) == 0
+    text = capsys.readouterr().out
+    assert f"{in_trace} messages in the trace)" in text.splitlines()[0]
+    assert (f"recording: {recording['recorded']} of {recording['published']} messages published "
+            f"on the bus (complete)") in text
+    assert main(["export", str(distributed), "--out", str(tmp_path / "tables")]) == 0
+    assert f"{in_trace} messages read, {in_trace - viewer} exported as rows" in capsys.readouterr().out
