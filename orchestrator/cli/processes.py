@@ -230,10 +230,13 @@ def cmd_record(args: argparse.Namespace) -> int:
         writer = CountingWriter()
     recorder = Recorder(scenario, run_id, args.out, endpoint=args.endpoint, writer=writer)  # type: ignore[arg-type]
     try:
-        return recorder.run()
+        code = recorder.run()
     except KeyboardInterrupt as interrupt:
         recorder.finish()
         return interrupted_exit_code(interrupt)
+    if (failure := recorder.failure()) is not None:  # disk full: said once, here
+        print_error("record", f"the recording failed: {failure}; the trace is cut short there")
+    return code
 
 
 def cmd_router(args: argparse.Namespace) -> int:
@@ -258,6 +261,8 @@ def cmd_router(args: argparse.Namespace) -> int:
     try:
         while recording is None or recording.running():
             time.sleep(0.2 if recording else 3600)
+        if recording is not None and (failure := recording.failure()) is not None:
+            print_error("router", f"the recording failed: {failure}; the trace is cut short there")
         print(f"run {run_id} recorded: {args.record / TRACE_FILE}; still routing, Ctrl-C to stop",
               flush=True)
         while True:

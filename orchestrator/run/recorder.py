@@ -139,7 +139,11 @@ class Recorder:
                 if received.alive is not None:
                     name = me.track(received)
                     if received.alive:
-                        self._release(received)
+                        try:
+                            self._release(received)
+                        except OSError as exc:  # disk full, as below
+                            self.write_error = exc
+                            break
                     else:
                         self.vanished_at.setdefault(name, time.monotonic())
                 elif not self.handshake.note(received):
