@@ -137,3 +137,26 @@ def test_one_vocabulary_for_counting_messages(distributed: Path, tmp_path: Path,
             f"on the bus (complete)") in text
     assert main(["export", str(distributed), "--out", str(tmp_path / "tables")]) == 0
     assert f"{in_trace} messages read, {in_trace - viewer} exported as rows" in capsys.readouterr().out
+
+
+def test_a_trace_without_cosim_data_gets_no_perfect_score(tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 24 item 20: an MCAP file of someone else's data read `max|q_i-q_0| 0.000e+00`
+    over 0 steps, a perfect score for no data."""
+    from mcap.writer import Writer
+
+    path = tmp_path / "imu.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        channel = writer.register_channel("/imu", "json", 0)
+        for i in range(10):
+            writer.add_message(channel, i, b'{"a": 1}', i)
+        writer.finish()
+    report = inspect_json(path, capsys)
+    assert set(report["metrics"]["last_5s"].values()) == {None}
+    assert set(report["metrics"]["whole_run"].values()) == {None}
+    assert main(["inspect", str(path)]) == 0
+    text = capsys.readouterr().out
+    assert "0.000e+00" not in text and "max|W| 0" not in text
+    assert "sync metrics: none (no step in the run" in text
