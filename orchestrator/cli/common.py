@@ -137,26 +137,46 @@ def claim_out(out: Path | None, name: str, force: bool, option: str = "--out") -
 def folder_lock(folder: Path, option: str = "--out") -> Iterator[None]:
     """FOLDER locked for this command while the block runs: every command that writes (a run,
     a reference, repair, filter, export, plot, layout) takes it on the folder it writes into,
-    so that two never write into one folder at once; the second is refused in one line."""
-    try:
-        lock = os.open(folder / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError as exc:
-        raise UsageError(f"{option} {folder}: cannot write into this folder "
-                         f"({exc.strerror or exc})") from None
-    try:
+    so that two never write into one folder at once; the second is refused in one line.
+
+    The lock is flock(2) on LOCK_FILE, which the kernel drops however the process ends. A
+    lock file this command made is removed at the end, so a refused or finished command
+    leaves nothing behind; a lock taken on a file removed meanwhile is not a lock (its inode
+    is no longer the name's), so it is taken again on the file now there.
+    """
+    path = folder / LOCK_FILE
+    made = not path.exists()
+    for _attempt in range(10):
+        try:
+            lock = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise UsageError(f"{option} {folder}: cannot write into this folder "
+                             f"({exc.strerror or exc})") from None
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = os.pread(lock, 32, 0).decode(errors="replace").strip() or "unknown"
+            os.close(lock)
             raise UsageError(f"{option} {folder}: another cosim command is writing into this folder "
                              f"(pid {holder}); wait for it to end or choose another --out") from None
         try:
+            if os.fstat(lock).st_ino == os.stat(path).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        os.close(lock)  # its holder removed it as we took it: take the one there now
+    else:
+        raise UsageError(f"{option} {folder}: its lock file keeps being replaced; try again")
+    try:
+        try:  # the pid is for the refusal's message only: a full disk must not stop us here
             os.ftruncate(lock, 0)
             os.pwrite(lock, f"{os.getpid()}\n".encode(), 0)
-        except OSError as exc:  # a full disk: named, for main's one line
-            raise OSError(exc.errno, exc.strerror, str(folder / LOCK_FILE)) from None
+        except OSError:
+            pass
         yield
     finally:
+        if made:
+            path.unlink(missing_ok=True)  # while still held: see above
         os.close(lock)  # releases the lock
 
 

@@ -53,7 +53,11 @@ def check_new_trace_file(out: Path, source: Path, force: bool) -> None:
 def refuse_outputs(folder: Path, pattern: str, force: bool, what: str) -> None:
     """One-line UsageError if FOLDER already holds files a command would replace (the rule
     of every command that writes: an existing output is replaced only with --force)."""
-    if folder.is_dir() and not force and (found := sorted(folder.glob(pattern))):
+    try:
+        found = sorted(folder.glob(pattern)) if not force and folder.is_dir() else []
+    except OSError:  # a name too long, say: make_folder says so in its own line
+        return
+    if found:
         raise UsageError(f"--out {folder}: already holds {what} ({found[0].name}"
                          f"{f' and {len(found) - 1} more' if len(found) > 1 else ''}); "
                          f"use --force to overwrite")
@@ -94,8 +98,7 @@ def cmd_export(args: argparse.Namespace) -> int:
             import pyarrow  # noqa: F401
         except ImportError:
             raise UsageError("--format parquet needs pyarrow: pip install pyarrow") from None
-    if args.out.exists():
-        refuse_outputs(args.out, f"*.{args.format}", args.force, "tables")
+    refuse_outputs(args.out, f"*.{args.format}", args.force, "tables")
     out = make_folder(args.out)
     with folder_lock(out):
         refuse_outputs(out, f"*.{args.format}", args.force, "tables")  # again, under the lock
@@ -192,8 +195,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from orchestrator.trace.series import read_trace
 
     out = args.out if args.out is not None else args.trace.parent / PLOT_FOLDER
-    if out.exists():
-        refuse_outputs(out, FIGURES, args.force, "figures")
+    refuse_outputs(out, FIGURES, args.force, "figures")
     data = read_trace(args.trace)
     with folder_lock(make_folder(out)):
         refuse_outputs(out, FIGURES, args.force, "figures")  # again, under the lock

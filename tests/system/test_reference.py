@@ -71,8 +71,8 @@ def test_trace_round_trips_through_the_mcap_reader(trace_5s: Path) -> None:
             if data["step"] % 250 == 0:  # full JSON-schema check on a sample
                 validators[kind].validate(data)
         metadata = {record.name for record in reader.iter_metadata()}
-    # beside them 250 scenes and 250 sets of frames (5 s at 50 Hz)
-    assert sum(counts.values()) == summary.statistics.message_count - 500 == 5000 * TOPICS_PER_STEP
+    # beside them 250 scenes and 250 sets of frames (5 s at 50 Hz), and the log's start and end
+    assert sum(counts.values()) == summary.statistics.message_count - 502 == 5000 * TOPICS_PER_STEP
     assert len(counts) == TOPICS_PER_STEP
     assert set(counts.values()) == {5000}
     assert {"run", "scenario", "graph", "gains", "seeds", "versions"} <= metadata
@@ -87,7 +87,8 @@ def _payloads(trace: Path) -> list[tuple[str, bytes]]:
 def test_same_seed_same_bytes(tmp_path: Path, fmus: Path) -> None:
     first = _payloads(_reference(tmp_path / "a", 1.0, "--seed", "3"))
     second = _payloads(_reference(tmp_path / "b", 1.0, "--seed", "3"))
-    assert len(first) == 1000 * TOPICS_PER_STEP + 100  # and 50 scenes and frames, the viewer's too
+    # and 50 scenes and frames and the log's start and end lines, the viewer's too
+    assert len(first) == 1000 * TOPICS_PER_STEP + 102
     assert first == second
     other = _payloads(_reference(tmp_path / "c", 1.0, "--seed", "4"))
     assert other != first  # the seed does reach the NN input layers
