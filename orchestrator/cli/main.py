@@ -53,7 +53,10 @@ def cmd_reference(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args, loss=args.loss)
     with claim_out(args.out, scenario.name, args.force) as out:
-        result = run_reference(scenario, out, run_id_of(scenario.name))
+        try:
+            result = run_reference(scenario, out, run_id_of(scenario.name))
+        except OSError as exc:  # a write to the open trace carries no name: give it
+            raise OSError(exc.errno, exc.strerror, exc.filename or str(out / TRACE_FILE)) from None
         metrics, _ = trace_metrics(out / TRACE_FILE, window_s=scenario.simulation.metrics_window)
         summary = {"mode": "reference", "scenario": scenario.name, **metrics,
                    "wall_time_s": result["wall_time_s"], "gains": gains_report(scenario),

@@ -88,5 +88,6 @@ def test_every_trace_tool_says_disk_full_in_one_line(small_disk: Path, reference
                              check=False))
     one_disk_full_line(cosim("layout", str(reference), "--out", str(small_disk / "layout.json"),
                              check=False))
-    one_disk_full_line(cosim("reference", "default", "--duration", "0.2", "--out",
-                             str(small_disk / "ref"), check=False))
+    line = one_disk_full_line(cosim("reference", "default", "--duration", "0.2", "--out",
+                                    str(small_disk / "ref"), check=False))
+    assert f"writing {small_disk / 'ref'}" in line, line
