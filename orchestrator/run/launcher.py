@@ -183,6 +183,8 @@ def report(request: RunRequest, children: Children, problem: str | None, code: i
     recording = meta.get("recording", {"published": None, "recorded": None, "complete": False})
     if recording_failed is not None:  # no check: the recorder stopped where the disk filled
         recording = {**recording, "complete": False, "failed": recording_failed}
+        if problem is None:  # it filled as the trace was being finished: the run itself ended
+            problem, code = f"the recording failed as it finished: {recording_failed}", EXIT_WRITE_FAILED
     summary: dict[str, Any] = {"mode": "distributed", "scenario": scenario.name, "run_id": request.run_id,
                                **metrics, "wall_time_s": wall, "gains": gains_report(scenario),
                                "recording": recording, "processes": len(children.procs) + 1,
