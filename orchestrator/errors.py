@@ -7,6 +7,7 @@ alone turns it into one line on stderr and exit code 2.
 
 from __future__ import annotations
 
+import errno
 import signal
 from typing import Any
 
@@ -16,6 +17,8 @@ EXIT_BAD_INPUT = 2  # bad input: one line, nothing started
 EXIT_PEER_LOST = 3  # a process whose run ended without it (orchestrator gone, never came)
 EXIT_DAMAGED = 4  # a trace tool read a trace with parts that failed their check (CRC, zstd)
 EXIT_DIVERGED = 5  # a run diverged (agents/divergence.py): its trace up to then is kept
+EXIT_WRITE_FAILED = 6  # what a command writes could not be written (disk full): one line;
+# a run whose recording fails this way stops at once, its trace cut short where the disk filled
 EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
 EXIT_TERMINATED = 143  # SIGTERM (128 + SIGTERM)
 EXIT_BROKEN_PIPE = 141  # stdout closed by its reader (`| head`), as a SIGPIPE death (128 + 13)
@@ -23,8 +26,37 @@ EXIT_BROKEN_PIPE = 141  # stdout closed by its reader (`| head`), as a SIGPIPE d
 TRACE_FILE = "trace.mcap"  # the name of a run's trace in its output folder
 
 
+DISK_FULL = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)  # no room left for what is written
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    return isinstance(exc, OSError) and exc.errno in DISK_FULL
+
+
+def write_failure(exc: OSError, path: object = None) -> str:
+    """One line for a failed write: 'disk full' when it is, naming the file (a write to an
+    open file carries no name: ``path`` gives it)."""
+    what = "disk full" if is_disk_full(exc) else "cannot write"
+    name = exc.filename or path
+    where = f" writing {name}" if name else ""
+    return f"{what}{where} ({exc.strerror or exc})"
+
+
 class UsageError(Exception):
     """Bad input found by a command itself; printed as one line, exit code 2."""
+
+
+class DamagedSelection(Exception):
+    """A selection (--topic, --from/--to) that matches nothing in a trace with damaged parts,
+    which may hold it: one line, exit EXIT_DAMAGED, as for any damage (not bad input)."""
+
+
+def empty_selection(problem: str, damage: str | None) -> Exception:
+    """The one rule of an empty selection: bad input (exit 2) on a sound trace; on a damaged
+    one, damage (exit 4), since the damaged parts may hold what was asked for."""
+    if damage is None:
+        return UsageError(problem)
+    return DamagedSelection(f"{problem}; the damaged parts may hold it: {damage}")
 
 
 class ScenarioError(UsageError, ValueError):

@@ -19,16 +19,22 @@ from orchestrator.cli.common import (
     run_id_of,
     scenario_arguments,
 )
-from orchestrator.cli.report import print_error, print_summary, write_summary
+from orchestrator.cli.report import print_error, print_summary
 from orchestrator.errors import (
     EXIT_BAD_INPUT,
     EXIT_BROKEN_PIPE,
+    EXIT_DAMAGED,
     EXIT_DIVERGED,
     EXIT_FAILED,
+    EXIT_WRITE_FAILED,
     TRACE_FILE,
+    DamagedSelection,
     UsageError,
     interrupted_exit_code,
+    is_disk_full,
+    write_failure,
 )
+from orchestrator.run.summary import write_summary
 from plant_fmu.errors import FMUError
 
 
@@ -54,7 +60,10 @@ def cmd_reference(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args, loss=args.loss, check_period=True)
     with claim_out(args.out, scenario.name, args.force) as out:
-        result = run_reference(scenario, out, run_id_of(scenario.name))
+        try:
+            result = run_reference(scenario, out, run_id_of(scenario.name))
+        except OSError as exc:  # a write to the open trace carries no name: give it
+            raise OSError(exc.errno, exc.strerror, exc.filename or str(out / TRACE_FILE)) from None
         metrics, _ = trace_metrics(out / TRACE_FILE, window_s=scenario.simulation.metrics_window)
         summary = {"mode": "reference", "scenario": scenario.name, **metrics,
                    "wall_time_s": result["wall_time_s"], "gains": gains_report(scenario),
@@ -190,8 +199,16 @@ def _run(argv: list[str] | None) -> int:
     except (UsageError, GraphError, FMUError) as exc:  # ScenarioError is a UsageError
         print_error(args.command, str(exc))
         return EXIT_BAD_INPUT
+    except DamagedSelection as exc:
+        print_error(args.command, str(exc))
+        return EXIT_DAMAGED
     except KeyboardInterrupt as interrupt:  # Ctrl-C, or SIGTERM (errors.Terminated)
         return interrupted_exit_code(interrupt)
+    except OSError as exc:
+        if not is_disk_full(exc):
+            raise  # anything else is a fault of ours: its traceback is the report
+        print_error(args.command, write_failure(exc))
+        return EXIT_WRITE_FAILED
     finally:
         _close_sessions()
 

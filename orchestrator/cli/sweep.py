@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import argparse
-import errno
 import os
 from pathlib import Path
 from typing import Any
 
 from orchestrator.cli.report import print_error
-from orchestrator.errors import EXIT_FAILED, UsageError, interrupted_exit_code
+from orchestrator.errors import (
+    EXIT_FAILED,
+    EXIT_WRITE_FAILED,
+    UsageError,
+    interrupted_exit_code,
+    write_failure,
+)
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -24,8 +29,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     try:
         outcome = run_sweep(request)
     except OSError as exc:  # the journal, the tables, sweep.json: a full disk, mostly
-        print_error("sweep", write_failure(args.out, exc))
-        return EXIT_FAILED
+        print_error("sweep", f"{write_failure(exc, args.out)}; the points already recorded are kept, "
+                    "and the same command resumes the sweep once it can write again")
+        return EXIT_WRITE_FAILED
     counts = ", ".join(f"{n} {kind}" for kind, n in sorted(outcome.counts.items())) or "none finished"
     print(f"{outcome.done}/{outcome.total} points in the table ({counts}); "
           f"{outcome.ran} run now in {outcome.wall_s:.1f} s")
@@ -42,14 +48,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                     "the same command resumes it")
         return interrupted_exit_code(outcome.interrupt)
     return EXIT_FAILED if outcome.counts.get("error") else 0
-
-
-def write_failure(out: Path, exc: OSError) -> str:
-    """The one line of a sweep that could not write into its folder; what it had recorded stays."""
-    full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
-    return (f"{'disk full' if full else 'cannot write'}: {exc.filename or out} ({exc.strerror or exc}); "
-            "the points already recorded are kept, and the same command resumes the sweep once it "
-            "can write again")
 
 
 def cmd_plot_sweep(args: argparse.Namespace) -> int:

@@ -17,7 +17,6 @@ out) can lose it or change the run's outcome.
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 import time
@@ -30,9 +29,16 @@ from orchestrator.bus.access import users_text
 from orchestrator.bus.faults import FaultPlan, fault_plan
 from orchestrator.bus.session import close_router, mesh_plan, open_router
 from orchestrator.bus.topics import Topics
-from orchestrator.errors import EXIT_DIVERGED, TRACE_FILE, interrupted_exit_code
+from orchestrator.errors import (
+    EXIT_DIVERGED,
+    EXIT_WRITE_FAILED,
+    TRACE_FILE,
+    interrupted_exit_code,
+    write_failure,
+)
 from orchestrator.run.children import Children, Progress
 from orchestrator.run.recorder import RecorderThread
+from orchestrator.run.summary import write_summary
 from orchestrator.scenario import Scenario
 from orchestrator.trace.metadata import gains_report
 from orchestrator.trace.metrics import trace_metrics
@@ -70,12 +76,6 @@ class Outcome:
     problem: str | None = None
     warnings: list[str] = field(default_factory=list)
     summary_path: Path | None = None  # summary.json, written before the router closed
-
-
-def write_summary(out: Path, summary: dict[str, Any]) -> Path:
-    path = out / "summary.json"
-    path.write_text(json.dumps(summary, indent=2) + "\n")
-    return path
 
 
 def launch(request: RunRequest) -> Outcome:
@@ -120,8 +120,11 @@ def _run_on(router: Any, children: Children, request: RunRequest) -> Outcome:
             progress.say(f"live view: Foxglove WebSocket on ws://127.0.0.1:{live.port}")
         recorder = RecorderThread(scenario, request.run_id, out, router)
         start_children(children, request)
-        problem = supervise(children, progress, scenario.simulation.on_agent_loss == "abort", fault)
-        if children.procs["orchestrator"].poll() is not None:  # else it is stuck: stop it now
+        problem = supervise(children, progress, scenario.simulation.on_agent_loss == "abort", fault,
+                            recorder)
+        if recorder.failure() is not None:
+            code = EXIT_WRITE_FAILED  # the others are stopped at once, below
+        elif children.procs["orchestrator"].poll() is not None:  # else it is stuck: stop it now
             children.wait_all(GRACE_S)
     except KeyboardInterrupt as interrupt:
         code = interrupted_exit_code(interrupt)
@@ -138,9 +141,15 @@ def _run_on(router: Any, children: Children, request: RunRequest) -> Outcome:
         children.stop()
         if recorder is not None:
             recorder.finish(RECORDER_FINISH_S)
-    outcome = report(request, children, problem, code, time.perf_counter() - started)
+    failed = recorder.failure() if recorder is not None else None
+    outcome = report(request, children, problem, code, time.perf_counter() - started, failed)
     if outcome.summary is not None:
-        outcome.summary_path = write_summary(out, outcome.summary)
+        try:
+            outcome.summary_path = write_summary(out, outcome.summary)
+        except OSError as exc:  # one line, with the run's own problem, if any
+            unwritten = f"summary.json not written: {write_failure(exc, out / 'summary.json')}"
+            outcome.problem = f"{outcome.problem}; {unwritten}" if outcome.problem else unwritten
+            outcome.code = outcome.code or EXIT_WRITE_FAILED
     return outcome
 
 
@@ -167,12 +176,16 @@ def start_children(children: Children, request: RunRequest) -> None:
 
 
 def supervise(children: Children, progress: Progress, abort_on_loss: bool,
-              fault: FaultPlan | None = None) -> str | None:
-    """Wait for the orchestrator, showing progress; return what went wrong, if anything."""
+              fault: FaultPlan | None = None, recorder: RecorderThread | None = None) -> str | None:
+    """Wait for the orchestrator, showing progress; return what went wrong, if anything.
+    A recording that failed (disk full) ends the wait at once: a run on would record nothing."""
     orchestrator = children.procs["orchestrator"]
     while orchestrator.poll() is None:
         if fault is not None:
             fault.tick()
+        if recorder is not None and (failure := recorder.failure()) is not None:
+            return (f"the recording failed at t = {progress.simulated_s():.3f} s: {failure}; "
+                    "the run was stopped, its trace cut short there (cosim repair mends it)")
         # under hold/zero a lost agent is the orchestrator's business, not a failure
         failed = [n for n in children.failed()
                   if n != "orchestrator" and (abort_on_loss or not n.startswith("agent-"))]
@@ -190,7 +203,7 @@ def supervise(children: Children, progress: Progress, abort_on_loss: bool,
 
 
 def report(request: RunRequest, children: Children, problem: str | None, code: int,
-           wall: float) -> Outcome:
+           wall: float, recording_failed: str | None = None) -> Outcome:
     """summary.json's content from the trace, and the exit code."""
     scenario, trace = request.scenario, request.out / TRACE_FILE
     if not trace.exists():
@@ -205,6 +218,10 @@ def report(request: RunRequest, children: Children, problem: str | None, code: i
             problem = children.failure(name)
     metrics, _ = trace_metrics(trace, window_s=scenario.simulation.metrics_window)
     recording = meta.get("recording", {"published": None, "recorded": None, "complete": False})
+    if recording_failed is not None:  # no check: the recorder stopped where the disk filled
+        recording = {**recording, "complete": False, "failed": recording_failed}
+        if problem is None:  # it filled as the trace was being finished: the run itself ended
+            problem, code = f"the recording failed as it finished: {recording_failed}", EXIT_WRITE_FAILED
     summary: dict[str, Any] = {"mode": "distributed", "scenario": scenario.name, "run_id": request.run_id,
                                **metrics, "wall_time_s": wall, "gains": gains_report(scenario),
                                "recording": recording, "processes": len(children.procs) + 1,

@@ -66,6 +66,7 @@ def run_tools(trace: Path, reference: Path, tmp: Path, capsys: pytest.CaptureFix
         "diff": ["diff", str(reference), str(trace)],
         "repair": ["repair", str(trace), "--out", str(tmp / "fixed.mcap")],
         "filter": ["filter", str(trace), "--topic", "plant/*", "--out", str(tmp / "cut.mcap")],
+        "layout": ["layout", str(trace), "--out", str(tmp / "layout.json")],  # exited 0 before
     }
     results = {}
     for name, argv in commands.items():
@@ -175,6 +176,29 @@ def test_changed_metadata_fails_the_data_section_crc(reference: Path, tmp_path: 
     assert report["messages_read"] == messages_in(reference)
 
 
+def test_a_damaged_message_index_is_named_and_loses_nothing(reference: Path, tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 24 item 4. Before: "data section at bytes 8-... was skipped" and exit 4, though
+    every message was read and repair kept them all. Now the index is named, and nothing lost."""
+    with open(reference, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    index = summary.chunk_indexes[1]
+    at = min(index.message_index_offsets.values())  # opcode, length, channel id, records' length
+    bad = damaged_copy(reference, tmp_path / "index.mcap", at + 1 + 8 + 2 + 4 + 3, {0: 0x10})
+    assert main(["inspect", str(bad), "--json"]) == EXIT_DAMAGED
+    report = json.loads(capsys.readouterr().out)
+    assert [(d["record"], d["messages"]) for d in report["damaged"]] == [("message index", 0)]
+    assert report["damaged"][0]["start"] == at
+    assert report["messages_read"] == messages_in(reference)
+    assert main(["inspect", str(bad)]) == EXIT_DAMAGED
+    err = capsys.readouterr().err
+    assert "no message lost" in err and "data section at" not in err, err
+    assert main(["repair", str(bad), "--out", str(tmp_path / "fixed.mcap")]) == 0
+    out = capsys.readouterr().out
+    assert "dropped the message index" in out and "no message lost" in out, out
+    assert_repaired(tmp_path / "fixed.mcap", messages_in(reference), 0)
+
 def lookalike(path: Path, bad_messages: dict[str, list[dict]], metadata: dict[str, str]) -> Path:
     """A small trace in our format with some messages or metadata records that do not fit."""
     writer = TraceWriter(path)
@@ -249,3 +273,29 @@ def test_sound_trace_reads_as_sound(reference: Path) -> None:
     contents = TraceContents()
     assert sum(1 for _ in iter_records(reference, contents)) == messages_in(reference)
     assert not contents.damaged and not contents.truncated and contents.error is None
+
+
+def test_a_selection_inside_damaged_chunks_is_reported_as_damage(reference: Path, tmp_path: Path,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 24 item 20: a --from/--to window that lies inside a damaged chunk was reported as
+    "no message matches" (exit 2, bad input) by filter and inspect, as if the run had none."""
+    with open(reference, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    index = summary.chunk_indexes[1]
+    start, end = index.chunk_start_offset, index.chunk_start_offset + index.chunk_length
+    bad = damaged_copy(reference, tmp_path / "bad.mcap", start + (end - start) // 3,
+                       {i: 0xFF for i in range(64)})
+    t_from = index.message_start_time / 1e9 + 0.002  # well inside the chunk's steps
+    t_to = index.message_end_time / 1e9 - 0.002
+    assert t_to > t_from
+    window = ["--from", f"{t_from:.4f}", "--to", f"{t_to:.4f}"]
+    for argv in (["inspect", str(bad), *window],
+                 ["filter", str(bad), *window, "--out", str(tmp_path / "cut.mcap")]):
+        assert main(argv) == EXIT_DAMAGED, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "the damaged parts may hold it" in err[0], err
+        assert f"chunk at bytes {start}-{end}" in err[0], err
+    # the same window of the sound trace is not empty: the rule is only about what is missing
+    assert main(["inspect", str(reference), *window]) == 0
+    capsys.readouterr()

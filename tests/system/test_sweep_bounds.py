@@ -20,6 +20,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+from orchestrator.errors import EXIT_WRITE_FAILED
 from orchestrator.sweep.engines import WORKER_DIED, usable_cpus
 from orchestrator.sweep.grid import MAX_POINTS
 from tests.helpers.cosim import REPO
@@ -186,8 +187,8 @@ def test_a_sweep_onto_a_full_disk_is_one_line_and_resumes(small_disk: Path, fmus
         os.close(fd)
     out = small_disk / "s"
     argv = ["--vary", "control.c=200,100", "--duration", "0.2", "--jobs", "1", "--out", str(out)]
-    line = one_line(sweep(*argv), 1)
-    assert line.startswith("cosim sweep: disk full: ") and "No space left on device" in line
+    line = one_line(sweep(*argv), EXIT_WRITE_FAILED)
+    assert line.startswith("cosim sweep: disk full writing ") and "No space left on device" in line
     assert "the same command resumes the sweep" in line
     filler.unlink()
     done = sweep(*argv)  # the sweep that failed at its start resumes in the same folder
