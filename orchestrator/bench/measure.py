@@ -23,10 +23,12 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from orchestrator.bench.cpu import SAMPLE_S, CpuSampler
 from orchestrator.bus.session import CLIENT_RUNTIME, free_loopback_port, mesh_plan, open_router
 from orchestrator.bus.truths import PER_PLANT_ENV
 from orchestrator.errors import UsageError
@@ -40,6 +42,8 @@ QUICK_STEPS = {5: 600, 10: 300, 20: 150, 50: 80}
 # the --realtime periods tried, fastest first [s]
 PERIODS = (0.0005, 0.00075, 0.001, 0.0015, 0.002, 0.003, 0.004, 0.005, 0.0075, 0.01, 0.015, 0.02,
            0.03, 0.05, 0.075, 0.1)
+# a full run does the bare run's work and more: a ratio above this means the pair was disturbed
+MAX_CREDIBLE_RATIO = 1.05
 REALTIME_LATENESS_FRACTION = 0.2  # sustainable: p99 lateness under 20 % of the period
 ZENOH_DEFAULT_RUNTIME = "(app: (worker_threads: 1))"  # zenoh's own default, stated (overrides ours)
 SLOW_PERIOD_GAINS = ["control.c=5.0", "control.lambda=1.0", "control.adaptation_gain=0.0"]
@@ -128,7 +132,11 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
                         *([] if recorder else ["--no-recorder"]),
                         *(["--realtime"] if period else [])]
         started = time.perf_counter()
-        code = _cosim_process(["orchestrator", *orchestrator], out / "orchestrator.log").wait()
+        orchestrator_proc = _cosim_process(["orchestrator", *orchestrator], out / "orchestrator.log")
+        sampler = CpuSampler({"launcher": os.getpid(), "orchestrator": orchestrator_proc.pid,
+                              **{name: proc.pid for name, proc in zip(
+                                  [n for n in names if n != "orchestrator"], procs, strict=True)}})
+        code = _sample_until_exit(sampler, orchestrator_proc, procs)
         wall = time.perf_counter() - started
         for proc in procs:
             proc.wait(timeout=30)
@@ -143,11 +151,30 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
         raise RuntimeError(f"bench run failed: {(out / 'orchestrator.log').read_text()[-500:]}")
     result = json.loads(stats.read_text())
     timing = result["step_time_us"]
+    window = result.get("stepping_monotonic_s")
+    cpu = sampler.per_step_us(window[0], window[1], steps) if window else {}
     return {"followers": followers, "record": recorder is not None, "recorder": recorder, "bare": bare,
             "mesh": mesh,
             "steps": steps, "steps_per_s": steps / timing["total_s"],  # lockstep only, start-up excluded
             "wall_s": wall, "step_p50_us": timing["p50"], "step_p99_us": timing["p99"],
-            "period_s": period, "realtime": result.get("realtime")}
+            "period_s": period, "realtime": result.get("realtime"), "cpu_us_per_step": cpu}
+
+
+def _sample_until_exit(sampler: CpuSampler, orchestrator: subprocess.Popen[bytes],
+                       others: list[subprocess.Popen[bytes]]) -> int:
+    """Sample every process's CPU until the orchestrator exits and a little after (the others
+    outlive its last step by their end-of-run handshake); the orchestrator's exit code."""
+    code = None
+    after = 0
+    while after < 3:  # three samples after the orchestrator's exit: past its last step for all
+        sampler.sample()
+        code = orchestrator.poll()
+        if code is not None:
+            after += 1
+            if all(proc.poll() is not None for proc in others):
+                break
+        time.sleep(SAMPLE_S)
+    return int(code) if code is not None else orchestrator.wait()
 
 
 def bus_floor(samples: int, work: Path, express: bool = False) -> dict[str, float]:
@@ -233,29 +260,68 @@ def median(values: list[float]) -> float:
     return ordered[mid] if len(ordered) % 2 else 0.5 * (ordered[mid - 1] + ordered[mid])
 
 
-def lockstep_rows(scenario: Path, steps: int, work: Path, record: bool, rounds: int) -> dict[str, Any]:
-    """The full run and its ceiling (the bare run), interleaved; the row of the table."""
+def lockstep_rows(scenario: Path, steps: int, work: Path, record: bool, rounds: int,
+                  remeasure: int = 2) -> dict[str, Any]:
+    """The full run and its ceiling (the bare run), interleaved; the row of the table.
+
+    The full run does the bare run's work and more, so a pair whose ratio is above
+    MAX_CREDIBLE_RATIO was disturbed (the machine is shared): it is measured again, up to
+    ``remeasure`` more pairs, and left out. If no pair is credible, the row says so
+    (``ratio_valid`` False) and no target is met on it.
+    """
     recorder = "router" if record else None  # as `cosim run` places it
-    runs = interleaved({"full": lambda: lockstep(scenario, steps, work, recorder),
-                        "bare": lambda: lockstep(scenario, steps, work, recorder, bare=True)}, rounds)
-    full, bare = runs["full"], runs["bare"]
+    runs = {"full": lambda: lockstep(scenario, steps, work, recorder),
+            "bare": lambda: lockstep(scenario, steps, work, recorder, bare=True)}
+    pairs = interleaved(runs, rounds)
+    full, bare = pairs["full"], pairs["bare"]
+    kept = [(f, b) for f, b in zip(full, bare, strict=True)
+            if f["steps_per_s"] / b["steps_per_s"] <= MAX_CREDIBLE_RATIO]
+    disturbed = [f["steps_per_s"] / b["steps_per_s"] for f, b in zip(full, bare, strict=True)
+                 if f["steps_per_s"] / b["steps_per_s"] > MAX_CREDIBLE_RATIO]
+    for _ in range(remeasure if disturbed else 0):
+        if len(kept) >= rounds:
+            break
+        again = interleaved(runs, 1)
+        f, b = again["full"][0], again["bare"][0]
+        if f["steps_per_s"] / b["steps_per_s"] <= MAX_CREDIBLE_RATIO:
+            kept.append((f, b))
+        else:
+            disturbed.append(f["steps_per_s"] / b["steps_per_s"])
+    valid = bool(kept)
+    if valid:
+        full, bare = [f for f, _ in kept], [b for _, b in kept]
     ratios = [f["steps_per_s"] / b["steps_per_s"] for f, b in zip(full, bare, strict=True)]
     row = dict(full[len(full) // 2])
     row.update({"steps_per_s": median([r["steps_per_s"] for r in full]),
                 "step_p50_us": median([r["step_p50_us"] for r in full]),
                 "step_p99_us": median([r["step_p99_us"] for r in full]),
                 "ceiling_steps_per_s": median([r["steps_per_s"] for r in bare]),
-                "ratio_to_ceiling": median(ratios), "rounds": rounds})
+                "ratio_to_ceiling": median(ratios), "ratio_valid": valid,
+                "disturbed_ratios": disturbed, "rounds": len(full),
+                "cpu_us_per_step": median_cpu([r["cpu_us_per_step"] for r in full]),
+                "ceiling_cpu_us_per_step": median_cpu([r["cpu_us_per_step"] for r in bare])})
+    row["cpu_budget_us_per_step"] = (os.cpu_count() or 1) * 1e6 / row["steps_per_s"]
     return row
 
 
+def median_cpu(runs: list[dict[str, float | None]]) -> dict[str, float | None]:
+    """The CPU per step of the run whose total is the median (the lower of the middle two), so
+    that its processes' figures add up to its total."""
+    measured = sorted((run for run in runs if run.get("total") is not None), key=lambda r: r["total"])
+    if not measured:
+        return runs[0] if runs else {}
+    return measured[(len(measured) - 1) // 2]
+
+
 def sustainable_period(scenario: Path, steps_per_s: float, seconds: float, work: Path,
-                       max_probes: int = 3) -> dict[str, Any]:
+                       max_probes: int = 5) -> dict[str, Any]:
     """The fastest period of PERIODS whose --realtime run keeps p99 lateness under 20 % of it.
 
     A paced step is slower than a free-running one (every process wakes from idle at each
-    step), so the search starts at twice the free-running step time, goes slower until a
-    period holds, then tries the next faster one; at most ``max_probes`` runs of ``seconds``.
+    step), so the search starts at twice the free-running step time. Until a period holds it
+    gallops slower (1, 2, 4 ... places along PERIODS, the slowest always tried), then halves the
+    gap between the fastest period held and the slowest not held; if the first period holds it
+    tries faster ones. At most ``max_probes`` runs of ``seconds``.
     """
     start = next((i for i, p in enumerate(PERIODS) if p >= 2.0 / steps_per_s), len(PERIODS) - 1)
     probes: list[dict[str, Any]] = []
@@ -269,15 +335,40 @@ def sustainable_period(scenario: Path, steps_per_s: float, seconds: float, work:
                        "lateness_p99_ms": rt.get("lateness_p99_ms"), "rtf": rt.get("rtf")})
         return held
 
-    best, i = None, start
-    while i < len(PERIODS) and len(probes) < max_probes:
-        if probe(i):
-            best = PERIODS[i]
-            break
-        i += 1
-    if best is not None and i == start and i > 0 and len(probes) < max_probes and probe(i - 1):
-        best = PERIODS[i - 1]
+    held = fastest_held(probe, start, len(PERIODS), max_probes)
+    best = None if held is None else PERIODS[held]
     return {"realtime_sustainable_period_s": best, "probe_s": seconds, "probes": probes}
+
+
+def fastest_held(probe: Callable[[int], bool], start: int, n: int, max_probes: int) -> int | None:
+    """The index of the fastest period held among 0..n-1 (faster first), probing from ``start``
+    (see `sustainable_period`); None if none held within ``max_probes`` probes."""
+    probes = 0
+
+    def tried(i: int) -> bool:
+        nonlocal probes
+        probes += 1
+        return probe(i)
+
+    not_held, held, i, jump = -1, None, start, 1
+    while probes < max_probes:
+        if tried(i):
+            held = i
+            break
+        not_held = i
+        if i == n - 1:
+            break
+        i, jump = min(i + jump, n - 1), 2 * jump
+    if held is not None and not_held < 0:  # the first probe held: try faster ones
+        while held > 0 and probes < max_probes and tried(held - 1):
+            held -= 1
+    while held is not None and held - not_held > 1 and not_held >= 0 and probes < max_probes:
+        middle = (held + not_held) // 2
+        if tried(middle):
+            held = middle
+        else:
+            not_held = middle
+    return held
 
 
 def run_bench(quick: bool, levers: bool = False) -> dict[str, Any]:
@@ -306,13 +397,14 @@ def run_bench(quick: bool, levers: bool = False) -> dict[str, Any]:
             rows = [lockstep_rows(scenario, steps[followers], work, record, n_rounds)
                     for record in (True, False)]
             realtime = sustainable_period(scenario, rows[0]["steps_per_s"], 10.0 if quick else 60.0, work,
-                                          max_probes=3 if followers <= 10 else 2)
+                                          max_probes=5 if followers <= 10 else 3)
             rows[0]["realtime_sustainable_period_s"] = realtime["realtime_sustainable_period_s"]
             report["lockstep"] += rows
             report["realtime"].append({"followers": followers, **realtime})
             print(f"bench: N = {followers} done", file=sys.stderr, flush=True)
         n5 = next(r for r in report["lockstep"] if r["followers"] == 5 and r["record"])
-        for key in ("ceiling_steps_per_s", "ratio_to_ceiling", "realtime_sustainable_period_s"):
+        for key in ("ceiling_steps_per_s", "ratio_to_ceiling", "ratio_valid", "cpu_us_per_step",
+                    "cpu_budget_us_per_step", "realtime_sustainable_period_s"):
             report[key] = n5[key]  # N = 5 with recording, the headline row
         if levers:
             report["levers"] = measure_levers(work / "ring5.toml", steps[5] // 2, work, 3)

@@ -10,10 +10,12 @@ from orchestrator.scenario import REPO_ROOT
 
 BENCHMARKS_MD = REPO_ROOT / "docs" / "BENCHMARKS.md"
 SECTION = "## Lockstep"
-TARGET_STEPS_PER_S = 800.0  # N = 5 with recording
+TARGET_STEPS_PER_S = 1000.0  # N = 5 with recording
 TARGET_CEILING_RATIO = 0.9  # of the bus's ceiling measured in the same run
-TARGET_PERIOD_S = 0.0015  # --realtime at N = 5, p99 lateness under 20 % of it
-GOAL_PERIOD_S = 0.001  # 1 kHz real time at N = 5
+TARGET_PERIOD_S = 0.002  # the minimum: --realtime at N = 5, p99 lateness under 20 % of it
+GOAL_PERIOD_S = 0.001  # 1 kHz real time at N = 5, and no overrun
+TARGET_CPU_US_PER_STEP = 1500.0  # every process of the run together, N = 5 with recording
+GOAL_PERIOD_US = 1000.0  # the scenario's period, for the machine's CPU budget per step
 
 
 def _row(report: dict[str, Any], followers: int, record: bool) -> dict[str, Any] | None:
@@ -26,13 +28,21 @@ def check_targets(report: dict[str, Any]) -> list[dict[str, Any]]:
     n5 = _row(report, 5, True)
     assert n5 is not None
     period = n5.get("realtime_sustainable_period_s")
+    valid = n5.get("ratio_valid", True)
+    disturbed = ", ".join(f"{x:.2f}" for x in n5.get("disturbed_ratios", []))
+    total_cpu = (n5.get("cpu_us_per_step") or {}).get("total")
     targets = [
-        {"target": "N=5 with recording: steps/s >= 800", "measured": n5["steps_per_s"],
+        {"target": f"N=5 with recording: steps/s >= {TARGET_STEPS_PER_S:g}", "measured": n5["steps_per_s"],
          "met": n5["steps_per_s"] >= TARGET_STEPS_PER_S,
          "short_by": f"{TARGET_STEPS_PER_S / n5['steps_per_s']:.2f}x"},
         {"target": "N=5 with recording: >= 0.9 of the ceiling measured in the same run",
-         "measured": n5["ratio_to_ceiling"], "met": n5["ratio_to_ceiling"] >= TARGET_CEILING_RATIO,
-         "short_by": f"{TARGET_CEILING_RATIO - n5['ratio_to_ceiling']:.2f}"},
+         "measured": n5["ratio_to_ceiling"] if valid else None,
+         "met": valid and n5["ratio_to_ceiling"] >= TARGET_CEILING_RATIO,
+         "short_by": (f"{TARGET_CEILING_RATIO - n5['ratio_to_ceiling']:.2f}" if valid else
+                      f"invalid: every pair disturbed (full/bare {disturbed} > 1.05)")},
+        {"target": f"N=5 with recording: CPU per step, all processes <= {TARGET_CPU_US_PER_STEP:g} µs",
+         "measured": total_cpu, "met": total_cpu is not None and total_cpu <= TARGET_CPU_US_PER_STEP,
+         "short_by": "not measured" if total_cpu is None else f"{total_cpu / TARGET_CPU_US_PER_STEP:.2f}x"},
     ]
     biggest = max(r["followers"] for r in report["lockstep"])
     n_big = _row(report, biggest, True)
@@ -41,11 +51,17 @@ def check_targets(report: dict[str, Any]) -> list[dict[str, Any]]:
         targets.append({"target": f"step time grows no worse than linearly in N: p50(N={biggest}) / "
                                   f"p50(N=5) <= {biggest / 5:g}", "measured": growth,
                         "met": growth <= biggest / 5, "short_by": f"{growth / (biggest / 5):.2f}x"})
-    for goal, limit in (("target", TARGET_PERIOD_S), ("goal", GOAL_PERIOD_S)):
-        targets.append({"target": f"{goal}: --realtime at N=5 sustains a period <= {1e3 * limit:g} ms",
+    probes = next((rt["probes"] for rt in report["realtime"] if rt["followers"] == 5), [])
+    at_best = next((p for p in probes if p["period_s"] == period), {})
+    no_overrun = at_best.get("overruns") == 0
+    for goal, limit, also in (("minimum", TARGET_PERIOD_S, True), ("goal", GOAL_PERIOD_S, no_overrun)):
+        targets.append({"target": f"{goal}: --realtime at N=5 sustains a period <= {1e3 * limit:g} ms"
+                                  + (", no overrun" if goal == "goal" else ""),
                         "measured": None if period is None else 1e3 * period,
-                        "met": period is not None and period <= limit,
-                        "short_by": "no period held" if period is None else f"{period / limit:.2f}x"})
+                        "met": period is not None and period <= limit and also,
+                        "short_by": "no period held" if period is None else
+                        f"{period / limit:.2f}x" if period > limit else
+                        f"{at_best.get('overruns')} overruns"})
     return targets
 
 
@@ -78,6 +94,7 @@ def markdown(report: dict[str, Any]) -> str:
                      f"{r['ceiling_steps_per_s']:.0f} | {r['ratio_to_ceiling']:.2f} | "
                      f"{r['step_p50_us']:.0f} | {r['step_p99_us']:.0f} | "
                      f"{'-' if not r['record'] else _g(None if period is None else 1e3 * period, 'g')} |")
+    lines += cpu_lines(report)
     lines += ["", "--realtime probes (with recording; held = p99 lateness under 20 % of the period):", ""]
     for rt in report["realtime"]:
         probes = ", ".join(f"{1e3 * p['period_s']:g} ms {'held' if p['held'] else 'not held'} "
@@ -118,3 +135,26 @@ def writer_cost_line(report: dict[str, Any]) -> list[str]:
     return [f"- trace writer per step (N = 5, CPU): {cost['bare_us_per_step']:.0f} µs bare, "
             f"{cost['timeline_and_viewer_us_per_step']:.0f} µs with the simulated timeline and the "
             f"viewer's channels at 50 Hz (+{cost['viewer_extra_us_per_step']:.0f} µs)"]
+
+
+def cpu_lines(report: dict[str, Any]) -> list[str]:
+    """CPU µs per step of each process while the lockstep steps (/proc), with recording, beside
+    the machine's budget: cores × the scenario's 1 ms period, and cores × the step's own time."""
+    rows = [r for r in report["lockstep"] if r["record"] and r.get("cpu_us_per_step")]
+    if not rows:
+        return []
+    cores = report["machine"]["cores"]
+    lines = ["", f"CPU per step [µs] while stepping, with recording (utime + stime from /proc; agents: "
+                 f"mean of N, and their sum); budget = {cores} cores × the period:", "",
+             "| followers | launcher (router + recorder) | orchestrator | leader | agent (mean) | "
+             "agents (sum) | total | budget at 1 ms | budget at the measured step |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        cpu = r["cpu_us_per_step"]
+        agents = [v for k, v in cpu.items() if k.startswith("agent-") and v is not None]
+        lines.append(f"| {r['followers']} | {_g(cpu.get('launcher'), '.0f')} | "
+                     f"{_g(cpu.get('orchestrator'), '.0f')} | {_g(cpu.get('leader'), '.0f')} | "
+                     f"{_g(sum(agents) / len(agents) if agents else None, '.0f')} | "
+                     f"{_g(sum(agents) if agents else None, '.0f')} | {_g(cpu.get('total'), '.0f')} | "
+                     f"{cores * GOAL_PERIOD_US:.0f} | {_g(r.get('cpu_budget_us_per_step'), '.0f')} |")
+    return lines

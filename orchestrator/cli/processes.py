@@ -186,7 +186,8 @@ def cmd_orchestrator(args: argparse.Namespace) -> int:
     code = orchestrator.run()
     if args.stats:
         args.stats.write_text(json.dumps({"code": code, "step_time_us": percentiles_us(
-            orchestrator.step_times), "realtime": orchestrator.realtime_report()}))
+            orchestrator.step_times), "realtime": orchestrator.realtime_report(),
+            "stepping_monotonic_s": orchestrator.stepping}))
     return code
 
 

@@ -48,6 +48,8 @@ class Orchestrator:
         self.recorder = recorder  # False only for benchmarks of the lockstep without recording
         self.open_plants = plants  # the FMUs; stand-ins only to measure the bus's ceiling (cosim bench)
         self.step_times = DurationHistogram()  # wall seconds of each whole step
+        # monotonic clock (system-wide) at step 0 and after the last step: `cosim bench`'s CPU budget
+        self.stepping: tuple[float, float] | None = None
         self.control_key = {self.me.topics.agent_control(i): i for i in self.followers}
         self.alive: set[str] = set()
         self.vanishing: dict[str, float] = {}  # participant -> when its token went away
@@ -232,6 +234,7 @@ class Orchestrator:
             self.wait_for_participants()
             me.event("info", "start", f"lockstep of {self.scenario.steps} steps", step=0, t=0.0)
             outputs = {i: plant.outputs() for i, plant in plants.items()}
+            stepping_from = time.monotonic()
             for k in range(self.scenario.steps):
                 t = k * h
                 if self.pacing and (late := self.pacing.wait_for(k)) is not None:
@@ -258,6 +261,7 @@ class Orchestrator:
                 self.step_times.add(time.perf_counter() - step_started)
             k = self.scenario.steps
             code = 0
+            self.stepping = (stepping_from, time.monotonic())
         except (RunFault, RealtimeLost) as fault:
             if isinstance(fault, RealtimeLost):
                 me.event("error", "realtime_lost", str(fault), step=k, t=k * h)

@@ -39,3 +39,18 @@ def test_a_run_without_truth_messages_completes(tmp_path: Path, fmus: Path) -> N
     scenario.write_text(ring_with_chords(5, truth=False))
     assert "truth" not in scenario.read_text().split("[plants.default]")[1]
     assert lockstep(scenario, STEPS, tmp_path)["steps"] == STEPS
+
+
+@pytest.mark.parametrize("variant", [{"recorder": "router"}, {"recorder": "process"}],
+                         ids=["recorder-in-launcher", "recorder-process"])
+def test_the_cpu_budget_names_every_process_and_adds_up(ring5: Path, tmp_path: Path,
+                                                         variant: dict) -> None:
+    """CPU µs per step of each process while it steps, read from /proc: every process of the run
+    has a positive figure, and they sum to the total."""
+    result = lockstep(ring5, 200, tmp_path, **variant)
+    cpu = result["cpu_us_per_step"]
+    expected = {"launcher", "orchestrator", "leader", *(f"agent-{i}" for i in range(1, 6)),
+                *(["recorder"] if variant["recorder"] == "process" else [])}
+    assert set(cpu) == expected | {"total"}
+    assert all(cpu[name] is not None and cpu[name] > 0 for name in expected), cpu
+    assert cpu["total"] == pytest.approx(sum(cpu[name] for name in expected))

@@ -1,0 +1,81 @@
+"""`cosim bench`'s own arithmetic: the real-time period search, the CPU samples' interpolation,
+and a ceiling ratio that cannot be met when every pair was disturbed."""
+
+from __future__ import annotations
+
+import os
+
+from orchestrator.bench.cpu import CpuSampler, cpu_seconds
+from orchestrator.bench.measure import PERIODS, fastest_held, median_cpu
+from orchestrator.bench.report import check_targets
+
+
+def _search(first_held: int, start: int, max_probes: int) -> tuple[int | None, list[int]]:
+    tried: list[int] = []
+
+    def probe(i: int) -> bool:
+        tried.append(i)
+        return i >= first_held
+
+    return fastest_held(probe, start, len(PERIODS), max_probes), tried
+
+
+def test_the_search_reaches_a_period_far_slower_than_its_start() -> None:
+    # the quick bench used to try three neighbours of the start and report "no period held"
+    held, tried = _search(first_held=PERIODS.index(0.03), start=PERIODS.index(0.005), max_probes=5)
+    assert held is not None and PERIODS[held] == 0.03
+    assert len(tried) <= 5
+
+
+def test_the_search_goes_faster_when_its_first_probe_holds() -> None:
+    held, tried = _search(first_held=PERIODS.index(0.002), start=PERIODS.index(0.004), max_probes=5)
+    assert held is not None and PERIODS[held] == 0.002
+    assert tried[0] == PERIODS.index(0.004)
+
+
+def test_the_search_tries_the_slowest_period_before_giving_up() -> None:
+    held, tried = _search(first_held=len(PERIODS), start=0, max_probes=10)
+    assert held is None and tried[-1] == len(PERIODS) - 1
+
+
+def test_cpu_between_two_samples_is_interpolated() -> None:
+    sampler = CpuSampler({"p": 1})
+    sampler.samples["p"] = [(10.0, 1.0), (11.0, 2.0), (12.0, 4.0)]
+    assert sampler.cpu_between("p", 10.5, 11.5) == 1.5  # from 1.5 s of CPU to 3.0
+    assert sampler.cpu_between("p", 9.0, 11.0) is None  # no sample before the window
+
+
+def test_cpu_seconds_reads_this_process() -> None:
+    before = cpu_seconds(os.getpid())
+    sum(i * i for i in range(2_000_000))
+    after = cpu_seconds("self")
+    assert before is not None and after is not None and after > before
+    assert cpu_seconds(2**31 - 1) is None
+
+
+def test_the_median_run_keeps_figures_that_add_up() -> None:
+    runs = [{"a": 1.0, "b": 2.0, "total": 3.0}, {"a": 5.0, "b": 5.0, "total": 10.0},
+            {"a": 2.0, "b": 3.0, "total": 5.0}]
+    assert median_cpu(runs) == runs[2]
+
+
+def _report(ratio: float, valid: bool) -> dict:
+    n5 = {"followers": 5, "record": True, "steps_per_s": 300.0, "ratio_to_ceiling": ratio,
+          "ratio_valid": valid, "disturbed_ratios": [] if valid else [1.09, 1.16],
+          "step_p50_us": 3000.0, "realtime_sustainable_period_s": 0.01,
+          "cpu_us_per_step": {"total": 4000.0}}
+    return {"lockstep": [n5], "realtime": [{"followers": 5, "probes": [
+        {"period_s": 0.01, "held": True, "overruns": 0}]}]}
+
+
+def test_a_ratio_of_disturbed_pairs_is_never_met() -> None:
+    ceiling = next(t for t in check_targets(_report(1.12, valid=False)) if "ceiling" in t["target"])
+    assert not ceiling["met"] and ceiling["measured"] is None
+    assert "invalid" in ceiling["short_by"] and "1.09" in ceiling["short_by"]
+    credible = next(t for t in check_targets(_report(0.95, valid=True)) if "ceiling" in t["target"])
+    assert credible["met"]
+
+
+def test_the_cpu_target_is_checked_against_the_total() -> None:
+    cpu = next(t for t in check_targets(_report(0.9, valid=True)) if "CPU" in t["target"])
+    assert not cpu["met"] and cpu["short_by"] == "2.67x"
