@@ -48,6 +48,7 @@ class AgentProcess:
         self.source_of: dict[str, int] = {topics.agent_state(j): j for j, _ in self.node.in_edges}
         if LEADER in self.node.inputs:
             self.source_of[topics.leader_state] = LEADER
+        self.key_of = {source: key for key, source in self.source_of.items()}
         self.buffer: dict[int, dict[int, State]] = {src: {} for src in self.source_of.values()}
         self.own: dict[int, tuple[float, State]] = {}
         self.lost: set[int] = set()  # in-neighbours the orchestrator declared lost
@@ -57,9 +58,9 @@ class AgentProcess:
 
     def _subscribe(self) -> None:
         inbox, topics = self.me.inbox, self.me.topics
-        inbox.subscribe(self.own_key)
+        inbox.subscribe(self.own_key, hot=True)
         for key in self.source_of:
-            inbox.subscribe(key)
+            inbox.subscribe(key, hot=True)
         inbox.subscribe(topics.end)  # the orchestrator's events: the end, lost agents
         self.me.watch_peers()
 
@@ -74,9 +75,10 @@ class AgentProcess:
             return "orchestrator"  # own plant state and the events we act on
         return "leader" if source == LEADER else f"agent-{source}"
 
-    def _receive_one(self) -> None:
-        """File one message from the inbox; raise RunOver when the run is over."""
-        received = self.me.receive(timeout=self.deadline)
+    def _receive_one(self, expect: str | None = None) -> None:
+        """File one message from the inbox (``expect``: the key awaited); raise RunOver when the
+        run is over."""
+        received = self.me.receive(timeout=self.deadline, expect=expect)
         if received is None:
             if self.me.orchestrator_never_came():
                 raise RunOver("no orchestrator appeared", EXIT_PEER_LOST)
@@ -115,7 +117,7 @@ class AgentProcess:
         while step not in self.buffer[source]:
             if source in self.lost:
                 return None
-            self._receive_one()
+            self._receive_one(self.key_of[source])
         return self.buffer[source][step]
 
     def _wait_for_end(self, seconds: float) -> None:
@@ -142,7 +144,7 @@ class AgentProcess:
             handshake.until_go()  # step −1: every in-link has carried a hello
             while True:
                 while k not in self.own:
-                    self._receive_one()
+                    self._receive_one(self.own_key)
                 t, own = self.own.pop(k)
                 self.me.outbox.put(topics.agent_state(self.id),
                                    encode({"step": k, "t": t, "q": own[0], "qd": own[1]}))

@@ -23,7 +23,7 @@ def run_leader(scenario: Scenario, run_id: str, endpoint: str,
     topics = me.topics
     code = 0
     try:
-        me.inbox.subscribe(topics.clock)
+        me.inbox.subscribe(topics.clock, hot=True)
         me.inbox.subscribe(topics.end)
         me.watch_peers()
         handshake = Handshake(me, {"orchestrator"})

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.bench.cpu import SAMPLE_S, CpuSampler
+from orchestrator.bus.mailbox import INBOX_ENV
 from orchestrator.bus.session import CLIENT_RUNTIME, free_loopback_port, mesh_plan, open_router
 from orchestrator.bus.truths import PER_PLANT_ENV
 from orchestrator.errors import UsageError
@@ -82,9 +83,8 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
              period: float | None = None, mesh: bool = False) -> dict[str, Any]:
     """One distributed run of ``steps`` steps; the orchestrator's own step timings.
 
-    ``recorder``: where the recorder runs: "router" (in the router's process, on its session,
-    samples taken off Zenoh's threads through a channel), "router-callback" (the same, samples
-    taken in Zenoh's callback), "process" (a client process of its own), None. ``bare``: the same processes
+    ``recorder``: where the recorder runs: "router" (in the router's process, on its session),
+    "process" (a client process of its own), None. ``bare``: the same processes
     and messages without FMUs, controller maths or MCAP writing (`orchestrator.bench.bare`).
     ``period``: --realtime at this control period [s] (else as fast as the bus allows).
     ``mesh``: the processes as loopback peers linked to each other (``--mesh``).
@@ -113,10 +113,9 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
     procs = []
     in_router = None
     try:
-        if recorder in ("router", "router-callback"):
+        if recorder == "router":
             in_router = RecorderThread(loaded, run_id, out, router,
-                                       writer=CountingWriter() if bare else None,  # type: ignore[arg-type]
-                                       off_zenoh_threads=recorder == "router")
+                                       writer=CountingWriter() if bare else None)  # type: ignore[arg-type]
         names = [*(["recorder"] if recorder == "process" else []), "leader",
                  *(f"agent-{i}" for i in range(1, followers + 1)), "orchestrator"]
         links = mesh_plan(names) if mesh else dict.fromkeys(names, [])  # in starting order
@@ -415,8 +414,9 @@ LEVERS: list[tuple[str, dict[str, Any], dict[str, Any], str]] = [
     # (name, kept variant, its alternative, what differs); N = 5, with recording
     ("recorder in the router's process, on its session", {"recorder": "router"}, {"recorder": "process"},
      "the recorder as a client process of its own, each message crossing one more socket"),
-    ("router-side recorder takes samples off Zenoh's threads", {"recorder": "router"},
-     {"recorder": "router-callback"}, "samples taken in the Zenoh callback, on the router's threads"),
+    ("every process drains its subscriptions' Zenoh channels in its main loop (orchestrator/bus/mailbox.py)",
+     {"recorder": "router"}, {"recorder": "router", "env": {INBOX_ENV: "queue"}},
+     "a Python callback on Zenoh's threads feeding one queue per process, as before"),
     ("the plants' truth values as one bundle per step (orchestrator/bus/truths.py)",
      {"recorder": "router"}, {"recorder": "router", "env": {PER_PLANT_ENV: "1"}},
      "one plant/<i>/truth message per plant and step, as before the bundle"),

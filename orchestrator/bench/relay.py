@@ -13,7 +13,7 @@ from orchestrator.bus.session import open_session
 def relay(endpoint: str, listen: str, forward: str, express: bool = False) -> None:
     session = open_session(endpoint)
     inbox, outbox = Inbox(session), Outbox(session, express=express)
-    inbox.subscribe(f"cosim-bench/{listen}")
+    inbox.subscribe(f"cosim-bench/{listen}", hot=True)
     token = session.liveliness().declare_token(f"cosim-bench-alive/{listen}")
     try:
         while (received := inbox.get(timeout=30.0)) is not None:
@@ -28,7 +28,7 @@ def relay(endpoint: str, listen: str, forward: str, express: bool = False) -> No
 def source(endpoint: str, listen: str, forward: str, samples: int, express: bool = False) -> None:
     session = open_session(endpoint)
     inbox, outbox = Inbox(session), Outbox(session, express=express)
-    inbox.subscribe(f"cosim-bench/{listen}")
+    inbox.subscribe(f"cosim-bench/{listen}", hot=True)
     inbox.watch_liveliness("cosim-bench-alive/*")
     relays: set[str] = set()
     while len(relays) < 2:  # both relays subscribed

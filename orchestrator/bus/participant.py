@@ -106,8 +106,9 @@ class Participant:
             self.vanished.add(name)
         return name
 
-    def receive(self, timeout: float | None) -> Received | None:
-        """The next sample or liveliness change, or None after ``timeout`` seconds.
+    def receive(self, timeout: float | None, expect: str | None = None) -> Received | None:
+        """The next sample or liveliness change, or None after ``timeout`` seconds (``expect``:
+        the hot subscription the caller waits on, see `Inbox.get`).
 
         Data from a sender whose token we have not seen yet is parked until the
         token arrives; data from senders that never announce one (foreign or
@@ -118,7 +119,7 @@ class Participant:
             if self._ready:
                 return self._ready.popleft()
             left = None if deadline is None else max(0.0, deadline - time.monotonic())
-            received = self.inbox.get(timeout=left)
+            received = self.inbox.get(timeout=left, expect=expect)
             if received is None:
                 return None
             if received.alive is not None:

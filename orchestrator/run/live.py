@@ -19,6 +19,7 @@ from typing import Any
 import zenoh
 
 from orchestrator.bus.codec import decode, encode
+from orchestrator.bus.mailbox import is_wake_key
 from orchestrator.bus.session import free_loopback_port
 from orchestrator.bus.topics import Topics, is_viewer_topic, topic_kind
 from orchestrator.bus.truths import expand_truths
@@ -76,8 +77,8 @@ class LiveView:
     def _forward(self) -> None:
         while (item := self._queue.get()) is not None:
             topic, payload = item
-            if is_viewer_topic(topic):
-                continue  # the viewer's channels are ours; nobody sends them on the bus
+            if is_viewer_topic(topic) or is_wake_key(topic):
+                continue  # the viewer's channels are ours; a wake-up is the recorder's own
             decoded = decode(payload)
             truths = expand_truths(self.topics, decoded) if topic == self.topics.plant_truths else None
             for record, body, message in truths or [(topic, payload, decoded)]:

@@ -219,9 +219,9 @@ class Orchestrator:
     def run(self) -> int:
         topics = self.me.topics
         me = self.me
-        me.inbox.subscribe(topics.all_controls)
+        me.inbox.subscribe(topics.all_controls, hot=True)  # the first: the one waited on
         me.inbox.subscribe(topics.all_events)  # agents report their own numerical faults here
-        me.inbox.subscribe(topics.leader_state)  # only to tell a hung leader from hung agents
+        me.inbox.subscribe(topics.leader_state, hot=True)  # only to tell a hung leader from hung agents
         me.watch_peers()
         self.handshake.subscribe(everyone=True)
         me.announce()

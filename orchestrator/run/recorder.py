@@ -57,11 +57,8 @@ def recording_check(published: dict[str, dict[str, int]], recorded: dict[str, in
 
 class Recorder:
     def __init__(self, scenario: Scenario, run_id: str, out: Path, endpoint: str | None = None,
-                 session: zenoh.Session | None = None, writer: TraceWriter | None = None,
-                 off_zenoh_threads: bool = False) -> None:
-        """``writer``: a stand-in for the MCAP writer, only to measure the bus's ceiling.
-        ``off_zenoh_threads``: see `orchestrator.bus.mailbox.Inbox.subscribe`."""
-        self.off_zenoh_threads = off_zenoh_threads
+                 session: zenoh.Session | None = None, writer: TraceWriter | None = None) -> None:
+        """``writer``: a stand-in for the MCAP writer, only to measure the bus's ceiling."""
         self.scenario = scenario
         self.run_id = run_id
         self.out = out
@@ -124,7 +121,7 @@ class Recorder:
     def run(self) -> int:
         me = self.me
         try:  # whatever happens from here on, the trace is finished and the session closed
-            me.inbox.subscribe(me.topics.all, off_zenoh_threads=self.off_zenoh_threads)
+            me.inbox.subscribe(me.topics.all, hot=True)
             self.handshake.subscribe(everyone=True)
             me.watch_peers()
             write_run_metadata(self.writer, self.scenario, self.run_id, mode="distributed")
@@ -231,9 +228,8 @@ class RecorderThread:
     """A recorder on the router's own session, in a thread of the process that hosts the router."""
 
     def __init__(self, scenario: Scenario, run_id: str, out: Path, session: zenoh.Session,
-                 writer: TraceWriter | None = None, off_zenoh_threads: bool = True) -> None:
-        self.recorder = Recorder(scenario, run_id, out, session=session, writer=writer,
-                                 off_zenoh_threads=off_zenoh_threads)
+                 writer: TraceWriter | None = None) -> None:
+        self.recorder = Recorder(scenario, run_id, out, session=session, writer=writer)
         self.code: int | None = None
         self._thread = threading.Thread(target=self._run, name="cosim-recorder", daemon=True)
         self._thread.start()
