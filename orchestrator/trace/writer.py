@@ -19,7 +19,7 @@ from typing import IO, Any
 
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import ChunkIndex
+from mcap.records import ChunkIndex, MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from orchestrator.bus.codec import decode, encode
@@ -61,6 +61,64 @@ class ChunkIndexSpill:
 
     def close(self) -> None:
         self._file.close()
+
+
+class MessageAppender:
+    """mcap's `Writer.add_message` for a chunked file, with one struct pack per message.
+
+    mcap builds a `Message` object and writes its five fields one `struct.pack`
+    and buffer write at a time; at 22 messages a step that was most of the
+    recorder's CPU. This writes the same record bytes and keeps the same
+    statistics, message index and chunk boundaries as the Writer would (the file
+    is byte-identical: tests/unit/test_trace_writer.py). It reaches into the
+    Writer's private state, checked at start so that an mcap release that
+    renames it fails loudly.
+    """
+
+    HEADER = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log and publish time
+    FIXED = 2 + 4 + 8 + 8  # the record's fields before the data
+
+    def __init__(self, writer: Writer) -> None:
+        try:
+            self._stats = writer._Writer__statistics  # type: ignore[attr-defined]
+            self._chunk = writer._Writer__chunk_builder  # type: ignore[attr-defined]
+            self._chunk_size = writer._Writer__chunk_size  # type: ignore[attr-defined]
+            self._finalize = writer._Writer__finalize_chunk  # type: ignore[attr-defined]
+            self._chunk.record_writer._buffer  # noqa: B018 - the check
+        except AttributeError as exc:
+            raise RuntimeError(f"mcap {importlib_metadata.version('mcap')}: Writer internals changed: "
+                               f"{exc}") from None
+        if self._chunk is None:
+            raise RuntimeError("MessageAppender needs a chunked Writer")
+
+    def add(self, channel: int, log_ns: int, data: bytes, publish_ns: int, sequence: int) -> None:
+        stats, chunk = self._stats, self._chunk
+        if stats.message_count == 0:
+            stats.message_start_time = log_ns
+        elif log_ns < stats.message_start_time:
+            stats.message_start_time = log_ns
+        if log_ns > stats.message_end_time:
+            stats.message_end_time = log_ns
+        stats.channel_message_counts[channel] += 1
+        stats.message_count += 1
+        if chunk.num_messages == 0:
+            chunk.message_start_time = log_ns
+        elif log_ns < chunk.message_start_time:
+            chunk.message_start_time = log_ns
+        if log_ns > chunk.message_end_time:
+            chunk.message_end_time = log_ns
+        buffer = chunk.record_writer._buffer
+        offset = buffer.tell()
+        index = chunk.message_indices.get(channel)
+        if index is None:
+            index = chunk.message_indices[channel] = MessageIndex(channel_id=channel, records=[])
+        index.records.append((log_ns, offset))
+        chunk.num_messages += 1
+        buffer.write(self.HEADER.pack(Opcode.MESSAGE, self.FIXED + len(data), channel, sequence,
+                                      log_ns, publish_ns))
+        buffer.write(data)
+        if offset + 9 + self.FIXED + len(data) > self._chunk_size:
+            self._finalize()
 
 
 class SimulatedTime:
@@ -106,6 +164,7 @@ class TraceWriter:
         self._chunk_indexes = ChunkIndexSpill()
         self._writer._Writer__chunk_indices = self._chunk_indexes  # type: ignore[attr-defined]
         self._writer.start(profile="", library="cosim")
+        self._append = MessageAppender(self._writer).add
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[tuple[str, bool], int] = {}
         self._sequence: dict[tuple[str, bool], int] = {}
@@ -163,9 +222,9 @@ class TraceWriter:
     def _add(self, topic: str, foreign: bool, data: bytes, log_ns: int, publish_ns: int,
              well_known: str | None = None) -> None:
         channel = self._channel(topic, foreign, well_known)
-        self._writer.add_message(channel_id=channel, log_time=log_ns, data=data, publish_time=publish_ns,
-                                 sequence=self._sequence[(topic, foreign)])
-        self._sequence[(topic, foreign)] += 1
+        sequence = self._sequence[(topic, foreign)]
+        self._append(channel, log_ns, data, publish_ns, sequence)
+        self._sequence[(topic, foreign)] = sequence + 1
         self.messages += 1
 
     def _write_viewer(self, derived: list[tuple[str, dict[str, Any], int]]) -> None:

@@ -85,3 +85,30 @@ def test_writer_refuses_an_mcap_without_the_list_it_replaces(monkeypatch: pytest
     monkeypatch.setattr(trace.Writer, "__init__", renamed)
     with pytest.raises(RuntimeError, match="chunk-index list"):
         TraceWriter(Path("unused.mcap"), stream=io.BytesIO())
+
+
+class McapsOwnAppender:
+    """mcap's own `Writer.add_message`, in place of `MessageAppender`."""
+
+    def __init__(self, writer: trace.Writer) -> None:
+        self._writer = writer
+
+    def add(self, channel: int, log_ns: int, data: bytes, publish_ns: int, sequence: int) -> None:
+        self._writer.add_message(channel_id=channel, log_time=log_ns, data=data,
+                                 publish_time=publish_ns, sequence=sequence)
+
+
+def test_the_fast_appender_writes_the_file_mcap_would(tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    steps = 25_000  # ~15 chunks: every chunk boundary and message index must fall where mcap's do
+    write_trace(tmp_path / "fast.mcap", steps)
+    monkeypatch.setattr(trace, "MessageAppender", McapsOwnAppender)
+    write_trace(tmp_path / "mcap.mcap", steps)
+    assert (tmp_path / "fast.mcap").read_bytes() == (tmp_path / "mcap.mcap").read_bytes()
+
+
+def test_the_fast_appender_refuses_an_mcap_whose_internals_moved(monkeypatch: pytest.MonkeyPatch,
+                                                                  tmp_path: Path) -> None:
+    monkeypatch.delattr(trace.Writer, "_Writer__finalize_chunk")
+    with pytest.raises(RuntimeError, match="internals changed"):
+        TraceWriter(tmp_path / "x.mcap")
