@@ -14,6 +14,7 @@ import struct
 import tempfile
 from collections.abc import Iterator
 from importlib import metadata as importlib_metadata
+from itertools import chain
 from pathlib import Path
 from typing import IO, Any
 
@@ -61,6 +62,18 @@ class ChunkIndexSpill:
 
     def close(self) -> None:
         self._file.close()
+
+
+class PackedMessageIndex(MessageIndex):
+    """mcap's MessageIndex, written with one struct pack for all its entries (mcap packs each
+    time and offset apart: two calls per message at every chunk's end)."""
+
+    def write(self, stream: RecordBuilder) -> None:
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(self.records) * 16)
+        stream.write(struct.pack(f"<{2 * len(self.records)}Q", *chain.from_iterable(self.records)))
+        stream.finish_record()
 
 
 class MessageAppender:
@@ -111,7 +124,7 @@ class MessageAppender:
         offset = buffer.tell()
         index = chunk.message_indices.get(channel)
         if index is None:
-            index = chunk.message_indices[channel] = MessageIndex(channel_id=channel, records=[])
+            index = chunk.message_indices[channel] = PackedMessageIndex(channel_id=channel, records=[])
         index.records.append((log_ns, offset))
         chunk.num_messages += 1
         buffer.write(self.HEADER.pack(Opcode.MESSAGE, self.FIXED + len(data), channel, sequence,
