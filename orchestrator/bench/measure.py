@@ -30,6 +30,7 @@ from typing import Any
 
 from orchestrator.bench.cpu import SAMPLE_S, CpuSampler
 from orchestrator.bus.mailbox import INBOX_ENV
+from orchestrator.bus.participant import EXPRESS_ENV
 from orchestrator.bus.session import CLIENT_RUNTIME, free_loopback_port, mesh_plan, open_router
 from orchestrator.bus.truths import PER_PLANT_ENV
 from orchestrator.errors import UsageError
@@ -428,6 +429,8 @@ LEVERS: list[tuple[str, dict[str, Any], dict[str, Any], str]] = [
      {"recorder": "router", "env": {"ZENOH_RUNTIME": CLIENT_RUNTIME}},
      {"recorder": "router", "env": {"ZENOH_RUNTIME": ZENOH_DEFAULT_RUNTIME}},
      "zenoh's default runtimes (7 threads per process)"),
+    ("publishers batch (express=False)", {"recorder": "router"},
+     {"recorder": "router", "env": {EXPRESS_ENV: "1"}}, "express=True: every put sent at once"),
     ("loopback peer mesh with the step -1 handshake (--mesh)", {"recorder": "router", "mesh": True},
      {"recorder": "router"}, "clients of the router: every message between processes through the router"),
 ]

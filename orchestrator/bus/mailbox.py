@@ -88,6 +88,7 @@ class Inbox:
         self.session = session
         self.fault = fault  # tests only (orchestrator/bus/faults.py)
         self._hot: list[tuple[str, Any]] = []  # (key expression, subscriber), in turn
+        self._wake_keys: dict[str, str] = {}  # key expression -> its wake key
         self._next = 0  # the hot channel tried first next time (each gets its turn)
         self._cold: deque[Received] = deque()  # from the cold channels' threads
         self._subscribers: list[Any] = []
@@ -107,6 +108,7 @@ class Inbox:
         self._subscribers.append(subscriber)
         if hot:
             self._hot.append((key_expr, subscriber))
+            self._wake_keys[key_expr] = wake_key(key_expr)
         else:
             self._pump(subscriber, _received, key_expr)
         return subscriber
@@ -215,7 +217,7 @@ class Inbox:
         with self._lock:
             if self._cold:
                 return None  # came while we looked elsewhere
-            self._blocked_on = wake_key(expect)
+            self._blocked_on = self._wake_keys[expect]
             if deadline is not None:
                 if deadline < self._wake_at:
                     self._wake_at = deadline

@@ -22,6 +22,7 @@ END = "end"  # event kind that tells every process the run is over
 STARTUP_TIMEOUT_S = 90.0  # longer than the orchestrator's own wait for everyone (60 s)
 COUNTS_ACK_TIMEOUT_S = 3.0  # how long a process waits for the recorder's receipt of its counts
 COUNTS_RESEND_S = 0.5  # and how often it sends them again meanwhile
+EXPRESS_ENV = "COSIM_EXPRESS"  # "1": publishers send each message at once instead of batching
 MAX_PARKED = 10_000  # samples from not-yet-announced senders kept before the oldest are rejected
 
 
@@ -59,7 +60,8 @@ class Participant:
         if fault is not None:
             fault.tick()
         self.inbox = Inbox(self.session, fault)
-        self.outbox = Outbox(self.session, self.nonce.encode())
+        # express: the bench's lever only (docs/BENCHMARKS.md, "Levers")
+        self.outbox = Outbox(self.session, self.nonce.encode(), express=os.environ.get(EXPRESS_ENV) == "1")
         self.peers: dict[str, set[bytes]] = {}  # name -> every nonce its tokens announced
         self.vanished: set[str] = set()  # names whose token went away (their nonces stay trusted)
         self._known: set[bytes] = {self.nonce.encode()}
