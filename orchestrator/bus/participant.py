@@ -22,6 +22,7 @@ END = "end"  # event kind that tells every process the run is over
 STARTUP_TIMEOUT_S = 90.0  # longer than the orchestrator's own wait for everyone (60 s)
 COUNTS_ACK_TIMEOUT_S = 3.0  # how long a process waits for the recorder's receipt of its counts
 COUNTS_RESEND_S = 0.5  # and how often it sends them again meanwhile
+EXPRESS_ENV = "COSIM_EXPRESS"  # "1": publishers send each message at once instead of batching
 MAX_PARKED = 10_000  # samples from not-yet-announced senders kept before the oldest are rejected
 
 
@@ -59,7 +60,8 @@ class Participant:
         if fault is not None:
             fault.tick()
         self.inbox = Inbox(self.session, fault)
-        self.outbox = Outbox(self.session, self.nonce.encode())
+        # express: the bench's lever only (docs/BENCHMARKS.md, "Levers")
+        self.outbox = Outbox(self.session, self.nonce.encode(), express=os.environ.get(EXPRESS_ENV) == "1")
         self.peers: dict[str, set[bytes]] = {}  # name -> every nonce its tokens announced
         self.vanished: set[str] = set()  # names whose token went away (their nonces stay trusted)
         self._known: set[bytes] = {self.nonce.encode()}
@@ -106,8 +108,9 @@ class Participant:
             self.vanished.add(name)
         return name
 
-    def receive(self, timeout: float | None) -> Received | None:
-        """The next sample or liveliness change, or None after ``timeout`` seconds.
+    def receive(self, timeout: float | None, expect: str | None = None) -> Received | None:
+        """The next sample or liveliness change, or None after ``timeout`` seconds (``expect``:
+        the hot subscription the caller waits on, see `Inbox.get`).
 
         Data from a sender whose token we have not seen yet is parked until the
         token arrives; data from senders that never announce one (foreign or
@@ -118,7 +121,7 @@ class Participant:
             if self._ready:
                 return self._ready.popleft()
             left = None if deadline is None else max(0.0, deadline - time.monotonic())
-            received = self.inbox.get(timeout=left)
+            received = self.inbox.get(timeout=left, expect=expect)
             if received is None:
                 return None
             if received.alive is not None:

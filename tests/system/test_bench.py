@@ -56,3 +56,18 @@ def test_the_real_time_probe_runs_slow_periods_with_the_gains_chosen_for_them(
     assert sampling_report(load(str(ring5), [*at_10ms, *chosen])).stable
     result = lockstep(ring5, STEPS, tmp_path, period=0.01)
     assert result["steps"] == STEPS
+
+
+@pytest.mark.parametrize("variant", [{"recorder": "router"}, {"recorder": "process"}],
+                         ids=["recorder-in-launcher", "recorder-process"])
+def test_the_cpu_budget_names_every_process_and_adds_up(ring5: Path, tmp_path: Path,
+                                                         variant: dict) -> None:
+    """CPU µs per step of each process while it steps, read from /proc: every process of the run
+    has a positive figure, and they sum to the total."""
+    result = lockstep(ring5, 200, tmp_path, **variant)
+    cpu = result["cpu_us_per_step"]
+    expected = {"launcher", "orchestrator", "leader", *(f"agent-{i}" for i in range(1, 6)),
+                *(["recorder"] if variant["recorder"] == "process" else [])}
+    assert set(cpu) == expected | {"total"}
+    assert all(cpu[name] is not None and cpu[name] > 0 for name in expected), cpu
+    assert cpu["total"] == pytest.approx(sum(cpu[name] for name in expected))
