@@ -216,7 +216,9 @@ def read_table(out: Path) -> list[dict[str, Any]]:
         raise UsageError(f"{out}: no {PARQUET_FILE} (not a sweep folder, or no point finished yet)")
     try:
         with open_regular(path, MAX_TABLE_BYTES) as stream:
-            rows = pq.read_table(stream).to_pylist()
+            # from memory and on this thread: pyarrow's own I/O threads on a Python file object
+            # sometimes outlived the interpreter and aborted the process at exit
+            rows = pq.read_table(pa.BufferReader(stream.read()), use_threads=False).to_pylist()
     except FileRefused as exc:
         raise UsageError(f"{exc} (a sweep's table is a parquet file)") from None
     except (pa.ArrowException, OSError, ValueError) as exc:  # a damaged or foreign file

@@ -107,7 +107,7 @@ def test_warn_runs_anyway_and_off_says_nothing(tmp_path: Path) -> None:
     assert (tmp_path / "warn" / "trace.mcap").exists()
     done = cosim("reference", *at_10ms, "--set", "simulation.sampling_check=off",
                  "--out", str(tmp_path / "off"), check=False)
-    assert done.returncode in (0, 1) and "spectral radius" not in done.stderr + done.stdout
+    assert done.returncode in (0, EXIT_DIVERGED) and "spectral radius" not in done.stderr + done.stdout
     assert (tmp_path / "off" / "trace.mcap").exists()
 
 

@@ -204,8 +204,10 @@ def test_a_point_whose_process_dies_every_time_is_an_error_row(tmp_path: Path, f
 
     fmu = Path(FmuBuilder.build_FMU(REPO / "tests" / "helpers" / "killer_arm.py", dest=tmp_path))
     scenario = tmp_path / "killer.toml"
-    scenario.write_text(f'name = "killer"\n[plants.default]\nfmu = "{fmu}"\n'
-                        'map = { torque = "tau", position = "q", velocity = "qd" }\n')
+    # unchecked: the sampling check steps each plant's FMU in the sweep's own process, and this one
+    # would kill it there (docs/PROTOCOL.md §7)
+    scenario.write_text(f'name = "killer"\n[simulation]\nsampling_check = "off"\n[plants.default]\n'
+                        f'fmu = "{fmu}"\nmap = {{ torque = "tau", position = "q", velocity = "qd" }}\n')
     out = tmp_path / "s"
     done = sweep(str(scenario), "--vary", "plants.default.parameters.die=0.0,1.0,2.0,3.0",
                  "--duration", "0.2", "--jobs", "2", "--out", str(out))
