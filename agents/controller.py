@@ -1,6 +1,8 @@
 """One follower's controller: the protocol of agents/protocol.py with its state Ŵ_i.
 
-The same class runs inside the agent process and inside the in-process
+`DasLewis` is the built-in protocol "das-lewis" of the controller interface
+(agents/interface.py, docs/PROTOCOL.md §C1); `FollowerController` is its law.
+The same classes run inside the agent process and inside the in-process
 reference, so both compute bit-identical controls from identical inputs.
 """
 
@@ -8,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from agents.interface import ControllerSetup, Observation
 from agents.protocol import (
     Basis,
     State,
@@ -15,6 +18,7 @@ from agents.protocol import (
     control_law,
     local_position_error,
     local_velocity_error,
+    make_basis,
     nn_estimate,
     sliding_mode_error,
     tuning_law_step,
@@ -74,3 +78,34 @@ class FollowerController:
             "f_hat": f_hat,
             "W": weights_used,
         }
+
+
+def constants_of(setup: ControllerSetup) -> ControllerConstants:
+    """Node i's constants of (28)-(30) from its setup: λ, c and p_i as the scenario resolved them."""
+    control, derived = setup.control, setup.derived
+    return ControllerConstants(
+        node=setup.node, c=derived["c"], lam=derived["lambda"], kappa=float(control["kappa"]),
+        adaptation_gain=float(control["adaptation_gain"]),
+        lyapunov_weight=derived["lyapunov_weight"], in_degree=setup.in_degree,
+        pinning_gain=setup.pinning_gain, h=setup.h,
+    )
+
+
+def basis_of(setup: ControllerSetup) -> Basis:
+    """Node i's seeded log-sigmoid basis φ_i (docs/PROTOCOL.md §4)."""
+    control = setup.control
+    return make_basis(int(control["neurons"]), float(control["slope"]), setup.seed, setup.node,
+                      float(control["input_scale"]))
+
+
+class DasLewis:
+    """control.protocol = "das-lewis": Theorem 1's protocol, (4), (5), (14), (28), (30)."""
+
+    def __init__(self, setup: ControllerSetup) -> None:
+        self.law = FollowerController(constants_of(setup), basis_of(setup))
+
+    def step(self, observation: Observation) -> dict[str, float | list[float]]:
+        """u, e1, e2, r, f_hat and the W the control used; values are used as held, whatever their age."""
+        neighbours = [(held.weight, held.state) for held in observation.neighbours]
+        leader = None if observation.leader is None else observation.leader.state
+        return self.law.step(observation.own, neighbours, leader)

@@ -2,18 +2,20 @@
 
 `FollowerNode.step` is the whole of step 3 of the lockstep (docs/ARCHITECTURE.md) for one
 node: decide each in-link's fate for this step, fetch any newly usable value,
-compute u_i and tune Ŵ_i. The agent process fetches from the bus, the
-reference from memory; the arithmetic is this one function for both. The
-scenario builds nodes (`orchestrator.scenario.model.Scenario.follower_node`).
+and ask the node's controller (agents/interface.py) for the control of what it
+holds. The agent process fetches from the bus, the reference from memory; the
+arithmetic is this one function for both. The scenario builds nodes
+(`orchestrator.scenario.model.Scenario.follower_node`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+import numbers
+from collections.abc import Callable, Mapping
 from typing import Any
 
-from agents.controller import FollowerController
+from agents.interface import RESERVED_SIGNALS, Controller, Held, Observation
 from agents.links import LEADER, HeldInput
 from agents.protocol import State
 
@@ -22,18 +24,26 @@ Fetch = Callable[[int, int], State | None]
 
 
 class NumericalFault(RuntimeError):
-    """A NaN or inf in a control; the message names the agent and the step."""
+    """A NaN or inf in a control, or a controller that failed; the message names the agent and
+    the step."""
 
 
 class FollowerNode:
     def __init__(
         self,
-        controller: FollowerController,
+        controller: Controller,
         in_edges: list[tuple[int, float]],
         inputs: dict[int, HeldInput],
+        node: int,
+        h: float,
+        pinning_gain: float = 0.0,
+        protocol: str = "das-lewis",
     ) -> None:
         self.controller = controller
-        self.node = controller.constants.node
+        self.node = node
+        self.h = h
+        self.pinning_gain = pinning_gain
+        self.protocol = protocol  # control.protocol as written, for messages
         self.in_edges = in_edges  # (j, a_ij)
         self.inputs = inputs  # source -> receiver-side link, the leader under key 0
         self.held: dict[int, State] = {}
@@ -51,12 +61,69 @@ class FollowerNode:
             held_step = self.held_step.get(source)
             age = None if held_step is None else k - held_step
             decisions.append({"from": source, "fate": fate, "age": age})
-        # Before a neighbour's first value arrives its term is left out (as if x_j = x_i).
-        neighbours = [(a_ij, self.held[j]) for j, a_ij in self.in_edges if j in self.held]
-        control = self.controller.step(own, neighbours, self.held.get(LEADER))
-        if not math.isfinite(control["u"]):
-            raise NumericalFault(
-                f"agent {self.node}: control u is {control['u']} at step {k} (t = {t:g} s); "
-                "likely cause: gains too high for the control period (sampled loop unstable)"
-            )
-        return {"step": k, "t": t, **control, "links": decisions}
+        observation = self._observation(k, t, own)
+        try:
+            control = self.controller.step(observation)
+        except Exception as exc:  # noqa: BLE001 - a user's controller may raise anything
+            raise NumericalFault(f"agent {self.node}: protocol {self.protocol} failed at step {k} "
+                                 f"(t = {t:g} s): {type(exc).__name__}: {exc}".splitlines()[0]) from None
+        return {"step": k, "t": t, **self._checked(control, k, t), "links": decisions}
+
+    def _observation(self, k: int, t: float, own: State) -> Observation:
+        """What the node holds at step k, each value with its age."""
+        held, held_step = self.held, self.held_step
+        # Before a neighbour's first value arrives it is left out (its term as if x_j = x_i).
+        neighbours = tuple(Held(j, a_ij, held[j], k - held_step[j])
+                           for j, a_ij in self.in_edges if j in held)
+        leader = None
+        if LEADER in held:
+            leader = Held(LEADER, self.pinning_gain, held[LEADER], k - held_step[LEADER])
+        return Observation(k, t, self.h, own, neighbours, leader)
+
+    def _checked(self, control: Any, k: int, t: float) -> dict[str, Any]:
+        """The controller's torque and signals as plain finite floats (or lists of them); else a
+        fault naming the step. Plain floats pass through untouched (the bits are the controller's)."""
+        where = f"agent {self.node}: protocol {self.protocol}"
+        when = f"at step {k} (t = {t:g} s)"
+        if not isinstance(control, Mapping) or "u" not in control:
+            raise NumericalFault(f"{where}: step() returned {type(control).__name__} without a "
+                                 f"torque 'u' {when}")
+        out: dict[str, Any] = {}
+        for name, value in control.items():
+            if not isinstance(name, str) or name in RESERVED_SIGNALS:
+                raise NumericalFault(f"{where}: signal name {name!r} {when}: a signal is named "
+                                     "by a string other than step, t, links")
+            plain = _plain_signal(value)
+            if plain is None:
+                hint = ("; likely cause: gains too high for the control period (sampled loop "
+                        "unstable)") if name == "u" else ""
+                raise NumericalFault(f"{where}: {'control' if name == 'u' else 'signal'} {name} is "
+                                     f"{value!r} {when}{hint}")
+            if name == "u" and type(plain) is not float:
+                plain = None if isinstance(plain, list) else float(plain)
+                if plain is None:
+                    raise NumericalFault(f"{where}: control u is a list {when}; u is one torque")
+            out[name] = plain
+        return out
+
+
+def _plain_signal(value: Any) -> float | int | list[float | int] | None:
+    """A finite number or a list of finite numbers, as plain Python numbers; None if not one."""
+    if type(value) is float:
+        return value if math.isfinite(value) else None
+    if type(value) is list:
+        items = [_plain_number(v) for v in value]
+        return None if any(v is None for v in items) else items  # type: ignore[return-value]
+    if isinstance(value, list | tuple):
+        return _plain_signal(list(value))
+    return _plain_number(value)
+
+
+def _plain_number(value: Any) -> float | int | None:
+    """A finite int or float (numpy's scalars included) as a plain one; bools are not numbers."""
+    if type(value) is float or type(value) is int:
+        return value if math.isfinite(value) else None
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return None
+    plain = int(value) if isinstance(value, numbers.Integral) else float(value)
+    return plain if math.isfinite(plain) else None

@@ -49,8 +49,9 @@ class BareNode(FollowerNode):
     lossless link would deliver it), then returns a control message of the real shape."""
 
     def __init__(self, node: FollowerNode) -> None:
-        super().__init__(node.controller, node.in_edges, node.inputs)
-        self._weights = [_U] * node.controller.basis.size
+        super().__init__(node.controller, node.in_edges, node.inputs, node.node, node.h,
+                         node.pinning_gain, node.protocol)
+        self._weights = [_U] * int(node.controller.law.basis.size)
 
     def step(self, k: int, t: float, own: State, fetch: Any) -> dict[str, Any]:
         for source in self.inputs:

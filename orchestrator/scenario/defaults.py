@@ -47,6 +47,11 @@ DEFAULTS: dict[str, Any] = {
         "gains": "scenario",  # "scenario" or "theorem" (λ, c from (31)-(32))
         # p_i of (30): "corrected" (docs/PROTOCOL.md §1), "chapter", or "local" (p_i = 1)
         "lyapunov_weights": "corrected",
+        # the follower's control law (docs/PROTOCOL.md §C1): "das-lewis" (Theorem 1), a built-in
+        # name, or "package.module:Class" importable from the scenario file's folder or the
+        # environment
+        "protocol": "das-lewis",
+        "options": {},  # a user's controller's own settings, as it wants them (free table)
     },
     "leader": {
         "signal": "sine",  # "sine" | "step" | "square" | "sines"
@@ -99,7 +104,7 @@ DEFAULTS: dict[str, Any] = {
 
 PLANT_KEYS = DEFAULTS["plants"]["default"]
 LINK_KEYS = DEFAULTS["links"]["default"]
-FREE_TABLES = {"pinned", "map", "parameters", "structural_parameters"}  # keys chosen by the user
+FREE_TABLES = {"pinned", "map", "parameters", "structural_parameters", "options"}  # keys chosen by the user
 CHOICES = {
     "simulation.on_agent_loss": ("abort", "hold", "zero"),
     "control.gains": ("scenario", "theorem"),

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.graph import Graph, GraphError, check_spanning_tree
+from agents.interface import ControllerSpecError, Factory, controller_class
 from orchestrator.errors import ScenarioError
 from orchestrator.scenario.defaults import (
     CHOICES,
@@ -402,4 +403,14 @@ def load(
         _apply_loss(source, data["links"], loss)
     graph = _build_graph(source, data["graph"])
     _check_values(source, data, graph)
-    return build_scenario(source, data, graph)
+    folder = path.absolute().parent
+    return build_scenario(source, data, graph, _controller_factory(source, data["control"], folder),
+                          folder)
+
+
+def _controller_factory(source: str, control: dict[str, Any], folder: Path) -> Factory:
+    """The class control.protocol names, imported and checked now, before anything starts."""
+    try:
+        return controller_class(control["protocol"], folder)
+    except ControllerSpecError as exc:
+        raise ScenarioError(f"{source}: control.protocol: {exc}") from None

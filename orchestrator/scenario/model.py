@@ -14,11 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from agents.controller import ControllerConstants, FollowerController
 from agents.graph import Graph, lyapunov_p, theorem_gains
+from agents.interface import ControllerSetup, Factory
 from agents.links import LEADER, HeldInput, LinkModel, LinkSpec
 from agents.node import FollowerNode
-from agents.protocol import make_basis
 from leader.generator import CommandGenerator, LeaderSettings, build_leader
 from orchestrator.scenario.defaults import REPO_ROOT, merge
 
@@ -64,6 +63,10 @@ class ControlSettings:
     input_scale: float
     gains: str  # "scenario" | "theorem"
     lyapunov_weights: str  # "corrected" | "chapter" | "local"
+    protocol: str  # control.protocol as written (docs/PROTOCOL.md §C1)
+    factory: Factory  # the class it names, resolved and checked at load
+    table: dict[str, Any]  # the whole resolved [control] table, for the controller's setup
+    folder: Path | None  # the scenario file's folder (a user's controller imports from it)
 
 
 @dataclass(frozen=True)
@@ -119,30 +122,35 @@ class Scenario:
         p = lyapunov_p(self.graph.A, np.asarray(self.graph.pinning), self.control.lyapunov_weights)
         return np.diag(p).copy()
 
+    def controller_setup(self, i: int) -> ControllerSetup:
+        """What follower i's controller is built from (docs/PROTOCOL.md §C1)."""
+        lam, c = self.gains()
+        return ControllerSetup(
+            node=i, h=self.h, seed=self.seed, in_edges=tuple(self.graph.in_neighbours(i)),
+            pinning_gain=self.graph.pinning_gain(i), control=self.control.table,
+            folder=self.control.folder,
+            derived={"lambda": lam, "c": c,
+                     "lyapunov_weight": float(self.lyapunov_weights()[i - 1])},
+        )
+
     def follower_node(self, i: int) -> FollowerNode:
         """Follower i's controller and in-links, as this scenario configures them."""
-        lam, c = self.gains()
-        constants = ControllerConstants(
-            node=i, c=c, lam=lam, kappa=self.control.kappa,
-            adaptation_gain=self.control.adaptation_gain,
-            lyapunov_weight=float(self.lyapunov_weights()[i - 1]),
-            in_degree=self.graph.in_degree(i), pinning_gain=self.graph.pinning_gain(i), h=self.h,
-        )
-        basis = make_basis(self.control.neurons, self.control.slope, self.seed, i,
-                           self.control.input_scale)
         in_edges = self.graph.in_neighbours(i)
         sources = [j for j, _ in in_edges]
         if self.graph.pinning_gain(i) > 0:
             sources.append(LEADER)
         inputs = {src: HeldInput(LinkModel(self.link(src, i), self.seed, src, i)) for src in sources}
-        return FollowerNode(FollowerController(constants, basis), in_edges, inputs)
+        controller = self.control.factory(self.controller_setup(i))
+        return FollowerNode(controller, in_edges, inputs, node=i, h=self.h,
+                            pinning_gain=self.graph.pinning_gain(i), protocol=self.control.protocol)
 
     def leader_generator(self) -> CommandGenerator:
         return build_leader(self.leader, self.h)
 
 
-def build_scenario(source: str, document: dict[str, Any], graph: Graph) -> Scenario:
-    """The typed scenario of a checked document."""
+def build_scenario(source: str, document: dict[str, Any], graph: Graph, factory: Factory,
+                   folder: Path | None) -> Scenario:
+    """The typed scenario of a checked document; ``factory`` is the class control.protocol names."""
     sim, control = document["simulation"], document["control"]
     return Scenario(
         source=source,
@@ -159,6 +167,7 @@ def build_scenario(source: str, document: dict[str, Any], graph: Graph) -> Scena
             adaptation_gain=float(control["adaptation_gain"]), neurons=int(control["neurons"]),
             slope=float(control["slope"]), input_scale=float(control["input_scale"]),
             gains=control["gains"], lyapunov_weights=control["lyapunov_weights"],
+            protocol=control["protocol"], factory=factory, table=control, folder=folder,
         ),
         leader=LeaderSettings.from_table(document["leader"]),
         graph=graph,

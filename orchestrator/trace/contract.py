@@ -73,7 +73,9 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
                 "W": {"type": "array", "items": NUMBER},
                 "links": {"type": "array", "items": LINK_DECISION},
             },
-            ["step", "t", "u", "e1", "e2", "r", "f_hat", "W"],
+            # only the torque is every protocol's: e1, e2, r, f_hat and W are das-lewis's signals
+            # (docs/PROTOCOL.md §C1), typed here when present; a protocol's other signals are free
+            ["step", "t", "u"],
         ),
     ),
     "clock": ("cosim.Clock", _schema("Lockstep clock", STEP_FIELDS, ["step", "t"])),

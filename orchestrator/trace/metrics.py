@@ -190,8 +190,9 @@ class SyncMetrics:
     def _add_control(self, node: int, msg: dict[str, Any]) -> None:
         if (step := self._selected_step(msg)) is None:
             return
-        self.series.f_hat.setdefault(node, {})[step] = msg["f_hat"]
-        u, w_max = msg["u"], max(map(abs, msg["W"]), default=0.0)
+        if "f_hat" in msg:  # a protocol without a network sends none (docs/PROTOCOL.md §C1)
+            self.series.f_hat.setdefault(node, {})[step] = msg["f_hat"]
+        u, w_max = msg["u"], max(map(abs, msg.get("W", ())), default=0.0)
         self.u_all.add(u)
         self.w_all.add(w_max)
         self.recent_controls.append((step, u, w_max))

@@ -113,8 +113,9 @@ def read_trace(path: Path, max_points: int = MAX_POINTS) -> TraceData:
         elif ref.kind == "plant_truth":
             truth.add(node, (msg["step"], msg["t"], msg["f"]))
         elif ref.kind == "agent_control":
-            if weights.add(node, (msg["step"], msg["t"], *msg["W"])):
-                control.add(node, (msg["step"], msg["t"], msg["u"], msg["f_hat"]))
+            # a protocol without a network sends no f_hat and no W: its panels stay empty
+            if "W" not in msg or weights.add(node, (msg["step"], msg["t"], *msg["W"])):
+                control.add(node, (msg["step"], msg["t"], msg["u"], msg.get("f_hat", math.nan)))
             else:
                 contents.malformed_messages += 1
     if contents.messages == 0:

@@ -1,0 +1,29 @@
+"""The README's "Your own controller" example, exactly as printed, runs and tracks the leader."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from tests.helpers.cosim import REPO, cosim, summary
+
+
+def readme_example() -> tuple[str, str]:
+    """The Python and TOML blocks that follow the README's example marker."""
+    text = (REPO / "README.md").read_text()
+    section = text.split("<!-- the example of tests/system/test_readme_controller.py -->", 1)[1]
+    python, toml = re.findall(r"```(?:python|toml)\n(.*?)```", section, flags=re.S)[:2]
+    return python, toml
+
+
+def test_the_readme_controller_example_runs_as_written(tmp_path: Path, fmus: Path) -> None:
+    python, toml = readme_example()
+    assert len(python.strip().splitlines()) == 10  # the ten lines the README promises
+    (tmp_path / "pd.py").write_text(python)
+    (tmp_path / "pd.toml").write_text(toml)
+    cosim("reference", str(tmp_path / "pd.toml"), "--duration", "5", "--out", str(tmp_path / "ref"))
+    result = summary(tmp_path / "ref")
+    assert result["error"] is None
+    # over the whole 5 s, transient included (0.034 rad when written): gravity is left to the error
+    assert result["last_5s"]["max_abs_q_error"] < 0.05
+    assert result["last_5s"]["rms_f_error"] is None  # no NN: no f_hat in its trace
