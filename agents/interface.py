@@ -89,6 +89,7 @@ Factory = Callable[[ControllerSetup], Controller]
 # name -> (module, class); imported when named, so an agent loads only its own protocol
 BUILTINS: dict[str, tuple[str, str]] = {
     "das-lewis": ("agents.controller", "DasLewis"),
+    "das-lewis-age": ("agents.das_lewis_age", "AgeAwareController"),
 }
 BUILTIN_NAMES = tuple(BUILTINS)
 

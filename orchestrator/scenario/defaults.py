@@ -52,6 +52,8 @@ DEFAULTS: dict[str, Any] = {
         # environment
         "protocol": "das-lewis",
         "options": {},  # a user's controller's own settings, as it wants them (free table)
+        # das-lewis-age: (30) adapts only while every value used is at most this many steps old
+        "adapt_max_age": 2,
     },
     "leader": {
         "signal": "sine",  # "sine" | "step" | "square" | "sines"

@@ -239,7 +239,8 @@ def _check_values(source: str, data: dict[str, Any], graph: Graph) -> None:
                     f"{source}: {where}.{key}: {table[key]!r} is not one of {', '.join(allowed)}"
                 )
     control = data["control"]
-    for key in ("c", "lambda", "adaptation_gain", "kappa", "slope", "input_scale"):
+    for key in ("c", "lambda", "adaptation_gain", "kappa", "slope", "input_scale",
+                "adapt_max_age"):
         if not math.isfinite(control[key]) or control[key] < 0:
             raise ScenarioError(f"{source}: control.{key}: must be finite and ≥ 0")
     if not 1 <= control["neurons"] <= MAX_NEURONS:

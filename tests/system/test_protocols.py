@@ -77,12 +77,13 @@ def assert_run_equals_reference(tmp_path: Path, scenario: str, *extra: str) -> d
     return reference_controls
 
 
-@pytest.mark.parametrize("protocol", ["das-lewis"])
+@pytest.mark.parametrize("protocol", ["das-lewis", "das-lewis-age"])
 def test_each_built_in_protocol_runs_distributed_equal_to_its_reference(
         tmp_path: Path, fmus: Path, protocol: str) -> None:
     messages = assert_run_equals_reference(tmp_path, "default", "--set", f"control.protocol={protocol}")
     signals = set().union(*(m.keys() for m in messages.values()))
-    assert signals == {"step", "t", "u", "e1", "e2", "r", "f_hat", "W", "links"}
+    nn_signals = {"step", "t", "u", "e1", "e2", "r", "f_hat", "W", "links"}
+    assert signals == (nn_signals | {"adapting"} if protocol == "das-lewis-age" else nn_signals)
 
 
 def test_a_users_controller_from_the_scenario_folder_runs_distributed_equal_to_reference(
