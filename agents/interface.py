@@ -90,6 +90,7 @@ Factory = Callable[[ControllerSetup], Controller]
 BUILTINS: dict[str, tuple[str, str]] = {
     "das-lewis": ("agents.controller", "DasLewis"),
     "das-lewis-age": ("agents.das_lewis_age", "AgeAwareController"),
+    "ren-beard": ("agents.ren_beard", "RenBeardController"),
 }
 BUILTIN_NAMES = tuple(BUILTINS)
 

@@ -54,6 +54,9 @@ DEFAULTS: dict[str, Any] = {
         "options": {},  # a user's controller's own settings, as it wants them (free table)
         # das-lewis-age: (30) adapts only while every value used is at most this many steps old
         "adapt_max_age": 2,
+        # ren-beard: u_i = k (e_i¹ + γ e_i²); k [N m/rad] and γ [s] (k = c λ, γ = 1/λ of the defaults)
+        "consensus_gain": 1000.0,
+        "consensus_gamma": 0.1,
     },
     "leader": {
         "signal": "sine",  # "sine" | "step" | "square" | "sines"

@@ -240,7 +240,7 @@ def _check_values(source: str, data: dict[str, Any], graph: Graph) -> None:
                 )
     control = data["control"]
     for key in ("c", "lambda", "adaptation_gain", "kappa", "slope", "input_scale",
-                "adapt_max_age"):
+                "adapt_max_age", "consensus_gain", "consensus_gamma"):
         if not math.isfinite(control[key]) or control[key] < 0:
             raise ScenarioError(f"{source}: control.{key}: must be finite and ≥ 0")
     if not 1 <= control["neurons"] <= MAX_NEURONS:

@@ -77,13 +77,15 @@ def assert_run_equals_reference(tmp_path: Path, scenario: str, *extra: str) -> d
     return reference_controls
 
 
-@pytest.mark.parametrize("protocol", ["das-lewis", "das-lewis-age"])
+@pytest.mark.parametrize("protocol", ["das-lewis", "das-lewis-age", "ren-beard"])
 def test_each_built_in_protocol_runs_distributed_equal_to_its_reference(
         tmp_path: Path, fmus: Path, protocol: str) -> None:
     messages = assert_run_equals_reference(tmp_path, "default", "--set", f"control.protocol={protocol}")
     signals = set().union(*(m.keys() for m in messages.values()))
     nn_signals = {"step", "t", "u", "e1", "e2", "r", "f_hat", "W", "links"}
-    assert signals == (nn_signals | {"adapting"} if protocol == "das-lewis-age" else nn_signals)
+    expected = {"das-lewis": nn_signals, "das-lewis-age": nn_signals | {"adapting"},
+                "ren-beard": {"step", "t", "u", "e1", "e2", "links"}}  # no NN: no f_hat, no W
+    assert signals == expected[protocol]
 
 
 def test_a_users_controller_from_the_scenario_folder_runs_distributed_equal_to_reference(
@@ -156,3 +158,15 @@ def test_a_controller_returning_nan_is_named_with_its_step(tmp_path: Path, fmus:
     assert run.returncode == 1
     last = run.stderr.strip().splitlines()[-1]
     assert "agent 2" in last and "step 7" in last and "breaks:Breaks" in last
+
+
+def test_a_trace_without_a_network_still_plots_and_inspects(tmp_path: Path, fmus: Path) -> None:
+    cosim("reference", "default", "--duration", "0.5", "--set", "control.protocol=ren-beard",
+          "--out", str(tmp_path / "ref"))
+    trace = tmp_path / "ref" / "trace.mcap"
+    cosim("plot", str(trace), "--out", str(tmp_path / "figures"))
+    assert sorted(p.name for p in (tmp_path / "figures").glob("*.png")) == [
+        "fig2_states.png", "fig3_errors.png", "fig4_f_vs_fhat.png", "fig5_weights.png", "fig6_phase.png"]
+    result = summary(tmp_path / "ref")
+    assert result["last_5s"]["rms_f_error"] is None and result["last_5s"]["max_abs_W"] == 0.0
+    assert result["last_5s"]["max_abs_u"] > 0.0
