@@ -79,6 +79,19 @@ class Controller(Protocol):
     def step(self, observation: Observation) -> Signals: ...
 
 
+def check_settings(cls: Any, control: Mapping[str, Any], folder: Path | None) -> None:
+    """A class may check its own settings before anything starts: an optional static
+    ``check_settings(control, folder)`` raising ValueError (one line)."""
+    check = getattr(cls, "check_settings", None)
+    if callable(check):
+        try:
+            check(control, folder)
+        except ControllerSpecError:
+            raise
+        except ValueError as exc:
+            raise ControllerSpecError(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from None
+
+
 class ControllerSpecError(ValueError):
     """control.protocol names nothing usable; the message is one line."""
 
@@ -91,6 +104,7 @@ BUILTINS: dict[str, tuple[str, str]] = {
     "das-lewis": ("agents.controller", "DasLewis"),
     "das-lewis-age": ("agents.das_lewis_age", "AgeAwareController"),
     "ren-beard": ("agents.ren_beard", "RenBeardController"),
+    "fmu": ("agents.fmu_controller", "FMUController"),
 }
 BUILTIN_NAMES = tuple(BUILTINS)
 

@@ -69,6 +69,12 @@ class FollowerNode:
                                  f"(t = {t:g} s): {type(exc).__name__}: {exc}".splitlines()[0]) from None
         return {"step": k, "t": t, **self._checked(control, k, t), "links": decisions}
 
+    def close(self) -> None:
+        """Release what the controller holds (an FMU's instance), if it has a close()."""
+        close = getattr(self.controller, "close", None)
+        if callable(close):
+            close()
+
     def _observation(self, k: int, t: float, own: State) -> Observation:
         """What the node holds at step k, each value with its age."""
         held, held_step = self.held, self.held_step

@@ -164,6 +164,7 @@ class AgentProcess:
             self._wait_for_end(FAULT_LINGER_S)
             code = 1
         finally:
+            self.node.close()
             self.me.publish_counts()
             self.me.close()
         return code

@@ -97,6 +97,8 @@ def run_reference(scenario: Scenario, out_dir: Path | None, run_id: str, tap: Ta
     finally:
         for plant in network.plants.values():
             plant.close()
+        for node in network.nodes.values():
+            node.close()
         wall = time.perf_counter() - started
         if error:
             network.write(network.topics.events("reference"),

@@ -57,6 +57,13 @@ DEFAULTS: dict[str, Any] = {
         # ren-beard: u_i = k (e_i¹ + γ e_i²); k [N m/rad] and γ [s] (k = c λ, γ = 1/λ of the defaults)
         "consensus_gain": 1000.0,
         "consensus_gamma": 0.1,
+        # fmu: the controller FMU (co-simulation), its path relative to the scenario file's folder;
+        # map: role -> FMU variable, inputs e1, e2 (required), position, velocity, output torque
+        "fmu": {
+            "path": "",
+            "map": {"e1": "e1", "e2": "e2", "position": "q", "velocity": "qd", "torque": "u"},
+            "parameters": {},  # name -> value of the FMU's real parameters
+        },
     },
     "leader": {
         "signal": "sine",  # "sine" | "step" | "square" | "sines"

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.graph import Graph, GraphError, check_spanning_tree
-from agents.interface import ControllerSpecError, Factory, controller_class
+from agents.interface import ControllerSpecError, Factory, check_settings, controller_class
 from orchestrator.errors import ScenarioError
 from orchestrator.scenario.defaults import (
     CHOICES,
@@ -412,6 +412,8 @@ def load(
 def _controller_factory(source: str, control: dict[str, Any], folder: Path) -> Factory:
     """The class control.protocol names, imported and checked now, before anything starts."""
     try:
-        return controller_class(control["protocol"], folder)
+        factory = controller_class(control["protocol"], folder)
+        check_settings(factory, control, folder)
+        return factory
     except ControllerSpecError as exc:
         raise ScenarioError(f"{source}: control.protocol: {exc}") from None

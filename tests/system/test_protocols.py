@@ -58,9 +58,10 @@ def user_scenario(folder: Path, module: str, text: str, cls: str, extra: str = "
     return scenario
 
 
-def controls(trace: Path) -> dict[tuple[str, int], dict]:
-    """(topic, step) -> the agent control message, every one in the trace."""
-    return {(topic, message["step"]): message for topic, message in iter_messages(trace, TraceContents())
+def controls(trace: Path) -> dict[tuple[int, int], dict]:
+    """(agent, step) -> the agent control message, every one in the trace."""
+    return {(int(topic.split("/")[3]), message["step"]): message
+            for topic, message in iter_messages(trace, TraceContents())
             if topic.endswith("/control") and "/agent/" in topic}
 
 

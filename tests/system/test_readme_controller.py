@@ -21,9 +21,9 @@ def test_the_readme_controller_example_runs_as_written(tmp_path: Path, fmus: Pat
     assert len(python.strip().splitlines()) == 10  # the ten lines the README promises
     (tmp_path / "pd.py").write_text(python)
     (tmp_path / "pd.toml").write_text(toml)
-    cosim("reference", str(tmp_path / "pd.toml"), "--duration", "5", "--out", str(tmp_path / "ref"))
+    cosim("reference", str(tmp_path / "pd.toml"), "--duration", "10", "--out", str(tmp_path / "ref"))
     result = summary(tmp_path / "ref")
-    assert result["error"] is None
-    # over the whole 5 s, transient included (0.034 rad when written): gravity is left to the error
-    assert result["last_5s"]["max_abs_q_error"] < 0.05
+    assert result["error"] is None and result["steady_state"] is True
+    # over the last 5 s of 10, on the default arms; gravity is left to the error, which stays
+    assert 0.0 < result["last_5s"]["max_abs_q_error"] < 0.05
     assert result["last_5s"]["rms_f_error"] is None  # no NN: no f_hat in its trace
