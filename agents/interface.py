@@ -79,6 +79,10 @@ class Controller(Protocol):
     def step(self, observation: Observation) -> Signals: ...
 
 
+class ControllerSpecError(ValueError):
+    """control.protocol names nothing usable; the message is one line."""
+
+
 def check_settings(cls: Any, control: Mapping[str, Any], folder: Path | None) -> None:
     """A class may check its own settings before anything starts: an optional static
     ``check_settings(control, folder)`` raising ValueError (one line)."""
@@ -90,10 +94,9 @@ def check_settings(cls: Any, control: Mapping[str, Any], folder: Path | None) ->
             raise
         except ValueError as exc:
             raise ControllerSpecError(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from None
-
-
-class ControllerSpecError(ValueError):
-    """control.protocol names nothing usable; the message is one line."""
+        except Exception as exc:  # noqa: BLE001 - a user's check may raise anything
+            raise ControllerSpecError(f"check_settings failed: {type(exc).__name__}: {exc}"
+                                      .splitlines()[0]) from None
 
 
 Factory = Callable[[ControllerSetup], Controller]

@@ -132,3 +132,20 @@ def test_das_lewis_through_the_interface_is_the_law_of_theorem_1() -> None:
     observation = Observation(0, 0.0, 0.001, (0.1, -0.2), (Held(2, 1.0, (0.3, 0.4), 0),),
                               Held(LEADER, 1.0, (0.5, 0.6), 0))
     assert node.controller.step(observation) == law.step((0.1, -0.2), [(1.0, (0.3, 0.4))], (0.5, 0.6))
+
+
+def test_a_class_checks_its_own_settings_in_one_line() -> None:
+    from agents.interface import check_settings
+
+    class Picky(Echo):
+        @staticmethod
+        def check_settings(control: dict, folder: object) -> None:
+            if "k" not in control["options"]:
+                raise ValueError("control.options.k: needed by Picky")
+            control["options"]["k"] + "x"  # a TypeError: a user's bug, reported in one line
+
+    with pytest.raises(ControllerSpecError, match=r"^control\.options\.k: needed by Picky$"):
+        check_settings(Picky, {"options": {}}, None)
+    with pytest.raises(ControllerSpecError, match=r"^check_settings failed: TypeError: "):
+        check_settings(Picky, {"options": {"k": 1}}, None)
+    check_settings(Echo, {}, None)  # none to call: nothing to check
