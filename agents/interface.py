@@ -20,7 +20,7 @@ import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 from agents.protocol import State
 
@@ -29,8 +29,7 @@ Signals = Mapping[str, Any]  # "u" and the named signals, numbers or lists of nu
 RESERVED_SIGNALS = frozenset({"step", "t", "links"})
 
 
-@dataclass(frozen=True, slots=True)
-class Held:
+class Held(NamedTuple):
     """A value node i holds from one source: a_ij (or b_i for the leader), x_j and its age."""
 
     source: int  # j, or 0 for the leader
@@ -39,9 +38,11 @@ class Held:
     age: int  # steps since it was sent (0: sent this step)
 
 
-@dataclass(frozen=True, slots=True)
-class Observation:
-    """What follower i knows at step k: its own plant, what it holds, the period."""
+class Observation(NamedTuple):
+    """What follower i knows at step k: its own plant, what it holds, the period.
+
+    Named tuples, not dataclasses: a node makes one Observation and a Held per input
+    every step, and a frozen dataclass costs several times as much to build."""
 
     step: int
     t: float

@@ -79,8 +79,8 @@ class FollowerNode:
         """What the node holds at step k, each value with its age."""
         held, held_step = self.held, self.held_step
         # Before a neighbour's first value arrives it is left out (its term as if x_j = x_i).
-        neighbours = tuple(Held(j, a_ij, held[j], k - held_step[j])
-                           for j, a_ij in self.in_edges if j in held)
+        neighbours = tuple([Held(j, a_ij, held[j], k - held_step[j])
+                            for j, a_ij in self.in_edges if j in held])
         leader = None
         if LEADER in held:
             leader = Held(LEADER, self.pinning_gain, held[LEADER], k - held_step[LEADER])
@@ -94,6 +94,8 @@ class FollowerNode:
         if not isinstance(control, Mapping) or "u" not in control:
             raise NumericalFault(f"{where}: step() returned {type(control).__name__} without a "
                                  f"torque 'u' {when}")
+        if _plain_and_finite(control):  # the built-ins' case: passed on as it is
+            return control  # type: ignore[return-value]
         out: dict[str, Any] = {}
         for name, value in control.items():
             if not isinstance(name, str) or name in RESERVED_SIGNALS:
@@ -111,6 +113,33 @@ class FollowerNode:
                     raise NumericalFault(f"{where}: control u is a list {when}; u is one torque")
             out[name] = plain
         return out
+
+
+_FLOATS = {float}
+
+
+def _plain_and_finite(control: Mapping[str, Any]) -> bool:
+    """Every value a plain finite float (u included) or a list of them, every name allowed."""
+    if type(control) is not dict:
+        return False
+    isfinite = math.isfinite
+    for name, value in control.items():
+        if name in RESERVED_SIGNALS or type(name) is not str:
+            return False
+        if type(value) is float:
+            if not isfinite(value):
+                return False
+        elif type(value) is list and name != "u":
+            # one C-level pass: a NaN, an inf or an overflow makes the sum non-finite; a
+            # non-number raises or is not a float (the slow path then says which)
+            try:
+                if not isfinite(sum(value, 0.0)) or (value and set(map(type, value)) != _FLOATS):
+                    return False
+            except TypeError:
+                return False
+        else:
+            return False
+    return True
 
 
 def _plain_signal(value: Any) -> float | int | list[float | int] | None:
