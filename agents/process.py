@@ -14,7 +14,7 @@ import time
 from typing import TYPE_CHECKING
 
 from agents.links import LEADER
-from agents.node import FollowerNode, NumericalFault
+from agents.node import ControllerFault, FollowerNode, NumericalFault
 from agents.protocol import State
 from orchestrator.bus.codec import decode, encode, state_message
 from orchestrator.bus.handshake import Handshake
@@ -166,7 +166,13 @@ class AgentProcess:
             print(f"cosim agent: {fault}", file=sys.stderr)
             self._wait_for_end(FAULT_LINGER_S)
             code = EXIT_DIVERGED
+        except ControllerFault as fault:  # the controller itself failed: an error, not a divergence
+            self.me.event("error", "controller", str(fault), step=k, t=k * self.scenario.h)
+            print(f"cosim agent: {fault}", file=sys.stderr)
+            self._wait_for_end(FAULT_LINGER_S)
+            code = 1
         finally:
+            self.node.close()
             self.me.publish_counts()
             self.me.close()
         return code

@@ -142,11 +142,11 @@ class Orchestrator:
               f"({len(expected)} participants)", file=sys.stderr, flush=True)
 
     def _check_agent_event(self, received: Received) -> None:
-        """An agent's numerical fault (a control not finite: the run diverged) stops the run
-        whatever the loss policy."""
+        """An agent's numerical fault (a control not finite: the run diverged) or its controller's
+        failure stops the run whatever the loss policy."""
         event = decode(received.payload) or {}
         source = received.key[len(self.event_prefix):]  # the key says who: the router checks it
-        if (event.get("kind") == "numerical" and source.startswith("agent-")
+        if (event.get("kind") in ("numerical", "controller") and source.startswith("agent-")
                 and self.me.sent_by(received, source)):
             step, t, what = event.get("step"), event.get("t"), event.get("what")
             if isinstance(step, int) and isinstance(t, int | float) and isinstance(what, str):

@@ -18,7 +18,7 @@ from typing import Any
 
 from agents.divergence import Diverged, check_states
 from agents.links import LEADER
-from agents.node import FollowerNode
+from agents.node import ControllerFault, FollowerNode
 from agents.protocol import State
 from leader.generator import CommandGenerator
 from orchestrator.bus.codec import encode
@@ -98,9 +98,13 @@ def run_reference(scenario: Scenario, out_dir: Path | None, run_id: str, tap: Ta
         diverged, error, k = exc, str(exc), exc.step
     except PlantFault as exc:
         error = f"{exc} at step {k} (t = {k * scenario.h:g} s)"
+    except ControllerFault as exc:  # its message names the agent, the protocol and the step
+        error = str(exc)
     finally:
         for plant in network.plants.values():
             plant.close()
+        for node in network.nodes.values():
+            node.close()
         wall = time.perf_counter() - started
         if error:
             network.write(network.topics.events("reference"),

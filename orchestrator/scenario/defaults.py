@@ -61,6 +61,23 @@ DEFAULTS: dict[str, Any] = {
         "gains": "scenario",
         # p_i of (30): "corrected" (docs/PROTOCOL.md §1), "chapter", or "local" (p_i = 1)
         "lyapunov_weights": "corrected",
+        # the follower's control law (docs/PROTOCOL.md §C1): "das-lewis" (Theorem 1), a built-in
+        # name, or "package.module:Class" importable from the scenario file's folder or the
+        # environment
+        "protocol": "das-lewis",
+        "options": {},  # a user's controller's own settings, as it wants them (free table)
+        # das-lewis-age: (30) adapts only while every value used is at most this many steps old
+        "adapt_max_age": 2,
+        # ren-beard: u_i = k (e_i¹ + γ e_i²); k [N m/rad] and γ [s] (k = c λ, γ = 1/λ of the defaults)
+        "consensus_gain": 1000.0,
+        "consensus_gamma": 0.1,
+        # fmu: the controller FMU (co-simulation), its path relative to the scenario file's folder;
+        # map: role -> FMU variable, inputs e1, e2 (required), position, velocity, output torque
+        "fmu": {
+            "path": "",
+            "map": {"e1": "e1", "e2": "e2", "position": "q", "velocity": "qd", "torque": "u"},
+            "parameters": {},  # name -> value of the FMU's real parameters
+        },
     },
     "leader": {
         "signal": "sine",  # "sine" | "step" | "square" | "sines"
@@ -113,7 +130,7 @@ DEFAULTS: dict[str, Any] = {
 
 PLANT_KEYS = DEFAULTS["plants"]["default"]
 LINK_KEYS = DEFAULTS["links"]["default"]
-FREE_TABLES = {"pinned", "map", "parameters", "structural_parameters"}  # keys chosen by the user
+FREE_TABLES = {"pinned", "map", "parameters", "structural_parameters", "options"}  # keys chosen by the user
 CHOICES = {
     "simulation.on_agent_loss": ("abort", "hold", "zero"),
     "simulation.sampling_check": ("refuse", "warn", "off"),

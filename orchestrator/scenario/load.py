@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.graph import Graph, GraphError, check_spanning_tree
+from agents.interface import ControllerSpecError, Factory, check_settings, controller_class
 from orchestrator.errors import ScenarioError
 from orchestrator.scenario.defaults import (
     CHOICES,
@@ -286,7 +287,8 @@ def _check_values(source: str, data: dict[str, Any], graph: Graph) -> None:
                     f"{source}: {where}.{key}: {table[key]!r} is not one of {', '.join(allowed)}"
                 )
     control = data["control"]
-    for key in ("c", "lambda", "adaptation_gain", "kappa", "slope", "input_scale"):
+    for key in ("c", "lambda", "adaptation_gain", "kappa", "slope", "input_scale",
+                "adapt_max_age", "consensus_gain", "consensus_gamma"):
         if not math.isfinite(control[key]) or control[key] < 0:
             raise ScenarioError(f"{source}: control.{key}: must be finite and ≥ 0")
     if not 1 <= control["neurons"] <= MAX_NEURONS:
@@ -478,9 +480,21 @@ def load(
         _apply_loss(source, data["links"], loss)
     graph = _build_graph(source, data["graph"])
     _check_values(source, data, graph)
-    scenario = build_scenario(source, data, graph)
+    folder = path.absolute().parent
+    scenario = build_scenario(source, data, graph, _controller_factory(source, data["control"], folder),
+                              folder)
     if scenario.control.gains == "sampled":  # every process resolves them alike, from the FMUs
         from orchestrator.scenario.sampling import resolve_sampled_gains
 
         scenario = resolve_sampled_gains(scenario)
     return scenario
+
+
+def _controller_factory(source: str, control: dict[str, Any], folder: Path) -> Factory:
+    """The class control.protocol names, imported and checked now, before anything starts."""
+    try:
+        factory = controller_class(control["protocol"], folder)
+        check_settings(factory, control, folder)
+        return factory
+    except ControllerSpecError as exc:
+        raise ScenarioError(f"{source}: control.protocol: {exc}") from None

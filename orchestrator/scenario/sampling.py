@@ -45,6 +45,12 @@ SAMPLED_LAMBDA_FRACTION = 0.1
 IMPULSE_STATE_SIZE = 1e-6
 
 
+# The protocols whose sampled loop (S4)-(S5) is: das-lewis, and das-lewis-age, which is the same
+# law on lossless, undelayed links (docs/PROTOCOL.md §C2), the links the check assumes.
+MODELLED_PROTOCOLS = frozenset({"das-lewis", "das-lewis-age"})
+_NOTED: set[str] = set()  # the unmodelled protocols already said to run unchecked
+
+
 @dataclass(frozen=True)
 class SamplingReport:
     """The check's verdict on one scenario at its period."""
@@ -217,6 +223,14 @@ def check_sampling(scenario: Scenario) -> SamplingReport | None:
     mode = scenario.simulation.sampling_check
     if mode == "off":
         return None
+    if scenario.control.protocol not in MODELLED_PROTOCOLS:
+        if scenario.control.protocol in _NOTED:  # once per process: a sweep checks every point
+            return None
+        _NOTED.add(scenario.control.protocol)
+        print(f"cosim: note: {scenario.source}: the sampling check models the law (28), (30) of "
+              f"{', '.join(sorted(MODELLED_PROTOCOLS))}; control.protocol = "
+              f"\"{scenario.control.protocol}\" runs unchecked", file=sys.stderr, flush=True)
+        return None
     report = sampling_report(scenario)
     if report.stable:
         return report
@@ -233,6 +247,10 @@ def resolve_sampled_gains(scenario: Scenario) -> Scenario:
     """The scenario with control.gains = "sampled" resolved for its h (S7): λ, c and Π replaced
     by the chosen ones, in every process alike (the FMUs step deterministically)."""
     control = scenario.control
+    if control.protocol not in MODELLED_PROTOCOLS:
+        raise ScenarioError(
+            f"{scenario.source}: control.gains = \"sampled\" chooses c, lambda and the adaptation "
+            f"gain of the law (28), (30), which control.protocol = \"{control.protocol}\" does not use")
     chosen = sampled_gains(network_model(scenario), loop_gains(scenario, control.lam, control.c),
                            SAMPLED_GAIN_MARGIN, SAMPLED_LAMBDA_FRACTION)
     if chosen is None:
