@@ -8,7 +8,6 @@ to t = 20 s recording nothing, and the launcher crashed with a traceback writing
 
 from __future__ import annotations
 
-import os
 import re
 import subprocess
 from collections.abc import Iterator
@@ -18,24 +17,15 @@ import pytest
 
 from orchestrator.errors import EXIT_WRITE_FAILED
 from tests.helpers.cosim import cosim
+from tests.helpers.disks import small_tmpfs
 
 SIZE = "2m"  # a 20 s run of default writes about 30 MB: this fills up after about 1 s
 
 
 @pytest.fixture
 def small_disk(tmp_path: Path) -> Iterator[Path]:
-    mount = tmp_path / "small"
-    mount.mkdir()
-    if os.geteuid() != 0:
-        pytest.skip("mounting a small tmpfs needs root")
-    made = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={SIZE}", "tmpfs", str(mount)],
-                          capture_output=True, text=True)
-    if made.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {made.stderr.strip()}")
-    try:
+    with small_tmpfs(tmp_path / "small", SIZE) as mount:
         yield mount
-    finally:
-        subprocess.run(["umount", "-l", str(mount)], check=False)
 
 
 def fill(folder: Path) -> None:

@@ -24,6 +24,7 @@ from orchestrator.errors import EXIT_WRITE_FAILED
 from orchestrator.sweep.engines import WORKER_DIED, usable_cpus
 from orchestrator.sweep.grid import MAX_POINTS
 from tests.helpers.cosim import REPO
+from tests.helpers.disks import small_tmpfs
 
 COSIM = [sys.executable, "-m", "orchestrator.cli"]
 
@@ -163,17 +164,9 @@ def test_a_torn_last_journal_line_is_cut_off_on_resume(tmp_path: Path, fmus: Pat
 
 @pytest.fixture
 def small_disk(tmp_path: Path) -> Iterator[Path]:
-    """A 64 KiB tmpfs: a disk that fills up for real (ENOSPC). Root only (CI runs as root)."""
-    mount = tmp_path / "disk"
-    mount.mkdir()
-    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mount)],
-                          capture_output=True, text=True)
-    if made.returncode != 0:
-        pytest.skip(f"cannot mount a small tmpfs here: {made.stderr.strip()}")
-    try:
+    """A 64 KiB tmpfs: a disk that fills up for real (ENOSPC)."""
+    with small_tmpfs(tmp_path / "disk", "64k") as mount:
         yield mount
-    finally:
-        subprocess.run(["umount", "-l", str(mount)], check=False)
 
 
 def test_a_sweep_onto_a_full_disk_is_one_line_and_resumes(small_disk: Path, fmus: Path) -> None:
