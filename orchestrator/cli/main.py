@@ -92,8 +92,13 @@ def cmd_validate(args: argparse.Namespace) -> int:
           + (f", adaptation_gain = {scenario.control.adaptation_gain:g}, chosen for h"
              if scenario.control.gains == "sampled" else "") + ")")
     report = args.sampling_report
-    print(report.line() if report is not None
-          else "sampled loop: not checked (simulation.sampling_check = off)")
+    if report is not None:
+        print(report.line())
+    elif scenario.simulation.sampling_check == "off":
+        print("sampled loop: not checked (simulation.sampling_check = off)")
+    else:
+        print(f"sampled loop: not checked (the check models das-lewis and das-lewis-age, not "
+              f"control.protocol = \"{scenario.control.protocol}\")")
     return 0
 
 
