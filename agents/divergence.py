@@ -102,7 +102,7 @@ def check_states(step: int, t: float, states: Mapping[int, PlantState], leader: 
         raise Diverged(step, t, what)
 
 
-def nonfinite_control(node: int, u: float) -> str:
+def nonfinite_control(node: int, u: float, protocol: str = "das-lewis") -> str:
     """What a control u_i that is NaN or inf is called in the verdict."""
-    return (f"agent {node}'s control u = {u} is not finite (likely cause: gains too high for the "
-            "control period: the sampled loop is unstable)")
+    return (f"agent {node}'s control u = {u} is not finite (protocol {protocol}; likely cause: gains "
+            "too high for the control period: the sampled loop is unstable)")

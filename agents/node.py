@@ -109,7 +109,7 @@ class FollowerNode:
                                      "by a string other than step, t, links")
             plain = _plain_signal(value)
             if plain is None and _not_finite(value):  # a NaN or an inf: the run diverged
-                what = (nonfinite_control(self.node, value) if name == "u" else
+                what = (nonfinite_control(self.node, value, self.protocol) if name == "u" else
                         f"agent {self.node}'s signal {name} = {value!r} is not finite "
                         f"(protocol {self.protocol})")
                 raise NumericalFault(k, t, what)

@@ -258,6 +258,9 @@ def resolve_sampled_gains(scenario: Scenario) -> Scenario:
             f"{scenario.source}: control.gains = \"sampled\": no c is stable at h = {scenario.h:g} s "
             f"with lambda = {min(control.lam, SAMPLED_LAMBDA_FRACTION / scenario.h):g} even without "
             "adaptation: shorten the period")
+    # the table too: a controller is built from it (docs/PROTOCOL.md §C1), Π included
+    table = {**control.table, "c": chosen.c, "lambda": chosen.lam,
+             "adaptation_gain": chosen.adaptation_gain}
     resolved = dataclasses.replace(control, c=chosen.c, lam=chosen.lam,
-                                   adaptation_gain=chosen.adaptation_gain)
+                                   adaptation_gain=chosen.adaptation_gain, table=table)
     return dataclasses.replace(scenario, control=resolved)

@@ -53,12 +53,15 @@ def _bound_of(metadata: dict[str, Any], key: str) -> float:
     return float(DEFAULTS["simulation"][key])
 
 
-def beyond_bounds(metadata: dict[str, Any], q_error: float, qd_error: float) -> str | None:
+def beyond_bounds(metadata: dict[str, Any], q_error: float | None, qd_error: float | None) -> str | None:
     """What of the window's largest errors is beyond the run's divergence bounds, or not finite
-    (a trace from before divergence was a verdict, run on to 1e254 rad); None if nothing is."""
+    (a trace from before divergence was a verdict, run on to 1e254 rad); None if nothing is, or
+    if there is no error to judge (no step: a cut of some topics)."""
     for name, value, key, unit in (("max|q_i - q_0|", q_error, "divergence_bound", "rad"),
                                    ("max|qd_i - qd_0|", qd_error, "divergence_velocity_bound",
                                     "rad/s")):
+        if value is None:
+            continue
         bound = _bound_of(metadata, key)
         if not value <= bound:  # NaN and inf included
             return f"{name} = {value:.4g} {unit} is beyond simulation.{key} = {bound:g} {unit}"

@@ -227,8 +227,8 @@ BAD = {  # at steps the good messages also hold: a tool that believed them would
     "cosim/look/plant/1/state": [{"step": 10, "t": 0.01, "q": None, "qd": 0.0},
                                  {"step": 11, "t": 0.011, "q": "0.1", "qd": 0.0}],
     "cosim/look/leader/state": [{"step": 12, "t": None, "q": 0.0, "qd": 0.0}],
-    "cosim/look/agent/1/control": [{"step": 13, "t": 0.013, "u": 1.0, "e1": 0, "e2": 0, "r": 0,
-                                    "W": [0.1, 0.2]},  # no f_hat
+    "cosim/look/agent/1/control": [{"step": 13, "t": 0.013, "e1": 0, "e2": 0, "r": 0, "f_hat": 0.0,
+                                    "W": [0.1, 0.2]},  # no torque u (every other signal is optional)
                                    {"step": 14, "t": 0.014, "u": 1.0, "e1": 0, "e2": 0, "r": 0,
                                     "f_hat": "x", "W": [0.1, None]}],
     "cosim/look/plant/1/truth": [{"step": "15", "t": 0.015, "f": 1.0}],

@@ -13,6 +13,7 @@ import pytest
 from mcap.reader import make_reader
 
 from orchestrator.cli import main
+from orchestrator.errors import EXIT_DIVERGED
 from orchestrator.run.reference import run_reference
 from orchestrator.scenario import load
 from orchestrator.trace.layout import layout_paths, make_layout
@@ -177,7 +178,7 @@ def test_the_log_of_a_failed_reference_run_ends_with_its_error(tmp_path: Path) -
     """The outcome, not only the start and end: unstable gains end the run at a NaN."""
     out = tmp_path / "nan"
     assert main(["reference", "default", "--duration", "1", "--set", "control.c=1e7",
-                 "--out", str(out)]) == 1
+                 "--set", "simulation.sampling_check=off", "--out", str(out)]) == EXIT_DIVERGED
     log = [message for _name, message, _ in messages(out / "trace.mcap")["cosim/default/viz/log"]]
     assert log[-1]["level"] == 4 and log[-1]["message"].startswith("end: failed at ")
     assert "reference: " in log[-1]["message"]

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from orchestrator.errors import EXIT_DIVERGED
 from orchestrator.trace.reader import TraceContents, iter_messages
 from tests.helpers.cosim import REPO, cosim, plant_states, summary
 
@@ -153,10 +154,10 @@ def test_a_controller_returning_nan_is_named_with_its_step(tmp_path: Path, fmus:
     scenario = user_scenario(tmp_path / "nan", "breaks", NAN_CONTROLLER, "Breaks")
     reference = cosim("reference", str(scenario), "--duration", "0.1", "--out", str(tmp_path / "ref"),
                       check=False)
-    assert reference.returncode == 1
+    assert reference.returncode == EXIT_DIVERGED  # a control that is not finite: the run diverged
     assert "agent 2" in reference.stderr and "step 7" in reference.stderr and "nan" in reference.stderr
     run = cosim("run", str(scenario), "--duration", "0.1", "--out", str(tmp_path / "run"), check=False)
-    assert run.returncode == 1
+    assert run.returncode == EXIT_DIVERGED
     last = run.stderr.strip().splitlines()[-1]
     assert "agent 2" in last and "step 7" in last and "breaks:Breaks" in last
 

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from agents.controller import DasLewis
+from agents.divergence import Diverged
 from agents.interface import ControllerSpecError, Held, Observation, check_interface, controller_class
 from agents.links import LEADER, HeldInput, LinkModel, LinkSpec
-from agents.node import FollowerNode, NumericalFault
+from agents.node import ControllerFault, FollowerNode, NumericalFault
 from orchestrator.errors import ScenarioError
 from orchestrator.scenario import load
 
@@ -60,9 +61,21 @@ def test_signals_are_recorded_in_order_and_numpy_scalars_become_plain() -> None:
 
 
 @pytest.mark.parametrize("reply, named", [
-    ({"u": math.nan}, "control u is nan at step 0"),
-    ({"u": 1.0, "s": math.inf}, "signal s is inf at step 0"),
-    ({"u": 1.0, "s": [1.0, math.nan]}, "signal s is [1.0, nan] at step 0"),
+    ({"u": math.nan}, "agent 2's control u = nan is not finite (protocol echo"),
+    ({"u": 1.0, "s": math.inf}, "agent 2's signal s = inf is not finite (protocol echo)"),
+    ({"u": 1.0, "s": [1.0, math.nan]}, "agent 2's signal s = [1.0, nan] is not finite (protocol echo)"),
+])
+def test_a_control_not_finite_is_the_divergence_verdict_naming_agent_protocol_and_step(
+        reply: object, named: str) -> None:
+    echo = Echo(None)
+    echo.reply = reply
+    with pytest.raises(NumericalFault) as fault:  # a Diverged: the run's outcome is "diverged"
+        _node(echo).step(0, 0.0, (0.0, 0.0), _fetch)
+    assert isinstance(fault.value, Diverged) and fault.value.step == 0
+    assert str(fault.value).startswith("diverged at step 0 (t = 0 s): ") and named in str(fault.value)
+
+
+@pytest.mark.parametrize("reply, named", [
     ({"u": "1"}, "control u is '1' at step 0"),
     ({"u": [1.0]}, "control u is a list at step 0"),
     ({"e1": 1.0}, "without a torque 'u' at step 0"),
@@ -72,7 +85,7 @@ def test_signals_are_recorded_in_order_and_numpy_scalars_become_plain() -> None:
 def test_a_bad_control_is_a_fault_naming_the_agent_protocol_and_step(reply: object, named: str) -> None:
     echo = Echo(None)
     echo.reply = reply
-    with pytest.raises(NumericalFault, match="agent 2: protocol echo") as fault:
+    with pytest.raises(ControllerFault, match="agent 2: protocol echo") as fault:
         _node(echo).step(0, 0.0, (0.0, 0.0), _fetch)
     assert named in str(fault.value)
 
@@ -82,7 +95,7 @@ def test_a_controller_that_raises_is_a_fault_in_one_line() -> None:
         def step(self, observation: Observation) -> object:
             raise ZeroDivisionError("division by zero\nsecond line")
 
-    with pytest.raises(NumericalFault) as fault:
+    with pytest.raises(ControllerFault) as fault:
         _node(Raises(None)).step(0, 0.0, (0.0, 0.0), _fetch)
     assert str(fault.value) == ("agent 2: protocol echo failed at step 0 (t = 0 s): "
                                 "ZeroDivisionError: division by zero")
