@@ -100,8 +100,10 @@ def summary_table(folder: Path, metric: str = "disagreement") -> list[str]:
     lines = ["| " + " | ".join([*head, "seeds", "diverged", f"median {metric}", "min", "max"]) + " |",
              "|" + "---|" * (len(head) + 5)]
     for combination, cell in cells.items():
-        numbers = [f"{v:.3g}" for v in (cell.median, min(cell.values, default=math.nan),
-                                        max(cell.values, default=math.nan))]
+        # "-": no point of the cell that did not diverge, so no value to summarise (not a NaN)
+        numbers = [f"{v:.3g}" if math.isfinite(v) else "-"
+                   for v in (cell.median, min(cell.values, default=math.nan),
+                             max(cell.values, default=math.nan))]
         lines.append("| " + " | ".join([*map(_tick, combination), str(cell.seeds), str(cell.diverged),
                                         *numbers]) + " |")
     return lines
