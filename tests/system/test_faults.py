@@ -132,15 +132,18 @@ def test_interrupted_run_stops_everything_and_finishes_the_trace(
 
 
 def test_unstable_gains_stop_within_one_step_naming_the_agent(tmp_path: Path, fmus: Path) -> None:
-    # c = 1e308: u is -inf at step 0 (agents.node.NumericalFault): the run diverged; deliberately
+    # c = 1e308: u is infinite at step 0 (agents.node.NumericalFault): the run diverged; deliberately
     # unstable, so past the sampling check (docs/PROTOCOL.md §7), which would refuse it
     proc = start_run(tmp_path / "run", "fault-nan", "--set", "control.c=1e308",
                      "--set", "simulation.sampling_check=off", duration="5")
     code, err = finish(proc, timeout=120)
     assert code == EXIT_DIVERGED
     last = err.strip().splitlines()[-1]
-    assert last.startswith("cosim run: diverged at step 0 (t = 0 s): agent ")
-    assert "control u = -inf is not finite" in last and "likely cause" in last
+    # every agent's u is infinite at step 0 (its sign that of its errors); which agent's report
+    # reaches the orchestrator first is a race between processes, so any of them may be named
+    assert re.match(r"cosim run: diverged at step 0 \(t = 0 s\): agent [1-5]'s control u = -?inf "
+                    r"is not finite", last), last
+    assert "likely cause" in last
     errors = [e for e in events(tmp_path / "run" / "trace.mcap") if e["kind"] == "numerical"]
     assert errors
     fault_step = errors[0]["step"]
