@@ -11,8 +11,6 @@ and the torque it then reports is held over [t_k, t_k + h].
 from __future__ import annotations
 
 import ctypes
-import shutil
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -23,15 +21,17 @@ from fmpy.fmi3 import FMU3Slave
 
 from agents.interface import ControllerSetup, ControllerSpecError, Observation
 from agents.protocol import local_position_error, local_velocity_error
-
-# The plants' FMI 2 logger: fmpy keeps one variadic-logger proxy per process, so every FMI 2
-# instance in it, plant or controller, must register the same one (plant_fmu/adapter.py).
 from plant_fmu.adapter import (
     _FMI2_ENVIRONMENTS,
     _FMI2_LOGGER,
     _FMI2_PLANTS,
     _drop_embedded_python_state,
 )
+
+# The plants' FMI 2 logger: fmpy keeps one variadic-logger proxy per process, so every FMI 2
+# instance in it, plant or controller, must register the same one (plant_fmu/adapter.py).
+from plant_fmu.archive import check_archive, instance_folder, remove_instance
+from plant_fmu.errors import FMUError
 
 INPUT_ROLES = ("e1", "e2", "position", "velocity")  # e1, e2 required; the own state optional
 OUTPUT_ROLES = ("torque",)
@@ -56,6 +56,10 @@ def _plan(control: Mapping[str, Any], folder: Path | None) -> tuple[Path, Any, d
         raise ControllerSpecError(f"control.fmu.path: {path}: no such regular file")
     if path.stat().st_size > MAX_FMU_BYTES:
         raise ControllerSpecError(f"control.fmu.path: {path}: larger than {MAX_FMU_BYTES} bytes")
+    try:  # the plants' own checks: a regular file, members safe to unpack, a bounded size
+        check_archive(path)
+    except FMUError as exc:
+        raise ControllerSpecError(f"control.fmu.path: {exc}") from None
     try:
         md = fmpy.read_model_description(str(path))
     except Exception as exc:  # noqa: BLE001 - a broken zip or XML: one line
@@ -102,8 +106,7 @@ class FMUController:
         self.pinning_gain = setup.pinning_gain
         path, md, bound = _plan(setup.control, setup.folder)
         self._fmi3 = md.fmiVersion.startswith("3")
-        self._unzip = tempfile.mkdtemp(prefix="cosim_controller_")
-        fmpy.extract(str(path), unzipdir=self._unzip)
+        self._unzip = str(instance_folder(path))  # unpacked once per process, as plants are
         identifier = md.coSimulation.modelIdentifier
         cls = FMU3Slave if self._fmi3 else FMU2Slave
         self._fmu: Any = cls(guid=md.guid, unzipDirectory=self._unzip, modelIdentifier=identifier,
@@ -169,4 +172,4 @@ class FMUController:
             self._fmu.freeInstance()
         except Exception:  # noqa: BLE001, S110
             pass
-        shutil.rmtree(self._unzip, ignore_errors=True)
+        remove_instance(Path(self._unzip))
