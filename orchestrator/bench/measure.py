@@ -77,13 +77,16 @@ def _cosim_process(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
 
 
-def gains_for_period(scenario: Path, sets: list[str]) -> list[str]:
+def gains_for_period(scenario: Path, period: float) -> list[str]:
     """--set of the gains control.gains = "sampled" chooses for the probe's period (docs/PROTOCOL.md
     §7): the scenario's own diverge at the slower periods. Resolved once here and handed to every
-    process as numbers (repr: the same doubles), so that N agents do not each measure all N plants."""
+    process as numbers (repr: the same doubles), so that N agents do not each measure all N plants.
+    The duration is a whole number of periods: the scenario file's own need not be (1 s is not a
+    whole number of 7.5 ms periods)."""
     from orchestrator.scenario import load
 
-    chosen = load(str(scenario), [*sets, "control.gains=sampled"]).control
+    chosen = load(str(scenario), [f"simulation.step={period!r}", "control.gains=sampled"],
+                  duration=100 * period).control
     return [f"control.c={chosen.c!r}", f"control.lambda={chosen.lam!r}",
             f"control.adaptation_gain={chosen.adaptation_gain!r}"]
 
@@ -105,7 +108,7 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
     h = period or 0.001
     sets = [f"simulation.step={h!r}"] if period else []
     if period:
-        sets += gains_for_period(scenario, sets)
+        sets += gains_for_period(scenario, period)
     loaded = load(str(scenario), sets, duration=steps * h)
     followers = loaded.graph.followers
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"

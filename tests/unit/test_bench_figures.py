@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 
 from orchestrator.bench.cpu import CpuSampler, cpu_seconds
-from orchestrator.bench.measure import PERIODS, fastest_held, median_cpu
+from orchestrator.bench.measure import PERIODS, fastest_held, gains_for_period, median_cpu, ring_with_chords
 from orchestrator.bench.report import check_targets
 
 
@@ -79,3 +79,14 @@ def test_a_ratio_of_disturbed_pairs_is_never_met() -> None:
 def test_the_cpu_target_is_checked_against_the_total() -> None:
     cpu = next(t for t in check_targets(_report(0.9, valid=True)) if "CPU" in t["target"])
     assert not cpu["met"] and cpu["short_by"] == "2.67x"
+
+
+def test_every_probe_period_resolves_its_gains(tmp_path) -> None:
+    # the quick bench stopped at its first probe on a quiet machine: 1 s is no whole number of
+    # 7.5 ms periods, and the gains were resolved with the scenario file's own duration
+    scenario = tmp_path / "ring5.toml"
+    scenario.write_text(ring_with_chords(5))
+    for period in PERIODS:
+        sets = gains_for_period(scenario, period)
+        assert [s.split("=")[0] for s in sets] == ["control.c", "control.lambda", "control.adaptation_gain"]
+        assert all(float(s.split("=")[1]) > 0 for s in sets)
