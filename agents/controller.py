@@ -51,12 +51,14 @@ class FollowerController:
         self.weights = [0.0] * self.basis.size if self.weights is None else [float(w) for w in self.weights]
 
     def step(
-        self, own: State, neighbours: list[tuple[float, State]], leader: State | None
+        self, own: State, neighbours: list[tuple[float, State]], leader: State | None,
+        adapt: bool = True,
     ) -> dict[str, float | list[float]]:
         """Control for this period from what the node received; then tune Ŵ over the period.
 
         ``neighbours`` holds (a_ij, x_j) for the in-neighbours whose value the
-        node holds; ``leader`` is x_0 if pinned and known, else None.
+        node holds; ``leader`` is x_0 if pinned and known, else None. ``adapt``: tune Ŵ
+        (else it is held over the period; das-lewis-age's gate (A3)).
         """
         k = self.constants
         e1 = local_position_error(own, neighbours, leader, k.pinning_gain)
@@ -66,10 +68,11 @@ class FollowerController:
         weights_used = self.weights
         f_hat = nn_estimate(weights_used, phi)
         u = control_law(r, e2, f_hat, k.c, k.lam, k.in_degree, k.pinning_gain)
-        self.weights = tuning_law_step(
-            weights_used, phi, r, k.adaptation_gain, k.kappa, k.lyapunov_weight,
-            k.in_degree, k.pinning_gain, k.h,
-        )
+        if adapt:
+            self.weights = tuning_law_step(
+                weights_used, phi, r, k.adaptation_gain, k.kappa, k.lyapunov_weight,
+                k.in_degree, k.pinning_gain, k.h,
+            )
         return {
             "u": u,
             "e1": e1,

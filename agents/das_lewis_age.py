@@ -12,16 +12,7 @@ from __future__ import annotations
 
 from agents.controller import FollowerController, basis_of, constants_of
 from agents.interface import ControllerSetup, Held, Observation
-from agents.protocol import (
-    State,
-    basis_phi,
-    control_law,
-    local_position_error,
-    local_velocity_error,
-    nn_estimate,
-    sliding_mode_error,
-    tuning_law_step,
-)
+from agents.protocol import State
 
 
 def carried_forward(state: State, age: int, h: float) -> State:
@@ -45,25 +36,11 @@ class AgeAwareController:
         self.max_age = int(setup.control["adapt_max_age"])
 
     def step(self, observation: Observation) -> dict[str, float | list[float]]:
-        law, k = self.law, self.law.constants
         h = observation.h
         neighbours = [(held.weight, carried_forward(held.state, held.age, h))
                       for held in observation.neighbours]
         held_leader = observation.leader
         leader = None if held_leader is None else carried_forward(held_leader.state, held_leader.age, h)
-        own = observation.own
-        e1 = local_position_error(own, neighbours, leader, k.pinning_gain)
-        e2 = local_velocity_error(own, neighbours, leader, k.pinning_gain)
-        r = sliding_mode_error(e1, e2, k.lam)
-        phi = basis_phi(law.basis, own)
-        weights_used = law.weights
-        f_hat = nn_estimate(weights_used, phi)
-        u = control_law(r, e2, f_hat, k.c, k.lam, k.in_degree, k.pinning_gain)
         adapting = fresh_enough(observation.neighbours, held_leader, self.max_age)
-        if adapting:
-            law.weights = tuning_law_step(
-                weights_used, phi, r, k.adaptation_gain, k.kappa, k.lyapunov_weight,
-                k.in_degree, k.pinning_gain, k.h,
-            )
-        return {"u": u, "e1": e1, "e2": e2, "r": r, "f_hat": f_hat, "W": weights_used,
-                "adapting": 1 if adapting else 0}
+        signals = self.law.step(observation.own, neighbours, leader, adapt=adapting)
+        return {**signals, "adapting": 1 if adapting else 0}

@@ -22,6 +22,7 @@ import platform
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from datetime import UTC, datetime
@@ -34,6 +35,7 @@ from orchestrator.bus.participant import EXPRESS_ENV
 from orchestrator.bus.session import CLIENT_RUNTIME, free_loopback_port, mesh_plan, open_router
 from orchestrator.bus.truths import PER_PLANT_ENV
 from orchestrator.errors import UsageError
+from orchestrator.run import scheduling
 from orchestrator.scenario import REPO_ROOT
 from orchestrator.trace.metadata import software_versions
 
@@ -113,6 +115,9 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
     followers = loaded.graph.followers
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
     router = open_router(endpoint, mesh=mesh)
+    # as the launcher of `cosim run` does: Zenoh's threads as COSIM_SCHED asks, ours normal (the
+    # recorder's thread is started from this one, below)
+    scheduling.apply_to_router(keep_normal=[threading.get_native_id()])
     run_id = (f"bench{os.getpid()}n{followers}{recorder or 'none'}{'bare' if bare else ''}"
               f"{'mesh' if mesh else ''}").replace("-", "")
     common = [str(scenario), "--run-id", run_id, "--endpoint", endpoint, "--duration", repr(steps * h),
@@ -156,6 +161,8 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
             if proc.poll() is None:
                 proc.kill()
         router.close()
+        if scheduling.asked():  # the next run starts from the normal scheduler
+            scheduling.restore_normal(scheduling.process_threads())
     if code != 0:
         raise RuntimeError(f"bench run failed: {(out / 'orchestrator.log').read_text()[-500:]}")
     result = json.loads(stats.read_text())
@@ -416,7 +423,11 @@ def run_bench(quick: bool, levers: bool = False) -> dict[str, Any]:
                     "cpu_budget_us_per_step", "realtime_sustainable_period_s"):
             report[key] = n5[key]  # N = 5 with recording, the headline row
         if levers:
-            report["levers"] = measure_levers(work / "ring5.toml", steps[5] // 2, work, 3)
+            held = report["realtime_sustainable_period_s"]
+            faster = [p for p in PERIODS if held is not None and p < held][-1:]
+            report["levers"] = measure_levers(work / "ring5.toml", steps[5] // 2, work, 3,
+                                              periods=[*faster, *([held] if held else [])],
+                                              realtime_s=10.0 if quick else 20.0)
     return report
 
 
@@ -442,21 +453,36 @@ LEVERS: list[tuple[str, dict[str, Any], dict[str, Any], str]] = [
      {"recorder": "router", "env": {EXPRESS_ENV: "1"}}, "express=True: every put sent at once"),
     ("loopback peer mesh with the step -1 handshake (--mesh)", {"recorder": "router", "mesh": True},
      {"recorder": "router"}, "clients of the router: every message between processes through the router"),
+    # real-time rigs' scheduling, under --realtime at the period the bench found held at N = 5 and
+    # at the next faster one: what each does to the lateness (orchestrator/run/scheduling.py)
+    ("SCHED_FIFO priorities (COSIM_SCHED=fifo)", {"recorder": "router", "realtime": True,
+                                                   "env": {scheduling.SCHED_ENV: "fifo"}},
+     {"recorder": "router", "realtime": True}, "the normal scheduler"),
+    ("CPU affinity, processes spread over the CPUs (COSIM_SCHED=pin)",
+     {"recorder": "router", "realtime": True, "env": {scheduling.SCHED_ENV: "pin"}},
+     {"recorder": "router", "realtime": True}, "no pinning"),
+    ("SCHED_FIFO and CPU affinity (COSIM_SCHED=fifo,pin)",
+     {"recorder": "router", "realtime": True, "env": {scheduling.SCHED_ENV: "fifo,pin"}},
+     {"recorder": "router", "realtime": True}, "the normal scheduler, no pinning"),
 ]
 
 
-def measure_levers(scenario: Path, steps: int, work: Path, rounds: int) -> list[dict[str, Any]]:
-    """Each lever against its alternative, interleaved, ``rounds`` pairs; ratio = with / without."""
+def measure_levers(scenario: Path, steps: int, work: Path, rounds: int,
+                   periods: list[float] | None = None, realtime_s: float = 10.0) -> list[dict[str, Any]]:
+    """Each lever against its alternative, interleaved, ``rounds`` pairs; ratio = with / without
+    of steps/s, or, for the levers run under --realtime, of the p99 lateness at each of
+    ``periods`` (runs of ``realtime_s`` seconds)."""
 
     (scenario.parent / "ring5-no-truth.toml").write_text(ring_with_chords(5, truth=False))
 
-    def run(variant: dict[str, Any]) -> Any:
+    def run(variant: dict[str, Any], period: float | None) -> Any:
         def go() -> dict[str, Any]:
             saved = {k: os.environ.get(k) for k in variant.get("env", {})}
             os.environ.update(variant.get("env", {}))  # the children inherit it
             try:
-                return lockstep(scenario.parent / variant.get("scenario", scenario.name), steps, work,
-                                variant["recorder"], mesh=variant.get("mesh", False))
+                return lockstep(scenario.parent / variant.get("scenario", scenario.name),
+                                max(50, round(realtime_s / period)) if period else steps, work,
+                                variant["recorder"], mesh=variant.get("mesh", False), period=period)
             finally:
                 for k, v in saved.items():
                     if v is None:
@@ -467,15 +493,37 @@ def measure_levers(scenario: Path, steps: int, work: Path, rounds: int) -> list[
 
     results = []
     for name, kept, alternative, against in LEVERS:
-        pairs = interleaved({"with": run(kept), "without": run(alternative)}, rounds)
-        ratios = [a["steps_per_s"] / b["steps_per_s"] for a, b in zip(pairs["with"], pairs["without"],
-                                                                         strict=True)]
-        results.append({"lever": name, "against": against, "rounds": rounds,
-                        "with_steps_per_s": median([r["steps_per_s"] for r in pairs["with"]]),
-                        "without_steps_per_s": median([r["steps_per_s"] for r in pairs["without"]]),
-                        "ratio": median(ratios), "ratios": ratios})
-        print(f"bench: lever {name}: {median(ratios):.3f}", file=sys.stderr, flush=True)
+        for period in (periods or []) if kept.get("realtime") else [None]:
+            pairs = interleaved({"with": run(kept, period), "without": run(alternative, period)}, rounds)
+            results.append(lever_result(name, against, period, pairs))
+            print(f"bench: lever {name}{'' if period is None else f' at {1e3 * period:g} ms'}: "
+                  f"{results[-1]['ratio']:.3f}", file=sys.stderr, flush=True)
     return results
+
+
+def lever_result(name: str, against: str, period: float | None,
+                 pairs: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
+    """One lever's pairs: medians of each arm and the median of the pairs' ratios (steps/s, or p99
+    lateness under --realtime), with the CPU per step of both arms."""
+    def lateness(run: dict[str, Any]) -> float:
+        return float((run.get("realtime") or {}).get("lateness_p99_ms", float("inf")))
+
+    measure = lateness if period else (lambda run: run["steps_per_s"])
+    ratios = [measure(a) / measure(b) if measure(b) else float("inf")
+              for a, b in zip(pairs["with"], pairs["without"], strict=True)]
+    result = {"lever": name, "against": against, "rounds": len(ratios), "period_s": period,
+              "ratio_of": "lateness_p99" if period else "steps_per_s",
+              "with_steps_per_s": median([r["steps_per_s"] for r in pairs["with"]]),
+              "without_steps_per_s": median([r["steps_per_s"] for r in pairs["without"]]),
+              "ratio": median(ratios), "ratios": ratios,
+              "with_cpu_us_per_step": median_cpu([r["cpu_us_per_step"] for r in pairs["with"]]).get("total"),
+              "without_cpu_us_per_step": median_cpu([r["cpu_us_per_step"]
+                                                     for r in pairs["without"]]).get("total")}
+    if period:
+        for arm in ("with", "without"):
+            result[f"{arm}_lateness_p99_ms"] = median([lateness(r) for r in pairs[arm]])
+            result[f"{arm}_overruns"] = [(r.get("realtime") or {}).get("overruns") for r in pairs[arm]]
+    return result
 
 
 def main(quick: bool, as_json: bool, write_docs: bool, levers: bool = False) -> int:

@@ -107,11 +107,21 @@ def markdown(report: dict[str, Any]) -> str:
                      f"{'' if t['met'] else t['short_by']} |")
     if report.get("levers"):
         lines += ["", "| lever (N = 5, recording) | against | with [steps/s] | without [steps/s] | "
-                      "ratio (median of pairs) |", "|---|---|---|---|---|"]
+                      "CPU per step with / without [µs] | ratio (median of pairs) |",
+                  "|---|---|---|---|---|---|"]
         for lever in report["levers"]:
-            lines.append(f"| {lever['lever']} | {lever['against']} | {lever['with_steps_per_s']:.0f} | "
-                         f"{lever['without_steps_per_s']:.0f} | {lever['ratio']:.3f} "
-                         f"({', '.join(f'{x:.2f}' for x in lever['ratios'])}) |")
+            cpu = (f"{_g(lever.get('with_cpu_us_per_step'), '.0f')} / "
+                   f"{_g(lever.get('without_cpu_us_per_step'), '.0f')}")
+            ratios = ", ".join(f"{x:.2f}" for x in lever["ratios"])
+            if lever.get("period_s"):  # under --realtime: the ratio is of the p99 lateness
+                name = f"{lever['lever']}, --realtime at {1e3 * lever['period_s']:g} ms"
+                ratio = (f"p99 lateness {lever['with_lateness_p99_ms']:.3g} against "
+                         f"{lever['without_lateness_p99_ms']:.3g} ms: {lever['ratio']:.3f} ({ratios}); "
+                         f"overruns {lever['with_overruns']} against {lever['without_overruns']}")
+            else:
+                name, ratio = lever["lever"], f"{lever['ratio']:.3f} ({ratios})"
+            lines.append(f"| {name} | {lever['against']} | {lever['with_steps_per_s']:.0f} | "
+                         f"{lever['without_steps_per_s']:.0f} | {cpu} | {ratio} |")
     return "\n".join(lines) + "\n"
 
 

@@ -18,11 +18,14 @@ travels their direct link and nothing else: the handshake proves each needed
 link is up before step 0, and a pair that never links up is named at start-up
 instead of stalling the run at step 0.
 
-Every hello also carries the sender's resolved scenario, key by key (``scenario``: the
+Every hello also carries the digest of the sender's resolved scenario, and every
+FULL_EVERY-th hello (the first included) the scenario itself, key by key (``scenario``: the
 leaves of `orchestrator.scenario.fingerprint`). Each process resolves it from its own
-command line, so the orchestrator starts step 0 only with participants whose scenario
+command line, so the orchestrator starts step 0 only with participants whose digest
 equals its own, and otherwise names the participant and the keys that differ
-(`disagreement`).
+(`disagreement`) once a hello with the leaves has come. Only the digest in every hello: at
+N = 50, 52 participants' full leaves 20 times a second kept the orchestrator decoding and
+comparing for over ten minutes (and 7 GB of hellos queued) before step 0.
 
 Hellos are sent with ``session.put``, outside the recorded prefix and outside
 the outbox's counts: the trace of steps ≥ 0 is the same with or without them.
@@ -30,6 +33,7 @@ the outbox's counts: the trace of steps ≥ 0 is the same with or without them.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from collections.abc import Iterable
@@ -40,8 +44,15 @@ from orchestrator.bus.mailbox import Received
 from orchestrator.bus.participant import Participant
 
 HELLO_PERIOD_S = 0.05  # how often a participant says hello until the orchestrator says go
+FULL_EVERY = 10  # every this many hellos (0.5 s) carry the whole scenario, the others its digest
 NAMED_KEYS = 3  # keys a disagreement names with their values
 LISTED_KEYS = 8  # and the next ones it names without; the rest are only counted
+
+
+def scenario_digest(leaves: dict[str, Any]) -> str:
+    """What every hello carries of the sender's scenario: the digest of its leaves (sorted JSON:
+    1 and 1.0 differ, as in `scenario_differences`)."""
+    return "sha256:" + hashlib.sha256(json.dumps(leaves, sort_keys=True).encode()).hexdigest()[:16]
 
 
 class Handshake:
@@ -53,7 +64,11 @@ class Handshake:
         self.me = me
         self.sources = set(sources)
         self.scenario = scenario
-        self.scenarios: dict[str, Any] = {}  # participant -> the scenario its hello carried
+        self.digest = None if scenario is None else scenario_digest(scenario)
+        self.digests: dict[str, Any] = {}  # participant -> the digest its last hello carried
+        self.scenarios: dict[str, Any] = {}  # participant -> the scenario its last full hello carried
+        self._differences: dict[tuple[str, str], str] = {}  # (participant, digest) -> the keys
+        self._said = 0  # hellos said
         self.heard: set[str] = set()  # sources whose hello reached us
         self.waiting: dict[str, list[str]] = {}  # participant -> the sources it last said it waits for
         self.go = False  # the orchestrator said go: step 0 is on its way
@@ -85,10 +100,12 @@ class Handshake:
         now = time.monotonic()
         if go or now >= self._next_hello:
             self.me.session.put(self.me.topics.hello(self.me.name),
-                                encode({"waiting": self.missing(), "go": go,
-                                        "scenario": self.scenario}),
+                                encode({"waiting": self.missing(), "go": go, "digest": self.digest,
+                                        "scenario": self.scenario if self._said % FULL_EVERY == 0
+                                        else None}),
                                 attachment=self.me.nonce.encode())
             self._next_hello = now + HELLO_PERIOD_S
+            self._said += 1
         return max(0.0, self._next_hello - now)
 
     def note(self, received: Received) -> bool:
@@ -104,7 +121,9 @@ class Handshake:
         if not self.me.sent_by(received, name) or not isinstance(message, dict):
             return True
         self.heard.add(name)
-        self.scenarios[name] = message.get("scenario")
+        self.digests[name] = message.get("digest")
+        if isinstance(message.get("scenario"), dict):
+            self.scenarios[name] = message["scenario"]
         waiting = message.get("waiting")
         if isinstance(waiting, list):
             self.waiting[name] = [str(source) for source in waiting]
@@ -113,18 +132,27 @@ class Handshake:
         return True
 
     def ready(self, names: Iterable[str]) -> bool:
-        """Whether each of ``names`` has said it waits for nobody, and we have heard all our sources."""
-        return not self.missing() and all(self.waiting.get(name) == [] for name in names)
+        """Whether each of ``names`` has said it waits for nobody with our scenario's digest, and
+        we have heard all our sources."""
+        names = list(names)
+        same = self.digest is None or all(self.digests.get(name) == self.digest for name in names)
+        return not self.missing() and same and all(self.waiting.get(name) == [] for name in names)
 
     def disagreement(self) -> str | None:
-        """The first participant heard whose scenario is not ours, and how, in one line."""
-        if self.scenario is None:
+        """The first participant heard whose scenario is not ours, and how, in one line (None
+        while the one that differs has not yet sent a hello with its keys: `ready` waits)."""
+        if self.digest is None:
             return None
-        for name in sorted(self.scenarios):
-            theirs = self.scenarios[name]
-            if not isinstance(theirs, dict):
+        for name in sorted(self.digests):
+            theirs = self.digests[name]
+            if theirs == self.digest:
+                continue
+            if not isinstance(theirs, str):
                 return f"{name}'s hello carried no scenario to compare (another version of cosim?)"
-            if differing := scenario_differences(self.scenario, theirs):
+            if (name, theirs) not in self._differences and name in self.scenarios:
+                self._differences[(name, theirs)] = scenario_differences(self.scenario or {},
+                                                                         self.scenarios[name])
+            if differing := self._differences.get((name, theirs)):
                 return (f"{name} resolved another scenario than the {self.me.name}: "
                         f"{differing}; start every process with the same scenario and options")
         return None

@@ -179,6 +179,10 @@ def _start_process(args: argparse.Namespace, name: str) -> tuple[Scenario, str]:
     """What every process of a run does first: SIGTERM as an exception, the bus policy and login,
     the scenario."""
     exit_cleanly_on_sigterm()
+    if name != "recorder":  # before the session opens: Zenoh's threads inherit it
+        from orchestrator.run import scheduling
+
+        scheduling.apply(name)  # quietly nothing where the OS refuses
     _use_mesh(args, args.endpoint)  # before anything is said, loaded or opened
     _secure_bus(args, args.endpoint)
     _log_in(args, name)

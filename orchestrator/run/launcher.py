@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +37,7 @@ from orchestrator.errors import (
     interrupted_exit_code,
     write_failure,
 )
+from orchestrator.run import scheduling
 from orchestrator.run.children import Children, Progress
 from orchestrator.run.recorder import RecorderThread
 from orchestrator.run.summary import write_summary
@@ -84,6 +86,9 @@ def launch(request: RunRequest) -> Outcome:
     (request.out / "logs").mkdir(exist_ok=True)
     router = open_router(request.endpoint, users=request.passwords, run_id=request.run_id,
                          mesh=request.mesh)
+    # the router's threads as COSIM_SCHED asks; this thread, the recorder's and the live view's
+    # (started from it below) stay under the normal scheduler
+    scheduling.apply_to_router(keep_normal=[threading.get_native_id()])
     children = Children(request.out / "logs")
     previous = children.take_signals()
     outcome: Outcome | None = None
