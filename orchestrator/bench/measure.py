@@ -16,6 +16,7 @@ docs/BENCHMARKS.md ("## Lockstep"), and only a full bench may do so.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import platform
@@ -79,6 +80,11 @@ def _cosim_process(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
 
 
+class BenchRunFailed(Exception):
+    """One of the bench's runs did not end well: the bench stops with its last line."""
+
+
+@functools.lru_cache(maxsize=64)
 def gains_for_period(scenario: Path, period: float) -> list[str]:
     """--set of the gains control.gains = "sampled" chooses for the probe's period (docs/PROTOCOL.md
     §7): the scenario's own diverge at the slower periods. Resolved once here and handed to every
@@ -108,9 +114,10 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
     from orchestrator.scenario import load
 
     h = period or 0.001
-    sets = [f"simulation.step={h!r}"] if period else []
-    if period:
-        sets += gains_for_period(scenario, period)
+    # the gains chosen for the sampled loop at this period, free-running too: the default gains
+    # are unstable at 1 ms on the rings of N = 10, 20, 50 (spectral radius 1.02-1.05; the full
+    # bench's N = 20 run diverged at step 455)
+    sets = [f"simulation.step={h!r}", *gains_for_period(scenario, h)]
     loaded = load(str(scenario), sets, duration=steps * h)
     followers = loaded.graph.followers
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
@@ -164,7 +171,9 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
         if scheduling.asked():  # the next run starts from the normal scheduler
             scheduling.restore_normal(scheduling.process_threads())
     if code != 0:
-        raise RuntimeError(f"bench run failed: {(out / 'orchestrator.log').read_text()[-500:]}")
+        said = (out / "orchestrator.log").read_text(errors="replace").strip().splitlines()
+        raise BenchRunFailed(f"a run of N = {followers} failed (exit {code}): "
+                             f"{said[-1] if said else 'no output'}")
     result = json.loads(stats.read_text())
     timing = result["step_time_us"]
     window = result.get("stepping_monotonic_s")
@@ -532,7 +541,11 @@ def main(quick: bool, as_json: bool, write_docs: bool, levers: bool = False) -> 
     if write_docs and quick:
         raise UsageError("--write-docs needs a full bench: a quick one never replaces it "
                          "in docs/BENCHMARKS.md")
-    report = run_bench(quick, levers)
+    try:
+        report = run_bench(quick, levers)
+    except BenchRunFailed as failed:
+        print(f"cosim bench: {failed}", file=sys.stderr)
+        return 1
     print(json.dumps(report, indent=2) if as_json else markdown(report))
     if write_docs:
         write_section(markdown(report))

@@ -35,6 +35,14 @@ def rss_kb() -> int:
     return pages * os.sysconf("SC_PAGE_SIZE") // 1024
 
 
+def scheduler() -> dict[str, Any]:
+    """How the OS schedules the calling thread (`cosim run --sched`): policy, priority, CPUs."""
+    policy = os.sched_getscheduler(0)
+    names = {os.SCHED_OTHER: "normal", os.SCHED_FIFO: "fifo", os.SCHED_RR: "rr"}
+    return {"policy": names.get(policy, str(policy)), "priority": os.sched_getparam(0).sched_priority,
+            "cpus": sorted(os.sched_getaffinity(0))}
+
+
 class Participant:
     """One process of a run: ``name`` is e.g. "orchestrator", "leader", "agent-3", "recorder".
 
@@ -74,7 +82,8 @@ class Participant:
         self.opened = time.monotonic()
         self._token: Any = None
         self.identity = {"name": name, "pid": os.getpid(), "host": socket.gethostname(),
-                         "argv": sys.argv[1:], "started": time.time(), "rss_start_kb": rss_kb()}
+                         "argv": sys.argv[1:], "started": time.time(), "rss_start_kb": rss_kb(),
+                         "scheduler": scheduler()}
 
     def announce(self) -> None:
         """Declare our liveliness token.

@@ -78,6 +78,21 @@ def _realtime_arguments(p: argparse.ArgumentParser) -> None:
                         "the lost time); default warn")
 
 
+SCHED_CHOICES = ("off", "fifo", "pin", "fifo,pin")
+
+
+def use_scheduling(args: argparse.Namespace) -> None:
+    """--sched for every process of the run, through the environment they inherit
+    (orchestrator/run/scheduling.py). Off unless asked: at a period the machine does not hold,
+    processes at real-time priority that catch up on late steps take 95 % of every core
+    (kernel.sched_rt_runtime_us), and the user's shell, the recorder and everything else share
+    the 5 % left until the run ends."""
+    from orchestrator.run.scheduling import SCHED_ENV
+
+    if args.sched is not None:
+        os.environ[SCHED_ENV] = "" if args.sched == "off" else args.sched
+
+
 def realtime_policy(args: argparse.Namespace) -> str:
     """--realtime-policy, refused without --realtime (it would be accepted and do nothing)."""
     if args.realtime_policy is not None and not args.realtime:
@@ -362,6 +377,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     exit_cleanly_on_sigterm()
     policy = realtime_policy(args)
+    use_scheduling(args)
     scenario, run_id = _load(args, check_period=True)  # every check of the input, before any process
     if args.port is not None and port_in_use("127.0.0.1", args.port):
         raise UsageError(f"--port {args.port}: port already in use on 127.0.0.1")
@@ -424,6 +440,12 @@ def add_commands(sub: Any) -> None:
     _process_arguments(p, bare=False)
     out_arguments(p)
     _realtime_arguments(p)
+    p.add_argument("--sched", choices=SCHED_CHOICES, default=None,
+                   help="scheduling as real-time rigs do it: fifo (SCHED_FIFO priorities: "
+                        "orchestrator, router, agents and leader above everything else; the recorder "
+                        "normal), pin (each process on one CPU, spread), fifo,pin, or off (the "
+                        "default). Where the OS refuses (not root, no CAP_SYS_NICE) the run goes on "
+                        "unchanged")
     p.add_argument("--live", action="store_true",
                    help="serve the run over the Foxglove WebSocket protocol on localhost")
     p.add_argument("--live-port", type=port_argument, default=8765, help="port of --live (default 8765)")

@@ -1,7 +1,7 @@
 """Scheduling a run's processes as real-time rigs do: SCHED_FIFO priorities and CPU affinity.
 
-What a process does is asked for by ``COSIM_SCHED`` in its environment (the launcher and the
-bench set it for their children): a comma-separated list of
+What a process does is asked for by ``COSIM_SCHED`` in its environment (`cosim run --sched`
+and the bench set it for their children): a comma-separated list of
 
 - ``fifo``: the process's threads run under SCHED_FIFO, at the priority of its role
   (`PRIORITY`): the orchestrator highest (every step waits on it), then the router's threads
