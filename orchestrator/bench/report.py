@@ -105,23 +105,7 @@ def markdown(report: dict[str, Any]) -> str:
     for t in check_targets(report):
         lines.append(f"| {t['target']} | {_g(t['measured'], '.3g')} | {'yes' if t['met'] else 'NO'} | "
                      f"{'' if t['met'] else t['short_by']} |")
-    if report.get("levers"):
-        lines += ["", "| lever (N = 5, recording) | against | with [steps/s] | without [steps/s] | "
-                      "CPU per step with / without [µs] | ratio (median of pairs) |",
-                  "|---|---|---|---|---|---|"]
-        for lever in report["levers"]:
-            cpu = (f"{_g(lever.get('with_cpu_us_per_step'), '.0f')} / "
-                   f"{_g(lever.get('without_cpu_us_per_step'), '.0f')}")
-            ratios = ", ".join(f"{x:.2f}" for x in lever["ratios"])
-            if lever.get("period_s"):  # under --realtime: the ratio is of the p99 lateness
-                name = f"{lever['lever']}, --realtime at {1e3 * lever['period_s']:g} ms"
-                ratio = (f"p99 lateness {lever['with_lateness_p99_ms']:.3g} against "
-                         f"{lever['without_lateness_p99_ms']:.3g} ms: {lever['ratio']:.3f} ({ratios}); "
-                         f"overruns {lever['with_overruns']} against {lever['without_overruns']}")
-            else:
-                name, ratio = lever["lever"], f"{lever['ratio']:.3f} ({ratios})"
-            lines.append(f"| {name} | {lever['against']} | {lever['with_steps_per_s']:.0f} | "
-                         f"{lever['without_steps_per_s']:.0f} | {cpu} | {ratio} |")
+    lines += lever_lines(report.get("levers") or [])
     return "\n".join(lines) + "\n"
 
 
@@ -167,4 +151,29 @@ def cpu_lines(report: dict[str, Any]) -> list[str]:
                      f"{_g(sum(agents) / len(agents) if agents else None, '.0f')} | "
                      f"{_g(sum(agents) if agents else None, '.0f')} | {_g(cpu.get('total'), '.0f')} | "
                      f"{cores * GOAL_PERIOD_US:.0f} | {_g(r.get('cpu_budget_us_per_step'), '.0f')} |")
+    return lines
+
+
+def lever_lines(levers: list[dict[str, Any]]) -> list[str]:
+    """The levers table: steps/s of each arm, their CPU per step, and the ratio of the pairs (of
+    the p99 lateness for the levers measured under --realtime)."""
+    if not levers:
+        return []
+    lines: list[str] = []
+    lines += ["", "| lever (N = 5, recording) | against | with [steps/s] | without [steps/s] | "
+                  "CPU per step with / without [µs] | ratio (median of pairs) |",
+              "|---|---|---|---|---|---|"]
+    for lever in levers:
+        cpu = (f"{_g(lever.get('with_cpu_us_per_step'), '.0f')} / "
+               f"{_g(lever.get('without_cpu_us_per_step'), '.0f')}")
+        ratios = ", ".join(f"{x:.2f}" for x in lever["ratios"])
+        if lever.get("period_s"):  # under --realtime: the ratio is of the p99 lateness
+            name = f"{lever['lever']}, --realtime at {1e3 * lever['period_s']:g} ms"
+            ratio = (f"p99 lateness {lever['with_lateness_p99_ms']:.3g} against "
+                     f"{lever['without_lateness_p99_ms']:.3g} ms: {lever['ratio']:.3f} ({ratios}); "
+                     f"overruns {lever['with_overruns']} against {lever['without_overruns']}")
+        else:
+            name, ratio = lever["lever"], f"{lever['ratio']:.3f} ({ratios})"
+        lines.append(f"| {name} | {lever['against']} | {lever['with_steps_per_s']:.0f} | "
+                     f"{lever['without_steps_per_s']:.0f} | {cpu} | {ratio} |")
     return lines

@@ -51,7 +51,7 @@ def test_the_real_time_probe_runs_slow_periods_with_the_gains_chosen_for_them(
 
     at_10ms = ["simulation.step=0.01"]
     assert not sampling_report(load(str(ring5), at_10ms)).stable
-    chosen = gains_for_period(ring5, at_10ms)
+    chosen = gains_for_period(ring5, 0.01)
     assert [kv.split("=")[0] for kv in chosen] == ["control.c", "control.lambda", "control.adaptation_gain"]
     assert sampling_report(load(str(ring5), [*at_10ms, *chosen])).stable
     result = lockstep(ring5, STEPS, tmp_path, period=0.01)

@@ -90,3 +90,28 @@ def test_every_probe_period_resolves_its_gains(tmp_path) -> None:
         sets = gains_for_period(scenario, period)
         assert [s.split("=")[0] for s in sets] == ["control.c", "control.lambda", "control.adaptation_gain"]
         assert all(float(s.split("=")[1]) > 0 for s in sets)
+
+
+def _arm(steps_per_s: float, p99_ms: float | None = None, overruns: int = 0) -> dict:
+    run = {"steps_per_s": steps_per_s, "cpu_us_per_step": {"total": 1e6 / steps_per_s}}
+    if p99_ms is not None:
+        run["realtime"] = {"lateness_p99_ms": p99_ms, "overruns": overruns}
+    return run
+
+
+def test_a_realtime_lever_is_the_ratio_of_its_lateness_and_says_its_overruns() -> None:
+    from orchestrator.bench.measure import lever_result
+    from orchestrator.bench.report import lever_lines
+
+    pairs = {"with": [_arm(300, 0.05), _arm(310, 0.2, overruns=3), _arm(305, 0.06)],
+             "without": [_arm(290, 1.0), _arm(300, 1.0), _arm(280, 2.0, overruns=7)]}
+    lever = lever_result("SCHED_FIFO", "normal", 0.005, pairs)
+    assert lever["ratio_of"] == "lateness_p99"
+    assert lever["ratios"] == [0.05, 0.2, 0.03] and lever["ratio"] == 0.05  # the median pair
+    assert lever["with_lateness_p99_ms"] == 0.06 and lever["without_overruns"] == [0, 0, 7]
+    free = lever_result("mesh", "router", None, {"with": [_arm(400)], "without": [_arm(200)]})
+    assert free["ratio_of"] == "steps_per_s" and free["ratio"] == 2.0
+    assert free["with_cpu_us_per_step"] == 2500.0
+    rows = lever_lines([lever, free])
+    assert "SCHED_FIFO, --realtime at 5 ms" in rows[-2] and "overruns [0, 3, 0] against [0, 0, 7]" in rows[-2]
+    assert rows[-1].startswith("| mesh | router | 400 | 200 | 2500 / 5000 | 2.000 (2.00) |")
