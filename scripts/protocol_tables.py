@@ -33,7 +33,6 @@ CONDITIONS = {
     "loss": (["links.default.p"], lambda v: f"p = {v[0]}"),
     "jitter": (["links.default.delay"], lambda v: f"delay {v[0]} + jitter 0..10"),
 }
-EXTRA_POINTS = {"loss": "loss_mid"}  # sweep -> a later sweep of more values, merged into its table
 TARGET = "bursts_target"  # the bursts target on 5 seeds, NN on
 AGE_LIMIT = "age_limit"  # das-lewis-age alone, delay 30..45: one line per delay
 COLUMNS = {"disagreement": "max\\|q−q0\\| [rad]", "max_abs_u": "max\\|u\\| [N·m]",
@@ -130,11 +129,6 @@ def main(folder: Path) -> None:
             continue
         rows = read(results)
         shutil.copy(results, FIGURES / f"protocols_{name}_results.csv")
-        extra = folder / EXTRA_POINTS.get(name, "-") / "results.csv"
-        if extra.is_file():  # a later sweep of more values of the same condition
-            for key, group in read_as(extra, name).items():
-                rows[key].extend(group)
-            shutil.copy(extra, FIGURES / f"protocols_{extra.parent.name}_results.csv")
         figure(name, rows, FIGURES / f"protocols_{name}.png")
         for column in COLUMNS:
             print(table(name, rows, column), end="\n\n")
@@ -153,12 +147,20 @@ def main(folder: Path) -> None:
     limit = folder / AGE_LIMIT / "results.csv"
     if limit.is_file():
         shutil.copy(limit, FIGURES / f"protocols_{AGE_LIMIT}_results.csv")
-        print("| delay [steps] | das-lewis-age: max\\|q−q0\\| [rad] | max\\|u\\| [N·m] |\n|---|---|---|")
+        print("| delay [steps] | das-lewis-age: max\\|q−q0\\| [rad] | max\\|u\\| [N·m] | seeds |\n"
+              "|---|---|---|---|")
+        by_delay: dict[str, list[dict[str, str]]] = defaultdict(list)
         with open(limit, newline="") as stream:
-            for row in sorted(csv.DictReader(stream), key=lambda r: float(r["links.default.delay"])):
-                print(f"| {row['links.default.delay']} | {float(row['disagreement']):.3g} | "
-                      f"{float(row['max_abs_u']):.3g} |")
-
+            for row in csv.DictReader(stream):
+                by_delay[row["links.default.delay"]].append(row)
+        for delay in sorted(by_delay, key=float):
+            group = sorted(by_delay[delay], key=lambda r: int(r["seed"]))
+            diverged = [f"seed {r['seed']} at step {r['diverged_step']}" for r in group
+                        if r["outcome"] != "ok"]
+            held = [r for r in group if r["outcome"] == "ok"]
+            print(f"| {delay} | {cell(held, 'disagreement') if held else 'diverged'} | "
+                  f"{cell(held, 'max_abs_u') if held else '–'} | "
+                  f"{len(group)}{'; diverged: ' + ', '.join(diverged) if diverged else ''} |")
 
 if __name__ == "__main__":
     main(Path(sys.argv[1]) if len(sys.argv) > 1 else Path("runs/protocols"))
