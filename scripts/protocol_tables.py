@@ -29,7 +29,7 @@ VARIANTS = [("das-lewis", "5000"), ("das-lewis", "0"), ("das-lewis-age", "5000")
 # sweep -> (the keys that name its condition, how to write a condition)
 CONDITIONS = {
     "delay": (["links.default.delay"], lambda v: f"delay {v[0]}"),
-    "bursts": (["links.default.p_bad_good"], lambda v: f"bursts of {round(1 / float(v[0]))} steps, 20 %"),
+    "bursts": (["links.default.p_bad_good"], lambda v: f"bursts of {burst_length(v[0])}, 20 %"),
     "loss": (["links.default.p"], lambda v: f"p = {v[0]}"),
     "jitter": (["links.default.delay"], lambda v: f"delay {v[0]} + jitter 0..10"),
 }
@@ -37,6 +37,12 @@ TARGET = "bursts_target"  # the bursts target on 5 seeds, NN on
 AGE_LIMIT = "age_limit"  # das-lewis-age alone, delay 30..45: one line per delay
 COLUMNS = {"disagreement": "max\\|q−q0\\| [rad]", "max_abs_u": "max\\|u\\| [N·m]",
            "nn_error": "rms(f−f̂) [N·m]"}
+
+
+def burst_length(p_bad_good: str) -> str:
+    """The mean length of a bad spell, 1 / p_bad_good steps."""
+    steps = round(1 / float(p_bad_good))
+    return f"{steps} step{'s' if steps != 1 else ''}"
 
 
 def label(protocol: str, gain: str) -> str:
@@ -155,12 +161,13 @@ def main(folder: Path) -> None:
                 by_delay[row["links.default.delay"]].append(row)
         for delay in sorted(by_delay, key=float):
             group = sorted(by_delay[delay], key=lambda r: int(r["seed"]))
-            diverged = [f"seed {r['seed']} at step {r['diverged_step']}" for r in group
-                        if r["outcome"] != "ok"]
+            steps = sorted({int(r["diverged_step"]) for r in group if r["outcome"] != "ok"})
+            failed = sum(r["outcome"] != "ok" for r in group)
             held = [r for r in group if r["outcome"] == "ok"]
+            said = (f"; {failed} diverged, at step{'s' if len(steps) > 1 else ''} "
+                    f"{', '.join(map(str, steps))}" if failed else "")
             print(f"| {delay} | {cell(held, 'disagreement') if held else 'diverged'} | "
-                  f"{cell(held, 'max_abs_u') if held else '–'} | "
-                  f"{len(group)}{'; diverged: ' + ', '.join(diverged) if diverged else ''} |")
+                  f"{cell(held, 'max_abs_u') if held else '–'} | {len(group)}{said} |")
 
 if __name__ == "__main__":
     main(Path(sys.argv[1]) if len(sys.argv) > 1 else Path("runs/protocols"))
