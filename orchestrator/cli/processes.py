@@ -440,7 +440,7 @@ def add_commands(sub: Any) -> None:
     _process_arguments(p, bare=False)
     out_arguments(p)
     _realtime_arguments(p)
-    p.add_argument("--sched", choices=SCHED_CHOICES, default=None,
+    p.add_argument("--sched", choices=SCHED_CHOICES, default=None, metavar="off|fifo|pin|fifo,pin",
                    help="scheduling as real-time rigs do it: fifo (SCHED_FIFO priorities: "
                         "orchestrator, router, agents and leader above everything else; the recorder "
                         "normal), pin (each process on one CPU, spread), fifo,pin, or off (the "
