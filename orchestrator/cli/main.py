@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from pathlib import Path
 from typing import Any, NoReturn
@@ -240,7 +241,21 @@ def main(argv: list[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return EXIT_BROKEN_PIPE
+    except KeyboardInterrupt as interrupt:
+        # a second Ctrl-C (or SIGTERM) that lands after the command's own clean-up, while its
+        # sessions close: the exit it was going to make, not a traceback
+        return interrupted_exit_code(interrupt)
+    finally:
+        if argv is None:  # this process is the command: what is left is its exit
+            _ignore_signals_from_now_on()
     return code
+
+
+def _ignore_signals_from_now_on() -> None:
+    """The interpreter's shutdown puts SIGINT back to its default, so a second Ctrl-C that came
+    after a fast clean-up killed `cosim run` by the signal (-2) instead of letting it exit 130."""
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, signal.SIG_IGN)
 
 
 if __name__ == "__main__":
