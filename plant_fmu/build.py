@@ -20,7 +20,7 @@ from plant_fmu.model_description import (
     fmi3_build_description,
     fmi3_model_description,
 )
-from plant_fmu.variables import ALL_PLANTS, ARRAY_TEST, ModelSpec
+from plant_fmu.variables import ALL_PLANTS, ARRAY_TEST, SYSTEM_PARTS, ModelSpec
 
 SRC_DIR = Path(__file__).resolve().parent / "src"
 # where the shipped scenarios look (../build/fmus from scenarios/), whatever the current folder
@@ -102,12 +102,12 @@ def build_fmu(spec: ModelSpec, version: int, out_dir: Path, force: bool = False)
 
 
 def build_all(out_dir: Path = CHECKOUT_FMUS, force: bool = False) -> list[Path]:
-    """Build Pendulum, FrictionPendulum and PendulumME for FMI 2.0 and 3.0, and the plants
+    """Build Pendulum, FrictionPendulum, PendulumME and Gear for FMI 2.0 and 3.0, and the plants
     of plant_fmu/external with their own generators; returns the FMU paths."""
     from plant_fmu.external.build import build_external
 
     own = [build_fmu(spec, version, out_dir, force)
-           for spec in ALL_PLANTS for version in spec.fmi_versions]
+           for spec in ALL_PLANTS + SYSTEM_PARTS for version in spec.fmi_versions]
     return own + build_external(out_dir, force)
 
 

@@ -81,7 +81,9 @@ def fmi2_model_description(spec: ModelSpec) -> bytes:
     if outputs:
         out = ET.SubElement(ms, "Outputs")
         for v in outputs:
-            ET.SubElement(out, "Unknown", index=str(index[v.name]))
+            unknown = ET.SubElement(out, "Unknown", index=str(index[v.name]))
+            if v.depends_on is not None:
+                unknown.set("dependencies", " ".join(str(index[d]) for d in v.depends_on))
     if derivatives:
         der = ET.SubElement(ms, "Derivatives")
         for v in derivatives:
@@ -127,7 +129,9 @@ def fmi3_model_description(spec: ModelSpec) -> bytes:
     outputs = [v for v in spec.variables if v.causality == "output"]
     derivatives = [v for v in spec.variables if v.derivative_of is not None]
     for v in outputs:
-        ET.SubElement(ms, "Output", valueReference=str(v.vr))
+        output = ET.SubElement(ms, "Output", valueReference=str(v.vr))
+        if v.depends_on is not None:
+            output.set("dependencies", " ".join(str(vrs[d]) for d in v.depends_on))
     for v in derivatives:
         ET.SubElement(ms, "ContinuousStateDerivative", valueReference=str(v.vr))
     for vr in sorted({v.vr for v in outputs + derivatives}):

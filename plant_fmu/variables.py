@@ -24,6 +24,9 @@ class Variable:
     shape: tuple[int, ...] = ()  # FMI 3 array dimensions, () for scalars
     fmi2: bool = True  # FMI 2 has no independent variable element or arrays
     derivative_of: str | None = None  # model exchange: the state this is the derivative of
+    # outputs: the inputs this output depends on directly (ModelStructure's dependencies);
+    # None leaves them undeclared, which FMI reads as "depends on every known"
+    depends_on: tuple[str, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -40,7 +43,7 @@ class ModelSpec:
     model_exchange: bool = False  # a ModelExchange interface only, instead of CoSimulation
 
 
-def _param(name: str, vr: int, start: float, unit: str, description: str) -> Variable:
+def _param(name: str, vr: int, start: float, unit: str | None, description: str) -> Variable:
     return Variable(name, vr, "parameter", "fixed", description, unit, repr(float(start)),
                     "exact")
 
@@ -65,12 +68,16 @@ _ARM_COMMON: tuple[Variable, ...] = (
     _param("qd_start", 11, 0.0, "rad/s", "Initial angular velocity"),
 )
 
+# In co-simulation no output of the arm follows its input within a step (they are states and
+# a function of them): declared, so that an SSP system may close a loop through the arm.
+_CS_ARM = tuple(replace(v, depends_on=()) if v.causality == "output" else v for v in _ARM_COMMON)
+
 PENDULUM = ModelSpec(
     name="Pendulum",
     token="{1f0c9d2a-3b8e-4c61-8d4f-pendulumarm01}",
     description="Single-link robot arm: J*q'' + damping*q' + m*g*l*sin(q) = u",
     main_source="arm.c",
-    variables=_ARM_COMMON,
+    variables=_CS_ARM,
 )
 
 FRICTION_PENDULUM = ModelSpec(
@@ -83,7 +90,7 @@ FRICTION_PENDULUM = ModelSpec(
     ),
     main_source="friction_arm.c",
     extra_sources=("arm.c",),
-    variables=_ARM_COMMON + (
+    variables=_CS_ARM + (
         _param("coulomb", 12, 0.3, "N.m", "Coulomb friction torque"),
         _param("stribeck", 13, 0.2, "N.m", "Static friction in excess of Coulomb friction"),
         _param("v_stribeck", 14, 0.1, "rad/s", "Stribeck velocity (must be > 0)"),
@@ -133,7 +140,26 @@ ARRAY_TEST = ModelSpec(
     ),
 )
 
+# A motor's gearbox, a component of the two-FMU arm of an SSP plant (scenarios/geared.toml):
+# no state, its output follows its input within the step (declared as direct feedthrough).
+GEAR = ModelSpec(
+    name="Gear",
+    token="{3d7a51c2-8e44-4f0b-a2c6-gearmotor0001}",
+    description="Gearbox of a motor: tau_out = ratio*efficiency*tau_in (no state)",
+    main_source="gear.c",
+    variables=(
+        _TIME,
+        Variable("tau_in", 1, "input", "continuous", "Motor-side torque", "N.m", "0.0"),
+        Variable("tau_out", 2, "output", "continuous", "Load-side torque", "N.m",
+                 initial="calculated", depends_on=("tau_in",)),
+        _param("ratio", 3, 1.0, None, "Gear ratio, load torque over motor torque (non-zero)"),
+        _param("efficiency", 4, 1.0, None, "Efficiency of the gear, in (0, 1]"),
+    ),
+)
+
 ALL_PLANTS: tuple[ModelSpec, ...] = (PENDULUM, FRICTION_PENDULUM, PENDULUM_ME)
+# FMUs that are parts of a plant, not plants of their own (no torque/position/velocity)
+SYSTEM_PARTS: tuple[ModelSpec, ...] = (GEAR,)
 
 # SI base-unit exponents for UnitDefinitions.
 UNITS: dict[str, dict[str, int]] = {

@@ -131,6 +131,11 @@ static int settable(Instance *inst, SetKind kind) {
 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                        fmi2Real value[]) {
+    /* In initialization mode the calculated outputs follow the values set so far, as FMI
+     * asks: a master that reads them there (an SSP system's initial transfer) sees them. */
+    if (INST->mode == MODE_INITIALIZATION &&
+        model_initialize(INST->model, INST->time, INST->msg) > M_WARNING)
+        return fail(INST, fmi2Error, INST->msg);
     for (size_t i = 0; i < nvr; i++) {
         size_t n;
         SetKind kind;

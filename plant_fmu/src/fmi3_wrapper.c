@@ -197,6 +197,11 @@ static int settable(Instance *inst, SetKind kind) {
 
 fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
                           fmi3Float64 values[], size_t nValues) {
+    /* In initialization mode the calculated outputs follow the values set so far, as FMI
+     * asks: a master that reads them there (an SSP system's initial transfer) sees them. */
+    if (INST->mode == MODE_INITIALIZATION &&
+        model_initialize(INST->model, INST->time, INST->msg) > M_WARNING)
+        return fail(INST, fmi3Error, "%s", INST->msg);
     size_t k = 0;
     for (size_t i = 0; i < nvr; i++) {
         size_t n;
