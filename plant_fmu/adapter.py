@@ -90,7 +90,7 @@ def _release(owner: weakref.ref[PlantFMU], key: int) -> None:
 # registers this same logger, and it finds the plant that logged by the
 # componentEnvironment each plant passes at instantiation.  Otherwise a plant's
 # error lands in another plant's log, and a closed plant's logger dangles.
-_FMI2_PLANTS: weakref.WeakValueDictionary[int, PlantFMU] = weakref.WeakValueDictionary()
+_FMI2_PLANTS: weakref.WeakValueDictionary[int, Any] = weakref.WeakValueDictionary()
 _FMI2_ENVIRONMENTS = itertools.count(1)
 
 
@@ -102,6 +102,22 @@ def _fmi2_log(environment: int | None, name: bytes, status: int, category: bytes
 
 
 _FMI2_LOGGER = fmi2CallbackLoggerTYPE(_fmi2_log)
+
+
+def fmi2_callbacks(owner: Any) -> fmi2CallbackFunctions:
+    """The callbacks an FMI 2 instance is instantiated with: its log reaches
+    ``owner._on_log(status, message)`` (any object with that method, a plant or an SSP
+    system's component). Keep the result alive as long as the instance."""
+    environment = next(_FMI2_ENVIRONMENTS)
+    _FMI2_PLANTS[environment] = owner
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = _FMI2_LOGGER
+    callbacks.componentEnvironment = environment
+    # FMI 2 loggers are variadic; fmpy's native proxy formats the message.
+    from fmpy.logging import addLoggerProxy
+
+    addLoggerProxy(ctypes.byref(callbacks))
+    return callbacks
 
 
 def _status(status: int) -> str:
@@ -171,15 +187,7 @@ class PlantFMU:
                 self._fmu.instantiate(
                     logMessage=lambda env, status, category, msg: self._on_log(status, msg))
             else:
-                environment = next(_FMI2_ENVIRONMENTS)
-                _FMI2_PLANTS[environment] = self
-                self._callbacks = fmi2CallbackFunctions()
-                self._callbacks.logger = _FMI2_LOGGER
-                self._callbacks.componentEnvironment = environment
-                # FMI 2 loggers are variadic; fmpy's native proxy formats the message.
-                from fmpy.logging import addLoggerProxy
-
-                addLoggerProxy(ctypes.byref(self._callbacks))
+                self._callbacks = fmi2_callbacks(self)
                 self._fmu.instantiate(callbacks=self._callbacks)
         except Exception as e:
             self._fmu.freeLibrary()

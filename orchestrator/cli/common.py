@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import fcntl
+import json
 import os
 import re
 import tempfile
@@ -28,6 +29,21 @@ def scenario_arguments(p: argparse.ArgumentParser, seed: bool = True) -> None:
                         "(simulation.metrics_window, default 5)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one scenario key, e.g. control.c=200 (repeatable)")
+    p.add_argument("--parameters", dest="overrides", action="append", type=parameter_set_override,
+                   metavar="[N=]FILE.ssv",
+                   help="set the plants' parameters from an SSV parameter set (SSP), every "
+                        "follower's or follower N's: plants.[N|default].parameter_set "
+                        "(repeatable; the scenario's own parameters win)")
+
+
+def parameter_set_override(text: str) -> str:
+    """``--parameters [N=]FILE`` as the --set override it stands for, the path made absolute
+    (relative to the current directory, as every path --set gives)."""
+    head, eq, tail = text.partition("=")
+    follower, path = (head, tail) if eq and head.isdigit() else ("default", text)
+    if not path:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected [N=]FILE.ssv")
+    return f"plants.{follower}.parameter_set={json.dumps(str(Path(path).expanduser().absolute()))}"
 
 
 def loss_argument(p: argparse.ArgumentParser) -> None:

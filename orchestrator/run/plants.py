@@ -5,7 +5,8 @@ from __future__ import annotations
 from agents.divergence import Diverged
 from orchestrator.bus.truths import truth_message
 from orchestrator.scenario import Scenario
-from plant_fmu.adapter import FMUError, PlantFMU, PlantOutputs
+from plant_fmu.adapter import FMUError, PlantOutputs
+from plant_fmu.plant import Plant, open_plant
 from plant_fmu.errors import NonFiniteOutput
 
 
@@ -20,15 +21,16 @@ class PlantFault(Exception):
         self.node = node
 
 
-def open_plants(scenario: Scenario) -> dict[int, PlantFMU]:
-    """One FMU instance per follower, through the swap-in adapter."""
-    plants: dict[int, PlantFMU] = {}
+def open_plants(scenario: Scenario) -> dict[int, Plant]:
+    """One plant per follower: an FMU instance through the swap-in adapter, or an SSP
+    system of several FMUs stepped by its own master (plant_fmu.plant)."""
+    plants: dict[int, Plant] = {}
     try:
         for i in scenario.followers:
             config = scenario.plant(i)
-            plants[i] = PlantFMU(
+            plants[i] = open_plant(
                 config.fmu, config.mapping, config.parameters, config.structural_parameters,
-                solver=config.solver, instance_name=f"plant{i}",
+                config.solver, config.algorithm, instance_name=f"plant{i}",
             )
     except BaseException:
         for plant in plants.values():
@@ -43,7 +45,7 @@ def plant_messages(k: int, t: float, out: PlantOutputs) -> tuple[dict, dict | No
     return {"step": k, "t": t, "q": out.q, "qd": out.qd}, truth
 
 
-def step_plant(i: int, plant: PlantFMU, torque: float, k: int, h: float) -> PlantOutputs:
+def step_plant(i: int, plant: Plant, torque: float, k: int, h: float) -> PlantOutputs:
     """Step k's zero-order hold of follower i's plant: x_i(t_k + h).
 
     An output that is NaN or inf is the state x_i(t_{k+1}) not being finite, so the run

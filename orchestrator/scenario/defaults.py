@@ -104,6 +104,11 @@ DEFAULTS: dict[str, Any] = {
             # is not in SI: SI = scale * value + offset (the inverse for the torque it is given)
             "map": {"torque": "u", "position": "q", "velocity": "qd", "truth": "f"},
             "parameters": {},  # name -> value of the FMU variable's own type and shape
+            # an SSV file of parameter values (SSP), below `parameters`: "" for none
+            "parameter_set": "",
+            # an SSP system's (.ssp / .ssd) master: "gauss-seidel" steps each component with
+            # its sources' outputs of this step, "jacobi" with those of the last (libcosim's)
+            "algorithm": "gauss-seidel",
             "structural_parameters": {},  # FMI 3.0, set in configuration mode
             # how a model-exchange-only FMU is integrated over each control period (a
             # co-simulation FMU integrates itself and ignores this)
@@ -138,6 +143,7 @@ CHOICES = {
     "control.lyapunov_weights": ("corrected", "chapter", "local"),
     "leader.signal": ("sine", "step", "square", "sines"),
     "links.model": ("bernoulli", "gilbert_elliott"),
+    "plants.algorithm": ("gauss-seidel", "jacobi"),
 }
 
 REPLACED_WHOLE = {"pinned", "map"}  # tables a scenario states in full, not key by key

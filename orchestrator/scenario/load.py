@@ -279,7 +279,9 @@ def _check_values(source: str, data: dict[str, Any], graph: Graph) -> None:
         section, key = dotted.split(".")
         tables = (
             [(f"links.{name}", t) for name, t in data["links"].items()]
-            if section == "links" else [(section, data[section])]
+            if section == "links" else
+            [(f"plants.{name}", t) for name, t in data["plants"].items()]
+            if section == "plants" else [(section, data[section])]
         )
         for where, table in tables:
             if key in table and table[key] not in allowed:
@@ -342,13 +344,14 @@ def _resolve_fmus(table: dict[str, Any], base: Path) -> None:
     repository (`model._plant_config`).
     """
     for entry in (table.get("plants") or {}).values():
-        if isinstance(entry, dict) and isinstance(entry.get("fmu"), str):
-            fmu = Path(entry["fmu"]).expanduser()
-            if not fmu.is_absolute():
-                # the folder resolved as the OS would walk it (so "../build" reads cleanly in
-                # messages and metadata), the file's own name kept as written
-                joined = base / fmu
-                entry["fmu"] = str(joined.parent.resolve() / joined.name)
+        for key in ("fmu", "parameter_set"):  # an SSV file is relative like its FMU
+            if isinstance(entry, dict) and isinstance(entry.get(key), str) and entry[key]:
+                fmu = Path(entry[key]).expanduser()
+                if not fmu.is_absolute():
+                    # the folder resolved as the OS would walk it (so "../build" reads cleanly
+                    # in messages and metadata), the file's own name kept as written
+                    joined = base / fmu
+                    entry[key] = str(joined.parent.resolve() / joined.name)
 
 
 def read_document(path: Path, extended_by: tuple[Path, ...] = ()) -> dict[str, Any]:
@@ -480,6 +483,7 @@ def load(
         _apply_loss(source, data["links"], loss)
     graph = _build_graph(source, data["graph"])
     _check_values(source, data, graph)
+    _apply_parameter_sets(source, data["plants"], graph.followers)
     folder = path.absolute().parent
     scenario = build_scenario(source, data, graph, _controller_factory(source, data["control"], folder),
                               folder)
@@ -488,6 +492,28 @@ def load(
 
         scenario = resolve_sampled_gains(scenario)
     return scenario
+
+
+def _apply_parameter_sets(source: str, plants: dict[str, Any], followers: int) -> None:
+    """Each follower's `parameter_set` (an SSV file) read, once, into its `parameters`, below
+    the values the scenario writes itself, so the resolved scenario that every process and
+    the trace see holds the values themselves (and its digest covers them)."""
+    from plant_fmu.errors import FMUError
+    from plant_fmu.ssp.description import read_parameter_set
+
+    sets: dict[str, dict[str, Any]] = {}
+    for i in range(1, followers + 1):
+        entry = merge(plants["default"], plants.get(str(i), {}))
+        path = entry.get("parameter_set") or ""
+        if not path:
+            continue
+        if path not in sets:
+            try:
+                sets[path] = {v.name: v.value for v in read_parameter_set(Path(path))}
+            except FMUError as exc:
+                raise ScenarioError(f"{source}: plants.{i}.parameter_set: {exc}") from None
+        own = plants.setdefault(str(i), {})
+        own["parameters"] = {**sets[path], **entry["parameters"]}
 
 
 def _controller_factory(source: str, control: dict[str, Any], folder: Path) -> Factory:

@@ -38,6 +38,7 @@ class PlantConfig:
     parameters: dict[str, Any]
     structural_parameters: dict[str, Any]
     solver: dict[str, Any]  # model exchange only: method, relative_tolerance, max_step
+    algorithm: str = "gauss-seidel"  # an SSP system's master: "gauss-seidel" | "jacobi"
 
 
 @dataclass(frozen=True)
@@ -204,7 +205,7 @@ def _plant_config(source: str, plants: dict[str, Any], i: int) -> PlantConfig:
         fmu = REPO_ROOT / fmu
     return PlantConfig(fmu=fmu, mapping=dict(entry["map"]), parameters=dict(entry["parameters"]),
                        structural_parameters=dict(entry["structural_parameters"]),
-                       solver=dict(entry["solver"]))
+                       solver=dict(entry["solver"]), algorithm=entry["algorithm"])
 
 
 def _link_specs(links: dict[str, Any], graph: Graph) -> dict[tuple[int, int], LinkSpec]:

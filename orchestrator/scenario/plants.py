@@ -4,7 +4,10 @@ from __future__ import annotations
 
 from orchestrator.errors import ScenarioError
 from orchestrator.scenario.model import Scenario
-from plant_fmu.adapter import FMUError, check_fmu
+import sys
+
+from plant_fmu.adapter import FMUError
+from plant_fmu.plant import check_plant
 
 
 def check_plants(scenario: Scenario) -> None:
@@ -17,12 +20,14 @@ def check_plants(scenario: Scenario) -> None:
     for i in scenario.followers:
         config = scenario.plant(i)
         key = repr((str(config.fmu), config.mapping, config.parameters,
-                    config.structural_parameters, config.solver))
+                    config.structural_parameters, config.solver, config.algorithm))
         if key in checked:
             continue
         checked.add(key)
         try:
-            check_fmu(config.fmu, config.mapping, config.parameters, config.structural_parameters,
-                      config.solver)
+            warnings = check_plant(config.fmu, config.mapping, config.parameters,
+                                   config.structural_parameters, config.solver, config.algorithm)
         except FMUError as exc:
             raise ScenarioError(f"{scenario.source}: plants.{i}: {exc}") from None
+        for warning in warnings:
+            print(f"cosim: warning: {scenario.source}: plants.{i}: {warning}", file=sys.stderr)

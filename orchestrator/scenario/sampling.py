@@ -118,11 +118,12 @@ def _rewind_point(plant: PlantFMU, h: float) -> object | None:
 
 def _measure(config: PlantConfig, h: float) -> tuple[SampledPlant, tuple[float, float]]:
     """(Φ, Γ) of one plant at h and its initial state (q, qd), from its FMU (S2)."""
-    from plant_fmu.adapter import PlantFMU
+    from plant_fmu.plant import Plant, open_plant
 
-    def reopen() -> PlantFMU:
-        return PlantFMU(config.fmu, config.mapping, config.parameters, config.structural_parameters,
-                        solver=config.solver, instance_name="sampling-check")
+    def reopen() -> Plant:
+        return open_plant(config.fmu, config.mapping, config.parameters,
+                          config.structural_parameters, config.solver, config.algorithm,
+                          instance_name="sampling-check")
 
     plant = reopen()
     try:
