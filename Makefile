@@ -8,7 +8,8 @@ FMUS := build/fmus/fmi2/Pendulum.fmu build/fmus/fmi3/Pendulum.fmu \
         build/fmus/fmi2/FrictionPendulum.fmu build/fmus/fmi3/FrictionPendulum.fmu \
         build/fmus/fmi2/PendulumME.fmu build/fmus/fmi3/PendulumME.fmu \
         build/fmus/pythonfmu/PyPendulum.fmu build/fmus/pythonfmu3/PyStateSpace.fmu \
-        build/fmus/pythonfmu3/PyArmStop.fmu
+        build/fmus/pythonfmu3/PyArmStop.fmu \
+        build/fmus/fmi2/Gear.fmu build/fmus/fmi3/Gear.fmu build/ssp/GearedArm.ssp
 
 .PHONY: run test lint fmus reference paper soak bench starts clean
 
@@ -18,7 +19,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
-$(FMUS) &: $(STAMP) $(wildcard plant_fmu/src/*.c plant_fmu/src/*.h plant_fmu/*.py plant_fmu/external/*.py)
+$(FMUS) &: $(STAMP) $(wildcard plant_fmu/src/*.c plant_fmu/src/*.h plant_fmu/*.py plant_fmu/external/*.py plant_fmu/ssp/*.py scenarios/ssp/*)
 	$(BIN)/cosim build-fmu
 
 fmus: $(FMUS)

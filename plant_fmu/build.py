@@ -108,7 +108,19 @@ def build_all(out_dir: Path = CHECKOUT_FMUS, force: bool = False) -> list[Path]:
 
     own = [build_fmu(spec, version, out_dir, force)
            for spec in ALL_PLANTS + SYSTEM_PARTS for version in spec.fmi_versions]
-    return own + build_external(out_dir, force)
+    built = own + build_external(out_dir, force)
+    if Path(out_dir).resolve() == CHECKOUT_FMUS.resolve():
+        built.append(build_geared_arm_ssp())
+    return built
+
+
+def build_geared_arm_ssp() -> Path:
+    """build/ssp/GearedArm.ssp: scenarios/ssp/GearedArm.ssd packed with its FMUs and its
+    parameter set, an SSP that stands alone (its FMUs are this checkout's, built above)."""
+    from plant_fmu.ssp.pack import pack_ssp
+
+    ssd = CHECKOUT_FMUS.parents[1] / "scenarios" / "ssp" / "GearedArm.ssd"
+    return pack_ssp(ssd, CHECKOUT_FMUS.parent / "ssp" / "GearedArm.ssp")
 
 
 def build_array_test_fmu(out_dir: Path, force: bool = False) -> Path:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path, PurePosixPath
 from typing import Any
 from urllib.parse import unquote, urlparse
@@ -359,7 +359,20 @@ def read_system(path: str | Path) -> SystemDescription:
         raise FMUError(f"{path}: SSP file not found")
     if path.suffix.lower() == ".ssp":
         folder = _open_archive(path)
-        root = _read_xml(folder / "SystemStructure.ssd", "SSD")
-        return _system(root, path, folder, inside=folder)
+        inside = f"{folder}/"
+
+        def named(text: str) -> str:  # a member as "archive.ssp:member", not the temporary copy
+            return text.replace(inside, f"{path}:")
+
+        try:
+            root = _read_xml(folder / "SystemStructure.ssd", "SSD")
+            system = _system(root, path, folder, inside=folder)
+        except FMUError as exc:
+            raise FMUError(named(str(exc))) from None
+        return replace(system, parameters=tuple(replace(v, origin=named(v.origin))
+                                                for v in system.parameters),
+                       components=tuple(replace(c, parameters=tuple(
+                           replace(v, origin=named(v.origin)) for v in c.parameters))
+                           for c in system.components))
     root = _read_xml(path, "SSD")
     return _system(root, path, path.parent, inside=None)

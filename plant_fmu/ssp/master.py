@@ -330,6 +330,10 @@ class SystemPlant:
     def plan(self) -> SystemPlan:
         return self._plan
 
+    def values(self) -> dict[str, Any]:
+        """The latest value of every output the master reads ("component.connector")."""
+        return dict(self._values)
+
     # ---------------------------------------------------------- FMU state
 
     def get_state(self) -> object:
