@@ -33,7 +33,7 @@ def scenario_arguments(p: argparse.ArgumentParser, seed: bool = True) -> None:
                    metavar="[N=]FILE.ssv",
                    help="set the plants' parameters from an SSV parameter set (SSP), every "
                         "follower's or follower N's: plants.[N|default].parameter_set "
-                        "(repeatable; the scenario's own parameters win)")
+                        "(repeatable; over the scenario file's own parameters)")
 
 
 def parameter_set_override(text: str) -> str:

@@ -6,8 +6,8 @@ from agents.divergence import Diverged
 from orchestrator.bus.truths import truth_message
 from orchestrator.scenario import Scenario
 from plant_fmu.adapter import FMUError, PlantOutputs
-from plant_fmu.plant import Plant, open_plant
 from plant_fmu.errors import NonFiniteOutput
+from plant_fmu.plant import Plant, open_plant
 
 
 class PlantFault(Exception):

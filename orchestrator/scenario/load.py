@@ -461,8 +461,11 @@ def load(
     path = resolve_path(name_or_path)
     source = str(path)
     data = merge(DEFAULTS, read_document(path) if document is None else document)
+    sets_given = set()  # the plants whose parameter set the command line gives: it wins
     for text in overrides or []:
         keys, value = parse_override(text)
+        if len(keys) == 3 and keys[0] == "plants" and keys[2] == "parameter_set":
+            sets_given.add(keys[1])
         patch: dict[str, Any] = {}
         cursor = patch
         for key in keys[:-1]:
@@ -483,7 +486,7 @@ def load(
         _apply_loss(source, data["links"], loss)
     graph = _build_graph(source, data["graph"])
     _check_values(source, data, graph)
-    _apply_parameter_sets(source, data["plants"], graph.followers)
+    _apply_parameter_sets(source, data["plants"], graph.followers, sets_given)
     folder = path.absolute().parent
     scenario = build_scenario(source, data, graph, _controller_factory(source, data["control"], folder),
                               folder)
@@ -494,10 +497,13 @@ def load(
     return scenario
 
 
-def _apply_parameter_sets(source: str, plants: dict[str, Any], followers: int) -> None:
-    """Each follower's `parameter_set` (an SSV file) read, once, into its `parameters`, below
-    the values the scenario writes itself, so the resolved scenario that every process and
-    the trace see holds the values themselves (and its digest covers them)."""
+def _apply_parameter_sets(source: str, plants: dict[str, Any], followers: int,
+                          given: set[str]) -> None:
+    """Each follower's `parameter_set` (an SSV file) read, once, into its `parameters`, so the
+    resolved scenario that every process and the trace see holds the values themselves (and
+    its digest covers them). A set the scenario file names lies below the `parameters` the
+    file writes; one the command line gives (``--parameters``, ``--set ...parameter_set=``,
+    for follower N or "default") lies above them, as every command-line value does."""
     from plant_fmu.errors import FMUError
     from plant_fmu.ssp.description import read_parameter_set
 
@@ -513,7 +519,9 @@ def _apply_parameter_sets(source: str, plants: dict[str, Any], followers: int) -
             except FMUError as exc:
                 raise ScenarioError(f"{source}: plants.{i}.parameter_set: {exc}") from None
         own = plants.setdefault(str(i), {})
-        own["parameters"] = {**sets[path], **entry["parameters"]}
+        wins = str(i) in given or ("default" in given and "parameter_set" not in own)
+        own["parameters"] = ({**entry["parameters"], **sets[path]} if wins
+                             else {**sets[path], **entry["parameters"]})
 
 
 def _controller_factory(source: str, control: dict[str, Any], folder: Path) -> Factory:

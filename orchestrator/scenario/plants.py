@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from orchestrator.errors import ScenarioError
-from orchestrator.scenario.model import Scenario
 import sys
 
+from orchestrator.errors import ScenarioError
+from orchestrator.scenario.model import Scenario
 from plant_fmu.adapter import FMUError
 from plant_fmu.plant import check_plant
 

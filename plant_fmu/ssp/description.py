@@ -117,6 +117,9 @@ def parse_xml(data: bytes, where: str) -> Any:
         root = etree.fromstring(data, parser)
     except etree.XMLSyntaxError as exc:
         raise FMUError(f"{where}: not well-formed XML ({' '.join(str(exc).split())})") from None
+    if root.getroottree().docinfo.doctype:
+        raise FMUError(f"{where}: has a document type declaration (<!DOCTYPE>); SSP files have "
+                       f"none, and entities are not expanded here")
     count = sum(1 for _ in root.iter())
     if count > MAX_ELEMENTS:
         raise FMUError(f"{where}: {count} XML elements, more than the {MAX_ELEMENTS} read here")
