@@ -27,7 +27,7 @@ def open_plant(fmu: str | Path, mapping: dict[str, Any], parameters: dict[str, A
         if structural_parameters:
             raise FMUError(f"{fmu}: structural_parameters are for one FMU; an SSP system's "
                            f"components take parameters as \"component.name\"")
-        return SystemPlant(fmu, mapping, parameters, algorithm=algorithm,
+        return SystemPlant(fmu, mapping, parameters, algorithm=algorithm, solver=solver,
                            instance_name=instance_name)
     return PlantFMU(fmu, mapping, parameters, structural_parameters, solver=solver,
                     instance_name=instance_name)
@@ -42,6 +42,6 @@ def check_plant(fmu: str | Path, mapping: dict[str, Any], parameters: dict[str, 
         if structural_parameters:
             raise FMUError(f"{fmu}: structural_parameters are for one FMU; an SSP system's "
                            f"components take parameters as \"component.name\"")
-        return plan_system(fmu, mapping, parameters, algorithm=algorithm).warnings
+        return plan_system(fmu, mapping, parameters, algorithm=algorithm, solver=solver).warnings
     check_fmu(fmu, mapping, parameters, structural_parameters, solver)
     return []

@@ -29,20 +29,24 @@ from pathlib import Path
 from typing import Any
 
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave
-from fmpy.fmi3 import FMU3Slave
+from fmpy.fmi2 import FMU2Model, FMU2Slave
+from fmpy.fmi3 import FMU3Model, FMU3Slave
 
 from plant_fmu.adapter import PlantOutputs, _drop_embedded_python_state, fmi2_callbacks
 from plant_fmu.archive import instance_folder, remove_instance
 from plant_fmu.errors import FMUError, NonFiniteOutput
+from plant_fmu.exchange import ExchangeStepper, SolverSettings
 from plant_fmu.ssp.system import ComponentPlan, Port, SystemPlan, plan_system
 
 
 class _Instance:
     """One component's FMU instance, driven through fmpy's FMI 2 / 3 co-simulation calls."""
 
-    def __init__(self, plan: ComponentPlan, system: Path, instance_name: str) -> None:
+    def __init__(self, plan: ComponentPlan, system: Path, instance_name: str,
+                 solver: SolverSettings) -> None:
         self.plan = plan
+        self._solver = solver
+        self._stepper: ExchangeStepper | None = None  # model exchange only
         self.name = plan.component.name
         self._where = f"{system}: component {self.name!r} ({plan.component.source})"
         self._fmi3 = plan.fmi_major == 3
@@ -50,7 +54,10 @@ class _Instance:
         self._folder = instance_folder(plan.component.fmu)
         self._fatal = False
         self.fmu: Any = None
-        cls = FMU3Slave if self._fmi3 else FMU2Slave
+        if plan.model_exchange:
+            cls = FMU3Model if self._fmi3 else FMU2Model
+        else:
+            cls = FMU3Slave if self._fmi3 else FMU2Slave
         md = plan.model_description
         try:
             self.fmu = cls(guid=md.guid, unzipDirectory=str(self._folder),
@@ -129,11 +136,27 @@ class _Instance:
                 startTime=start_time))
             self.call("entering initialization", self.fmu.enterInitializationMode)
 
-    def exit_initialization(self) -> None:
+    def exit_initialization(self, start_time: float) -> None:
         self.call("initialization", self.fmu.exitInitializationMode)
+        if self.plan.model_exchange:
+            self._stepper = self._exchange(lambda: ExchangeStepper(
+                self.fmu, self.plan.model_description, self._fmi3, self._solver, start_time),
+                "the initial event iteration")
+
+    def _exchange(self, call: Any, what: str) -> Any:
+        """A model-exchange call; fmpy's and CVode's failures become one FMUError line."""
+        try:
+            return call()
+        except FMUError as exc:
+            raise FMUError(f"{self._where}: {what}: {exc}") from None
+        except (FMICallException, RuntimeError) as exc:
+            raise self.fail(f"{what} failed", exc) from None
 
     def do_step(self, t: float, h: float) -> None:
-        if self._fmi3:
+        if self._stepper is not None:
+            stepper = self._stepper
+            self._exchange(lambda: stepper.advance(t, h), f"integrating over t={t!r}, h={h!r}")
+        elif self._fmi3:
             self.call(f"doStep at t={t!r}, h={h!r}", lambda: self.fmu.doStep(
                 currentCommunicationPoint=t, communicationStepSize=h))
         else:
@@ -187,8 +210,9 @@ class SystemPlant:
     def __init__(self, path: str | Path, mapping: dict[str, Any],
                  parameters: dict[str, Any] | None = None,
                  parameter_set: str | Path | None = None, algorithm: str = "gauss-seidel",
-                 instance_name: str = "plant", start_time: float = 0.0) -> None:
-        plan = plan_system(path, mapping, parameters, parameter_set, algorithm)
+                 solver: dict[str, Any] | None = None, instance_name: str = "plant",
+                 start_time: float = 0.0) -> None:
+        plan = plan_system(path, mapping, parameters, parameter_set, algorithm, solver)
         self._plan: SystemPlan = plan
         self._path = plan.system.path
         self._closed = False
@@ -201,7 +225,7 @@ class SystemPlant:
         try:
             for name in plan.order:
                 self._instances[name] = _Instance(plan.components[name], self._path,
-                                                  f"{instance_name}.{name}")
+                                                  f"{instance_name}.{name}", plan.solver)
             self._initialize(self._t)
             self._out = self._outputs()
         except BaseException:
@@ -280,7 +304,7 @@ class SystemPlant:
                     self._read_outputs(component)
                 self._set_inputs(name, None)
         for name in self._plan.order:
-            self._instances[name].exit_initialization()
+            self._instances[name].exit_initialization(start_time)
         for name in self._plan.order:
             self._read_outputs(name)
 

@@ -22,6 +22,7 @@ from typing import Any
 from fmpy.model_description import ModelDescription, ModelVariable
 
 from plant_fmu.errors import FMUError
+from plant_fmu.exchange import SolverSettings
 from plant_fmu.ssp.description import (
     Component,
     Connection,
@@ -79,6 +80,7 @@ class ComponentPlan:
     variables: dict[str, ModelVariable]
     fmi_major: int
     model_identifier: str
+    model_exchange: bool = False  # integrated by fmpy's solvers over each macro step
     parameters: list[tuple[ModelVariable, Any]] = field(default_factory=list)
 
 
@@ -94,6 +96,7 @@ class SystemPlan:
     torque_si: tuple[float, float]  # the map's own scale and offset of the torque
     warnings: list[str]
     parameter_origins: dict[str, str]  # "component.variable" -> where its value came from
+    solver: SolverSettings = SolverSettings()  # how model-exchange components are integrated
 
 
 def _fmi_major(md: ModelDescription) -> int:
@@ -102,10 +105,10 @@ def _fmi_major(md: ModelDescription) -> int:
 
 def _component_plan(component: Component, where: str) -> ComponentPlan:
     md = read_description(component.fmu)
-    if md.coSimulation is None:
-        raise FMUError(f"{where}: component {component.name!r}: {component.source} has no "
-                       f"co-simulation interface; the components of a plant's system step "
-                       f"themselves (co-simulation FMUs)")
+    interface = md.coSimulation or md.modelExchange
+    if interface is None:
+        raise FMUError(f"{where}: component {component.name!r}: {component.source} has neither "
+                       f"a co-simulation nor a model-exchange interface")
     variables = {v.name: v for v in md.modelVariables}
     for connector in component.connectors:
         variable = variables.get(connector.name)
@@ -120,8 +123,8 @@ def _component_plan(component: Component, where: str) -> ComponentPlan:
                            f"{variable.type}")
         if getattr(variable, "dimensions", None):
             raise FMUError(f"{here}: an array variable; a system's connectors are scalars")
-    return ComponentPlan(component, md, variables, _fmi_major(md),
-                         md.coSimulation.modelIdentifier)
+    return ComponentPlan(component, md, variables, _fmi_major(md), interface.modelIdentifier,
+                         model_exchange=md.coSimulation is None)
 
 
 def _port(system: SystemDescription, plans: dict[str, ComponentPlan], element: str | None,
@@ -379,7 +382,8 @@ def _mapping(system: SystemDescription, plans: dict[str, ComponentPlan], flows: 
 def plan_system(path: str | Path, mapping: dict[str, Any],
                 parameters: dict[str, Any] | None = None,
                 parameter_set: str | Path | None = None,
-                algorithm: str = "gauss-seidel") -> SystemPlan:
+                algorithm: str = "gauss-seidel",
+                solver: dict[str, Any] | None = None) -> SystemPlan:
     """Everything checked and resolved before a component is instantiated (one line each)."""
     if algorithm not in ALGORITHMS:
         raise FMUError(f"{path}: algorithm {algorithm!r} is not one of {', '.join(ALGORITHMS)}")
@@ -395,5 +399,6 @@ def plan_system(path: str | Path, mapping: dict[str, Any],
     origins = _parameter_values(system, plans, extra, dict(parameters or {}), warnings)
     torque, outputs, torque_si = _mapping(system, plans, flows, mapping)
     inner = tuple(f for f in flows if f.source.component and f.target.component)
+    settings = SolverSettings.from_table(str(system.path), solver)
     return SystemPlan(system, algorithm, plans, stepping_order(system, flows), inner, torque,
-                      outputs, torque_si, warnings, origins)
+                      outputs, torque_si, warnings, origins, settings)

@@ -331,3 +331,24 @@ def test_hostile_files_are_refused_in_one_line(tmp_path: Path, case: str, expect
         plan_system(path, MAP)
     message = str(caught.value)
     assert expected in message and "\n" not in message, message
+
+
+def test_fmi3_and_model_exchange_components_as_one_fmu_plants_are(tmp_path: Path) -> None:
+    """The geared arm with FMI 3.0 FMUs and the link model exchange only: integrated by the
+    same solver as a one-FMU PendulumME plant, so bit for bit that plant again."""
+    text = GEARED.read_text().replace("../../build/fmus/fmi2/Gear.fmu",
+                                      str(REPO / "build" / "fmus" / "fmi3" / "Gear.fmu"))
+    text = text.replace("../../build/fmus/fmi2/Pendulum.fmu",
+                        str(REPO / "build" / "fmus" / "fmi3" / "PendulumME.fmu"))
+    ssd = tmp_path / "GearedME.ssd"
+    ssd.write_text(text)
+    shutil.copy(GEARED.parent / "arm.ssv", tmp_path / "arm.ssv")
+    system = SystemPlant(ssd, ROLES)
+    assert [system.plan.components[n].model_exchange for n in system.plan.order] == [False, True]
+    arm = PlantFMU(REPO / "build" / "fmus" / "fmi3" / "PendulumME.fmu", ROLES, ONE_FMU_ARM)
+    try:
+        for k in range(200):
+            assert system.do_step(torque_at(k), H) == arm.do_step(torque_at(k), H), k
+    finally:
+        system.close()
+        arm.close()
