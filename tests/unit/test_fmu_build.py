@@ -17,7 +17,7 @@ from plant_fmu.build import build_all
 from tests.helpers.fmus import built_fmu_dir, fmu_dir, fmu_path  # noqa: F401
 
 ALL = [("Pendulum", 2), ("Pendulum", 3), ("FrictionPendulum", 2), ("FrictionPendulum", 3),
-       ("PendulumME", 2), ("PendulumME", 3), ("ArrayTest", 3)]
+       ("PendulumME", 2), ("PendulumME", 3), ("ArrayTest", 3), ("Gear", 2), ("Gear", 3)]
 PARAMS = {"J": ("kg.m2", 1.0), "damping": ("N.m.s/rad", 0.5), "m": ("kg", 1.0),
           "l": ("m", 1.0), "g": ("m/s2", 9.81), "q_start": ("rad", 0.0),
           "qd_start": ("rad/s", 0.0)}
@@ -33,8 +33,8 @@ def test_validate_fmu_reports_no_problems(name: str, version: int) -> None:
 def test_build_all_returns_every_path(fmu_dir: Path) -> None:  # noqa: F811
     paths = build_all(fmu_dir)
     assert sorted(p.relative_to(fmu_dir).as_posix() for p in paths) == [
-        "fmi2/FrictionPendulum.fmu", "fmi2/Pendulum.fmu", "fmi2/PendulumME.fmu",
-        "fmi3/FrictionPendulum.fmu", "fmi3/Pendulum.fmu", "fmi3/PendulumME.fmu",
+        "fmi2/FrictionPendulum.fmu", "fmi2/Gear.fmu", "fmi2/Pendulum.fmu", "fmi2/PendulumME.fmu",
+        "fmi3/FrictionPendulum.fmu", "fmi3/Gear.fmu", "fmi3/Pendulum.fmu", "fmi3/PendulumME.fmu",
         "pythonfmu/PyPendulum.fmu", "pythonfmu3/PyArmStop.fmu", "pythonfmu3/PyStateSpace.fmu"]
 
 
