@@ -10,7 +10,7 @@ FMUS := build/fmus/fmi2/Pendulum.fmu build/fmus/fmi3/Pendulum.fmu \
         build/fmus/pythonfmu/PyPendulum.fmu build/fmus/pythonfmu3/PyStateSpace.fmu \
         build/fmus/pythonfmu3/PyArmStop.fmu
 
-.PHONY: run test lint fmus reference paper soak bench starts clean
+.PHONY: run test lint fmus viewer reference paper soak bench starts clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -35,9 +35,27 @@ $(NODE_VALIDATOR):
 FOXGLOVE_SCHEMAS := build/foxglove-schemas/node_modules/@foxglove/schemas
 
 # Foxglove's published JSON Schemas, which tests/system/test_foxglove.py checks the trace's
-# well-known messages against
+# well-known messages against, and the version orchestrator/trace/foxglove_schemas.json was
+# taken from (scripts/foxglove_schemas.py)
 $(FOXGLOVE_SCHEMAS):
-	npm install --prefix build/foxglove-schemas --no-audit --no-fund @foxglove/schemas@2
+	npm install --prefix build/foxglove-schemas --no-audit --no-fund @foxglove/schemas@2.1.0
+
+VIEWER := build/viewer/node_modules/.cosim-installed
+CHROMIUM := /usr/bin/chromium
+
+# The viewer tests/system/test_viewer*.py open traces in: Foxglove Studio's open-source core (the
+# prebuilt web bundle of @foxglove/studio-base 1.48.0, its last MPL release) on the host page of
+# tests/helpers/viewer, in Debian's Chromium driven by playwright-core (no browser download)
+$(CHROMIUM):
+	if [ "$$(id -u)" = 0 ]; then SUDO=; else SUDO=sudo; fi; \
+	$$SUDO apt-get update && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y chromium
+
+$(VIEWER):
+	npm install --prefix build/viewer --no-audit --no-fund @foxglove/studio-base@1.48.0 \
+	    react@17.0.2 react-dom@17.0.2 playwright-core@1.66.1
+	touch $@
+
+viewer: $(CHROMIUM) $(VIEWER)
 
 # ruff, and the layer contracts of pyproject.toml (docs/ARCHITECTURE.md)
 lint: $(STAMP)
@@ -45,7 +63,7 @@ lint: $(STAMP)
 	$(BIN)/lint-imports --no-cache
 
 # tests/unit (pure functions, FMUs in-process) and tests/system (processes, the bus, traces)
-test: lint $(FMUS) $(NODE_VALIDATOR) $(FOXGLOVE_SCHEMAS)
+test: lint $(FMUS) $(NODE_VALIDATOR) $(FOXGLOVE_SCHEMAS) $(CHROMIUM) $(VIEWER)
 	$(BIN)/python -m pytest -q
 
 reference: $(FMUS)

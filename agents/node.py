@@ -65,8 +65,10 @@ class FollowerNode:
                 self.held_step[source] = held_input.used_step  # type: ignore[assignment]
             # the age of the value actually held: it differs from the model's once a source is lost
             held_step = self.held_step.get(source)
-            age = None if held_step is None else k - held_step
-            decisions.append({"from": source, "fate": fate, "age": age})
+            decision: dict[str, Any] = {"from": source, "fate": fate}
+            if held_step is not None:  # no value held from that source yet: no age (absent, not null)
+                decision["age"] = k - held_step
+            decisions.append(decision)
         observation = self._observation(k, t, own)
         try:
             control = self.controller.step(observation)

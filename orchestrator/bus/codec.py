@@ -61,3 +61,23 @@ def clock_message(payload: bytes) -> dict[str, Any] | None:
     if message is None or not _step(message.get("step")) or not _number(message.get("t")):
         return None
     return message
+
+
+def published_counts(counts: dict[str, int]) -> list[dict[str, Any]]:
+    """A process's per-topic totals as the `count` message carries them (a map is an array of
+    records in the trace contract, orchestrator/trace/contract.py), in topic order."""
+    return [{"topic": topic, "count": n} for topic, n in sorted(counts.items())]
+
+
+def counts_of(message: dict[str, Any]) -> dict[str, int] | None:
+    """topic -> total of a `count` message; None if its `counts` is not the contract's array."""
+    counts = message.get("counts")
+    if not isinstance(counts, list):
+        return None
+    out: dict[str, int] = {}
+    for record in counts:
+        if not (isinstance(record, dict) and isinstance(record.get("topic"), str)
+                and type(record.get("count")) is int):
+            return None
+        out[record["topic"]] = record["count"]
+    return out

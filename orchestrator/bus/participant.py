@@ -12,7 +12,7 @@ from typing import Any
 
 import zenoh
 
-from orchestrator.bus.codec import decode, encode
+from orchestrator.bus.codec import decode, encode, published_counts
 from orchestrator.bus.faults import fault_plan
 from orchestrator.bus.mailbox import Inbox, Outbox, Received
 from orchestrator.bus.session import open_session
@@ -163,9 +163,10 @@ class Participant:
 
     def event(self, level: str, kind: str, message: str, step: int | None = None,
               t: float | None = None, **extra: Any) -> None:
+        # an event between steps has no t and no step (absent, not null: docs/TRACES.md)
+        when = {name: value for name, value in (("t", t), ("step", step)) if value is not None}
         self.outbox.put(self.topics.events(self.name), encode(
-            {"t": t, "step": step, "level": level, "source": self.name, "kind": kind,
-             "message": message, **extra}))
+            {**when, "level": level, "source": self.name, "kind": kind, "message": message, **extra}))
 
     def is_end(self, received: Received) -> dict[str, Any] | None:
         """The orchestrator's end-of-run event, if this sample is it."""
@@ -215,7 +216,7 @@ class Participant:
             recorder_tokens = self.session.liveliness().declare_subscriber(
                 self.topics.alive_of("recorder"), zenoh.handlers.FifoChannel(64))
         counts = encode(
-            {"process": self.name, "counts": dict(self.outbox.counts),
+            {"process": self.name, "counts": published_counts(self.outbox.counts),
              # samples still parked were never vouched for by any participant: rejected too
              "rejected": self.rejected + self._n_parked,
              **self.identity, "ended": time.time(), "rss_end_kb": rss_kb(),

@@ -24,7 +24,7 @@ from typing import Any
 
 import zenoh
 
-from orchestrator.bus.codec import decode
+from orchestrator.bus.codec import counts_of, decode
 from orchestrator.bus.handshake import Handshake
 from orchestrator.bus.mailbox import Received
 from orchestrator.bus.participant import Participant, rss_kb
@@ -97,8 +97,7 @@ class Recorder:
         foreign = (owner is not None and owner != sender) or is_viewer_topic(key)
         message = None if foreign else decode(payload)
         if message is not None and self.me.topics.is_count(key):
-            if isinstance(message.get("counts"), dict):
-                counts = message["counts"]
+            if (counts := counts_of(message)) is not None:
                 self.published[sender] = {t: n for t, n in counts.items() if "/count/" not in t}
                 self.participants[sender] = {k: v for k, v in message.items() if k != "counts"}
                 self.me.acknowledge_counts(sender)

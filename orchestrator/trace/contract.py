@@ -9,7 +9,10 @@ by the key's owner are written on a channel of their own whose metadata holds
 
 from __future__ import annotations
 
+import functools
+import json
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from mcap.writer import IndexType
@@ -39,14 +42,30 @@ def _schema(title: str, properties: dict[str, Any], required: list[str]) -> dict
 
 STEP_FIELDS = {"step": INTEGER, "t": NUMBER}
 STATE = {**STEP_FIELDS, "q": NUMBER, "qd": NUMBER}
+STRING = {"type": "string"}
+# What viewers' JSON-Schema decoders accept (Foxglove's builds its message types from the
+# schema and refuses anything else): a type on every field, one type (no unions: a value
+# that may be missing is an absent field), objects with their properties (a map is an
+# array of records). tests/unit/test_contract.py checks every schema here keeps to it.
 LINK_DECISION = {
     "type": "object",
     "properties": {
         "from": INTEGER,
-        "fate": {"enum": ["delivered", "delayed", "dropped"]},
-        "age": {"type": ["integer", "null"]},
+        "fate": {"type": "string", "enum": ["delivered", "delayed", "dropped"]},
+        # steps since the value used was sent; absent while the receiver holds none from that source
+        "age": INTEGER,
     },
-    "required": ["from", "fate", "age"],
+    "required": ["from", "fate"],
+}
+PUBLISHED = {  # one topic's total in a process's publish counts
+    "type": "object",
+    "properties": {"topic": STRING, "count": INTEGER},
+    "required": ["topic", "count"],
+}
+SCHEDULER = {
+    "type": "object",
+    "properties": {"policy": STRING, "priority": INTEGER, "cpus": {"type": "array", "items": INTEGER}},
+    "required": ["policy", "priority", "cpus"],
 }
 
 # kind -> (schema name, JSON schema)
@@ -83,33 +102,41 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
         "cosim.Event",
         _schema(
             "Fault or lifecycle event",
-            # t and step are null for an event between steps (an agent's fault, say)
-            {"t": {"type": ["number", "null"]}, "step": {"type": ["integer", "null"]},
-             "level": {"type": "string"},
-             "source": {"type": "string"}, "kind": {"type": "string"},
-             "message": {"type": "string"}},
+            # t and step are absent for an event between steps (an agent lost before step 0, say)
+            {**STEP_FIELDS, "level": STRING, "source": STRING, "kind": STRING, "message": STRING},
             ["level", "source", "kind", "message"],
         ),
     ),
     "count": (
         "cosim.PublishCount",
-        _schema("Messages a process published, per topic",
-                {"process": {"type": "string"}, "counts": {"type": "object"}},
+        _schema("Messages a process published, per topic, and who the process was",
+                {"process": STRING, "counts": {"type": "array", "items": PUBLISHED},
+                 "rejected": INTEGER, "name": STRING, "pid": INTEGER, "host": STRING,
+                 "argv": {"type": "array", "items": STRING}, "started": NUMBER,
+                 "ended": NUMBER, "rss_start_kb": INTEGER, "rss_end_kb": INTEGER, "cpu_s": NUMBER,
+                 "scheduler": SCHEDULER},
                 ["process", "counts"]),
     ),
 }
 
 
+_FOXGLOVE_FILE = Path(__file__).with_name("foxglove_schemas.json")
+
+
+@functools.cache
+def _foxglove_schemas() -> dict[str, dict[str, Any]]:
+    return json.loads(_FOXGLOVE_FILE.read_text())["schemas"]
+
 
 def foxglove_schema(name: str) -> dict[str, Any]:
-    """The schema a trace carries for one of Foxglove's well-known messages (`viz/*` topics).
+    """Foxglove's published JSON Schema of one of its well-known messages (`viz/*` topics).
 
-    Foxglove recognises these by name; the messages follow the JSON form of its
-    published schemas, which tests/system/test_foxglove.py checks them against
-    (the `@foxglove/schemas` package), so no copy of them is kept here.
+    From `foxglove_schemas.json`, which scripts/foxglove_schemas.py writes from the
+    `@foxglove/schemas` npm package (no Python package ships the JSON Schemas;
+    foxglove-sdk has only their Protobuf form) and tests/system/test_foxglove.py checks
+    against that package, so a trace carries the schemas Foxglove itself publishes.
     """
-    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": name, "type": "object",
-            "$comment": "a well-known Foxglove schema, recognised by name"}
+    return _foxglove_schemas()[name]
 
 
 FOREIGN = "cosim.foreign"  # channel metadata key: messages on this channel were not sent by its owner

@@ -2,9 +2,11 @@
 
 Each table has `t` first, then `node` where the topic names one, then one
 column per field: arrays as W_1..W_n, link decisions as link_<from>_fate /
-link_<from>_age. Rows are streamed to disk as they are read; a column first
-seen late (another node's in-neighbour) is added at the end and earlier rows
-are padded with empty cells when the file is closed.
+link_<from>_age (empty while the receiver holds no value from that source), and a
+process's publish counts as one JSON cell (topic -> messages). Rows are
+streamed to disk as they are read; a column first seen late (another node's
+in-neighbour) is added at the end and earlier rows are padded with empty cells
+when the file is closed.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from operator import itemgetter
 from pathlib import Path
 from typing import IO, Any
 
-from orchestrator.bus.codec import decode
+from orchestrator.bus.codec import counts_of, decode
 from orchestrator.bus.topics import is_viewer_topic, parse_topic, topic_kind
 from orchestrator.trace.reader import TraceContents, iter_records
 
@@ -28,7 +30,9 @@ TABLE_NAMES = {"event": "events", "count": "counts"}
 def flatten(message: dict[str, Any]) -> Iterator[tuple[str, Any]]:
     """(column, scalar) pairs of one message, in field order."""
     for key, value in message.items():
-        if isinstance(value, list):
+        if key == "counts" and isinstance(value, list) and (totals := counts_of(message)) is not None:
+            yield key, json.dumps(totals, sort_keys=True)  # one cell: topic -> messages published
+        elif isinstance(value, list):
             for i, item in enumerate(value, 1):
                 if isinstance(item, dict) and "from" in item:
                     source = item["from"]
@@ -131,6 +135,11 @@ class CsvTable:
         if plan is None:
             plan = self._plans[topic] = _Plan(message)
         values = plan.values(message) if plan.valid else None
+        if values is None:
+            # a message of another shape (a link's age appears once a value from it is held):
+            # learn the plan anew from it, so that the messages after it take the fast path
+            plan = self._plans[topic] = _Plan(message)
+            values = plan.values(message) if plan.valid else None
         if values is None:
             row = self._generic_row(node, message)
         else:

@@ -264,7 +264,7 @@ class SyncMetrics:
             if stats is None:  # first sight of the edge: one LinkStats per edge name
                 stats = self.links.setdefault(f"{source}->{node}", LinkStats())
                 self._link_of[(source, node)] = stats
-            stats.record(decision["fate"], decision["age"])
+            stats.record(decision["fate"], decision.get("age"))
 
     def result(self, metadata: dict[str, Any], cut_short: bool = False) -> dict[str, Any]:
         """The metrics of everything added; ``metadata`` (the trace's) gives the window if

@@ -60,7 +60,7 @@ def test_agent_killed_with_policy_continues(tmp_path: Path, fmus: Path, policy: 
     controls = [m for topic, m in iter_messages(tmp_path / "run" / "trace.mcap", TraceContents())
                 if topic.endswith("/agent/3/control")]
     # agent 3 receives from agent 2: after the loss it holds 2's last state, so that link's age grows
-    ages = [d["age"] for m in controls for d in m["links"] if d["from"] == 2]
+    ages = [d["age"] for m in controls for d in m["links"] if d["from"] == 2 and "age" in d]
     assert ages[-1] > 1000
     assert_all_gone(pids, within=1.0)
 

@@ -37,6 +37,23 @@ def foxglove_schemas() -> dict[str, Any]:
     return {schema["title"]: schema for schema in json.loads(dump.stdout).values()}
 
 
+def test_the_trace_carries_foxglove_s_published_schemas(reference: Path,
+                                                     foxglove_schemas: dict[str, Any]) -> None:
+    """issue 28: the well-known channels carried a stub ("recognised by name", no properties)
+    that Foxglove's JSON-Schema decoder refused; now each carries the published schema."""
+    bundled = json.loads((REPO / "orchestrator" / "trace" / "foxglove_schemas.json").read_text())
+    package = json.loads((SCHEMAS_DIR / "node_modules" / "@foxglove" / "schemas" / "package.json"
+                          ).read_text())
+    assert bundled["package"] == f"@foxglove/schemas@{package['version']}"
+    assert bundled["schemas"] == {name: foxglove_schemas[name] for name in bundled["schemas"]}
+    with open(reference, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    assert summary is not None
+    carried = {s.name: json.loads(s.data) for s in summary.schemas.values() if s.name.startswith("foxglove.")}
+    assert carried == {name: foxglove_schemas[name]
+                       for name in ("foxglove.SceneUpdate", "foxglove.FrameTransforms", "foxglove.Log")}
+
+
 def messages(trace: Path) -> dict[str, list[tuple[str, Any, Any]]]:
     """topic -> [(schema name, decoded message, the MCAP message)] of every message."""
     out: dict[str, list[tuple[str, Any, Any]]] = {}
