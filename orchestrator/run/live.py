@@ -26,10 +26,31 @@ from orchestrator.bus.truths import expand_truths
 from orchestrator.run.live_relay import SubprotocolRelay
 from orchestrator.scenario import Scenario
 from orchestrator.trace.contract import SCHEMAS, foxglove_schema
-from orchestrator.trace.viewer import FOXGLOVE_SCHEMAS, ViewerChannels
+from orchestrator.trace.viewer import FOXGLOVE_SCHEMAS, LOG, ViewerChannels
 from orchestrator.trace.writer import SimulatedTime
 
 DEFAULT_LIVE_PORT = 8765
+KEPT_LOG_LINES = 1000  # the Log panel's lines kept for a viewer that connects late (the first ones)
+REPLAY = ("", b"")  # queued by a viewer's subscription to viz/log: send it the lines so far
+
+
+class _LogSubscribers:
+    """foxglove-sdk's ServerListener: who watches viz/log. The protocol has no history, so a
+    viewer that connects after step 0 would never see the run's start line: the first
+    subscriber gets the lines so far (only when no other viewer watches, who has them)."""
+
+    def __init__(self, topic: str, put: Any) -> None:
+        self.topic, self.put, self.clients = topic, put, set()
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        if channel.topic == self.topic:
+            self.clients.add(client.id)
+            if len(self.clients) == 1:
+                self.put(REPLAY)  # never block in the SDK's thread: the forwarder sends them
+
+    def on_unsubscribe(self, client: Any, channel: Any) -> None:
+        if channel.topic == self.topic:
+            self.clients.discard(client.id)
 
 
 class LiveView:
@@ -38,9 +59,13 @@ class LiveView:
         import foxglove  # optional dependency: only --live needs it
 
         self._foxglove = foxglove
+        self._queue: queue.SimpleQueue[tuple[str, bytes] | None] = queue.SimpleQueue()
+        put = self._queue.put
+        self._log_lines: list[tuple[dict[str, Any], int]] = []
         # the SDK's server on a private port; the user's port is the relay's (live_relay.py says why)
         self.server = foxglove.start_server(name=f"cosim {topics.run_id}", host="127.0.0.1",
-                                            port=free_loopback_port())
+                                            port=free_loopback_port(),
+                                            server_listener=_LogSubscribers(topics.viewer(LOG), put))
         try:
             self.relay = SubprotocolRelay("127.0.0.1", port, self.server.port)
         except OSError:
@@ -51,8 +76,8 @@ class LiveView:
         self.topics = topics
         self.timeline = SimulatedTime(scenario)
         self.viewer = ViewerChannels(scenario, topics.run_id)
-        self._queue: queue.SimpleQueue[tuple[str, bytes] | None] = queue.SimpleQueue()
-        put = self._queue.put
+        # the Log panel's first line, as a trace's: which run, in which mode, for how long
+        self._log_viewer(*self.viewer.started({"run_id": topics.run_id, "mode": "distributed"}, 0))
 
         def on_sample(sample: zenoh.Sample) -> None:
             put((str(sample.key_expr), sample.payload.to_bytes()))
@@ -77,6 +102,11 @@ class LiveView:
     def _forward(self) -> None:
         while (item := self._queue.get()) is not None:
             topic, payload = item
+            if item == REPLAY:
+                channel = self._channel(self.topics.viewer(LOG), FOXGLOVE_SCHEMAS[LOG])
+                for message, ns in self._log_lines:
+                    channel.log(encode(message), log_time=ns)
+                continue
             if is_viewer_topic(topic) or is_wake_key(topic):
                 continue  # the viewer's channels are ours; a wake-up is the recorder's own
             decoded = decode(payload)
@@ -90,6 +120,8 @@ class LiveView:
             self._log_viewer(name, derived, at)
 
     def _log_viewer(self, name: str, message: dict[str, Any], ns: int) -> None:
+        if name == LOG and len(self._log_lines) < KEPT_LOG_LINES:
+            self._log_lines.append((message, ns))
         self._channel(self.topics.viewer(name), FOXGLOVE_SCHEMAS[name]).log(encode(message), log_time=ns)
 
     def close(self) -> None:

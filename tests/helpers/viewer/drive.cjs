@@ -1,0 +1,108 @@
+// Drives the viewer in Debian's Chromium through playwright-core, for tests/helpers/viewer:
+// one browser for the whole test session, one page at a time. Commands come as JSON lines on
+// stdin, each answered by one JSON line on stdout:
+//   {"cmd": "open", "url": U}              the page at U (the host page with a deep link)
+//   {"cmd": "observe", "dir": D, "tag": T} what a person sees: the problem list, the topics,
+//                                          each panel's id, title, text and screenshot (D/T-*.png)
+//   {"cmd": "quit"}
+// The page's console errors and failed requests come back with each observation.
+"use strict";
+
+const path = require("path");
+const readline = require("readline");
+
+const [modules, executable] = process.argv.slice(2);
+const { chromium } = require(path.join(modules, "playwright-core"));
+
+const VIEWPORT = { width: 1600, height: 1000 };
+let browser;
+let page;
+let consoleErrors = [];
+
+async function open(url) {
+  if (page) { await page.close(); }
+  consoleErrors = [];
+  page = await browser.newPage({ viewport: VIEWPORT });
+  page.setDefaultTimeout(60000);  // a click waits while the page is busy loading a trace
+  page.on("console", (m) => { if (m.type() === "error") { consoleErrors.push(m.text().slice(0, 500)); } });
+  page.on("pageerror", (e) => consoleErrors.push(`page error: ${String(e).slice(0, 500)}`));
+  // the 56 MB bundle takes long to parse on a loaded machine: `observe` polls for what shows
+  await page.goto(url, { waitUntil: "commit", timeout: 120000 });
+  return {};
+}
+
+async function problems() {
+  // the data source sidebar's "Problems" tab: its list, or its "No problems found"
+  const tab = page.getByRole("tab", { name: /^Problems/ });
+  if ((await tab.count()) === 0) { return null; }
+  await tab.first().click();
+  const list = await page.locator("li").allInnerTexts();
+  const none = await page.getByText("No problems found").count();
+  return none > 0 ? [] : list.map((t) => t.trim()).filter((t) => t.length > 0);
+}
+
+async function topics() {
+  const tab = page.getByRole("tab", { name: /^Topics/ });
+  if ((await tab.count()) === 0) { return []; }
+  await tab.first().click();
+  const text = await page.locator("body").innerText();
+  return [...new Set(text.match(/cosim\/[A-Za-z0-9_.\-]+\/[A-Za-z0-9_/\-]+/g) ?? [])];
+}
+
+async function observe(dir, tag) {
+  const found = { problems: await problems(), topics: await topics(), panels: [] };
+  const containers = page.locator('[data-testid^="panel-mouseenter-container "]');
+  const n = await containers.count();
+  for (let i = 0; i < n; i += 1) {
+    const panel = containers.nth(i);
+    const id = (await panel.getAttribute("data-testid")).replace("panel-mouseenter-container ", "");
+    const box = await panel.boundingBox();
+    if (!box || box.width < 2 || box.height < 2) { continue; }
+    const shot = path.join(dir, `${tag}-${id.replace(/[^A-Za-z0-9_-]/g, "_")}.png`);
+    await panel.screenshot({ path: shot });
+    // boxes (relative to the panel) of what is drawn over a plot and is not a curve: the legend
+    const legends = [];
+    for (const item of await panel.locator("button, [class*='legend' i]").all()) {
+      const b = await item.boundingBox();
+      if (b) { legends.push([b.x - box.x, b.y - box.y, b.width, b.height]); }
+    }
+    found.panels.push({ id, text: await panel.innerText(), shot, size: [box.width, box.height], legends });
+  }
+  found.errors = consoleErrors.slice(0, 50);
+  return found;
+}
+
+async function handle(command) {
+  switch (command.cmd) {
+    case "open": return open(command.url);
+    case "observe": return observe(command.dir, command.tag);
+    case "quit": await browser.close(); process.exit(0); break;
+    default: throw new Error(`unknown command ${command.cmd}`);
+  }
+  return {};
+}
+
+async function main() {
+  browser = await chromium.launch({
+    executablePath: executable,
+    // software WebGL for the 3D panel: the machines have no GPU
+    args: ["--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"],
+  });
+  process.stdout.write(JSON.stringify({ ready: browser.version() }) + "\n");
+  const lines = readline.createInterface({ input: process.stdin });
+  for await (const line of lines) {
+    let answer;
+    try {
+      answer = { ok: true, ...(await handle(JSON.parse(line))) };
+    } catch (error) {
+      answer = { ok: false, error: String(error && error.stack ? error.stack : error).slice(0, 2000) };
+    }
+    process.stdout.write(JSON.stringify(answer) + "\n");
+  }
+  await browser.close();
+}
+
+main().catch((error) => {
+  process.stdout.write(JSON.stringify({ ok: false, error: String(error) }) + "\n");
+  process.exit(1);
+});
