@@ -80,7 +80,9 @@ def three_d_panel(topics: Topics) -> dict[str, Any]:
                         "fovy": 45.0, "near": 0.01, "far": 5000.0},
         "topics": {topics.viewer(SCENE): {"visible": True}, topics.viewer(TRANSFORMS): {"visible": True}},
         "transforms": {}, "layers": {"grid": {"layerId": "foxglove.Grid", "visible": True,
-                                              "frameId": WORLD, "size": 10, "divisions": 10}},
+                                              "frameId": WORLD, "size": 10, "divisions": 10,
+                                              # grey: the viewer's default blue is near the arms'
+                                              "color": "#808080"}},
     }
 
 

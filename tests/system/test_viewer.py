@@ -59,7 +59,7 @@ def curves_missing(view: View) -> list[str]:
 
 
 def arm_pixels(view: View) -> int:
-    return colour_pixels(view.panel("3D!").shot, ARM_RGB, 40)  # type: ignore[arg-type]
+    return colour_pixels(view.panel("3D!").shot, ARM_RGB, 25)  # type: ignore[arg-type]
 
 
 def loaded(view: View) -> bool:
