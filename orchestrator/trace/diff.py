@@ -3,7 +3,11 @@
 Messages are matched per topic (without the `cosim/<run>/` prefix) and step,
 and compared by their JSON content; log and publish times are ignored, and so
 are the bookkeeping topics (publish counts, lifecycle events), the viewer's
-channels (`viz/*`, made from the other messages) and metadata records.
+log (`viz/log`: the run's mode and its lifecycle events) and metadata records.
+The viewer's scene and frames (`viz/scene`, `viz/tf`) are compared like the
+rest, matched by the step of their log time (each is made from one step's
+messages, `orchestrator.trace.viewer`), so a run that draws something else
+than its reference is not called identical.
 """
 
 from __future__ import annotations
@@ -22,8 +26,9 @@ from orchestrator.trace.export import flatten
 from orchestrator.trace.reader import TraceContents, iter_records
 
 IGNORED_KINDS = ("count", "event")
+IGNORED_VIEWER = "/viz/log"
 IGNORED = ["cosim/<run>/count/* (publish counts)", "cosim/<run>/events/* (lifecycle events)",
-           "cosim/<run>/viz/* (the viewer's channels, made from the others)",
+           "cosim/<run>/viz/log (the viewer's log: the run's mode and lifecycle events)",
            "metadata records (run, participants, versions, recording, end, ...)",
            "log and publish times"]
 
@@ -59,15 +64,27 @@ class Difference:
         }
 
 
+def viewer_step(log_ns: int, contents: TraceContents) -> int | str:
+    """The step of a viewer's frame, from its log time (the simulated time of its step) and
+    the step length in the trace's "run" record; without that record, the log time itself."""
+    run = contents.metadata.get("run")
+    h = run.get("step") if isinstance(run, dict) else None
+    if isinstance(h, int | float) and not isinstance(h, bool) and h > 0:
+        return round(log_ns / (h * 1e9))
+    return f"{log_ns} ns"
+
+
 def _keyed(path: Path, contents: TraceContents) -> Iterator[tuple[tuple[str, Any], Any]]:
     for topic, record in iter_records(path, contents):
         ref = parse_topic(topic)
-        if (ref is not None and ref.kind in IGNORED_KINDS) or is_viewer_topic(topic):
+        viewer = is_viewer_topic(topic)
+        if (ref is not None and ref.kind in IGNORED_KINDS) or (viewer and topic.endswith(IGNORED_VIEWER)):
             continue
         message = decode(record.data)
         if message is None:
             continue
-        yield (short_topic(topic), message.get("step")), message
+        step = viewer_step(record.log_time, contents) if viewer else message.get("step")
+        yield (short_topic(topic), step), message
 
 
 def diff_traces(a: Path, b: Path) -> Difference:

@@ -23,7 +23,7 @@ the JSON form of Foxglove's schemas (times as {sec, nsec}).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from agents.links import LEADER
@@ -46,6 +46,9 @@ GHOST_COLOUR = (0.8, 0.8, 0.8, 0.35)
 LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}  # foxglove.LogLevel
 FOREIGN_LOGGED = 20  # foreign messages logged one by one; after that every 1000th
 JOINT_HEIGHT = 1.5  # [m] the joints hang this high above the ground plane
+# how far behind the clock, beyond the links' longest delay, a frame still waits for a message
+# of its step: a distributed run's recorder hears each process on its own path (frame_window)
+FRAME_WAIT_STEPS = 2000
 
 
 @dataclass(frozen=True)
@@ -175,12 +178,44 @@ def viewer_every(scenario: Scenario) -> int:
     return max(1, round(1.0 / (rate * scenario.h)))
 
 
-class ViewerChannels:
-    """Fed every recorded message in order; answers with the viewer's messages ``(name, message, ns)``.
+@dataclass
+class StepInputs:
+    """What the frame of one step is made of: that step's messages, whatever order they came in."""
 
-    The scene of step k is made when the clock of a later step arrives (the
-    lockstep sends it only once every control of step k is in) or at the end,
-    from the last state of each arm and the link fates of step k.
+    ns: int  # the step's simulated time, the frame's log time and stamp
+    q: dict[int, float] = field(default_factory=dict)  # node (0: the leader) -> q at this step
+    fates: dict[int, dict[int, str]] = field(default_factory=dict)  # receiver -> source -> fate
+
+    def complete(self, nodes: set[int], controls: set[int]) -> bool:
+        return self.q.keys() >= nodes and self.fates.keys() >= controls
+
+
+def frame_window(scenario: Scenario) -> int:
+    """Steps a frame waits for its last message once the clock has moved past it.
+
+    The lockstep waits for every control of step k before the clock of k + 1,
+    but the leader is not waited for: its state of step k is needed only by the
+    pinned agents, d + jitter steps later (d the pinning link's delay), so it
+    may come that much after the clock; and the recorder hears each process on
+    its own path. A message that has not come by then never will (a lost
+    process, a recording that is not complete): the frame is made without it.
+    """
+    longest = max((spec.delay + spec.jitter for spec in scenario.links.values()), default=0)
+    return longest + FRAME_WAIT_STEPS
+
+
+class ViewerChannels:
+    """Fed every recorded message; answers with the viewer's messages ``(name, message, ns)``.
+
+    The scene and frames of step k are made from step k's messages alone, by
+    step and not in the order they arrived (a distributed run's recorder hears
+    each process on its own path, so the leader's state of step k may come
+    after the clock of k + 1, or before the clock of k): its plant states, the
+    leader's state and the link fates of its controls. A frame is made once all
+    of them are in (an agent the orchestrator declared lost is not waited for),
+    in step order, or once the clock is `frame_window` steps past it, or at the
+    end; an arm whose state of step k never came stays where the previous frame
+    drew it. So a distributed run draws what `cosim reference` draws.
     """
 
     def __init__(self, scenario: Scenario, run_id: str) -> None:
@@ -190,9 +225,13 @@ class ViewerChannels:
         self.pinning = {i: scenario.graph.pinning_gain(i) for i in scenario.followers
                         if scenario.graph.pinning_gain(i)}
         self.edges = [(j, i) for j, i, _w in scenario.graph.edges]
-        self.q: dict[int, float] = {}
-        self.fates: dict[int, dict[int, str]] = {}  # receiver -> source -> fate, of the pending step
-        self.pending: tuple[int, int] | None = None  # (step, ns) of the scene still to make
+        self.q: dict[int, float] = {}  # node -> q as the last frame made drew it
+        self.frames: dict[int, StepInputs] = {}  # step -> its inputs so far, of frames not yet made
+        self.made = -1  # the step of the last frame made: anything of it or before comes too late
+        self.clock = -1  # the latest clock step seen
+        self.window = frame_window(scenario)
+        self.nodes = set(self.arms)
+        self.controllers = set(scenario.followers)  # those whose controls a frame waits for
         self.foreign = 0
         self.steps, self.h = scenario.steps, scenario.h
         self.last_step = -1  # the latest step of a message seen: how far the run got
@@ -226,6 +265,8 @@ class ViewerChannels:
             return []
         out: list[tuple[str, dict, int]] = []
         step = message.get("step")
+        if isinstance(step, bool):
+            step = None
         if isinstance(step, int) and ref.kind != "event" and step > self.last_step:
             self.last_step = step
         if ref.kind == "event":
@@ -234,21 +275,43 @@ class ViewerChannels:
                 self.end = message
             elif message.get("level") == "error" and self.first_error is None:
                 self.first_error = f"{message.get('source')}: {message.get('message')}"
+            if (message.get("kind") == "agent_lost" and message.get("source") == "orchestrator"
+                    and isinstance(agent := message.get("agent"), int)):
+                self.controllers.discard(agent)  # no frame waits for its controls any more
+                out += self._make_ready()
         elif ref.kind == "count" and isinstance(rejected := message.get("rejected"), int) and rejected:
             out.append((LOG, log_message(ns, "warning", str(ref.process),
                                          f"rejected: {rejected} messages it could not use"), ns))
-        elif not self.every or not isinstance(step, int):
-            return out
-        elif ref.kind == "clock":
-            if self.pending is not None and step > self.pending[0]:
-                out += self.flush()
-            if step % self.every == 0:
-                self.pending, self.fates = (step, ns), {}
-        elif self.pending is not None and step == self.pending[0]:
-            if ref.kind in ("plant_state", "leader_state") and isinstance(message.get("q"), float | int):
-                self.q[LEADER if ref.node is None else ref.node] = float(message["q"])
-            elif ref.kind == "agent_control" and ref.node is not None:
-                self.fates[ref.node] = link_fates(message.get("links"))
+        elif self.every and isinstance(step, int):
+            if ref.kind == "clock" and step > self.clock:
+                self.clock = step
+            self._note(ref.kind, ref.node, step, message, ns)
+            out += self._make_ready()
+        return out
+
+    def _note(self, kind: str, node: int | None, step: int, message: dict[str, Any], ns: int) -> None:
+        """Keep what step ``step``'s frame needs of one message (a frame step's, not too late,
+        and not further ahead of the clock than a frame waits: a bogus step holds no memory)."""
+        if (step % self.every or step <= self.made or step >= self.steps
+                or step > self.clock + self.window):
+            return
+        inputs = self.frames.get(step)
+        if inputs is None:
+            inputs = self.frames[step] = StepInputs(ns)
+        if kind in ("plant_state", "leader_state") and isinstance(message.get("q"), float | int):
+            inputs.q[LEADER if node is None else node] = float(message["q"])
+        elif kind == "agent_control" and node is not None:
+            inputs.fates[node] = link_fates(message.get("links"))
+
+    def _make_ready(self) -> list[tuple[str, dict, int]]:
+        """The frames whose inputs are all in, or that waited long enough, oldest first."""
+        out: list[tuple[str, dict, int]] = []
+        while self.frames:
+            step = min(self.frames)
+            inputs = self.frames[step]
+            if not (inputs.complete(self.nodes, self.controllers) or self.clock - step > self.window):
+                break
+            out += self._make(step)
         return out
 
     def on_foreign(self, topic: str, ns: int) -> list[tuple[str, dict, int]]:
@@ -261,18 +324,26 @@ class ViewerChannels:
                                   f"owner, recorded apart ({self.foreign} so far)"), ns)]
 
     def flush(self) -> list[tuple[str, dict, int]]:
-        """The scene and frames of the pending step, if any."""
-        if self.pending is None:
-            return []
-        _step, ns = self.pending
-        self.pending = None
+        """At the end: the scene and frames of every step still waiting, in step order."""
+        out: list[tuple[str, dict, int]] = []
+        for step in sorted(self.frames):
+            out += self._make(step)
+        return out
+
+    def _make(self, step: int) -> list[tuple[str, dict, int]]:
+        """The scene and frames of ``step``, from its inputs (and where the last frame left
+        an arm whose state of this step never came)."""
+        inputs = self.frames.pop(step)
+        self.made = step
+        self.q.update(inputs.q)
+        ns, fates = inputs.ns, inputs.fates
         shown = [i for i in self.arms if i in self.q]
         transforms = {"transforms": [arm_transform(self.arms[i], self.q[i], ns) for i in shown]}
         entities = [arm_entity(self.arms[i], "leader" if i == LEADER else str(i),
                                GHOST_COLOUR if i == LEADER else ARM_COLOUR, ns) for i in shown]
-        arrows = [link_arrow(self.arms[j], self.arms[i], self.fates.get(i, {}).get(j), False)
+        arrows = [link_arrow(self.arms[j], self.arms[i], fates.get(i, {}).get(j), False)
                   for j, i in self.edges]
-        arrows += [link_arrow(self.arms[LEADER], self.arms[i], self.fates.get(i, {}).get(LEADER), True)
+        arrows += [link_arrow(self.arms[LEADER], self.arms[i], fates.get(i, {}).get(LEADER), True)
                    for i in self.pinning]
         labels = [text(point(*_midpoint(self.arms[LEADER], self.arms[i])), f"pinned b={b:g}",
                        (1.0, 1.0, 1.0, 1.0)) for i, b in self.pinning.items()]
