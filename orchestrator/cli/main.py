@@ -12,12 +12,11 @@ from typing import Any, NoReturn
 from agents.graph import GraphError
 from orchestrator.cli import fmu, processes, sweep, traces
 from orchestrator.cli.common import (
-    claim_out,
+    default_out,
     load_scenario,
     loss_argument,
     make_folder,
     out_arguments,
-    run_id_of,
     scenario_arguments,
 )
 from orchestrator.cli.report import print_error, print_summary
@@ -25,17 +24,13 @@ from orchestrator.errors import (
     EXIT_BAD_INPUT,
     EXIT_BROKEN_PIPE,
     EXIT_DAMAGED,
-    EXIT_DIVERGED,
-    EXIT_FAILED,
     EXIT_WRITE_FAILED,
-    TRACE_FILE,
     DamagedSelection,
     UsageError,
     interrupted_exit_code,
     is_disk_full,
     write_failure,
 )
-from orchestrator.run.summary import write_summary
 from plant_fmu.errors import FMUError
 
 
@@ -54,29 +49,15 @@ def cmd_build_fmu(args: argparse.Namespace) -> int:
 
 
 def cmd_reference(args: argparse.Namespace) -> int:
-    from agents.divergence import outcome_of
-    from orchestrator.run.reference import run_reference
-    from orchestrator.trace.metadata import gains_report
-    from orchestrator.trace.metrics import trace_metrics
+    from orchestrator import api
 
     scenario = load_scenario(args, loss=args.loss, check_period=True)
-    with claim_out(args.out, scenario.name, args.force) as out:
-        try:
-            result = run_reference(scenario, out, run_id_of(scenario.name))
-        except OSError as exc:  # a write to the open trace carries no name: give it
-            raise OSError(exc.errno, exc.strerror, exc.filename or str(out / TRACE_FILE)) from None
-        metrics, _ = trace_metrics(out / TRACE_FILE, window_s=scenario.simulation.metrics_window)
-        summary = {"mode": "reference", "scenario": scenario.name, **metrics,
-                   "wall_time_s": result["wall_time_s"], "gains": gains_report(scenario),
-                   "error": result["error"], "outcome": outcome_of(result["error"]),
-                   "diverged": result["diverged"]}
-        summary_path = write_summary(out, summary)
-    print_summary(summary)
-    print(f"trace: {out / TRACE_FILE}\nsummary: {summary_path}")
-    if result["error"]:
-        print_error("reference", result["error"])
-        return EXIT_DIVERGED if result["diverged"] else EXIT_FAILED
-    return 0
+    run = api.reference(scenario, out=default_out(args.out, scenario.name), force=args.force)
+    print_summary(run.summary)
+    print(f"trace: {run.trace}\nsummary: {run.summary_path}")
+    if run.problem:
+        print_error("reference", run.problem)
+    return run.code
 
 
 def cmd_validate(args: argparse.Namespace) -> int:

@@ -12,7 +12,6 @@ from typing import Any
 
 from orchestrator.bus.session import DEFAULT_ENDPOINT
 from orchestrator.cli.common import (
-    claim_out,
     load_scenario,
     loss_argument,
     out_arguments,
@@ -353,66 +352,27 @@ def cmd_credentials(args: argparse.Namespace) -> int:
     return 0
 
 
-def _child_arguments(args: argparse.Namespace, scenario: Scenario, run_id: str, endpoint: str) -> list[str]:
-    """The arguments every child of `cosim run` gets, so that each loads the same scenario."""
-    common = [scenario.source, "--run-id", run_id, "--endpoint", endpoint]
-    for override in args.overrides:
-        common += ["--set", override]
-    if args.duration is not None:
-        common += ["--duration", repr(args.duration)]
-    if args.seed is not None:
-        common += ["--seed", str(args.seed)]
-    if args.loss is not None:
-        common += ["--loss", repr(args.loss)]
-    if args.metrics_window is not None:
-        common += ["--metrics-window", repr(args.metrics_window)]
-    if args.mesh:
-        common.append("--mesh")
-    return common
-
-
 def cmd_run(args: argparse.Namespace) -> int:
-    from orchestrator.bus.session import port_in_use, private_socket_folder, unix_socket_endpoint
-    from orchestrator.run.launcher import RunRequest, launch
+    from orchestrator import api
 
     exit_cleanly_on_sigterm()
-    policy = realtime_policy(args)
+    realtime_policy(args)  # refused without --realtime, before anything else
     use_scheduling(args)
-    scenario, run_id = _load(args, check_period=True)  # every check of the input, before any process
-    if args.port is not None and port_in_use("127.0.0.1", args.port):
-        raise UsageError(f"--port {args.port}: port already in use on 127.0.0.1")
-    # the live view's listener sets SO_REUSEADDR (orchestrator/run/live_relay.py), so a port in
-    # TIME_WAIT after an earlier run is free for it
-    if args.live and port_in_use("127.0.0.1", args.live_port, reuse_address=True):
-        raise UsageError(f"--live-port {args.live_port}: port already in use on 127.0.0.1")
-    from orchestrator.bus.access import new_passwords, participant_names
-
-    names = participant_names(scenario.followers)
-    passwords = _users(args.users) or new_passwords(names)
-    if missing := [n for n in names if n not in passwords]:
-        raise UsageError(f"--users {args.users}: no password for {', '.join(missing)}")
-    with claim_out(args.out, scenario.name, args.force) as out, private_socket_folder() as sockets:
-        # a Unix socket in a folder only this user can enter, unless TCP was asked for: another
-        # user of the machine cannot reach it (README.md, "Who may publish what")
-        endpoint = (f"tcp/127.0.0.1:{args.port}" if args.port is not None
-                    else unix_socket_endpoint(sockets, "router"))
-        outcome = launch(RunRequest(scenario, run_id, out, endpoint,
-                                    _child_arguments(args, scenario, run_id, endpoint), passwords,
-                                    realtime=args.realtime, realtime_policy=policy,
-                                    live_port=args.live_port if args.live else None, mesh=args.mesh,
-                                    sockets=sockets))
-        summary_path = outcome.summary_path
-    for warning in outcome.warnings:
+    run = api.launch_run(args.scenario, args.overrides, args.duration, args.seed, args.loss,
+                         args.metrics_window, args.out, args.force, args.run_id, args.mesh,
+                         args.realtime, realtime_policy(args), args.live_port if args.live else None,
+                         args.port, _users(args.users))
+    for warning in run.warnings:
         print_error("run", warning)
-    if outcome.summary is not None:
-        print_summary(outcome.summary)
-        print_recording(outcome.summary["recording"])
-        if outcome.summary.get("realtime"):
-            print_realtime(outcome.summary["realtime"])
-        print(f"trace: {outcome.trace}" + (f"\nsummary: {summary_path}" if summary_path else ""))
-    if outcome.problem:
-        print_error("run", outcome.problem)
-    return outcome.code
+    if run.summary:
+        print_summary(run.summary)
+        print_recording(run.summary["recording"])
+        if run.summary.get("realtime"):
+            print_realtime(run.summary["realtime"])
+        print(f"trace: {run.trace}" + (f"\nsummary: {run.summary_path}" if run.summary_path else ""))
+    if run.problem:
+        print_error("run", run.problem)
+    return run.code
 
 
 def _bus_guarded(func: Any, client: bool = True) -> Any:

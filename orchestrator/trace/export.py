@@ -12,11 +12,11 @@ from __future__ import annotations
 import csv
 import json
 import shutil
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from operator import itemgetter
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Generic, TypeVar
 
 from orchestrator.bus.codec import decode
 from orchestrator.bus.topics import is_viewer_topic, parse_topic, topic_kind
@@ -105,17 +105,13 @@ class _Plan:
         return values
 
 
-class CsvTable:
-    """One kind's CSV file; the header is written last, once every column is known."""
+class KindTable:
+    """The rows of one kind's table, built as `cosim export` builds them; where they go is the
+    subclass's (a CSV file, or memory for the Python API: `orchestrator.api`)."""
 
-    def __init__(self, path: Path, with_node: bool) -> None:
-        self.path = path
-        self.body_path = path.with_name(f".{path.name}.body")
-        self._body: IO[str] = open(self.body_path, "w", newline="")  # noqa: SIM115
-        self._writer = csv.writer(self._body, lineterminator="\n")
+    def __init__(self, with_node: bool) -> None:
         self.columns = ["t", "node"] if with_node else ["t"]
         self.index = {name: i for i, name in enumerate(self.columns)}
-        self.widths: list[tuple[int, int]] = []  # (rows, width) runs, widths only grow
         self.rows = 0
         self._plans: dict[str, _Plan] = {}
 
@@ -139,13 +135,11 @@ class CsvTable:
             values.append(node)
             values.append(None)
             row = plan.order(values)
-        width = len(row)
-        if self.widths and self.widths[-1][1] == width:
-            self.widths[-1] = (self.widths[-1][0] + 1, width)
-        else:
-            self.widths.append((1, width))
-        self._writer.writerow(row)
+        self._keep(row)
         self.rows += 1
+
+    def _keep(self, row: Any) -> None:
+        raise NotImplementedError
 
     def _order(self, plan: _Plan) -> None:
         """Map table columns to the plan's values (then node, then an empty cell)."""
@@ -168,6 +162,42 @@ class CsvTable:
             row[i] = value
         return row
 
+
+class MemoryTable(KindTable):
+    """A kind's table in memory: rows as lists, each as wide as the table once read."""
+
+    def __init__(self, with_node: bool) -> None:
+        super().__init__(with_node)
+        self._rows: list[Any] = []
+
+    def _keep(self, row: Any) -> None:
+        self._rows.append(row)
+
+    def records(self) -> list[list[Any]]:
+        """Every row, padded with None to the table's final width (a column first seen late)."""
+        width = len(self.columns)
+        return [list(row) + [None] * (width - len(row)) for row in self._rows]
+
+
+class CsvTable(KindTable):
+    """One kind's CSV file; the header is written last, once every column is known."""
+
+    def __init__(self, path: Path, with_node: bool) -> None:
+        super().__init__(with_node)
+        self.path = path
+        self.body_path = path.with_name(f".{path.name}.body")
+        self._body: IO[str] = open(self.body_path, "w", newline="")  # noqa: SIM115
+        self._writer = csv.writer(self._body, lineterminator="\n")
+        self.widths: list[tuple[int, int]] = []  # (rows, width) runs, widths only grow
+
+    def _keep(self, row: Any) -> None:
+        width = len(row)
+        if self.widths and self.widths[-1][1] == width:
+            self.widths[-1] = (self.widths[-1][0] + 1, width)
+        else:
+            self.widths.append((1, width))
+        self._writer.writerow(row)
+
     def close(self) -> Path:
         self._body.close()
         final = len(self.columns)
@@ -187,6 +217,45 @@ class CsvTable:
             pad = [""] * (final - width)
             for _ in range(rows):
                 writer.writerow(next(reader) + pad)
+
+
+T = TypeVar("T", bound=KindTable)
+
+
+class KindTables(Generic[T]):
+    """Messages sorted into one table per kind (`TABLE_NAMES`), a node column where the topic
+    names one; ``make(name, with_node)`` makes a kind's table when its first message comes."""
+
+    def __init__(self, make: Callable[[str, bool], T]) -> None:
+        self.make = make
+        self.tables: dict[str, T] = {}
+        self._by_topic: dict[str, tuple[T, int | None] | None] = {}
+
+    def target(self, topic: str) -> tuple[T, int | None] | None:
+        """The table (and node) of a topic's messages; None if it is in none."""
+        target = self._by_topic.get(topic, False)
+        if target is False:
+            target = self._by_topic[topic] = self._table_for(topic)
+        return target
+
+    def add(self, topic: str, message: dict[str, Any]) -> bool:
+        """One decoded message (a `run_reference` tap hands them over as made); False if its
+        topic is in no table."""
+        target = self.target(topic)
+        if target is None:
+            return False
+        target[0].add(topic, target[1], message)
+        return True
+
+    def _table_for(self, topic: str) -> tuple[T, int | None] | None:
+        kind = topic_kind(topic)
+        if kind is None:
+            return None
+        name = TABLE_NAMES.get(kind, kind)
+        node = node_of(topic)
+        if name not in self.tables:
+            self.tables[name] = self.make(name, node is not None)
+        return self.tables[name], node
 
 
 # why a message read from the trace is in no table, as `cosim export` says it
@@ -221,42 +290,34 @@ def export_csv(trace: Path, out: Path) -> ExportResult:
 
 
 def _export_kinds(trace: Path, out: Path) -> ExportResult:
-    contents = TraceContents()
-    tables: dict[str, CsvTable] = {}
-    by_topic: dict[str, tuple[CsvTable, int | None] | None] = {}
-    left_out = dict.fromkeys(LEFT_OUT, 0)
+    tables = KindTables(lambda name, with_node: CsvTable(out / f"{name}.csv", with_node))
     try:
-        for topic, record in iter_records(trace, contents):
-            target = by_topic.get(topic, False)
-            if target is False:
-                target = by_topic[topic] = _table_for(topic, out, tables)
-            if target is None:
-                left_out["viewer" if is_viewer_topic(topic) else "other"] += 1
-                continue
-            message = decode(record.data)
-            if message is not None:
-                target[0].add(topic, target[1], message)
-            else:
-                left_out["unreadable"] += 1
+        contents, left_out = read_into(trace, tables)
     finally:
-        paths = {name: table.close() for name, table in tables.items()}
-    # read (and counted in contents.messages) but left out by iter_records
-    left_out["foreign"] = contents.messages - sum(t.rows for t in tables.values()) - sum(
-        left_out.values())
+        paths = {name: table.close() for name, table in tables.tables.items()}
     return ExportResult(paths, contents.messages, contents.truncated, contents.error,
-                        contents.damage_note(), {n: t.rows for n, t in tables.items()}, left_out)
+                        contents.damage_note(), {n: t.rows for n, t in tables.tables.items()}, left_out)
 
 
-def _table_for(topic: str, out: Path, tables: dict[str, CsvTable]
-               ) -> tuple[CsvTable, int | None] | None:
-    kind = topic_kind(topic)
-    if kind is None:
-        return None
-    name = TABLE_NAMES.get(kind, kind)
-    node = node_of(topic)
-    if name not in tables:
-        tables[name] = CsvTable(out / f"{name}.csv", with_node=node is not None)
-    return tables[name], node
+def read_into(trace: Path, tables: KindTables[Any]) -> tuple[TraceContents, dict[str, int]]:
+    """Every message of a trace into ``tables``, in one pass; what the reader found, and how
+    many messages were read but left out, per `LEFT_OUT` reason."""
+    contents = TraceContents()
+    left_out = dict.fromkeys(LEFT_OUT, 0)
+    for topic, record in iter_records(trace, contents):
+        target = tables.target(topic)
+        if target is None:
+            left_out["viewer" if is_viewer_topic(topic) else "other"] += 1
+            continue
+        message = decode(record.data)
+        if message is not None:
+            target[0].add(topic, target[1], message)
+        else:
+            left_out["unreadable"] += 1
+    # read (and counted in contents.messages) but left out by iter_records
+    left_out["foreign"] = contents.messages - sum(t.rows for t in tables.tables.values()) - sum(
+        left_out.values())
+    return contents, left_out
 
 
 def export_parquet(trace: Path, out: Path) -> ExportResult:

@@ -1,0 +1,418 @@
+"""The Python API: what `cosim reference`, `cosim run` and `cosim export` do, as functions.
+
+For a notebook or an optimiser's loop (README.md, "From Python")::
+
+    from orchestrator import api
+
+    run = api.reference("default", duration=2, overrides={"control.c": 200})
+    run.summary["last_5s"]["max_abs_q_error"]
+    run.tables.states            # pandas DataFrame: t, node, step, q, qd
+
+- `reference` runs the whole network in this process, as `cosim reference`
+  does: no subprocess. Without ``out`` it writes no trace (its messages go
+  straight into the metrics and the tables, as a sweep's points do).
+- `distributed` is `cosim run`: this process hosts the router and the recorder
+  and starts the run's processes, as the command does. Call it from the main
+  thread (a run takes SIGINT and SIGTERM for its duration, then gives them back).
+- `load_trace` reads any trace into the same tables.
+
+The options mean what the command line's do: ``overrides`` is ``--set`` (a
+list of "key=value" texts, or a mapping whose values are either such texts or
+Python values written as TOML), ``duration``, ``seed``, ``loss`` and
+``metrics_window`` are ``--duration``, ``--seed``, ``--loss`` and
+``--metrics-window``. Bad input of any kind raises `InputError`, whose message is
+the line the command prints (exit code 2 there). A run that diverges or fails is
+a result, not an exception: its ``summary["error"]`` and ``code`` say how it ended.
+
+The tables are pandas DataFrames, with the columns of `cosim export`'s tables
+(`orchestrator.trace.export`); pandas is the `cosim[api]` extra, imported only
+when a table is asked for, so that an optimiser that reads only the summary
+does not need it.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from orchestrator.errors import EXIT_DIVERGED, EXIT_FAILED, TRACE_FILE, UsageError
+from orchestrator.scenario import Scenario
+from orchestrator.trace.export import KindTables, MemoryTable, read_into
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+Overrides = Sequence[str] | Mapping[str, Any]
+PANDAS_MISSING = "the tables are pandas DataFrames: install pandas (pip install 'cosim[api]')"
+_LINK_COLUMN = re.compile(r"link_(\d+)_(.+)")
+
+
+class InputError(UsageError):
+    """Bad input to the API (a scenario, an override, an option, a trace that is none): the
+    message is the one line the command line prints for it, where it exits with code 2."""
+
+
+@contextmanager
+def bad_input() -> Iterator[None]:
+    """Every kind of bad input the layers below raise, as one `InputError` with its message."""
+    from agents.graph import GraphError
+    from plant_fmu.errors import FMUError
+
+    try:
+        yield
+    except InputError:
+        raise
+    except (UsageError, GraphError, FMUError) as exc:  # ScenarioError is a UsageError
+        raise InputError(str(exc)) from None
+
+
+def override_texts(overrides: Overrides | None) -> list[str]:
+    """``--set`` texts of a list of them or of a mapping (a value that is not a text is written
+    as TOML, so that 200, 0.5, True and [1, 2] mean what they mean in a scenario file)."""
+    if overrides is None:
+        return []
+    if isinstance(overrides, str):
+        return [overrides]
+    if not isinstance(overrides, Mapping):
+        return [str(text) for text in overrides]
+    import tomli_w
+
+    texts = []
+    for key, value in overrides.items():
+        if not isinstance(value, str):
+            try:
+                value = tomli_w.dumps({"v": value}).split("=", 1)[1].strip()
+            except TypeError as exc:
+                raise InputError(f"--set {key}: {value!r} is no TOML value ({exc})") from None
+        texts.append(f"{key}={value}")
+    return texts
+
+
+def load_scenario(scenario: str | Path | None = "default", *, overrides: Overrides | None = None,
+                  duration: float | None = None, seed: int | None = None, loss: float | None = None,
+                  metrics_window: float | None = None, check_period: bool = True) -> Scenario:
+    """A scenario resolved and checked with its FMUs, as every command loads it; with
+    ``check_period`` (as `cosim run`, `reference` and `validate` do) also the sampling-period
+    check, simulation.sampling_check (docs/PROTOCOL.md §7)."""
+    from orchestrator.scenario import load
+    from orchestrator.scenario.plants import check_plants
+
+    with bad_input():
+        if loss is not None and not 0.0 <= loss <= 1.0:
+            raise UsageError(f"--loss {loss}: probability outside [0, 1]")
+        resolved = load(None if scenario is None else str(scenario), override_texts(overrides),
+                        duration, seed, loss, metrics_window)
+        check_plants(resolved)
+        if check_period:
+            from orchestrator.scenario.sampling import check_sampling
+
+            check_sampling(resolved)
+    return resolved
+
+
+class Tables:
+    """A run's messages as one table per kind, the tables of `cosim export`: ``names``, and
+    each as a pandas DataFrame by `table` (or the shortcuts ``states``, ``controls``...),
+    its rows by step and node (the events and counts as they came)."""
+
+    def __init__(self, kinds: KindTables[MemoryTable]) -> None:
+        self._kinds = kinds
+        self._frames: dict[str, pd.DataFrame] = {}
+
+    @property
+    def names(self) -> list[str]:
+        return sorted(self._kinds.tables)
+
+    def table(self, name: str) -> pd.DataFrame:
+        """One kind's table (plant_state, plant_truth, leader_state, agent_state,
+        agent_control, clock, events, counts); an empty one if the run sent none."""
+        frame = self._frames.get(name)
+        if frame is None:
+            try:
+                import pandas as pd
+            except ModuleNotFoundError:
+                raise ModuleNotFoundError(PANDAS_MISSING) from None
+            kind = self._kinds.tables.get(name)
+            frame = (pd.DataFrame(kind.records(), columns=kind.columns) if kind is not None
+                     else pd.DataFrame())
+            # by step and node, not in the order a recorder heard them: a distributed run's
+            # tables are then its reference's
+            order = [c for c in ("step", "node") if c in frame.columns]
+            if order and name not in ("events", "counts"):
+                frame = frame.sort_values(order, kind="stable").reset_index(drop=True)
+            self._frames[name] = frame
+        return frame
+
+    @property
+    def states(self) -> pd.DataFrame:
+        """The plants' measured states: t, node, step, q, qd."""
+        return self.table("plant_state")
+
+    @property
+    def leader(self) -> pd.DataFrame:
+        """The leader's state x_0: t, step, q, qd, u0, reference."""
+        return self.table("leader_state")
+
+    @property
+    def controls(self) -> pd.DataFrame:
+        """Each agent's control message: t, node, step, u, the protocol's signals, W_1..W_n, and
+        link_<from>_fate / link_<from>_age of each of its in-links."""
+        return self.table("agent_control")
+
+    @property
+    def link_fates(self) -> pd.DataFrame:
+        """One row per link and step, from the controls: t, step, receiver, source, fate, and
+        the link's other fields (age)."""
+        import pandas as pd
+
+        controls = self.controls
+        by_source: dict[int, dict[str, str]] = {}
+        for column in controls.columns:
+            if (match := _LINK_COLUMN.fullmatch(str(column))) is not None:
+                by_source.setdefault(int(match[1]), {})[column] = match[2]
+        parts = []
+        for source, columns in sorted(by_source.items()):
+            part = controls[["t", "step", "node", *columns]].rename(columns={**columns, "node": "receiver"})
+            part = part[part["fate"].notna()]
+            part.insert(3, "source", source)
+            parts.append(part)
+        if not parts:
+            return pd.DataFrame(columns=["t", "step", "receiver", "source", "fate"])
+        fates = pd.concat(parts, ignore_index=True)
+        return fates.sort_values(["step", "receiver", "source"], kind="stable").reset_index(drop=True)
+
+
+def memory_tables() -> KindTables[MemoryTable]:
+    return KindTables(lambda _name, with_node: MemoryTable(with_node))
+
+
+def load_trace(trace: str | Path) -> Tables:
+    """Every message of a trace (a run folder or its trace.mcap) in the tables of `Tables`."""
+    path = Path(trace)
+    if path.is_dir():
+        path = path / TRACE_FILE
+    from orchestrator.cli.traces import check_trace
+
+    with bad_input():
+        check_trace(path)  # a regular MCAP file: a FIFO or /dev/zero is refused in one line
+        kinds = memory_tables()
+        contents, _left_out = read_into(path, kinds)
+        if contents.messages == 0:
+            reason = contents.error or contents.damage_note()
+            raise UsageError(f"{path}: the trace holds no messages" + (f" ({reason})" if reason else ""))
+    return Tables(kinds)
+
+
+@dataclass
+class Run:
+    """How a run ended: its summary (summary.json's content), the exit code the command would
+    end with, its trace (None if none was written) and its tables."""
+
+    summary: dict[str, Any]
+    code: int
+    trace: Path | None
+    problem: str | None = None  # what the command prints as its error line, if anything
+    warnings: list[str] = field(default_factory=list)
+    summary_path: Path | None = None
+    _tables: Tables | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.code == 0
+
+    @property
+    def tables(self) -> Tables:
+        """The run's tables: from its messages as they were made, or read from its trace."""
+        if self._tables is None:
+            if self.trace is None:
+                raise InputError("this run wrote no trace and kept no tables")
+            self._tables = load_trace(self.trace)
+        return self._tables
+
+
+def reference(scenario: str | Path | Scenario | None = "default", *, overrides: Overrides | None = None,
+              duration: float | None = None, seed: int | None = None, loss: float | None = None,
+              metrics_window: float | None = None, out: str | Path | None = None,
+              force: bool = False) -> Run:
+    """`cosim reference`, in this process: the whole network without a bus. With ``out``, its
+    trace.mcap and summary.json go there (refused if it holds a trace, unless ``force``);
+    without, nothing is written and the tables are kept in memory."""
+    from agents.divergence import outcome_of
+    from orchestrator.run.reference import end_record, run_reference
+    from orchestrator.trace.metadata import gains_report
+    from orchestrator.trace.metrics import SyncMetrics, trace_metrics
+
+    resolved = scenario if isinstance(scenario, Scenario) else load_scenario(
+        scenario, overrides=overrides, duration=duration, seed=seed, loss=loss,
+        metrics_window=metrics_window)
+    window = resolved.simulation.metrics_window
+    if out is None:
+        metrics, kinds = SyncMetrics(window_s=window), memory_tables()
+
+        def tap(topic: str, message: dict[str, Any]) -> None:
+            metrics.add(topic, message)
+            kinds.add(topic, message)
+
+        result = run_reference(resolved, None, run_id_of(resolved.name), tap=tap)
+        sim = resolved.simulation  # what the trace's own records would say (as a sweep's point)
+        held = {"run": {"step": resolved.h, "steps": resolved.steps},
+                "scenario": {"simulation": {"divergence_bound": sim.divergence_bound,
+                                            "divergence_velocity_bound": sim.divergence_velocity_bound}},
+                "end": end_record(result["error_step"] if result["error"] else resolved.steps,
+                                  result["error"], result["diverged"])}
+        summary = _reference_summary(resolved, metrics.result(held), result, gains_report, outcome_of)
+        return Run(summary, _reference_code(result), None, result["error"], _tables=Tables(kinds))
+    from orchestrator.cli.common import claim_out
+    from orchestrator.run.summary import write_summary
+
+    with bad_input(), claim_out(Path(out), resolved.name, force) as folder:
+        try:
+            result = run_reference(resolved, folder, run_id_of(resolved.name))
+        except OSError as exc:  # a write to the open trace carries no name: give it
+            raise OSError(exc.errno, exc.strerror, exc.filename or str(folder / TRACE_FILE)) from None
+        metrics_of_trace, _ = trace_metrics(folder / TRACE_FILE, window_s=window)
+        summary = _reference_summary(resolved, metrics_of_trace, result, gains_report, outcome_of)
+        summary_path = write_summary(folder, summary)
+    return Run(summary, _reference_code(result), folder / TRACE_FILE, result["error"],
+               summary_path=summary_path)
+
+
+def _reference_summary(scenario: Scenario, metrics: dict[str, Any], result: dict[str, Any],
+                       gains_report: Any, outcome_of: Any) -> dict[str, Any]:
+    return {"mode": "reference", "scenario": scenario.name, **metrics,
+            "wall_time_s": result["wall_time_s"], "gains": gains_report(scenario),
+            "error": result["error"], "outcome": outcome_of(result["error"]),
+            "diverged": result["diverged"]}
+
+
+def _reference_code(result: dict[str, Any]) -> int:
+    if not result["error"]:
+        return 0
+    return EXIT_DIVERGED if result["diverged"] else EXIT_FAILED
+
+
+def run_id_of(name: str) -> str:
+    from orchestrator.cli.common import run_id_of as safe
+
+    return safe(name)
+
+
+def distributed(scenario: str | Path | None = "default", *, overrides: Overrides | None = None,
+                duration: float | None = None, seed: int | None = None, loss: float | None = None,
+                metrics_window: float | None = None, out: str | Path | None = None,
+                force: bool = False, run_id: str | None = None, mesh: bool = False,
+                realtime: bool = False, realtime_policy: str | None = None, sched: str | None = None,
+                live_port: int | None = None, port: int | None = None,
+                passwords: dict[str, str] | None = None) -> Run:
+    """`cosim run`: every node its own process, this process the router and the recorder.
+
+    Its trace and summary go to ``out`` (default: a temporary folder, removed once the
+    tables are read). The other options are `cosim run`'s: ``run_id`` (--run-id), ``mesh``,
+    ``realtime`` and ``realtime_policy``, ``sched`` (off, fifo, pin or fifo,pin), ``live_port``
+    (--live on that port), ``port`` (loopback TCP instead of a private Unix socket) and
+    ``passwords`` (--users: participant -> password; default fresh ones)."""
+    from orchestrator.run.pacing import POLICIES
+    from orchestrator.run.scheduling import SCHED_ENV
+
+    with bad_input():
+        if realtime_policy is not None and not realtime:
+            raise UsageError(f"--realtime-policy {realtime_policy}: only with --realtime (a run "
+                             "that is not paced is never late)")
+        if realtime_policy is not None and realtime_policy not in POLICIES:
+            raise UsageError(f"--realtime-policy {realtime_policy}: one of {', '.join(POLICIES)}")
+        if sched is not None and sched not in ("off", "fifo", "pin", "fifo,pin"):
+            raise UsageError(f"--sched {sched}: one of off, fifo, pin, fifo,pin")
+        if run_id is not None and not re.fullmatch(r"[A-Za-z0-9_-]+", run_id):
+            raise UsageError(f"{run_id!r} is not a run id: letters, digits, '_' and '-' only (it "
+                             "becomes one chunk of the bus's key cosim/<run>/...)")
+    before = os.environ.get(SCHED_ENV)
+    if sched is not None:  # the children inherit it (orchestrator/run/scheduling.py)
+        os.environ[SCHED_ENV] = "" if sched == "off" else sched
+    try:
+        if out is not None:
+            return launch_run(scenario, override_texts(overrides), duration, seed, loss,
+                                metrics_window, Path(out), force, run_id, mesh, realtime,
+                                realtime_policy or "warn", live_port, port, passwords)
+        with tempfile.TemporaryDirectory(prefix="cosim-run-") as folder:
+            run = launch_run(scenario, override_texts(overrides), duration, seed, loss,
+                               metrics_window, Path(folder), True, run_id, mesh, realtime,
+                               realtime_policy or "warn", live_port, port, passwords)
+            if run.trace is not None and run.trace.exists():
+                run._tables = load_trace(run.trace)
+            run.trace = run.summary_path = None  # gone with the folder
+            return run
+    finally:
+        if sched is not None:
+            if before is None:
+                os.environ.pop(SCHED_ENV, None)
+            else:
+                os.environ[SCHED_ENV] = before
+
+
+def child_arguments(scenario: Scenario, run_id: str, endpoint: str, overrides: list[str],
+                    duration: float | None, seed: int | None, loss: float | None,
+                    metrics_window: float | None, mesh: bool) -> list[str]:
+    """The arguments every child of a run gets, so that each loads the same scenario."""
+    common = [scenario.source, "--run-id", run_id, "--endpoint", endpoint]
+    for override in overrides:
+        common += ["--set", override]
+    if duration is not None:
+        common += ["--duration", repr(float(duration))]
+    if seed is not None:
+        common += ["--seed", str(seed)]
+    if loss is not None:
+        common += ["--loss", repr(float(loss))]
+    if metrics_window is not None:
+        common += ["--metrics-window", repr(float(metrics_window))]
+    if mesh:
+        common.append("--mesh")
+    return common
+
+
+def launch_run(scenario: str | Path | None, overrides: list[str], duration: float | None,
+               seed: int | None, loss: float | None, metrics_window: float | None, out: Path | None,
+               force: bool, run_id: str | None, mesh: bool, realtime: bool, policy: str,
+               live_port: int | None, port: int | None, passwords: dict[str, str] | None) -> Run:
+    """`distributed` and `cosim run`: the checks of the input, then the run (``out`` None:
+    the command's default folder, runs/<name>)."""
+    from orchestrator.bus.access import new_passwords, participant_names
+    from orchestrator.bus.session import port_in_use, private_socket_folder, unix_socket_endpoint
+    from orchestrator.cli.common import claim_out
+    from orchestrator.run.launcher import RunRequest, launch
+
+    with bad_input():  # every check of the input, before any process
+        resolved = load_scenario(scenario, overrides=overrides, duration=duration, seed=seed,
+                                 loss=loss, metrics_window=metrics_window)
+        run_id = run_id or run_id_of(resolved.name)
+        if port is not None and port_in_use("127.0.0.1", port):
+            raise UsageError(f"--port {port}: port already in use on 127.0.0.1")
+        # the live view's listener sets SO_REUSEADDR (orchestrator/run/live_relay.py), so a port
+        # in TIME_WAIT after an earlier run is free for it
+        if live_port is not None and port_in_use("127.0.0.1", live_port, reuse_address=True):
+            raise UsageError(f"--live-port {live_port}: port already in use on 127.0.0.1")
+        names = participant_names(resolved.followers)
+        passwords = passwords or new_passwords(names)
+        if missing := [n for n in names if n not in passwords]:
+            raise UsageError(f"--users: no password for {', '.join(missing)}")
+    with ExitStack() as stack:
+        with bad_input():
+            folder = stack.enter_context(claim_out(out, resolved.name, force))
+        sockets = stack.enter_context(private_socket_folder())
+        # a Unix socket in a folder only this user can enter, unless TCP was asked for: another
+        # user of the machine cannot reach it (README.md, "Who may publish what")
+        endpoint = (f"tcp/127.0.0.1:{port}" if port is not None
+                    else unix_socket_endpoint(sockets, "router"))
+        arguments = child_arguments(resolved, run_id, endpoint, overrides, duration, seed, loss,
+                                    metrics_window, mesh)
+        outcome = launch(RunRequest(resolved, run_id, folder, endpoint, arguments, passwords,
+                                    realtime=realtime, realtime_policy=policy,
+                                    live_port=live_port, mesh=mesh, sockets=sockets))
+    return Run(outcome.summary or {}, outcome.code,
+               outcome.trace if outcome.trace.exists() else None, outcome.problem,
+               list(outcome.warnings), outcome.summary_path)
