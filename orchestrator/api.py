@@ -119,7 +119,7 @@ def load_scenario(scenario: str | Path | None = "default", *, overrides: Overrid
 class Tables:
     """A run's messages as one table per kind, the tables of `cosim export`: ``names``, and
     each as a pandas DataFrame by `table` (or the shortcuts ``states``, ``controls``...),
-    its rows by step and node (the events and counts as they came)."""
+    its rows by step and node (the events and counts as they came), its link columns by source."""
 
     def __init__(self, kinds: KindTables[MemoryTable]) -> None:
         self._kinds = kinds
@@ -141,8 +141,9 @@ class Tables:
             kind = self._kinds.tables.get(name)
             frame = (pd.DataFrame(kind.records(), columns=kind.columns) if kind is not None
                      else pd.DataFrame())
-            # by step and node, not in the order a recorder heard them: a distributed run's
-            # tables are then its reference's
+            # by step and node, and the link columns by source, not in the order a recorder
+            # heard them: a distributed run's tables are then its reference's
+            frame = frame[sorted(frame.columns, key=_column_order)]
             order = [c for c in ("step", "node") if c in frame.columns]
             if order and name not in ("events", "counts"):
                 frame = frame.sort_values(order, kind="stable").reset_index(drop=True)
@@ -186,6 +187,12 @@ class Tables:
             return pd.DataFrame(columns=["t", "step", "receiver", "source", "fate"])
         fates = pd.concat(parts, ignore_index=True)
         return fates.sort_values(["step", "receiver", "source"], kind="stable").reset_index(drop=True)
+
+
+def _column_order(column: str) -> tuple[int, int]:
+    """The link columns (link_<from>_<field>) after the others, by source; the rest stay."""
+    match = _LINK_COLUMN.fullmatch(column)
+    return (1, int(match[1])) if match else (0, 0)
 
 
 def memory_tables() -> KindTables[MemoryTable]:
