@@ -35,6 +35,7 @@ from __future__ import annotations
 import os
 import re
 import tempfile
+import threading
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
@@ -116,6 +117,15 @@ def load_scenario(scenario: str | Path | None = "default", *, overrides: Overrid
     return resolved
 
 
+def pandas() -> Any:
+    """pandas, or one line saying how to install it (the `api` extra)."""
+    try:
+        import pandas as pd
+    except ModuleNotFoundError:
+        raise ModuleNotFoundError(PANDAS_MISSING) from None
+    return pd
+
+
 class Tables:
     """A run's messages as one table per kind, the tables of `cosim export`: ``names``, and
     each as a pandas DataFrame by `table` (or the shortcuts ``states``, ``controls``...),
@@ -134,10 +144,7 @@ class Tables:
         agent_control, clock, events, counts); an empty one if the run sent none."""
         frame = self._frames.get(name)
         if frame is None:
-            try:
-                import pandas as pd
-            except ModuleNotFoundError:
-                raise ModuleNotFoundError(PANDAS_MISSING) from None
+            pd = pandas()
             kind = self._kinds.tables.get(name)
             frame = (pd.DataFrame(kind.records(), columns=kind.columns) if kind is not None
                      else pd.DataFrame())
@@ -170,8 +177,7 @@ class Tables:
     def link_fates(self) -> pd.DataFrame:
         """One row per link and step, from the controls: t, step, receiver, source, fate, and
         the link's other fields (age)."""
-        import pandas as pd
-
+        pd = pandas()
         controls = self.controls
         by_source: dict[int, dict[str, str]] = {}
         for column in controls.columns:
@@ -255,6 +261,10 @@ def reference(scenario: str | Path | Scenario | None = "default", *, overrides: 
     from orchestrator.trace.metadata import gains_report
     from orchestrator.trace.metrics import SyncMetrics, trace_metrics
 
+    given = (overrides, duration, seed, loss, metrics_window)
+    if isinstance(scenario, Scenario) and any(option is not None for option in given):
+        raise InputError("a scenario already loaded takes no overrides, duration, seed, loss or "
+                         "metrics_window: give them to load_scenario, or give the scenario's name")
     resolved = scenario if isinstance(scenario, Scenario) else load_scenario(
         scenario, overrides=overrides, duration=duration, seed=seed, loss=loss,
         metrics_window=metrics_window)
@@ -327,6 +337,9 @@ def distributed(scenario: str | Path | None = "default", *, overrides: Overrides
     from orchestrator.run.pacing import POLICIES
     from orchestrator.run.scheduling import SCHED_ENV
 
+    if threading.current_thread() is not threading.main_thread():
+        raise InputError("api.distributed: call it from the main thread (a run takes SIGINT and "
+                         "SIGTERM for its duration, and only the main thread can)")
     with bad_input():
         if realtime_policy is not None and not realtime:
             raise UsageError(f"--realtime-policy {realtime_policy}: only with --realtime (a run "

@@ -140,3 +140,24 @@ def test_without_pandas_a_table_says_what_to_install(in_memory: api.Run) -> None
     done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
     assert done.returncode == 1 and done.stdout == "20\n"
     assert done.stderr.strip().splitlines()[-1] == f"ModuleNotFoundError: {api.PANDAS_MISSING}"
+
+
+def test_misuse_is_an_input_error_before_anything_runs(fmus: Path) -> None:
+    scenario = api.load_scenario("default", duration=0.1)
+    with pytest.raises(api.InputError, match="already loaded"):
+        api.reference(scenario, seed=2)  # would be silently ignored
+    raised: list[BaseException] = []
+
+    def in_a_thread() -> None:
+        try:
+            api.distributed("default", duration=0.01)
+        except BaseException as exc:  # noqa: BLE001 - handed to the test's thread
+            raised.append(exc)
+
+    import threading
+
+    thread = threading.Thread(target=in_a_thread)
+    thread.start()
+    thread.join()
+    assert len(raised) == 1 and isinstance(raised[0], api.InputError), raised
+    assert "main thread" in str(raised[0])
