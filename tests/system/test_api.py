@@ -161,3 +161,14 @@ def test_misuse_is_an_input_error_before_anything_runs(fmus: Path) -> None:
     thread.join()
     assert len(raised) == 1 and isinstance(raised[0], api.InputError), raised
     assert "main thread" in str(raised[0])
+
+
+def test_a_diverged_run_is_a_result_with_the_commands_code(tmp_path: Path, fmus: Path) -> None:
+    diverging = {"control.c": 1e7, "simulation.sampling_check": "off"}
+    kept = api.reference("default", duration=0.1, overrides=diverging)
+    written = api.reference("default", duration=0.1, overrides=diverging, out=tmp_path)
+    assert kept.code == written.code == 5 and not kept.ok  # EXIT_DIVERGED, as the command
+    assert kept.problem == written.problem == kept.summary["error"]
+    assert kept.summary["diverged"]["step"] == 1
+    same_but_wall_time(kept.summary, written.summary)
+    assert len(kept.tables.states) == len(written.tables.states) == 5  # step 0 only
