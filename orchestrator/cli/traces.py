@@ -98,6 +98,8 @@ def cmd_export(args: argparse.Namespace) -> int:
     from orchestrator.trace.export import export_csv, export_parquet
 
     check_trace(args.trace)
+    if args.format == "rosbag2":
+        return _export_rosbag2(args)
     if args.format == "parquet":
         try:
             import pyarrow  # noqa: F401
@@ -114,6 +116,43 @@ def cmd_export(args: argparse.Namespace) -> int:
     rows = sum(result.rows.values())
     print(f"{result.messages} messages read, {rows} exported as rows of {len(result.tables)} "
           f"tables (one row per message){note}")
+    if left_out := result.left_out_note():
+        print(f"left out: {left_out}")
+    return damaged_exit("export", args.trace, result.damage)
+
+
+def _refuse_bag_files(out: Path, trace: Path, force: bool) -> None:
+    """One line unless the bag's files may be written into OUT: not the trace itself (an MCAP
+    named as the bag's, under any name), not there already (or --force)."""
+    from orchestrator.trace.rosbag2 import bag_files
+
+    try:
+        files = bag_files(out)
+        there = [f for f in files if f.exists() or f.is_symlink()]
+        if any(f.exists() and f.samefile(trace) for f in there):
+            raise UsageError(f"--out {out}: its bag would replace the trace itself "
+                             f"({files[0].name}); choose another folder")
+    except OSError as exc:  # a name too long, say
+        raise UsageError(f"--out {out}: cannot write into this folder ({exc.strerror or exc})") from None
+    if there and not force:
+        raise UsageError(f"--out {out}: already holds a bag ({there[0].name}); use --force to overwrite")
+
+
+def _export_rosbag2(args: argparse.Namespace) -> int:
+    try:
+        from orchestrator.trace.rosbag2 import export_rosbag2
+    except ImportError:
+        raise UsageError("--format rosbag2 needs rosbags: pip install 'cosim[ros2]'") from None
+    _refuse_bag_files(args.out, args.trace, args.force)
+    out = make_folder(args.out)
+    with folder_lock(out):
+        _refuse_bag_files(out, args.trace, args.force)  # again, under the lock
+        result = export_rosbag2(args.trace, out)
+    for topic, count in sorted(result.topics.items()):
+        print(f"{topic}: {count} messages")
+    note = " (the trace is cut short; exported what it holds)" if result.truncated else ""
+    print(f"bag: {out} ({', '.join(f.name for f in result.files)}): {sum(result.topics.values())} "
+          f"messages on {len(result.topics)} topics from {result.messages} messages read{note}")
     if left_out := result.left_out_note():
         print(f"left out: {left_out}")
     return damaged_exit("export", args.trace, result.damage)
@@ -252,12 +291,13 @@ def add_commands(sub: Any) -> None:
                    help="up to this simulated time [s]")
     p.set_defaults(func=cmd_inspect)
 
-    p = sub.add_parser("export", help="one table per message kind, CSV or Parquet")
+    p = sub.add_parser("export", help="one table per message kind, CSV or Parquet; or a ROS 2 bag")
     p.add_argument("trace", type=Path, help=trace_help)
-    p.add_argument("--format", choices=["csv", "parquet"], default="csv",
-                   help="csv (default) or parquet (needs pyarrow)")
-    p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--force", action="store_true", help="overwrite the tables already in --out")
+    p.add_argument("--format", choices=["csv", "parquet", "rosbag2"], default="csv",
+                   help="csv (default), parquet (needs pyarrow) or rosbag2: a ROS 2 bag folder "
+                   "(metadata.yaml and an MCAP of standard ROS 2 messages; needs rosbags)")
+    p.add_argument("--out", type=Path, required=True, help="output folder (for rosbag2: the bag)")
+    p.add_argument("--force", action="store_true", help="overwrite the tables or bag already in --out")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("diff", help="first step and topic at which two traces differ")
