@@ -79,6 +79,7 @@ def _realtime_arguments(p: argparse.ArgumentParser) -> None:
 
 
 SCHED_CHOICES = ("off", "fifo", "pin", "fifo,pin")
+ROS2_ROUTER = "tcp/localhost:7447"  # where rmw_zenoh's router (rmw_zenohd) listens by default
 
 
 def use_scheduling(args: argparse.Namespace) -> None:
@@ -385,6 +386,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     # TIME_WAIT after an earlier run is free for it
     if args.live and port_in_use("127.0.0.1", args.live_port, reuse_address=True):
         raise UsageError(f"--live-port {args.live_port}: port already in use on 127.0.0.1")
+    if args.ros2 is not None:
+        if not 0 <= args.ros2_domain <= 232:  # what ROS 2 allows as a ROS_DOMAIN_ID
+            raise UsageError(f"--ros2-domain {args.ros2_domain}: a ROS_DOMAIN_ID is 0..232")
+        _check_ros2_router(args.ros2)
     from orchestrator.bus.access import new_passwords, participant_names
 
     names = participant_names(scenario.followers)
@@ -400,7 +405,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                                     _child_arguments(args, scenario, run_id, endpoint), passwords,
                                     realtime=args.realtime, realtime_policy=policy,
                                     live_port=args.live_port if args.live else None, mesh=args.mesh,
-                                    sockets=sockets))
+                                    sockets=sockets, ros2=args.ros2, ros2_domain=args.ros2_domain))
         summary_path = outcome.summary_path
     for warning in outcome.warnings:
         print_error("run", warning)
@@ -413,6 +418,31 @@ def cmd_run(args: argparse.Namespace) -> int:
     if outcome.problem:
         print_error("run", outcome.problem)
     return outcome.code
+
+
+def _check_ros2_router(endpoint: str) -> None:
+    """One line unless ENDPOINT is allowed by the bus policy (loopback, or TLS) and a Zenoh router
+    answers there; and unless rosbags and xxhash, which make rmw_zenoh's messages, are installed."""
+    from orchestrator.bus.policy import EndpointRefused, check_endpoint
+
+    try:
+        check_endpoint(endpoint, None, option="--ros2")
+    except EndpointRefused as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        import rosbags  # noqa: F401
+        import xxhash  # noqa: F401
+    except ImportError:
+        raise UsageError("--ros2 needs rosbags and xxhash: pip install 'cosim[ros2]'") from None
+    import zenoh
+
+    from orchestrator.bus.session import session_config
+
+    try:
+        zenoh.open(session_config(connect=[endpoint], mode="client")).close()
+    except zenoh.ZError:
+        raise UsageError(f"--ros2 {endpoint}: no Zenoh router answers there (start ROS 2's: "
+                         "ros2 run rmw_zenoh_cpp rmw_zenohd)") from None
 
 
 def _bus_guarded(func: Any, client: bool = True) -> Any:
@@ -449,6 +479,13 @@ def add_commands(sub: Any) -> None:
     p.add_argument("--live", action="store_true",
                    help="serve the run over the Foxglove WebSocket protocol on localhost")
     p.add_argument("--live-port", type=port_argument, default=8765, help="port of --live (default 8765)")
+    p.add_argument("--ros2", default=None, metavar="ENDPOINT", nargs="?", const=ROS2_ROUTER,
+                   help="publish each arm's and the leader's sensor_msgs/JointState to ROS 2 through the "
+                        f"Zenoh router of rmw_zenoh at ENDPOINT (default {ROS2_ROUTER}), with rmw_zenoh's "
+                        "keys, attachments and liveliness tokens (needs rosbags and xxhash; not tried "
+                        "against ROS 2 itself)")
+    p.add_argument("--ros2-domain", type=int, default=0, metavar="ID",
+                   help="the ROS_DOMAIN_ID of --ros2 (default 0)")
     p.add_argument("--port", type=port_argument, default=None,
                    help="listen on this loopback TCP port, e.g. to attach a process of your own "
                         "(default: a Unix socket in a folder only you can enter; every user of the "

@@ -66,6 +66,8 @@ class RunRequest:
     live_port: int | None = None  # serve --live on this port
     mesh: bool = False  # the children are peers linked to each other (--mesh, in child_arguments too)
     sockets: Path | None = None  # a private folder for the mesh's Unix sockets (else loopback ports)
+    ros2: str | None = None  # --ros2: the Zenoh router of ROS 2 (rmw_zenohd) to publish JointStates to
+    ros2_domain: int = 0  # its ROS_DOMAIN_ID
 
 
 @dataclass
@@ -109,7 +111,7 @@ def launch(request: RunRequest) -> Outcome:
 def _run_on(router: Any, children: Children, request: RunRequest) -> Outcome:
     """The run on the router's session, up to its summary.json written."""
     scenario, out = request.scenario, request.out
-    progress = live = recorder = None
+    progress = live = recorder = ros2 = None
     started = time.perf_counter()
     code, problem = 0, None
     fault = fault_plan("launcher")  # None but in tests of faults
@@ -123,6 +125,12 @@ def _run_on(router: Any, children: Children, request: RunRequest) -> Outcome:
 
             live = LiveView(router, scenario, Topics(request.run_id), request.live_port)
             progress.say(f"live view: Foxglove WebSocket on ws://127.0.0.1:{live.port}")
+        if request.ros2 is not None:
+            from orchestrator.run.ros2_live import Ros2Bridge
+
+            ros2 = Ros2Bridge(router, scenario, Topics(request.run_id), request.ros2, request.ros2_domain)
+            progress.say(f"ROS 2: JointStates to the Zenoh router on {request.ros2} "
+                         f"(domain {request.ros2_domain}, rmw_zenoh's keys)")
         recorder = RecorderThread(scenario, request.run_id, out, router)
         start_children(children, request)
         problem = supervise(children, progress, scenario.simulation.on_agent_loss == "abort", fault,
@@ -144,6 +152,8 @@ def _run_on(router: Any, children: Children, request: RunRequest) -> Outcome:
         # every process first; the recorder then finishes by itself once it has recorded the
         # end of the run and everyone's counts, and is only told to if it does not
         children.stop()
+        if ros2 is not None and (trouble := ros2.close()) is not None:
+            print(f"cosim run: warning: {trouble}", file=sys.stderr, flush=True)
         if recorder is not None:
             recorder.finish(RECORDER_FINISH_S)
     failed = recorder.failure() if recorder is not None else None

@@ -23,6 +23,7 @@ Every message's bag time is its MCAP log time in the trace, simulated time
 from __future__ import annotations
 
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -208,12 +209,13 @@ class _Bag:
         self.counts[topic] += 1
 
 
-class _Arms:
-    """Each arm's JointState of a step, written once its plant state and its control are both
-    read (they arrive in either order); at the end, what is still half is written as it is."""
+class ArmSteps:
+    """Each arm's JointState of a step, made once its plant state and its control are both read
+    (they arrive in either order); at the end, what is still half is made as it is. `emit` gets
+    (topic, ns, JointState)."""
 
-    def __init__(self, bag: _Bag) -> None:
-        self.bag = bag
+    def __init__(self, emit: Callable[[str, int, Any], None]) -> None:
+        self.emit = emit
         self.pending: dict[tuple[int, int], _Step] = {}
 
     def state(self, node: int, ns: int, message: dict[str, Any]) -> None:
@@ -236,19 +238,25 @@ class _Arms:
     def _ready(self, node: int, step: int, pending: _Step) -> None:
         if pending.q is not None and pending.u is not None:
             del self.pending[(node, step)]
-            self._write(node, pending)
+            self._emit(node, pending)
 
-    def _write(self, node: int, step: _Step) -> None:
-        self.bag.write(arm_topic(node, "joint_states"), JOINT_STATE, step.ns,
-                       joint_state(step.ns, arm_name(node), step.q, step.qd, step.u))
+    def _emit(self, node: int, step: _Step) -> None:
+        self.emit(arm_topic(node, "joint_states"), step.ns,
+                  joint_state(step.ns, arm_name(node), step.q, step.qd, step.u))
 
     def flush(self) -> None:
         for (node, _step), pending in sorted(self.pending.items(), key=lambda kv: kv[0][::-1]):
-            self._write(node, pending)
+            self._emit(node, pending)
         self.pending.clear()
 
 
-def _write_message(bag: _Bag, arms: _Arms, kind: str, node: int | None, ns: int,
+def leader_joint_state(ns: int, message: dict[str, Any]) -> Any:
+    u0 = message.get("u0")
+    return joint_state(ns, LEADER, float(message["q"]), float(message["qd"]),
+                       float(u0) if isinstance(u0, int | float) else None)
+
+
+def _write_message(bag: _Bag, arms: ArmSteps, kind: str, node: int | None, ns: int,
                    message: dict[str, Any]) -> bool:
     """Write one message of the trace into the bag; False if its kind has no place there."""
     if kind == "plant_state" and node is not None:
@@ -262,9 +270,7 @@ def _write_message(bag: _Bag, arms: _Arms, kind: str, node: int | None, ns: int,
     elif kind == "plant_truth" and node is not None:
         bag.write(arm_topic(node, "truth"), SIGNALS, ns, signals(["f"], [float(message["f"])]))
     elif kind == "leader_state":
-        bag.write(LEADER_JOINTS, JOINT_STATE, ns, joint_state(
-            ns, LEADER, float(message["q"]), float(message["qd"]),
-            float(message["u0"]) if isinstance(message.get("u0"), int | float) else None))
+        bag.write(LEADER_JOINTS, JOINT_STATE, ns, leader_joint_state(ns, message))
         names, values = numbered(message, _JOINT_FIELDS)
         if names:
             bag.write(LEADER_SIGNALS, SIGNALS, ns, signals(names, values))
@@ -279,7 +285,7 @@ def _write_message(bag: _Bag, arms: _Arms, kind: str, node: int | None, ns: int,
 
 def _write_trace(trace: Path, bag: _Bag, contents: TraceContents) -> dict[str, int]:
     """Every message of the trace that has a place in the bag, in one pass; what was left out."""
-    arms = _Arms(bag)
+    arms = ArmSteps(lambda topic, ns, message: bag.write(topic, JOINT_STATE, ns, message))
     left_out = dict.fromkeys(LEFT_OUT, 0)
     kept = 0
     for topic, record in iter_records(trace, contents):
