@@ -423,12 +423,19 @@ def cmd_run(args: argparse.Namespace) -> int:
 def _check_ros2_router(endpoint: str) -> None:
     """One line unless ENDPOINT is allowed by the bus policy (loopback, or TLS) and a Zenoh router
     answers there; and unless rosbags and xxhash, which make rmw_zenoh's messages, are installed."""
-    from orchestrator.bus.policy import EndpointRefused, check_endpoint
+    from orchestrator.bus.policy import EndpointRefused, check_endpoint, is_local
 
+    if endpoint.startswith("tls/"):
+        raise UsageError(f"--ros2 {endpoint}: the bridge speaks plain tcp/ to ROS 2's router on this "
+                         "machine, as rmw_zenoh does; give tcp/localhost:PORT")
     try:
         check_endpoint(endpoint, None, option="--ros2")
     except EndpointRefused as exc:
-        raise UsageError(str(exc)) from None
+        if is_local(endpoint):  # a malformed endpoint, say
+            raise UsageError(str(exc)) from None
+        # the bridge speaks plain tcp/ as rmw_zenoh does, which the bus policy allows on loopback only
+        raise UsageError(f"--ros2 {endpoint}: refusing unauthenticated tcp/ off loopback; run cosim "
+                         "on the machine of ROS 2's router (tcp/localhost:7447)") from None
     try:
         import rosbags  # noqa: F401
         import xxhash  # noqa: F401
