@@ -35,6 +35,7 @@ import zenoh
 from orchestrator.bus.codec import decode
 from orchestrator.bus.session import session_config
 from orchestrator.bus.topics import Topics, parse_topic
+from orchestrator.errors import UsageError
 from orchestrator.scenario import Scenario
 from orchestrator.trace.contract import conforms
 from orchestrator.trace.rosbag2 import (
@@ -112,7 +113,10 @@ class Ros2Bridge:
     def __init__(self, run_session: zenoh.Session, scenario: Scenario, topics: Topics,
                  endpoint: str, domain: int = 0) -> None:
         self.domain = domain
-        self.ros = zenoh.open(session_config(connect=[endpoint], mode="client"))
+        try:
+            self.ros = zenoh.open(session_config(connect=[endpoint], mode="client"))
+        except zenoh.ZError:  # it answered when cosim run checked, and has gone since
+            raise UsageError(f"--ros2 {endpoint}: no Zenoh router answers there") from None
         self.zid = str(self.ros.zid())
         self.type_hash = TYPESTORE.hash_rihs01(JOINT_STATE)
         liveliness = self.ros.liveliness()
