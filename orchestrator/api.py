@@ -398,7 +398,8 @@ def child_arguments(scenario: Scenario, run_id: str, endpoint: str, overrides: l
 def launch_run(scenario: str | Path | None, overrides: list[str], duration: float | None,
                seed: int | None, loss: float | None, metrics_window: float | None, out: Path | None,
                force: bool, run_id: str | None, mesh: bool, realtime: bool, policy: str,
-               live_port: int | None, port: int | None, passwords: dict[str, str] | None) -> Run:
+               live_port: int | None, port: int | None, passwords: dict[str, str] | None,
+               ros2: str | None = None, ros2_domain: int = 0) -> Run:
     """`distributed` and `cosim run`: the checks of the input, then the run (``out`` None:
     the command's default folder, runs/<name>)."""
     from orchestrator.bus.access import new_passwords, participant_names
@@ -432,7 +433,8 @@ def launch_run(scenario: str | Path | None, overrides: list[str], duration: floa
                                     metrics_window, mesh)
         outcome = launch(RunRequest(resolved, run_id, folder, endpoint, arguments, passwords,
                                     realtime=realtime, realtime_policy=policy,
-                                    live_port=live_port, mesh=mesh, sockets=sockets))
+                                    live_port=live_port, mesh=mesh, sockets=sockets, ros2=ros2,
+                                    ros2_domain=ros2_domain))
     return Run(outcome.summary or {}, outcome.code,
                outcome.trace if outcome.trace.exists() else None, outcome.problem,
                list(outcome.warnings), outcome.summary_path)

@@ -78,6 +78,7 @@ def _realtime_arguments(p: argparse.ArgumentParser) -> None:
 
 
 SCHED_CHOICES = ("off", "fifo", "pin", "fifo,pin")
+ROS2_ROUTER = "tcp/localhost:7447"  # where rmw_zenoh's router (rmw_zenohd) listens by default
 
 
 def use_scheduling(args: argparse.Namespace) -> None:
@@ -358,10 +359,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     exit_cleanly_on_sigterm()
     realtime_policy(args)  # refused without --realtime, before anything else
     use_scheduling(args)
+    if args.ros2 is not None:  # checked before the run's own inputs: it opens a session
+        if not 0 <= args.ros2_domain <= 232:  # what ROS 2 allows as a ROS_DOMAIN_ID
+            raise UsageError(f"--ros2-domain {args.ros2_domain}: a ROS_DOMAIN_ID is 0..232")
+        _check_ros2_router(args.ros2)
     run = api.launch_run(args.scenario, args.overrides, args.duration, args.seed, args.loss,
                          args.metrics_window, args.out, args.force, args.run_id, args.mesh,
                          args.realtime, realtime_policy(args), args.live_port if args.live else None,
-                         args.port, _users(args.users))
+                         args.port, _users(args.users), ros2=args.ros2, ros2_domain=args.ros2_domain)
     for warning in run.warnings:
         print_error("run", warning)
     if run.summary:
@@ -373,6 +378,38 @@ def cmd_run(args: argparse.Namespace) -> int:
     if run.problem:
         print_error("run", run.problem)
     return run.code
+
+
+def _check_ros2_router(endpoint: str) -> None:
+    """One line unless ENDPOINT is allowed by the bus policy (loopback, or TLS) and a Zenoh router
+    answers there; and unless rosbags and xxhash, which make rmw_zenoh's messages, are installed."""
+    from orchestrator.bus.policy import EndpointRefused, check_endpoint, is_local
+
+    if endpoint.startswith("tls/"):
+        raise UsageError(f"--ros2 {endpoint}: the bridge speaks plain tcp/ to ROS 2's router on this "
+                         "machine, as rmw_zenoh does; give tcp/localhost:PORT")
+    try:
+        check_endpoint(endpoint, None, option="--ros2")
+    except EndpointRefused as exc:
+        if is_local(endpoint):  # a malformed endpoint, say
+            raise UsageError(str(exc)) from None
+        # the bridge speaks plain tcp/ as rmw_zenoh does, which the bus policy allows on loopback only
+        raise UsageError(f"--ros2 {endpoint}: refusing unauthenticated tcp/ off loopback; run cosim "
+                         "on the machine of ROS 2's router (tcp/localhost:7447)") from None
+    try:
+        import rosbags  # noqa: F401
+        import xxhash  # noqa: F401
+    except ImportError:
+        raise UsageError("--ros2 needs rosbags and xxhash: pip install 'cosim[ros2]'") from None
+    import zenoh
+
+    from orchestrator.bus.session import session_config
+
+    try:
+        zenoh.open(session_config(connect=[endpoint], mode="client")).close()
+    except zenoh.ZError:
+        raise UsageError(f"--ros2 {endpoint}: no Zenoh router answers there (start ROS 2's: "
+                         "ros2 run rmw_zenoh_cpp rmw_zenohd)") from None
 
 
 def _bus_guarded(func: Any, client: bool = True) -> Any:
@@ -409,6 +446,13 @@ def add_commands(sub: Any) -> None:
     p.add_argument("--live", action="store_true",
                    help="serve the run over the Foxglove WebSocket protocol on localhost")
     p.add_argument("--live-port", type=port_argument, default=8765, help="port of --live (default 8765)")
+    p.add_argument("--ros2", default=None, metavar="ENDPOINT", nargs="?", const=ROS2_ROUTER,
+                   help="publish each arm's and the leader's sensor_msgs/JointState to ROS 2 through the "
+                        f"Zenoh router of rmw_zenoh at ENDPOINT (default {ROS2_ROUTER}), with rmw_zenoh's "
+                        "keys, attachments and liveliness tokens (needs rosbags and xxhash; not tried "
+                        "against ROS 2 itself)")
+    p.add_argument("--ros2-domain", type=int, default=0, metavar="ID",
+                   help="the ROS_DOMAIN_ID of --ros2 (default 0)")
     p.add_argument("--port", type=port_argument, default=None,
                    help="listen on this loopback TCP port, e.g. to attach a process of your own "
                         "(default: a Unix socket in a folder only you can enter; every user of the "
