@@ -138,27 +138,37 @@ def loop_radius(network: NetworkModel, gains: LoopGains) -> float:
 
 def largest_stable(radius: Callable[[float], float], start: float, limit: float = 1.0,
                    tolerance: float = 1e-4) -> float | None:
-    """The largest x > 0 with radius(x) < limit, to a relative ``tolerance``.
+    """The largest x > 0 with radius(x) < limit, to a relative ``tolerance``: the top of
+    `stable_interval`. None if no grid point is stable; inf if the top one is."""
+    interval = stable_interval(radius, start, limit, tolerance)
+    return None if interval is None else interval[1]
 
-    Looked for on the grid start·2^k, k = −40..40, then bisected between the largest stable
-    grid point and the next one up. None if no grid point is stable; inf if the top one is.
-    Used for the largest stable c (or Π) with everything else held.
-    """
+
+def stable_interval(radius: Callable[[float], float], start: float, limit: float = 1.0,
+                    tolerance: float = 1e-4) -> tuple[float, float] | None:
+    """[low, high]: the stretch of stable x > 0 that holds the largest stable x, each end to a
+    relative ``tolerance``. A loop can be unstable for small gains as well as for large ones
+    (a c too small for the weights' drive Π), so the largest stable x alone does not say
+    whether the x in force is too large or too small. low is 0 if x is stable down to the
+    bottom of the grid start·2^-40; high is inf if up to its top. None: no grid point is stable."""
     grid = [start * 2.0**k for k in range(-40, 41)]
-    stable_points = [x for x in grid if radius(x) < limit]
-    if not stable_points:
+    stable_flags = [radius(x) < limit for x in grid]
+    if not any(stable_flags):
         return None
-    stable = max(stable_points)
-    if stable == grid[-1]:
-        return math.inf
-    unstable = 2.0 * stable
-    while unstable - stable > tolerance * stable:
-        middle = 0.5 * (stable + unstable)
-        if radius(middle) < limit:
-            stable = middle
-        else:
-            unstable = middle
-    return stable
+    top = max(k for k, flag in enumerate(stable_flags) if flag)
+    bottom = top
+    while bottom > 0 and stable_flags[bottom - 1]:
+        bottom -= 1
+
+    def bisect(stable: float, unstable: float) -> float:
+        while abs(unstable - stable) > tolerance * stable:
+            middle = 0.5 * (stable + unstable)
+            stable, unstable = (middle, unstable) if radius(middle) < limit else (stable, middle)
+        return stable
+
+    high = math.inf if top == len(grid) - 1 else bisect(grid[top], grid[top + 1])
+    low = 0.0 if bottom == 0 else bisect(grid[bottom], grid[bottom - 1])
+    return low, high
 
 
 def gain_with_margin(largest: float, margin: float) -> float:
@@ -173,26 +183,44 @@ def sliding_rate_for_period(h: float, scenario_lam: float, fraction: float) -> f
     return min(scenario_lam, fraction / h)
 
 
+def inside_with_margin(interval: tuple[float, float], margin: float, preferred: float) -> float:
+    """A gain in the stable stretch [low, high] with a margin m to both ends where it has one:
+    high/m if that is still ≥ m·low, else the stretch's geometric middle √(low·high), the most
+    margin it has; ``preferred`` (the scenario's) if the stretch is unbounded above   (S7)."""
+    low, high = interval
+    if math.isinf(high):
+        return max(preferred, low * margin)
+    top = gain_with_margin(high, margin)
+    if low == 0.0 or top >= low * margin:
+        return top
+    return math.sqrt(low * high)
+
+
 def sampled_gains(network: NetworkModel, gains: LoopGains, margin: float, fraction: float,
                   ) -> LoopGains | None:
     """The gains (S7) chooses for the period h, from the scenario's ``gains``:
-    λ = min(λ, fraction/h); c = c_max/margin, c_max the largest stable c with the weights
-    off (Π = 0); Π = min(Π, Π_max/margin), Π_max the largest stable Π at that c. κ and h are
-    kept. None if no c is stable at this λ and h even without the weights."""
+    λ = min(λ, fraction/h); c inside the stable stretch of c with the weights off (Π = 0), a
+    gain margin from both its ends (`inside_with_margin`); Π = min(Π, Π_max/margin), Π_max the
+    end of the stable stretch of Π from 0 at that c. κ and h are kept. The choice is checked:
+    None if no c is stable at this λ and h even without the weights."""
     lam = sliding_rate_for_period(gains.h, gains.lam, fraction)
 
     def radius(c: float, adaptation_gain: float) -> float:
         return loop_radius(network, LoopGains(c, lam, gains.kappa, adaptation_gain, gains.h))
 
-    c_max = largest_stable(lambda c: radius(c, 0.0), max(gains.c, 1.0))
-    if c_max is None:
+    c_interval = stable_interval(lambda c: radius(c, 0.0), max(gains.c, 1.0))
+    if c_interval is None:
         return None
-    c = gains.c if math.isinf(c_max) else gain_with_margin(c_max, margin)
+    c = inside_with_margin(c_interval, margin, gains.c)
+    if radius(c, 0.0) >= 1.0:  # the stretch's ends are bisected to 1e-4; its middle is stable
+        return None
     adaptation_gain = 0.0
     if gains.adaptation_gain > 0.0:
-        pi_max = largest_stable(lambda pi: radius(c, pi), gains.adaptation_gain)
-        if pi_max is not None:
-            adaptation_gain = min(gains.adaptation_gain, gain_with_margin(pi_max, margin))
+        pi_interval = stable_interval(lambda pi: radius(c, pi), gains.adaptation_gain)
+        if pi_interval is not None and pi_interval[0] == 0.0:  # the stretch that starts at Π = 0
+            adaptation_gain = min(gains.adaptation_gain, gain_with_margin(pi_interval[1], margin))
+            if radius(c, adaptation_gain) >= 1.0:
+                adaptation_gain = 0.0
     return LoopGains(c, lam, gains.kappa, adaptation_gain, gains.h)
 
 

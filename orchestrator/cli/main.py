@@ -20,7 +20,7 @@ from orchestrator.cli.common import (
     run_id_of,
     scenario_arguments,
 )
-from orchestrator.cli.report import print_error, print_summary
+from orchestrator.cli.report import plural, print_error, print_summary
 from orchestrator.errors import (
     EXIT_BAD_INPUT,
     EXIT_BROKEN_PIPE,
@@ -86,10 +86,15 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
         print(tomli_w.dumps(scenario.document), end="")
         return 0
+    from orchestrator.scenario.sampling import MODELLED_PROTOCOLS
+
     lam, c = scenario.gains()
+    # λ and c are the law (28)'s: a plug-in or an FMU controller has its own, or none
+    law = (f", lambda = {lam:g}, c = {c:g}" if scenario.control.protocol in MODELLED_PROTOCOLS
+           else f", control.protocol = {scenario.control.protocol}")
     print(f"{scenario.source}: ok ({scenario.graph.followers} followers, "
-          f"{len(scenario.graph.edges)} edges, {scenario.steps} steps of {scenario.h:g} s, "
-          f"lambda = {lam:g}, c = {c:g}"
+          f"{len(scenario.graph.edges)} edges, {scenario.steps} {plural(scenario.steps, 'step')} "
+          f"of {scenario.h:g} s{law}"
           + (f", adaptation_gain = {scenario.control.adaptation_gain:g}, chosen for h"
              if scenario.control.gains == "sampled" else "") + ")")
     report = args.sampling_report

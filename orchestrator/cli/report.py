@@ -24,7 +24,8 @@ def window_label(metrics: dict[str, Any], scope: str = "run") -> str:
                 f"not a steady state; window {bounds}")
     if metrics.get("steady_state"):
         return f"steady state, {bounds}"
-    span, length = window["to_s"] - window["from_s"], window["length_s"]
+    span = window["to_s"] - window["from_s"]
+    length = window.get("setting_s", window["length_s"])  # older summaries: length_s, the setting
     relation = "shorter than" if span < length - 1e-9 else "no longer than"
     # only a span from the run's start is known to hold the transient (the initial offset)
     transient = ": transient, not steady state" if window["from_s"] == 0 else ""
@@ -33,13 +34,15 @@ def window_label(metrics: dict[str, Any], scope: str = "run") -> str:
 
 def print_summary(summary: dict[str, Any]) -> None:
     m = summary["last_5s"]
-    print(f"steps {summary['steps']}, simulated {summary['simulated_time_s']:g} s, "
-          f"wall {summary['wall_time_s']:.2f} s")
+    print(f"{summary['steps']} {plural(summary['steps'], 'step')}, simulated "
+          f"{summary['simulated_time_s']:g} s, {wall_text(summary)}")
     if not summary["steps"]:
         print("no step was recorded: no sync metrics")
         return
-    # None when the plants publish no truth output: no number rather than a perfect 0
-    f_error = "n/a (no truth output)" if m["rms_f_error"] is None else f"{m['rms_f_error']:.4g} N m"
+    # None when the plants publish no truth output, or the protocol no estimate: no number
+    # rather than a perfect 0, and the reason that holds
+    f_error = (f"n/a ({f_missing(summary)})" if m["rms_f_error"] is None
+               else f"{m['rms_f_error']:.4g} N m")
     f_error += f_coverage(summary)
     print(f"{window_label(summary)}: max|q_i-q_0| = {_g(m['max_abs_q_error'], '.3e')} rad, "
           f"max|qd_i-qd_0| = {_g(m['max_abs_qd_error'], '.3e')} rad/s, "
@@ -47,8 +50,33 @@ def print_summary(summary: dict[str, Any]) -> None:
           f"max|W| = {_g(m['max_abs_W'], '.3g')}, max|u| = {_g(m['max_abs_u'], '.3g')} N m")
 
 
+def plural(count: object, noun: str) -> str:
+    return noun if count == 1 else noun + "s"
+
+
+def wall_text(summary: dict[str, Any]) -> str:
+    """The wall time, and what it holds, with the steps' own time when the summary has it: a
+    --realtime run paces the steps, while the processes' start-up comes before step 0."""
+    wall = summary["wall_time_s"]
+    stepping = summary.get("stepping_s")
+    if not isinstance(stepping, int | float):
+        return f"wall {wall:.2f} s"
+    return (f"wall {wall:.2f} s (steps {stepping:.2f} s, start-up and shutdown "
+            f"{max(0.0, wall - stepping):.2f} s)")
+
+
 def _followers(nodes: list[int]) -> str:
     return f"follower{'' if len(nodes) == 1 else 's'} {', '.join(map(str, nodes))}"
+
+
+def f_missing(metrics: dict[str, Any]) -> str:
+    """Why rms(f - f_hat) has no value: no follower sent an estimate f_hat, or no plant has
+    a truth output f."""
+    without_estimate = metrics.get("followers_without_f_hat")
+    followers = (metrics.get("f_error_followers") or []) + (metrics.get("followers_without_truth") or [])
+    if without_estimate and sorted(without_estimate) == sorted(followers):
+        return "no NN estimate from this protocol"
+    return "no truth output"
 
 
 def f_coverage(metrics: dict[str, Any]) -> str:
@@ -81,7 +109,8 @@ def print_realtime(realtime: dict[str, Any]) -> None:
         print(f"real time: kept ({tail})")
     else:
         print(f"real time: LOST from step {realtime['first_overrun_step']} "
-              f"({realtime['overruns']} steps started more than one period late, policy "
+              f"({realtime['overruns']} {plural(realtime['overruns'], 'step')} started more than one "
+              "period late, policy "
               f"{realtime['policy']}; {tail})")
 
 
@@ -136,7 +165,7 @@ def _run_section(meta: dict[str, Any]) -> list[str]:
     run, scenario = meta.get("run", {}), meta.get("scenario", {})
     out = [f"scenario {scenario.get('name', '?')}: {scenario.get('description', '')}",
            f"  mode {run.get('mode', '?')}, run id {run.get('run_id', '?')}, "
-           f"{run.get('steps', '?')} steps of {run.get('step', '?')} s"]
+           f"{run.get('steps', '?')} {plural(run.get('steps'), 'step')} of {run.get('step', '?')} s"]
     graph = meta.get("graph")
     if graph:
         edges = " ".join(f"{e[0]}->{e[1]}" for e in graph.get("edges", []))

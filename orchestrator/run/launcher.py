@@ -228,7 +228,8 @@ def report(request: RunRequest, children: Children, problem: str | None, code: i
         if problem is None:  # it filled as the trace was being finished: the run itself ended
             problem, code = f"the recording failed as it finished: {recording_failed}", EXIT_WRITE_FAILED
     summary: dict[str, Any] = {"mode": "distributed", "scenario": scenario.name, "run_id": request.run_id,
-                               **metrics, "wall_time_s": wall, "gains": gains_report(scenario),
+                               **metrics, "wall_time_s": wall, "stepping_s": end.get("stepping_s"),
+                               "gains": gains_report(scenario),
                                "recording": recording, "processes": len(children.procs) + 1,
                                "pids": {n: p.pid for n, p in children.procs.items()},
                                "launcher_cpu_s": time.process_time(),  # router and recorder live here

@@ -103,7 +103,7 @@ class Orchestrator:
         if i in self.lost:
             return
         message = f"agent {i} lost: {why}"
-        self.me.event("error", "agent_lost", message, step=step, agent=i, policy=self.policy,
+        self.me.event("error", "agent_lost", message, step=step, agent=i, on_agent_loss=self.policy,
                       wall_time=time.time())
         if self.policy == "abort":
             raise RunFault(message)
@@ -246,7 +246,7 @@ class Orchestrator:
         # the leader process (deterministic: the same numbers, never waited for on the bus)
         leader, bounds = self.scenario.leader_generator(), self.scenario.divergence_bounds
         truth_per_plant = per_plant()  # the bench's alternative to the bundle
-        started = time.perf_counter()
+        started, stepping_from = time.perf_counter(), None
         try:  # whatever happens from here on, everyone hears the end of the run
             plants = self.open_plants(self.scenario)
             self.wait_for_participants()
@@ -302,7 +302,10 @@ class Orchestrator:
             verdict = {"outcome": str(diverged), "diverged": diverged.record()} if diverged else {}
             me.event("info", END, "run over" if code == 0 else "run aborted", step=k, t=k * h,
                      ok=code == 0, steps=k, wall_time_s=wall, realtime=self.realtime_report(),
-                     lost_agents=sorted(self.lost), policy=self.policy,
+                     # the steps alone, from step 0: wall_time_s holds the plants' opening and
+                     # the handshake too
+                     stepping_s=None if stepping_from is None else time.monotonic() - stepping_from,
+                     lost_agents=sorted(self.lost), on_agent_loss=self.policy,
                      step_time_us=percentiles_us(self.step_times), **verdict)
             me.publish_counts()
             me.close()

@@ -392,6 +392,9 @@ def read_document(path: Path, extended_by: tuple[Path, ...] = ()) -> dict[str, A
             raise ScenarioError(f"{source}: extends: {exc}") from None
     base = read_document(parent_path, (*extended_by, path.resolve()))
     _forget_swapped_plants(base, raw)
+    if "description" not in raw and (raw.get("control") or {}).get("protocol") not in (
+            None, (base.get("control") or {}).get("protocol", DEFAULTS["control"]["protocol"])):
+        base.pop("description", None)  # it describes the parent's law ("NN on"), not this one
     return merge(base, raw)
 
 

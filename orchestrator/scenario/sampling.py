@@ -23,11 +23,11 @@ from agents.sampling import (
     NetworkModel,
     NotIdentifiable,
     SampledPlant,
-    largest_stable,
     loop_radius,
     phi_norm2,
     plant_from_impulse_response,
     sampled_gains,
+    stable_interval,
 )
 from orchestrator.errors import ScenarioError
 from orchestrator.scenario.model import PlantConfig, Scenario
@@ -51,6 +51,13 @@ MODELLED_PROTOCOLS = frozenset({"das-lewis", "das-lewis-age"})
 _NOTED: set[str] = set()  # the unmodelled protocols already said to run unchecked
 
 
+def _stretch(interval: tuple[float, float]) -> str:
+    low, high = interval
+    if low == 0.0:
+        return "for every value" if math.isinf(high) else f"up to {high:.4g}"
+    return f"from {low:.4g} up" if math.isinf(high) else f"from {low:.4g} to {high:.4g}"
+
+
 @dataclass(frozen=True)
 class SamplingReport:
     """The check's verdict on one scenario at its period."""
@@ -59,24 +66,33 @@ class SamplingReport:
     lam: float
     c: float
     radius: float
-    largest_c: float | None  # at this λ and h; None: no c is stable
+    c_range: tuple[float, float] | None  # stable c at this λ, Π and h; None: no c is stable
     largest_h: float | None = None  # when no c is stable: the largest h for these gains
+    adaptation_gain: float = 0.0  # Π in force
+    pi_range: tuple[float, float] | None = None  # stable Π at this c, λ and h
 
     @property
     def stable(self) -> bool:
         return self.radius < 1.0
 
+    @property
+    def largest_c(self) -> float | None:
+        return None if self.c_range is None else self.c_range[1]
+
     def line(self) -> str:
         verdict = "stable" if self.stable else "UNSTABLE"
         text = (f"sampled loop at h = {self.h:g} s: spectral radius {self.radius:.6g} ({verdict}; "
-                f"c = {self.c:g}, lambda = {self.lam:g}")
-        if self.largest_c is None:
+                f"c = {self.c:g}, lambda = {self.lam:g}, adaptation_gain = {self.adaptation_gain:g}")
+        if self.c_range is None:
             period = ("" if self.largest_h is None
                       else f"; these gains are stable up to h = {self.largest_h:.3g} s")
             return text + f"; no c is stable at this h, lambda and adaptation_gain{period})"
-        if math.isinf(self.largest_c):
-            return text + "; stable for every c)"
-        return text + f"; the largest stable c at this h and lambda is {self.largest_c:.4g})"
+        text += f"; at this h, lambda and adaptation_gain c is stable {_stretch(self.c_range)}"
+        if self.adaptation_gain > 0.0:
+            pis = ("no adaptation_gain is stable" if self.pi_range is None
+                   else f"adaptation_gain is stable {_stretch(self.pi_range)}")
+            text += f"; at c = {self.c:g} {pis}"
+        return text + ")"
 
 
 def _impulse_response(plant: PlantFMU, start: object | None, reopen: Callable[[], PlantFMU],
@@ -204,17 +220,26 @@ def largest_period(scenario: Scenario, lam: float, c: float) -> float | None:
 
 
 def sampling_report(scenario: Scenario) -> SamplingReport:
-    """ρ of the scenario's sampled loop with the gains in force, and the largest stable c."""
+    """ρ of the scenario's sampled loop with the gains in force, the stable range of c with
+    everything else held, and the stable range of Π at this c: a loop can be unstable because
+    c is too large, or too small for Π, and the line says which."""
     network = network_model(scenario)
     lam, c = scenario.gains()
-    radius = loop_radius(network, loop_gains(scenario, lam, c))
-    largest = largest_stable(lambda c_try: loop_radius(network, loop_gains(scenario, lam, c_try)),
-                             max(c, 1.0))
+    gains = loop_gains(scenario, lam, c)
+    radius = loop_radius(network, gains)
+    c_range = stable_interval(
+        lambda c_try: loop_radius(network, dataclasses.replace(gains, c=c_try)), max(c, 1.0))
+    pi_range = None
+    if gains.adaptation_gain > 0.0:
+        pi_range = stable_interval(
+            lambda pi: loop_radius(network, dataclasses.replace(gains, adaptation_gain=pi)),
+            gains.adaptation_gain)
     period = None
-    if radius >= 1.0 and largest is None:  # no c helps: say which period these gains need
+    if radius >= 1.0 and c_range is None:  # no c helps: say which period these gains need
         period = largest_period(scenario, lam, c)
-    return SamplingReport(h=scenario.h, lam=lam, c=c, radius=radius, largest_c=largest,
-                          largest_h=period)
+    return SamplingReport(h=scenario.h, lam=lam, c=c, radius=radius, c_range=c_range,
+                          largest_h=period, adaptation_gain=gains.adaptation_gain,
+                          pi_range=pi_range)
 
 
 def check_sampling(scenario: Scenario) -> SamplingReport | None:

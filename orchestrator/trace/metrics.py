@@ -315,7 +315,10 @@ class SyncMetrics:
             "window_s": bounds,
             "window": {"from_s": bounds and bounds[0], "to_s": bounds and bounds[1],
                        "steps": max(0, last_step + 1 - start) if steps else 0,
-                       "length_s": float(window)},
+                       # the span the window covers, which a run shorter than the setting
+                       # cuts, and the setting (simulation.metrics_window) itself
+                       "length_s": bounds[1] - bounds[0] if bounds else 0.0,
+                       "setting_s": float(window)},
             # the window is the tail of a longer span, not the whole of it (start included),
             # of a run that did not diverge or stop short
             "steady_state": first_step is not None and start > first_step
@@ -325,6 +328,9 @@ class SyncMetrics:
             "f_error_followers": sorted(node for node in series.plant if series.truth.get(node)),
             "followers_without_truth": sorted(node for node in series.plant
                                               if not series.truth.get(node)),
+            # a protocol without a network (ren-beard, a PD plug-in) sends no f_hat
+            "followers_without_f_hat": sorted(node for node in series.plant
+                                              if not series.f_hat.get(node)),
             "last_5s": {
                 "max_abs_q_error": q_err.max_abs,
                 "rms_q_error": q_err.rms,

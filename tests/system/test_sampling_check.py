@@ -92,7 +92,7 @@ def test_an_unstable_period_is_refused_in_one_line_before_anything_starts(tmp_pa
     assert done.returncode == 2 and "h = 0.01 s" in _one_line(done)
     # where a smaller c is stable, the line names the largest: the edge the first test runs across
     done = cosim("validate", "paper", "--set", "simulation.step=0.001", check=False)
-    largest_c = float(re.search(r"the largest stable c at this h and lambda is (\S+)\)",
+    largest_c = float(re.search(r"c is stable (?:from \S+ to|up to) ([0-9.e+]+)",
                                 _one_line(done)).group(1))
     assert 620 < largest_c < 670
 
