@@ -16,12 +16,19 @@ from typing import Any
 
 from orchestrator.cli.common import folder_lock, make_folder, writable_file
 from orchestrator.cli.report import format_report, print_error
-from orchestrator.errors import EXIT_DAMAGED, UsageError, is_disk_full
+from orchestrator.errors import EXIT_DAMAGED, TRACE_FILE, UsageError, is_disk_full
 from plant_fmu.bounded_files import FileRefused, open_regular
 
 MAGIC = b"\x89MCAP0\r\n"
 PLOT_FOLDER = "figures"  # `cosim plot` without --out: next to the trace, in its run folder
 FIGURES = "fig[0-9]_*.png"  # what `cosim plot` writes (orchestrator/trace/figures.py)
+
+
+def trace_path(text: str) -> Path:
+    """A trace argument: a run's folder stands for the trace in it (DIR/trace.mcap), as the
+    run printed it; anything else is itself, checked by `check_trace`."""
+    path = Path(text)
+    return path / TRACE_FILE if path.is_dir() and (path / TRACE_FILE).exists() else path
 
 
 def check_trace(path: Path) -> None:
@@ -225,9 +232,9 @@ def _seconds(text: str) -> float:
 
 
 def add_commands(sub: Any) -> None:
-    trace_help = "an MCAP trace (a run's DIR/trace.mcap)"
+    trace_help = "an MCAP trace, or a run folder DIR (its DIR/trace.mcap)"
     p = sub.add_parser("plot", help="draw the chapter's Figs 2-6 from a trace")
-    p.add_argument("trace", type=Path, help=trace_help)
+    p.add_argument("trace", type=trace_path, help=trace_help)
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help=f"folder for the PNGs (default: {PLOT_FOLDER}/ next to the trace)")
     p.add_argument("--force", action="store_true", help="overwrite the figures already in DIR")
@@ -235,14 +242,14 @@ def add_commands(sub: Any) -> None:
 
     p = sub.add_parser("layout", help="a Foxglove layout for a trace: Figs 2-6, the arms in 3D, "
                        "the Log panel, link fates")
-    p.add_argument("trace", type=Path, help=trace_help)
+    p.add_argument("trace", type=trace_path, help=trace_help)
     p.add_argument("--out", type=Path, required=True, metavar="LAYOUT.json", help="the layout file")
     p.add_argument("--force", action="store_true", help="overwrite LAYOUT.json if it exists")
     p.set_defaults(func=cmd_layout)
 
     p = sub.add_parser("inspect", help="what a trace holds: metadata, topics, links, faults, "
                        "sync metrics recomputed from the trace")
-    p.add_argument("trace", type=Path, help=trace_help)
+    p.add_argument("trace", type=trace_path, help=trace_help)
     p.add_argument("--json", action="store_true", help="one JSON document")
     p.add_argument("--topic", default=None, help="only topics matching (glob or exact; with or "
                    "without the cosim/<run>/ prefix)")
@@ -253,7 +260,7 @@ def add_commands(sub: Any) -> None:
     p.set_defaults(func=cmd_inspect)
 
     p = sub.add_parser("export", help="one table per message kind, CSV or Parquet")
-    p.add_argument("trace", type=Path, help=trace_help)
+    p.add_argument("trace", type=trace_path, help=trace_help)
     p.add_argument("--format", choices=["csv", "parquet"], default="csv",
                    help="csv (default) or parquet (needs pyarrow)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -261,14 +268,14 @@ def add_commands(sub: Any) -> None:
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("diff", help="first step and topic at which two traces differ")
-    p.add_argument("a", type=Path, help="the first trace")
-    p.add_argument("b", type=Path, help="the second trace")
+    p.add_argument("a", type=trace_path, help="the first trace (or a run folder)")
+    p.add_argument("b", type=trace_path, help="the second trace (or a run folder)")
     p.add_argument("--json", action="store_true", help="one JSON document")
     p.set_defaults(func=cmd_diff)
 
     p = sub.add_parser("repair", help="rewrite a trace cut short or damaged as a valid, indexed "
                        "MCAP of every part that passes its check")
-    p.add_argument("trace", type=Path, help="the trace cut short or damaged")
+    p.add_argument("trace", type=trace_path, help="the trace cut short or damaged")
     p.add_argument("--out", type=Path, required=True, metavar="FIXED",
                    help="the repaired trace (a new file)")
     p.add_argument("--force", action="store_true", help="overwrite FIXED if it exists")
@@ -276,7 +283,7 @@ def add_commands(sub: Any) -> None:
 
     p = sub.add_parser("filter", help="cut a trace down to some topics and a time span: a valid, "
                        "indexed MCAP with the metadata kept")
-    p.add_argument("trace", type=Path, help=trace_help)
+    p.add_argument("trace", type=trace_path, help=trace_help)
     p.add_argument("--topic", default=None, metavar="PATTERN",
                    help="only topics matching (glob or exact; with or without the cosim/<run>/ prefix)")
     p.add_argument("--from", dest="t_from", type=_seconds, default=None, metavar="S",

@@ -140,7 +140,7 @@ def fig3_errors(f: Figures) -> Any:
         t, p, lead = aligned(f.data.plant[i], f.data.leader)
         series = [p[:, 2] - lead[:, 2], p[:, 3] - lead[:, 3]]
         times = [t, t]
-        if i in f.data.truth and i in f.data.control:
+        if i in f.data.truth and i in f.data.control and i in f.data.estimated:
             tf, truth, c = aligned(f.data.truth[i], f.data.control[i])
             series.append(truth[:, 2] - c[:, 3])
             times.append(tf)
@@ -149,6 +149,10 @@ def fig3_errors(f: Figures) -> Any:
             axes[row, 0].plot(ts[early], values[early], color=f.colour[i], lw=0.9, label=f"node {i}")
             axes[row, 1].semilogy(ts, np.abs(values) + 1e-12, color=f.colour[i], lw=0.6,
                                   label=f"node {i}")
+    if not any(i in f.data.truth and i in f.data.estimated for i in f.nodes):
+        for ax in axes[2]:
+            _note(ax, "no NN estimate from this protocol" if not f.data.estimated
+                  else "no truth output")
     for row, (left, right) in enumerate(rows):
         axes[row, 0].set_ylabel(left)
         axes[row, 1].set_ylabel(right)
@@ -159,6 +163,12 @@ def fig3_errors(f: Figures) -> Any:
     axes[0, 0].legend(ncol=len(f.nodes), fontsize=7)
     fig.suptitle("Fig. 3: disagreement with the leader (node 0) and NN estimation error")
     return fig
+
+
+def _note(ax: Any, text: str, colour: Any = "black") -> None:
+    """A panel's reason for being empty, written in it."""
+    ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", fontsize=9,
+            color=colour)
 
 
 def _span(*columns: np.ndarray) -> tuple[float, float] | None:
@@ -174,7 +184,7 @@ def fig4_f_vs_fhat(f: Figures) -> Any:
     steady_from = f.steady_from
     for row, i in enumerate(f.nodes):
         ax_t, ax_s = axes[row]
-        if i in f.data.truth and i in f.data.control:
+        if i in f.data.truth and i in f.data.control and i in f.data.estimated:
             t, truth, c = aligned(f.data.truth[i], f.data.control[i])
             ax_t.plot(t, truth[:, 2], color=f.colour[i], lw=1.0, label=f"$f_{i}$ (true)")
             ax_t.plot(t, c[:, 3], color="black", lw=0.8, ls="--", label=f"$\\hat f_{i}$ (NN)")
@@ -191,10 +201,10 @@ def fig4_f_vs_fhat(f: Figures) -> Any:
             ax_t.legend(fontsize=7, loc="upper right")
             ax_s.legend(fontsize=7, loc="upper left")
         else:  # a plant without a truth output (README, swap-in): nothing to compare f̂ with
-            why = "no truth output" if i not in f.data.truth else "no control recorded"
+            why = ("no truth output" if i not in f.data.truth else "no control recorded"
+                   if i not in f.data.control else "no NN estimate from this protocol")
             for ax in (ax_t, ax_s):
-                ax.text(0.5, 0.5, f"node {i}: {why}", transform=ax.transAxes, ha="center",
-                        va="center", fontsize=9, color=f.colour[i])
+                _note(ax, f"node {i}: {why}", f.colour[i])
         ax_t.set_ylabel(f"node {i} [N·m]")
         ax_s.set_ylabel(r"$\hat f_i$ [N·m]")
         for ax in (ax_t, ax_s):
@@ -218,6 +228,8 @@ def fig5_weights(f: Figures) -> Any:
                 ax.plot(w[:, 1], w[:, k], lw=0.8)
             ax.text(0.01, 0.85, f"node {i}: $\\hat W_{i}$, {w.shape[1] - 2} neurons",
                     transform=ax.transAxes, fontsize=8, color=f.colour[i])
+        else:
+            _note(ax, f"node {i}: no NN weights from this protocol", f.colour[i])
         ax.set_ylabel(r"$\hat W_i$ [N·m]")
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("time t [s]")

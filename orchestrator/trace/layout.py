@@ -59,7 +59,9 @@ def figure_panels(topics: Topics, followers: list[int], neurons: int) -> dict[st
         "Plot!fig2q": plot("Fig 2a: positions q_0, q_i", every("q", plant, True)),
         "Plot!fig2qd": plot("Fig 2b: velocities qd_0, qd_i", every("qd", plant, True)),
         "Plot!fig2u": plot("Fig 2c: inputs u_i", every("u", agent)),
-        "Plot!fig3": plot("Fig 3: local disagreements e1_i, e2_i", every("e1", agent) + every("e2", agent)),
+        # not "Fig 3": cosim plot's Fig 3 is q_i - q_0, the disagreement with the leader
+        "Plot!fig3": plot("Local disagreements e1_i, e2_i (cosim plot's Fig 3 is q_i - q_0)",
+                          every("e1", agent) + every("e2", agent)),
         "Plot!fig4": plot("Fig 4: f_i vs f_hat_i",
                           [s for i in followers for s in (series(topics.plant_truth(i), "f", f"f_{i}"),
                                                            series(agent(i), "f_hat", f"f_hat_{i}"))]),
@@ -113,8 +115,17 @@ def make_layout(trace: Path) -> dict[str, Any]:
     if not isinstance(run, dict) or not isinstance(graph, dict) or "run_id" not in run:
         raise ValueError(f"{trace}: no run or graph metadata: not a cosim trace")
     topics = Topics(str(run["run_id"]))
-    followers = list(range(1, int(graph["followers"]) + 1))
-    neurons = int((metadata.get("scenario") or {}).get("control", {}).get("neurons", 10))
+    count = graph.get("followers")
+    control = (metadata.get("scenario") or {}).get("control") if isinstance(
+        metadata.get("scenario"), dict) else None
+    neurons = control.get("neurons", 10) if isinstance(control, dict) else 10
+    # a damaged or foreign record: one line, not a KeyError (a bool is an int in Python)
+    if not isinstance(count, int) or isinstance(count, bool) or not 1 <= count <= 100_000:
+        raise ValueError(f"{trace}: its graph metadata has no follower count (followers = "
+                         f"{str(count)[:40]!r}): not a layout-ready cosim trace")
+    if not isinstance(neurons, int) or isinstance(neurons, bool) or not 0 <= neurons <= 100_000:
+        neurons = 10
+    followers = list(range(1, count + 1))
     panels = figure_panels(topics, followers, neurons)
     panels["3D!scene"] = three_d_panel(topics)
     panels["RosOut!log"] = {"topicToRender": topics.viewer(LOG), "searchTerms": [],

@@ -66,6 +66,9 @@ class TraceData:
     damage: str | None  # what failed the file's checks and was skipped, in one line
     skipped: str | None  # what was read but did not fit the contract, in one line
     clipped: str | None = None  # what was left out of the figures as not drawable, in one line
+    # the followers whose control carried an NN estimate f_hat: a protocol without a network
+    # (ren-beard, a PD plug-in) sends none, and its f_hat column is NaN, not a failed value
+    estimated: frozenset[int] = frozenset()
 
 
 def _step_of(data: bytes) -> int | None:
@@ -100,6 +103,7 @@ def read_trace(path: Path, max_points: int = MAX_POINTS) -> TraceData:
     contents = TraceContents()
     leader: list[tuple[float, ...]] = []
     plant, truth, control, weights = _Series(), _Series(), _Series(), _Series()
+    estimated: set[int] = set()
     for topic, record in iter_records(path, contents):
         step = _step_of(record.data)
         if step is not None and step % stride:
@@ -121,6 +125,8 @@ def read_trace(path: Path, max_points: int = MAX_POINTS) -> TraceData:
             # a protocol without a network sends no f_hat and no W: its panels stay empty
             if "W" not in msg or weights.add(node, (msg["step"], msg["t"], *msg["W"])):
                 control.add(node, (msg["step"], msg["t"], msg["u"], msg.get("f_hat", math.nan)))
+                if "f_hat" in msg:
+                    estimated.add(node)
             else:
                 contents.malformed_messages += 1
     if contents.messages == 0:
@@ -137,6 +143,7 @@ def read_trace(path: Path, max_points: int = MAX_POINTS) -> TraceData:
         control=control.arrays(),
         weights=weights.arrays(),
         stride=stride,
+        estimated=frozenset(estimated),
         messages=contents.messages,
         metrics_window=metrics_window_of(contents.metadata),
         damage=contents.damage_note(),
@@ -150,10 +157,12 @@ def clip_undrawable(data: TraceData) -> str | None:
     """Replace every value (not step or t) that is NaN, inf or beyond ±PLOT_LIMIT by NaN, which
     the figures draw as a gap; say in one line how many there were and from when."""
     clipped, first = 0, None
-    arrays = [data.leader, *data.plant.values(), *data.truth.values(), *data.control.values(),
-              *data.weights.values()]
-    for array in arrays:
-        values = array[:, 2:]
+    # (array, first column judged): a follower without an estimate has no f_hat to judge
+    arrays = [(a, 2) for a in (data.leader, *data.plant.values(), *data.truth.values(),
+                               *data.weights.values())]
+    arrays += [(a, 2) if i in data.estimated else (a[:, :3], 2) for i, a in data.control.items()]
+    for array, first_column in arrays:
+        values = array[:, first_column:]
         with np.errstate(invalid="ignore"):
             bad = ~(np.abs(values) <= PLOT_LIMIT)
         if not bad.any():
