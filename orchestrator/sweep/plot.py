@@ -56,6 +56,7 @@ class Cell:
         self.values: list[float] = []
         self.diverged = 0
         self.seeds = 0
+        self.transient = 0  # values of runs no longer than their window: the whole run, offset included
 
     def add(self, row: dict[str, Any], metric: str) -> None:
         self.seeds += 1
@@ -63,10 +64,25 @@ class Cell:
             self.diverged += 1
         elif row["outcome"] == "ok" and isinstance(row.get(metric), int | float) and row[metric] > 0:
             self.values.append(row[metric])
+            if row.get("steady_state") is False:
+                self.transient += 1
 
     @property
     def median(self) -> float:
         return statistics.median(self.values) if self.values else math.nan
+
+
+TRANSIENT_NOTE = ("transient: the runs are no longer than their metrics window, so the value is "
+                  "over the whole run, its initial offset included, not a steady state")
+
+
+def _metric_label(metric: str, cells: dict[tuple, Cell]) -> str:
+    """The metric's label, true of the window its values are over: "over the last window"
+    only if no value is of a run no longer than the window."""
+    label = COLUMN_LABELS.get(metric, metric)
+    if any(cell.transient for cell in cells.values()):
+        label = label.replace("over the last window", "over the window (transient: whole run)")
+    return label
 
 
 def _cells(rows: list[dict[str, Any]], axes: list[list[str]], metric: str) -> dict[tuple, Cell]:
@@ -97,15 +113,20 @@ def summary_table(folder: Path, metric: str = "disagreement") -> list[str]:
     rows, axes = _read(folder, metric)
     cells = _cells(rows, axes, metric)
     head = [_label(keys) for keys in axes]
-    lines = ["| " + " | ".join([*head, "seeds", "diverged", f"median {metric}", "min", "max"]) + " |",
-             "|" + "---|" * (len(head) + 5)]
+    transient = any(cell.transient for cell in cells.values())
+    extra = ["transient"] if transient else []
+    lines = ["| " + " | ".join([*head, "seeds", "diverged", f"median {metric}", "min", "max", *extra])
+             + " |", "|" + "---|" * (len(head) + 5 + len(extra))]
     for combination, cell in cells.items():
         # "-": no point of the cell that did not diverge, so no value to summarise (not a NaN)
         numbers = [f"{v:.3g}" if math.isfinite(v) else "-"
                    for v in (cell.median, min(cell.values, default=math.nan),
                              max(cell.values, default=math.nan))]
+        flag = [f"{cell.transient}/{len(cell.values)}"] if transient else []
         lines.append("| " + " | ".join([*map(_tick, combination), str(cell.seeds), str(cell.diverged),
-                                        *numbers]) + " |")
+                                        *numbers, *flag]) + " |")
+    if transient:
+        lines += ["", f"{metric}: {_metric_label(metric, cells)}; {TRANSIENT_NOTE}"]
     return lines
 
 
@@ -124,7 +145,9 @@ def plot_sweep(folder: Path, out: Path | None = None, threshold: float | None = 
         _against_one(ax, cells, axes[0], metric, threshold)
     else:
         _heat_map(fig, ax, cells, axes, metric)
-    ax.set_title(f"{folder.name}: {metric}, median over seeds", fontsize=10)
+    transient = " (TRANSIENT: runs no longer than the window)" if any(
+        cell.transient for cell in cells.values()) else ""
+    ax.set_title(f"{folder.name}: {metric}, median over seeds{transient}", fontsize=10)
     fig.tight_layout()
     path = out / f"sweep-{metric}.png"
     try:
@@ -163,7 +186,7 @@ def _against_one(ax: Any, cells: dict[tuple, Cell], keys: list[str], metric: str
     if not numeric:
         ax.set_xticks(positions, [_tick(x) for x in xs], fontsize=8)
     ax.set_xlabel(_label(keys))
-    ax.set_ylabel(COLUMN_LABELS.get(metric, metric), fontsize=8)
+    ax.set_ylabel(_metric_label(metric, cells), fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
 
@@ -177,7 +200,7 @@ def _heat_map(fig: Any, ax: Any, cells: dict[tuple, Cell], axes: list[list[str]]
     finite = [v for line in grid for v in line if math.isfinite(v)]
     norm = LogNorm(min(finite), max(finite)) if finite and min(finite) < max(finite) else None
     image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis", norm=norm)
-    fig.colorbar(image, ax=ax).set_label(f"{COLUMN_LABELS.get(metric, metric)}\n(median over seeds)",
+    fig.colorbar(image, ax=ax).set_label(f"{_metric_label(metric, cells)}\n(median over seeds)",
                                          fontsize=7)
     for j, y in enumerate(ys):
         for i, x in enumerate(xs):
@@ -187,6 +210,8 @@ def _heat_map(fig: Any, ax: Any, cells: dict[tuple, Cell], axes: list[list[str]]
             text = f"{cell.median:.2g}" if math.isfinite(cell.median) else "-"
             if cell.diverged:
                 text += f"\n{cell.diverged}/{cell.seeds} div."
+            if cell.transient:
+                text += "\ntransient"
             light = math.isfinite(cell.median) and norm is not None and norm(cell.median) > 0.6
             ax.text(i, j, text, ha="center", va="center", fontsize=7, color="k" if light else "w")
     ax.set_xticks(range(len(xs)), [_tick(x) for x in xs], fontsize=8)
