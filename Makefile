@@ -1,29 +1,40 @@
-# Quick start: `make run` and `make test`. Both create .venv, install the project
-# with its test extras and build the FMUs when they are missing.
+# Quick start: `make run` and `make test`. Both create .venv and build the FMUs when they are
+# missing; `make run` installs what running needs (the core, plot and live), `make test` adds
+# the test extras (pytest, dask, scipy, pythonfmu ...) and the plants those build.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
+RUN_STAMP := $(VENV)/.installed-run
 STAMP := $(VENV)/.installed
-FMUS := build/fmus/fmi2/Pendulum.fmu build/fmus/fmi3/Pendulum.fmu \
+OWN_FMUS := build/fmus/fmi2/Pendulum.fmu build/fmus/fmi3/Pendulum.fmu \
         build/fmus/fmi2/FrictionPendulum.fmu build/fmus/fmi3/FrictionPendulum.fmu \
-        build/fmus/fmi2/PendulumME.fmu build/fmus/fmi3/PendulumME.fmu \
-        build/fmus/pythonfmu/PyPendulum.fmu build/fmus/pythonfmu3/PyStateSpace.fmu \
+        build/fmus/fmi2/PendulumME.fmu build/fmus/fmi3/PendulumME.fmu
+EXTERNAL_FMUS := build/fmus/pythonfmu/PyPendulum.fmu build/fmus/pythonfmu3/PyStateSpace.fmu \
         build/fmus/pythonfmu3/PyArmStop.fmu
+FMUS := $(OWN_FMUS) $(EXTERNAL_FMUS)
 
 .PHONY: run test lint fmus reference paper soak bench starts clean
 
-$(STAMP): pyproject.toml
+$(RUN_STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[plot,live]'
+	touch $(RUN_STAMP)
+
+$(STAMP): $(RUN_STAMP)
 	$(BIN)/pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
-$(FMUS) &: $(STAMP) $(wildcard plant_fmu/src/*.c plant_fmu/src/*.h plant_fmu/*.py plant_fmu/external/*.py)
+$(OWN_FMUS) &: $(RUN_STAMP) $(wildcard plant_fmu/src/*.c plant_fmu/src/*.h plant_fmu/*.py)
+	$(BIN)/cosim build-fmu --own
+
+# the plants of plant_fmu/external: their generators (pythonfmu, pythonfmu3) are test extras
+$(EXTERNAL_FMUS) &: $(STAMP) $(OWN_FMUS) $(wildcard plant_fmu/external/*.py)
 	$(BIN)/cosim build-fmu
 
 fmus: $(FMUS)
 
-run: $(FMUS)
+run: $(OWN_FMUS)
 	$(BIN)/cosim run default --duration 20 --out runs/make-run --force
 
 NODE_VALIDATOR := build/node/node_modules/@mcap/core
@@ -48,10 +59,10 @@ lint: $(STAMP)
 test: lint $(FMUS) $(NODE_VALIDATOR) $(FOXGLOVE_SCHEMAS)
 	$(BIN)/python -m pytest -q
 
-reference: $(FMUS)
+reference: $(OWN_FMUS)
 	$(BIN)/cosim reference default --out runs/reference --force
 
-paper: $(FMUS)
+paper: $(OWN_FMUS)
 	$(BIN)/cosim reference paper --out runs/paper --force
 
 soak: $(FMUS)

@@ -101,14 +101,14 @@ def build_fmu(spec: ModelSpec, version: int, out_dir: Path, force: bool = False)
     return fmu
 
 
-def build_all(out_dir: Path = CHECKOUT_FMUS, force: bool = False) -> list[Path]:
-    """Build Pendulum, FrictionPendulum and PendulumME for FMI 2.0 and 3.0, and the plants
-    of plant_fmu/external with their own generators; returns the FMU paths."""
+def build_all(out_dir: Path = CHECKOUT_FMUS, force: bool = False, external: bool = True) -> list[Path]:
+    """Build Pendulum, FrictionPendulum and PendulumME for FMI 2.0 and 3.0, and (``external``)
+    the plants of plant_fmu/external with their own generators; returns the FMU paths."""
     from plant_fmu.external.build import build_external
 
     own = [build_fmu(spec, version, out_dir, force)
            for spec in ALL_PLANTS for version in spec.fmi_versions]
-    return own + build_external(out_dir, force)
+    return own + (build_external(out_dir, force) if external else [])
 
 
 def build_array_test_fmu(out_dir: Path, force: bool = False) -> Path:

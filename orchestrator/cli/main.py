@@ -44,7 +44,7 @@ def cmd_build_fmu(args: argparse.Namespace) -> int:
 
     out = CHECKOUT_FMUS if args.out is None else make_folder(args.out.absolute())
     try:
-        paths = build_all(out, force=args.force)
+        paths = build_all(out, force=args.force, external=not args.own)
     except BuildError as exc:
         print_error("build-fmu", str(exc))
         return 1
@@ -170,6 +170,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="build into DIR/fmi2, DIR/fmi3, ... (default: the checkout's build/fmus, where "
                         "the shipped scenarios look, from whatever folder this runs in)")
     p.add_argument("--force", action="store_true", help="rebuild even if up to date")
+    p.add_argument("--own", action="store_true",
+                   help="only the project's own C plants, not those of plant_fmu/external, whose "
+                        "generators (pythonfmu) are test extras")
     p.set_defaults(func=cmd_build_fmu)
 
     p = sub.add_parser("reference", help="run the whole network in one process (the oracle, "
