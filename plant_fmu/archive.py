@@ -34,6 +34,9 @@ from plant_fmu.errors import FMUError
 MAX_FMU_BYTES = 256 * MIB  # the archive itself; the shipped FMUs are 28 KiB to 1 MiB
 MAX_UNPACKED_BYTES = 256 * MIB  # all members, as they unpack
 MAX_MEMBERS = 10_000  # the pythonfmu FMUs hold about 30
+# modelDescription.xml, parsed whole in memory (about 60 µs and 2 KiB a variable): the
+# shipped ones are 3 to 30 KiB; 8 MiB is some 100,000 variables
+MAX_DESCRIPTION_BYTES = 8 * MIB
 BINARIES = "binaries"
 
 
@@ -91,11 +94,15 @@ def check_archive(path: Path) -> None:
             raise FMUError(f"{path}: not an FMU (not a zip archive)")
         try:
             with zipfile.ZipFile(stream) as archive:
-                names = {info.filename for info in check_members(path, archive)}
+                sizes = {info.filename: info.file_size for info in check_members(path, archive)}
         except zipfile.BadZipFile as exc:
             raise FMUError(f"{path}: not an FMU (a damaged zip archive: {exc})") from None
-    if "modelDescription.xml" not in names:
+    if "modelDescription.xml" not in sizes:
         raise FMUError(f"{path}: not an FMU (no modelDescription.xml in the archive)")
+    if sizes["modelDescription.xml"] > MAX_DESCRIPTION_BYTES:
+        raise FMUError(f"{path}: its modelDescription.xml is {size_text(sizes['modelDescription.xml'])}, "
+                       f"more than the {size_text(MAX_DESCRIPTION_BYTES)} cosim reads; refused "
+                       "before parsing")
 
 
 def _digest(stream: BinaryIO) -> str:

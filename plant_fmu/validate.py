@@ -24,6 +24,13 @@ from plant_fmu.values import FLOAT_TYPES, SETTABLE_TYPES, ValueProblem, describe
 ROLES = ("torque", "position", "velocity", "truth")  # truth optional
 REQUIRED_ROLES = ("torque", "position", "velocity")
 _ELEMENT = re.compile(r"^(?P<base>.+)\[(?P<index>[0-9, ]+)\]$")
+# What cosim reads of an FMU and allocates for it, bounded: a description declaring 10^9 event
+# indicators or an array of 4·10^8 elements would otherwise take gigabytes before the first
+# step. The shipped plants have 2 states, no event indicator, at most a 4×4 matrix.
+MAX_CONTINUOUS_STATES = 10_000  # an ME FMU's states, integrated here (plant_fmu.exchange)
+MAX_EVENT_INDICATORS = 10_000  # an ME FMU's event indicators, read at every step
+MAX_ARRAY_ELEMENTS = 1_000_000  # one array variable that is mapped or given a value
+MAX_VALUE_REFERENCE = 2**32 - 1  # fmi2ValueReference and fmi3ValueReference are 32-bit
 
 
 @dataclass(frozen=True)
@@ -67,8 +74,10 @@ def read_description(path: Path) -> ModelDescription:
         raise FMUError(f"{path}: cannot read modelDescription.xml: {reason}") from e
 
 
-def shape_of(var: ModelVariable, md: ModelDescription, structural: dict[str, Any]) -> tuple[int, ...]:
-    """Array shape, honouring structural parameters that will be set in configuration mode."""
+def shape_of(var: ModelVariable, md: ModelDescription, structural: dict[str, Any],
+             path: Path | None = None) -> tuple[int, ...]:
+    """Array shape, honouring structural parameters that will be set in configuration mode;
+    FMUError if it holds more than MAX_ARRAY_ELEMENTS elements (or a dimension is negative)."""
     by_vr = {v.valueReference: v for v in md.modelVariables}
     shape = []
     for dim in var.dimensions:
@@ -77,7 +86,28 @@ def shape_of(var: ModelVariable, md: ModelDescription, structural: dict[str, Any
         else:
             dim_var = by_vr[dim.valueReference]
             shape.append(int(structural.get(dim_var.name, dim_var.start)))
+    if any(n < 0 for n in shape) or math.prod(shape) > MAX_ARRAY_ELEMENTS:
+        raise FMUError(f"{'' if path is None else f'{path}: '}variable '{var.name}' has shape "
+                       f"{tuple(shape)}: more than the "
+                       f"{MAX_ARRAY_ELEMENTS:,} elements cosim allocates for one array, or a "
+                       "negative dimension")
     return tuple(shape)
+
+
+def check_bounds(path: Path, md: ModelDescription) -> None:
+    """One line unless what the description declares fits what cosim reads and allocates:
+    value references of 32 bits, and an ME FMU's states and event indicators."""
+    for var in md.modelVariables:
+        if not 0 <= int(var.valueReference) <= MAX_VALUE_REFERENCE:
+            raise FMUError(f"{path}: variable '{var.name}' has value reference {var.valueReference}, "
+                           f"outside 0..{MAX_VALUE_REFERENCE} (FMI value references are 32-bit)")
+    if md.coSimulation is None:  # integrated here: its states and indicators are ours to hold
+        for what, count, limit in (
+                ("continuous states", md.numberOfContinuousStates, MAX_CONTINUOUS_STATES),
+                ("event indicators", md.numberOfEventIndicators, MAX_EVENT_INDICATORS)):
+            if not 0 <= int(count) <= limit:
+                raise FMUError(f"{path}: declares {count} {what}, more than the {limit:,} cosim "
+                               "integrates (a model-exchange FMU's are read at every step)")
 
 
 def _resolve(path: Path, md: ModelDescription, role: str, name: str, scale: float,
@@ -101,7 +131,7 @@ def _resolve(path: Path, md: ModelDescription, role: str, name: str, scale: floa
     wanted = "input" if role == "torque" else "output"
     if var.causality != wanted:
         raise FMUError(f"{where} has causality '{var.causality}'; role {role} needs '{wanted}'")
-    shape = shape_of(var, md, structural)
+    shape = shape_of(var, md, structural, path)
     size = math.prod(shape)
     if indices is None:
         if shape:
@@ -134,7 +164,7 @@ def _parameters(path: Path, md: ModelDescription, values: dict[str, Any], causal
             raise FMUError(f"{path}: unknown {kind} '{name}'; {listing}")
         if var.causality != causality:
             raise FMUError(f"{path}: variable '{name}' {_why_not(var, kind)}; {listing}")
-        shape = shape_of(var, md, structural)
+        shape = shape_of(var, md, structural, path)
         where = f"{path}: {kind} '{name}' ({describe(var, shape)})"
         if var.type not in SETTABLE_TYPES:
             raise FMUError(f"{where}: a {var.type} cannot be set from a scenario")
@@ -217,6 +247,7 @@ def plan_fmu(path: str | Path, mapping: dict[str, Any],
         raise FMUError(f"{path}: not a co-simulation or model-exchange FMU (it supports only "
                        f"{' and '.join(kinds) or 'no interface type'})")
     _check_binary(path, interface.modelIdentifier, major)
+    check_bounds(path, md)
     unknown = sorted(set(mapping) - set(ROLES))
     if unknown:
         raise FMUError(f"{path}: unknown role(s) {', '.join(unknown)}; roles are: "

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import fcntl
+import math
 import os
 import re
 import tempfile
@@ -28,6 +29,20 @@ def scenario_arguments(p: argparse.ArgumentParser, seed: bool = True) -> None:
                         "(simulation.metrics_window, default 5)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one scenario key, e.g. control.c=200 (repeatable)")
+    # what `cosim run` chose for control.gains = "sampled", handed to its children (not for users)
+    p.add_argument("--sampled-gains", type=sampled_gains_argument, default=None,
+                   help=argparse.SUPPRESS)
+
+
+def sampled_gains_argument(text: str) -> tuple[float, float, float]:
+    """--sampled-gains C,LAMBDA,PI: three finite numbers, c and λ positive, Π not negative."""
+    try:
+        c, lam, pi = (float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not C,LAMBDA,PI") from None
+    if not all(math.isfinite(v) for v in (c, lam, pi)) or c <= 0 or lam <= 0 or pi < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: c and lambda > 0, adaptation gain >= 0, finite")
+    return c, lam, pi
 
 
 def loss_argument(p: argparse.ArgumentParser) -> None:
@@ -191,7 +206,7 @@ def load_scenario(args: argparse.Namespace, loss: float | None = None,
     from orchestrator.scenario.plants import check_plants  # loads fmpy: only for commands that run
 
     scenario = load(args.scenario, args.overrides, args.duration, args.seed, loss,
-                    args.metrics_window)
+                    args.metrics_window, sampled_gains=getattr(args, "sampled_gains", None))
     check_plants(scenario)
     if check_period:
         from orchestrator.scenario.sampling import check_sampling

@@ -366,6 +366,10 @@ def _child_arguments(args: argparse.Namespace, scenario: Scenario, run_id: str, 
         common += ["--loss", repr(args.loss)]
     if args.metrics_window is not None:
         common += ["--metrics-window", repr(args.metrics_window)]
+    if scenario.control.gains == "sampled":  # chosen once, here: a child searching again costs
+        # minutes on a large network, and each of them would
+        control = scenario.control
+        common += ["--sampled-gains", f"{control.c!r},{control.lam!r},{control.adaptation_gain!r}"]
     if args.mesh:
         common.append("--mesh")
     return common

@@ -450,6 +450,7 @@ def load(
     loss: float | None = None,
     metrics_window: float | None = None,
     document: dict[str, Any] | None = None,
+    sampled_gains: tuple[float, float, float] | None = None,
 ) -> Scenario:
     """Read, merge with the defaults, apply overrides, check, resolve.
 
@@ -457,6 +458,8 @@ def load(
     `metrics_window` their simulation.* key, `seed` simulation.seed, and `loss` the p of
     every Bernoulli link (`_apply_loss`). ``document``: the file's `read_document`, read once
     by a caller that loads it many times (a sweep's points); it is not changed here.
+    ``sampled_gains``: (c, λ, Π) that `cosim run` chose once for control.gains = "sampled" and
+    hands its children, which then skip the search (a large network's takes minutes).
     """
     path = resolve_path(name_or_path)
     source = str(path)
@@ -489,7 +492,10 @@ def load(
     if scenario.control.gains == "sampled":  # every process resolves them alike, from the FMUs
         from orchestrator.scenario.sampling import resolve_sampled_gains
 
-        scenario = resolve_sampled_gains(scenario)
+        scenario = resolve_sampled_gains(scenario, sampled_gains)
+    elif sampled_gains is not None:
+        raise ScenarioError(f"{source}: --sampled-gains: only for control.gains = \"sampled\", "
+                            f"not \"{scenario.control.gains}\"")
     return scenario
 
 

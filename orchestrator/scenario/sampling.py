@@ -260,7 +260,9 @@ def check_sampling(scenario: Scenario) -> SamplingReport | None:
     if report.stable:
         return report
     advice = ('control.gains = "sampled" chooses gains for this period; '
-              'simulation.sampling_check = "warn" runs it anyway')
+              if scenario.control.gains != "sampled" else "a shorter simulation.step helps; ")
+    advice += 'simulation.sampling_check = "warn" runs it anyway'
+
     if mode == "refuse":
         raise ScenarioError(f"{scenario.source}: simulation.sampling_check: {report.line()}; {advice}")
     print(f"cosim: warning: {scenario.source}: {report.line()}; running anyway "
@@ -268,16 +270,23 @@ def check_sampling(scenario: Scenario) -> SamplingReport | None:
     return report
 
 
-def resolve_sampled_gains(scenario: Scenario) -> Scenario:
+def resolve_sampled_gains(scenario: Scenario,
+                          chosen_before: tuple[float, float, float] | None = None) -> Scenario:
     """The scenario with control.gains = "sampled" resolved for its h (S7): λ, c and Π replaced
-    by the chosen ones, in every process alike (the FMUs step deterministically)."""
+    by the chosen ones, in every process alike (the FMUs step deterministically).
+    ``chosen_before``: (c, λ, Π) chosen by the process that started this one (`cosim run`
+    hands them to its children), taken as they are instead of searched for again."""
     control = scenario.control
     if control.protocol not in MODELLED_PROTOCOLS:
         raise ScenarioError(
             f"{scenario.source}: control.gains = \"sampled\" chooses c, lambda and the adaptation "
             f"gain of the law (28), (30), which control.protocol = \"{control.protocol}\" does not use")
-    chosen = sampled_gains(network_model(scenario), loop_gains(scenario, control.lam, control.c),
-                           SAMPLED_GAIN_MARGIN, SAMPLED_LAMBDA_FRACTION)
+    if chosen_before is not None:
+        c, lam, pi = chosen_before
+        chosen: LoopGains | None = LoopGains(c, lam, control.kappa, pi, scenario.h)
+    else:
+        chosen = sampled_gains(network_model(scenario), loop_gains(scenario, control.lam, control.c),
+                               SAMPLED_GAIN_MARGIN, SAMPLED_LAMBDA_FRACTION)
     if chosen is None:
         raise ScenarioError(
             f"{scenario.source}: control.gains = \"sampled\": no c is stable at h = {scenario.h:g} s "
