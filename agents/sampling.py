@@ -183,6 +183,14 @@ def sliding_rate_for_period(h: float, scenario_lam: float, fraction: float) -> f
     return min(scenario_lam, fraction / h)
 
 
+def starts_at_zero(interval: tuple[float, float], relative: float = 1e-6) -> bool:
+    """Whether the stable stretch reaches down to 0 but for rounding: at Π → 0 the weights'
+    eigenvalue a = e^{−κΠh} (S3) rounds to 1, which is not below 1, so the grid's lowest points
+    look unstable."""
+    low, high = interval
+    return low <= relative * high
+
+
 def inside_with_margin(interval: tuple[float, float], margin: float, preferred: float) -> float:
     """A gain in the stable stretch [low, high] with a margin m to both ends where it has one:
     high/m if that is still ≥ m·low, else the stretch's geometric middle √(low·high), the most
@@ -217,7 +225,7 @@ def sampled_gains(network: NetworkModel, gains: LoopGains, margin: float, fracti
     adaptation_gain = 0.0
     if gains.adaptation_gain > 0.0:
         pi_interval = stable_interval(lambda pi: radius(c, pi), gains.adaptation_gain)
-        if pi_interval is not None and pi_interval[0] == 0.0:  # the stretch that starts at Π = 0
+        if pi_interval is not None and starts_at_zero(pi_interval):  # the stretch from Π = 0
             adaptation_gain = min(gains.adaptation_gain, gain_with_margin(pi_interval[1], margin))
             if radius(c, adaptation_gain) >= 1.0:
                 adaptation_gain = 0.0

@@ -100,11 +100,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
     report = args.sampling_report
     if report is not None:
         print(report.line())
-    elif scenario.simulation.sampling_check == "off":
-        print("sampled loop: not checked (simulation.sampling_check = off)")
     else:
-        print(f"sampled loop: not checked (the check models das-lewis and das-lewis-age, not "
-              f"control.protocol = \"{scenario.control.protocol}\")")
+        from orchestrator.scenario.sampling import unchecked_reason
+
+        print(f"sampled loop: not checked ({unchecked_reason(scenario)})")
     return 0
 
 

@@ -28,6 +28,7 @@ from agents.sampling import (
     plant_from_impulse_response,
     sampled_gains,
     stable_interval,
+    starts_at_zero,
 )
 from orchestrator.errors import ScenarioError
 from orchestrator.scenario.model import PlantConfig, Scenario
@@ -48,12 +49,15 @@ IMPULSE_STATE_SIZE = 1e-6
 # The protocols whose sampled loop (S4)-(S5) is: das-lewis, and das-lewis-age, which is the same
 # law on lossless, undelayed links (docs/PROTOCOL.md §C2), the links the check assumes.
 MODELLED_PROTOCOLS = frozenset({"das-lewis", "das-lewis-age"})
+# The check finds ρ of a 3N×3N matrix some 300 times (the stable ranges of c and Π, bisected):
+# O(N³) each, seconds at 64 followers, minutes at 300. Larger networks run unchecked, said so.
+MAX_CHECKED_FOLLOWERS = 64
 _NOTED: set[str] = set()  # the unmodelled protocols already said to run unchecked
 
 
 def _stretch(interval: tuple[float, float]) -> str:
     low, high = interval
-    if low == 0.0:
+    if starts_at_zero(interval):
         return "for every value" if math.isinf(high) else f"up to {high:.4g}"
     return f"from {low:.4g} up" if math.isinf(high) else f"from {low:.4g} to {high:.4g}"
 
@@ -242,20 +246,33 @@ def sampling_report(scenario: Scenario) -> SamplingReport:
                           pi_range=pi_range)
 
 
+def unchecked_reason(scenario: Scenario) -> str | None:
+    """Why the sampling check does not judge this scenario, in a few words; None if it does."""
+    if scenario.simulation.sampling_check == "off":
+        return "simulation.sampling_check = off"
+    if scenario.control.protocol not in MODELLED_PROTOCOLS:
+        return (f"the check models the law (28), (30) of {', '.join(sorted(MODELLED_PROTOCOLS))}, "
+                f"not control.protocol = \"{scenario.control.protocol}\"")
+    if len(scenario.followers) > MAX_CHECKED_FOLLOWERS:
+        return (f"the check linearises at most {MAX_CHECKED_FOLLOWERS} followers, this network "
+                f"has {len(scenario.followers)}")
+    return None
+
+
 def check_sampling(scenario: Scenario) -> SamplingReport | None:
     """simulation.sampling_check: "refuse" raises a ScenarioError (exit 2) when the sampled loop
-    is unstable; "warn" prints the line on stderr and goes on; "off" computes nothing."""
-    mode = scenario.simulation.sampling_check
-    if mode == "off":
+    is unstable; "warn" prints the line on stderr and goes on; "off" computes nothing. A
+    scenario the check does not model (`unchecked_reason`) runs unchecked, with a note."""
+    if scenario.simulation.sampling_check == "off":
         return None
-    if scenario.control.protocol not in MODELLED_PROTOCOLS:
-        if scenario.control.protocol in _NOTED:  # once per process: a sweep checks every point
+    if (reason := unchecked_reason(scenario)) is not None:
+        if reason in _NOTED:  # once per process: a sweep checks every point
             return None
-        _NOTED.add(scenario.control.protocol)
-        print(f"cosim: note: {scenario.source}: the sampling check models the law (28), (30) of "
-              f"{', '.join(sorted(MODELLED_PROTOCOLS))}; control.protocol = "
-              f"\"{scenario.control.protocol}\" runs unchecked", file=sys.stderr, flush=True)
+        _NOTED.add(reason)
+        print(f"cosim: note: {scenario.source}: not sampling-checked: {reason}; it runs unchecked",
+              file=sys.stderr, flush=True)
         return None
+    mode = scenario.simulation.sampling_check
     report = sampling_report(scenario)
     if report.stable:
         return report
@@ -281,6 +298,11 @@ def resolve_sampled_gains(scenario: Scenario,
         raise ScenarioError(
             f"{scenario.source}: control.gains = \"sampled\" chooses c, lambda and the adaptation "
             f"gain of the law (28), (30), which control.protocol = \"{control.protocol}\" does not use")
+    if chosen_before is None and len(scenario.followers) > MAX_CHECKED_FOLLOWERS:
+        raise ScenarioError(
+            f"{scenario.source}: control.gains = \"sampled\": the search linearises at most "
+            f"{MAX_CHECKED_FOLLOWERS} followers, this network has {len(scenario.followers)}; give "
+            "control.c, control.lambda and control.adaptation_gain instead")
     if chosen_before is not None:
         c, lam, pi = chosen_before
         chosen: LoopGains | None = LoopGains(c, lam, control.kappa, pi, scenario.h)

@@ -145,3 +145,77 @@ def test_a_distributed_run_with_sampled_gains_equals_the_reference_bit_for_bit(t
     assert plant_states(tmp_path / "run" / "trace.mcap") == reference
     in_force = json.loads((tmp_path / "run" / "summary.json").read_text())["gains"]["in_force"]
     assert in_force == json.loads((tmp_path / "ref" / "summary.json").read_text())["gains"]["in_force"]
+
+
+def _plain_ring(tmp_path: Path, followers: int) -> Path:
+    """The bench's ring of pendulums without its chords: a loop whose stable c is a narrow
+    window away from 0 (issue 34.7)."""
+    from orchestrator.bench.measure import ring_with_chords
+
+    edges = [[i, i % followers + 1] for i in range(1, followers + 1)]
+    text = re.sub(r"edges = .*\n", f"edges = {edges}\n", ring_with_chords(followers))
+    path = tmp_path / f"ring{followers}.toml"
+    path.write_text(text)
+    return path
+
+
+def test_the_line_gives_the_stable_range_of_c_and_the_largest_pi(tmp_path: Path) -> None:
+    """Issue 31.9: at 2 ms c = 100 is unstable because it is too small for Π, not too large:
+    the line gives both ends of the stable c and how far Π may go at this c."""
+    done = cosim("validate", "default", "--set", "simulation.step=0.002", check=False)
+    assert done.returncode == 2
+    found = re.search(r"c is stable from (\S+) to (\S+); at c = 100 adaptation_gain is stable up to "
+                      r"([0-9.e+]+)\)", _one_line(done))
+    assert found, done.stderr
+    low, high, largest_pi = map(float, found.groups())
+    assert 100 < low < 200 < 346 < high < 350  # c = 200..346 stable, 20..100 not
+    assert 3000 < largest_pi < 5000  # Π = 3000 is stable at c = 100, the scenario's 5000 is not
+    for c, stable in ((100, False), (low * 1.01, True), (high * 0.99, True), (high * 1.01, False)):
+        assert check_verdict("default", "simulation.step=0.002", f"control.c={c}")[1] == stable, c
+    assert check_verdict("default", "simulation.step=0.002",
+                         f"control.adaptation_gain={0.99 * largest_pi}")[1]
+
+
+def test_sampled_gains_on_a_50_follower_ring_pass_their_own_check(tmp_path: Path) -> None:
+    """Issue 34.7: the choice was half the largest stable c, below the smallest (ρ = 1.0006),
+    and the refusal advised control.gains = "sampled" itself."""
+    done = cosim("validate", str(_plain_ring(tmp_path, 50)), "--set", "control.gains=sampled",
+                 check=False)
+    assert done.returncode == 0, done.stderr
+    radius, verdict = RADIUS.search(done.stdout).groups()
+    assert verdict == "stable" and float(radius) < 1.0
+
+
+def test_the_children_of_a_run_take_the_sampled_gains_it_chose(tmp_path: Path) -> None:
+    """Issue 34.7: every process searched again (52 of them, minutes each on a large ring);
+    `cosim run` hands its choice to its children, which take it as it is."""
+    import argparse
+
+    from orchestrator.cli.common import sampled_gains_argument
+    from orchestrator.cli.processes import _child_arguments
+    from orchestrator.scenario import load
+
+    sets = ["simulation.step=0.01", "control.gains=sampled"]
+    scenario = load("default", sets)
+    args = argparse.Namespace(overrides=sets, duration=None, seed=None, loss=None,
+                              metrics_window=None, mesh=False)
+    argv = _child_arguments(args, scenario, "r", "unix/x")
+    handed = sampled_gains_argument(argv[argv.index("--sampled-gains") + 1])
+    control = scenario.control
+    assert handed == (control.c, control.lam, control.adaptation_gain)  # bit for bit (repr)
+    # taken as given, not searched again: gains no search would choose come back unchanged
+    child = load("default", sets, sampled_gains=(600.0, 7.0, 100.0)).control
+    assert (child.c, child.lam, child.adaptation_gain) == (600.0, 7.0, 100.0)
+    assert child.table["c"] == 600.0
+
+
+def test_a_network_past_the_checked_size_runs_unchecked_and_says_why(tmp_path: Path) -> None:
+    """Issue 31.23: a 300-follower ring took 131 s in validate, 1000 followers over 600 s."""
+    done = cosim("validate", str(_plain_ring(tmp_path, 65)), check=False)
+    assert done.returncode == 0, done.stderr
+    assert ("sampled loop: not checked (the check linearises at most 64 followers, this network "
+            "has 65)") in done.stdout
+    assert done.stderr.count("\n") == 1 and "it runs unchecked" in done.stderr
+    done = cosim("validate", str(_plain_ring(tmp_path, 65)), "--set", "control.gains=sampled",
+                 check=False)
+    assert done.returncode == 2 and "at most 64 followers" in _one_line(done)

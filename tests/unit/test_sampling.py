@@ -21,7 +21,9 @@ from agents.sampling import (
     loop_radius,
     phi_norm2,
     plant_from_impulse_response,
+    inside_with_margin,
     sampled_gains,
+    stable_interval,
     weight_decay,
     weight_drive,
 )
@@ -120,6 +122,23 @@ def test_the_largest_stable_value_is_the_edge_of_the_stable_interval() -> None:
     assert largest_stable(window, 40.0) == pytest.approx(5.0, rel=1e-3)
     assert largest_stable(lambda x: 2.0, 1.0) is None
     assert largest_stable(lambda x: 0.5, 1.0) == math.inf
+
+
+def test_the_stable_interval_has_both_ends() -> None:
+    """A loop unstable for small c too (issue 31.9): both ends, not only the largest c."""
+    window = lambda x: 0.5 if 3.0 <= x <= 5.0 else 2.0  # noqa: E731
+    low, high = stable_interval(window, 100.0)
+    assert low == pytest.approx(3.0, rel=1e-3) and high == pytest.approx(5.0, rel=1e-3)
+    assert stable_interval(lambda x: x / 7.0, 1.0)[0] == 0.0  # stable down to the grid's bottom
+    assert stable_interval(lambda x: 2.0, 1.0) is None
+
+
+def test_a_gain_chosen_in_a_narrow_stable_window_is_inside_it() -> None:
+    """Issue 34.7: half the largest stable c was below the smallest one, so the choice the
+    check then refused. In a window narrower than the margin squared, its geometric middle."""
+    assert inside_with_margin((498.3, 894.8), 2.0, 100.0) == pytest.approx(math.sqrt(498.3 * 894.8))
+    assert inside_with_margin((100.0, 1000.0), 2.0, 1.0) == 500.0  # room for the margin: c_max / 2
+    assert inside_with_margin((0.0, 1000.0), 2.0, 1.0) == 500.0
 
 
 def test_sampled_gains_keep_a_gain_margin_of_two() -> None:
