@@ -25,8 +25,13 @@ from typing import Any, NamedTuple, Protocol
 from agents.protocol import State
 
 Signals = Mapping[str, Any]  # "u" and the named signals, numbers or lists of numbers
-# keys of the control message that are not the controller's to set
-RESERVED_SIGNALS = frozenset({"step", "t", "links"})
+# keys of the control message that are not the controller's to set, and "node", a column of
+# every exported table (orchestrator/trace/export.py)
+RESERVED_SIGNALS = frozenset({"step", "t", "links", "node"})
+# the signals the trace contract types (orchestrator/trace/contract.py, agent_control): a value
+# of another type would make the message malformed, and a reader skip it
+NUMBER_SIGNALS = frozenset({"u", "e1", "e2", "r", "f_hat"})
+LIST_SIGNALS = frozenset({"W"})
 
 
 class Held(NamedTuple):

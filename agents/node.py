@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import math
 import numbers
+import re
+import reprlib
 from collections.abc import Callable, Mapping
 from typing import Any
 
 from agents.divergence import Diverged, nonfinite_control
-from agents.interface import RESERVED_SIGNALS, Controller, Held, Observation
+from agents.interface import LIST_SIGNALS, NUMBER_SIGNALS, RESERVED_SIGNALS, Controller, Held, Observation
 from agents.links import LEADER, HeldInput
 from agents.protocol import State
 
@@ -54,6 +56,7 @@ class FollowerNode:
         self.inputs = inputs  # source -> receiver-side link, the leader under key 0
         self.held: dict[int, State] = {}
         self.held_step: dict[int, int] = {}  # source -> send step of the value held
+        self.signal_names: set[str] = set()  # the names already shown allowed (`_check_names`)
 
     def step(self, k: int, t: float, own: State, fetch: Fetch) -> dict[str, Any]:
         """The control message of step k."""
@@ -100,13 +103,12 @@ class FollowerNode:
         if not isinstance(control, Mapping) or "u" not in control:
             raise ControllerFault(f"{where}: step() returned {type(control).__name__} without a "
                                  f"torque 'u' {when}")
+        if not self.signal_names.issuperset(control):
+            self._check_names(control, where, when)
         if _plain_and_finite(control):  # the built-ins' case: passed on as it is
             return control  # type: ignore[return-value]
         out: dict[str, Any] = {}
         for name, value in control.items():
-            if not isinstance(name, str) or name in RESERVED_SIGNALS:
-                raise ControllerFault(f"{where}: signal name {name!r} {when}: a signal is named "
-                                     "by a string other than step, t, links")
             plain = _plain_signal(value)
             if plain is None and _not_finite(value):  # a NaN or an inf: the run diverged
                 what = (nonfinite_control(self.node, value, self.protocol) if name == "u" else
@@ -115,13 +117,48 @@ class FollowerNode:
                 raise NumericalFault(k, t, what)
             if plain is None:
                 raise ControllerFault(f"{where}: {'control' if name == 'u' else 'signal'} {name} is "
-                                      f"{value!r} {when}: not a number or a list of numbers")
+                                      f"{_shown(value)} {when}: not a number or a list of numbers")
+            if name != "u" and (name in NUMBER_SIGNALS) == isinstance(plain, list):
+                raise ControllerFault(
+                    f"{where}: signal {name} is {_shown(value)} {when}: the trace types {name} as "
+                    f"{'a list of numbers' if name in LIST_SIGNALS else 'one number'} "
+                    "(docs/PROTOCOL.md §C1); name another signal otherwise")
             if name == "u" and type(plain) is not float:
                 plain = None if isinstance(plain, list) else float(plain)
                 if plain is None:
                     raise ControllerFault(f"{where}: control u is a list {when}; u is one torque")
             out[name] = plain
         return out
+
+
+    def _check_names(self, control: Mapping[Any, Any], where: str, when: str) -> None:
+        """Each new signal name a string that is not the message's own (step, t, links), not
+        an exported table's column (node, link_<j>_fate, link_<j>_age), and not the column of
+        an element of a list signal (W_1 for W); once per name, so at the first step in every
+        mode. A fault names it."""
+        for name in control:
+            if name in self.signal_names:
+                continue
+            if not isinstance(name, str) or name in RESERVED_SIGNALS or name.startswith("link_"):
+                raise ControllerFault(
+                    f"{where}: signal name {_shown(name)} {when}: a signal is named by a string "
+                    "other than step, t, links, node and link_*, which the trace and its export use")
+            if (element := _ELEMENT_COLUMN.fullmatch(name)) and element[1] in control:
+                raise ControllerFault(
+                    f"{where}: signal name {_shown(name)} {when}: it is the export's column of "
+                    f"element {element[2]} of signal {element[1]}")
+        self.signal_names.update(control)
+
+
+# the export's column of element i of a list signal: W_3 (orchestrator/trace/export.py)
+_ELEMENT_COLUMN = re.compile(r"(.+)_([0-9]+)")
+# a value in a fault's line, cut (stdlib reprlib): a 10 MiB string must not be a 10 MiB line
+_SHOWN = reprlib.Repr()  # keywords only from Python 3.12
+_SHOWN.maxstring = _SHOWN.maxother = 60
+
+
+def _shown(value: Any) -> str:
+    return _SHOWN.repr(value)
 
 
 _FLOATS = {float}
@@ -136,9 +173,9 @@ def _plain_and_finite(control: Mapping[str, Any]) -> bool:
         if name in RESERVED_SIGNALS or type(name) is not str:
             return False
         if type(value) is float:
-            if not isfinite(value):
+            if not isfinite(value) or name in LIST_SIGNALS:
                 return False
-        elif type(value) is list and name != "u":
+        elif type(value) is list and name not in NUMBER_SIGNALS:
             # one C-level pass: a NaN, an inf or an overflow makes the sum non-finite; a
             # non-number raises or is not a float (the slow path then says which)
             try:
