@@ -10,6 +10,7 @@ q̈_0 − ρ̈ = −(K_1 e + K_2 ė)/m_0, so q_0 tracks ρ.
 
 from __future__ import annotations
 
+import cmath
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -135,6 +136,32 @@ class CommandGenerator:
         self.q = q + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
         self.qd = qd + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
         self.step_index += 1
+
+
+def rk4_growth(p: LeaderParameters, h: float) -> float:
+    """How much one RK4 step of length h multiplies the leader's tracking error at most:
+    |R(hλ)| over the eigenvalues λ of ë = −(K_1 e + K_2 ė)/m_0 (the loop of (64)-(65)), with
+    R(z) = 1 + z + z²/2 + z³/6 + z⁴/24 RK4's amplification. Below 1 the integrator is stable;
+    at or above it the leader's own state blows up, whatever the followers do."""
+    a, b = p.K2 / p.m0, p.K1 / p.m0  # λ² + a λ + b = 0
+    root = cmath.sqrt(a * a - 4.0 * b)
+    growth = 0.0
+    for lam in ((-a + root) / 2.0, (-a - root) / 2.0):
+        z = h * lam
+        growth = max(growth, abs(1 + z + z * z / 2 + z**3 / 6 + z**4 / 24))
+    return growth
+
+
+def largest_rk4_period(p: LeaderParameters, start: float) -> float:
+    """The largest h ≤ start at which `rk4_growth` is below 1, to 0.1 % (halving, then bisecting)."""
+    high = start
+    low = start / 2.0
+    while rk4_growth(p, low) >= 1.0 and low > 1e-12:
+        high, low = low, low / 2.0
+    while high - low > 1e-3 * low:
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if rk4_growth(p, middle) < 1.0 else (low, middle)
+    return low
 
 
 @dataclass(frozen=True)

@@ -317,7 +317,7 @@ class SyncMetrics:
                        "steps": max(0, last_step + 1 - start) if steps else 0,
                        # the span the window covers, which a run shorter than the setting
                        # cuts, and the setting (simulation.metrics_window) itself
-                       "length_s": bounds[1] - bounds[0] if bounds else 0.0,
+                       "length_s": (last_step + 1 - start) * h if steps else 0.0,
                        "setting_s": float(window)},
             # the window is the tail of a longer span, not the whole of it (start included),
             # of a run that did not diverge or stop short

@@ -53,7 +53,8 @@ def test_short_run_is_not_called_a_steady_state(tmp_path: Path, fmus: Path,
     assert ("whole run t in [0, 0.5] s (shorter than the 5 s window: transient, not steady state): "
             "max|q_i-q_0| = 8.000e-01 rad") in out  # the initial offset, said to be one
     summary = _summary(trace)
-    assert summary["window"] == {"from_s": 0.0, "to_s": 0.5, "steps": 500, "length_s": 5.0}
+    assert summary["window"] == {"from_s": 0.0, "to_s": 0.5, "steps": 500, "length_s": 0.5,
+                                 "setting_s": 5.0}
     assert summary["steady_state"] is False
     assert summary["last_5s"]["max_abs_q_error"] == pytest.approx(0.8)  # key kept for its readers
 
@@ -62,7 +63,9 @@ def test_metrics_window_flag(tmp_path: Path, fmus: Path, capsys: pytest.CaptureF
     trace = _reference(tmp_path / "run", "--metrics-window", "0.2")
     assert "steady state, t in [0.3, 0.5] s: max|q_i-q_0| = " in capsys.readouterr().out
     summary = _summary(trace)
-    assert summary["window"] == {"from_s": 0.3, "to_s": 0.5, "steps": 200, "length_s": 0.2}
+    assert summary["window"]["length_s"] == pytest.approx(0.2)
+    assert {k: summary["window"][k] for k in ("from_s", "to_s", "steps", "setting_s")} == \
+        {"from_s": 0.3, "to_s": 0.5, "steps": 200, "setting_s": 0.2}
     assert summary["steady_state"] is True
     # the trace records the window, so inspect recomputes the same numbers
     assert main(["inspect", str(trace), "--json"]) == 0
