@@ -153,3 +153,22 @@ def test_the_docs_give_a_nan_torque_its_exit_code() -> None:
     runs one)."""
     text = " ".join((REPO / "docs" / "PROTOCOL.md").read_text().split())
     assert f"(`NumericalFault`: the run diverged, exit code {EXIT_DIVERGED})" in text
+
+
+def test_a_sweep_of_runs_shorter_than_the_window_flags_its_table_and_heat_map(
+        tmp_path: Path, fmus: Path) -> None:
+    """31.13: every cell of a sweep of short runs showed 0.8 (the initial offset) "over the last
+    window", with only a warning on stderr to say otherwise."""
+    from orchestrator.sweep.plot import _cells, _metric_label
+    from orchestrator.sweep.table import read_table
+
+    out = tmp_path / "sweep"
+    cosim("sweep", "default", "--vary", "control.c=100,200", "--vary", "control.lambda=10",
+          "--duration", "0.2", "--jobs", "1", "--out", str(out))
+    table = cosim("plot-sweep", str(out), "--summary").stdout.splitlines()
+    assert table[0].endswith("| transient |") and all(row.endswith("| 1/1 |") for row in table[2:4])
+    assert "transient: the runs are no longer than their metrics window" in table[-1]
+    cells = _cells(read_table(out), [["control.c"], ["control.lambda"]], "disagreement")
+    assert _metric_label("disagreement", cells) == \
+        "max_i |q_i - q_0| over the window (transient: whole run) [rad]"
+    cosim("plot-sweep", str(out))  # the heat map, its cells marked "transient"
