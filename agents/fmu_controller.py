@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import fmpy
+from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions
 from fmpy.fmi3 import FMU3Slave
 
@@ -32,6 +33,8 @@ from plant_fmu.adapter import (
 # instance in it, plant or controller, must register the same one (plant_fmu/adapter.py).
 from plant_fmu.archive import check_archive, instance_folder, remove_instance
 from plant_fmu.errors import FMUError
+
+FMI_FATAL = 4  # fmi2Fatal and fmi3Fatal
 
 INPUT_ROLES = ("e1", "e2", "position", "velocity")  # e1, e2 required; the own state optional
 OUTPUT_ROLES = ("torque",)
@@ -155,7 +158,13 @@ class FMUController:
         value = {"e1": e1, "e2": e2, "position": own[0], "velocity": own[1]}
         self._set(self._input_refs, [value[role] for role, _ in self._inputs])
         # fmpy raises on an error status; the node turns it into a fault naming the step
-        self._fmu.doStep(currentCommunicationPoint=observation.t, communicationStepSize=observation.h)
+        try:
+            self._fmu.doStep(currentCommunicationPoint=observation.t, communicationStepSize=observation.h)
+        except FMICallException as exc:
+            # after fmi2Fatal/fmi3Fatal the instance may not be called again: close() must not
+            # terminate it (pythonfmu's wrapper then crashed the process at exit, rc 139)
+            self._fatal = exc.status == FMI_FATAL
+            raise
         return {"u": float(self._get(self._torque_ref)[0]), "e1": e1, "e2": e2}
 
     def close(self) -> None:
@@ -163,6 +172,10 @@ class FMUController:
         if getattr(self, "_closed", True):
             return
         self._closed = True
+        if getattr(self, "_fatal", False):  # FMI: after Fatal, no call at all, not even free
+            _drop_embedded_python_state(self._fmu)  # the wrapper's, not FMI's: see there
+            remove_instance(Path(self._unzip))
+            return
         try:
             self._fmu.terminate()
         except Exception:  # noqa: BLE001, S110 - freeing must still happen

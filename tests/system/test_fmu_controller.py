@@ -93,3 +93,24 @@ def test_a_bad_controller_fmu_is_refused_in_one_line_before_anything_starts(
     not_fmu = fmu_scenario(tmp_path / "f", fmu)
     (tmp_path / "f" / fmu.name).write_bytes(b"not a zip")
     assert "not an FMU" in refused("reference", str(not_fmu), out=tmp_path / "f" / "out")
+
+
+def test_a_controller_fmu_that_raises_ends_with_its_line_not_a_segfault(
+        tmp_path: Path, fmus: Path) -> None:
+    """Issue 34.9: after the right line, `reference` died of a segfault at exit (rc 139): the
+    instance was terminated and freed after fmi2Fatal, which FMI forbids."""
+    from pythonfmu.builder import FmuBuilder
+
+    source = (SOURCES / "PyRenBeard.py").read_text().replace("class PyRenBeard(", "class PyRaises(")
+    source = source.replace("    def do_step(self, current_time, step_size):\n",
+                            "    def do_step(self, current_time, step_size):\n"
+                            "        if current_time >= 0.005:\n"
+                            "            raise RuntimeError('controller broke')\n")
+    (tmp_path / "PyRaises.py").write_text(source)
+    fmu = Path(FmuBuilder.build_FMU(tmp_path / "PyRaises.py", dest=tmp_path))
+    done = cosim("reference", str(fmu_scenario(tmp_path / "s", fmu)), "--duration", "0.05",
+                 "--out", str(tmp_path / "out"), check=False)
+    assert done.returncode == 1, (done.returncode, done.stderr)
+    assert done.stderr.strip().splitlines()[-1] == (
+        "cosim reference: agent 1: protocol fmu failed at step 5 (t = 0.005 s): FMICallException: "
+        "fmi2DoStep failed with status 4 (fatal).")
