@@ -118,7 +118,9 @@ class FollowerNode:
             if plain is None:
                 raise ControllerFault(f"{where}: {'control' if name == 'u' else 'signal'} {name} is "
                                       f"{_shown(value)} {when}: not a number or a list of numbers")
-            if name != "u" and (name in NUMBER_SIGNALS) == isinstance(plain, list):
+            listed = isinstance(plain, list)
+            if (listed and name != "u" and name in NUMBER_SIGNALS) or (
+                    not listed and name in LIST_SIGNALS):
                 raise ControllerFault(
                     f"{where}: signal {name} is {_shown(value)} {when}: the trace types {name} as "
                     f"{'a list of numbers' if name in LIST_SIGNALS else 'one number'} "
@@ -129,7 +131,6 @@ class FollowerNode:
                     raise ControllerFault(f"{where}: control u is a list {when}; u is one torque")
             out[name] = plain
         return out
-
 
     def _check_names(self, control: Mapping[Any, Any], where: str, when: str) -> None:
         """Each new signal name a string that is not the message's own (step, t, links), not

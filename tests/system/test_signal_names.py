@@ -65,3 +65,9 @@ def test_a_10_mib_string_signal_gives_a_short_line_and_a_small_summary(tmp_path:
     summary = tmp_path / "ref" / "summary.json"
     assert summary.stat().st_size < 100_000
     assert "signal big" in json.loads(summary.read_text())["error"]
+
+
+def test_free_signals_of_any_name_and_shape_still_pass(tmp_path: Path, fmus: Path) -> None:
+    """An int, a list of ints, a name with digits: none of them the trace's or the export's."""
+    scenario = _scenario(tmp_path / "s", '"count": 3, "xs": [1, 2], "x_1": 0.5, "W": [0.1]')
+    cosim("reference", str(scenario), "--duration", "0.02", "--out", str(tmp_path / "ref"))
