@@ -164,6 +164,17 @@ def largest_rk4_period(p: LeaderParameters, start: float) -> float:
     return low
 
 
+def period_problem(p: LeaderParameters, h: float) -> str | None:
+    """Why the leader cannot be stepped at h, or None: past `largest_rk4_period` its own state
+    blows up, and a divergence verdict would blame the first follower left behind."""
+    growth = rk4_growth(p, h)
+    if growth < 1.0:
+        return None
+    return (f"the leader's own integrator (RK4 of (64)-(65) with K1 = {p.K1:g}, K2 = {p.K2:g}, "
+            f"m0 = {p.m0:g}) is unstable at this period (its error grows {growth:.3g}-fold a step); "
+            f"it is stable up to h = {largest_rk4_period(p, h):.3g} s, or lower leader.K1 and leader.K2")
+
+
 @dataclass(frozen=True)
 class LeaderSettings:
     """A scenario's [leader] table: the reference signal and the leader's dynamics (64)-(65).

@@ -489,7 +489,10 @@ def load(
     folder = path.absolute().parent
     scenario = build_scenario(source, data, graph, _controller_factory(source, data["control"], folder),
                               folder)
-    _check_leader_period(scenario)
+    from leader.generator import period_problem
+
+    if (problem := period_problem(scenario.leader_generator().params, scenario.h)) is not None:
+        raise ScenarioError(f"{scenario.source}: simulation.step = {scenario.h:g} s: {problem}")
     if scenario.control.gains == "sampled":  # every process resolves them alike, from the FMUs
         from orchestrator.scenario.sampling import resolve_sampled_gains
 
@@ -498,21 +501,6 @@ def load(
         raise ScenarioError(f"{source}: --sampled-gains: only for control.gains = \"sampled\", "
                             f"not \"{scenario.control.gains}\"")
     return scenario
-
-
-def _check_leader_period(scenario: Scenario) -> None:
-    """The leader's own RK4 must be stable at h: past it the leader's state blows up and the
-    divergence verdict would blame the first follower left behind."""
-    from leader.generator import largest_rk4_period, rk4_growth
-
-    params, h = scenario.leader_generator().params, scenario.h
-    growth = rk4_growth(params, h)
-    if not growth < 1.0:
-        raise ScenarioError(
-            f"{scenario.source}: simulation.step = {h:g} s: the leader's own integrator (RK4 of "
-            f"(64)-(65) with K1 = {params.K1:g}, K2 = {params.K2:g}, m0 = {params.m0:g}) is unstable "
-            f"at this period (its error grows {growth:.3g}-fold a step); it is stable up to h = "
-            f"{largest_rk4_period(params, h):.3g} s, or lower leader.K1 and leader.K2")
 
 
 def _controller_factory(source: str, control: dict[str, Any], folder: Path) -> Factory:
