@@ -144,14 +144,18 @@ def largest_stable(radius: Callable[[float], float], start: float, limit: float 
     return None if interval is None else interval[1]
 
 
+GRID_OCTAVES = 20  # the search spans 2^±20 ≈ 10^±6 times the gain in force: ρ is O(N³) each
+
+
 def stable_interval(radius: Callable[[float], float], start: float, limit: float = 1.0,
                     tolerance: float = 1e-4) -> tuple[float, float] | None:
     """[low, high]: the stretch of stable x > 0 that holds the largest stable x, each end to a
     relative ``tolerance``. A loop can be unstable for small gains as well as for large ones
     (a c too small for the weights' drive Π), so the largest stable x alone does not say
     whether the x in force is too large or too small. low is 0 if x is stable down to the
-    bottom of the grid start·2^-40; high is inf if up to its top. None: no grid point is stable."""
-    grid = [start * 2.0**k for k in range(-40, 41)]
+    bottom of the grid start·2^-20 (a millionth of the gain in force); high is inf if up to its
+    top, start·2^20. None: no grid point is stable."""
+    grid = [start * 2.0**k for k in range(-GRID_OCTAVES, GRID_OCTAVES + 1)]
     stable_flags = [radius(x) < limit for x in grid]
     if not any(stable_flags):
         return None
