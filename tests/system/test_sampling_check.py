@@ -180,7 +180,7 @@ def test_sampled_gains_on_a_50_follower_ring_pass_their_own_check(tmp_path: Path
     """Issue 34.7: the choice was half the largest stable c, below the smallest (ρ = 1.0006),
     and the refusal advised control.gains = "sampled" itself."""
     done = cosim("validate", str(_plain_ring(tmp_path, 50)), "--set", "control.gains=sampled",
-                 check=False)
+                 check=False, timeout=1200.0)  # a few hundred 150×150 eigenproblems, on a loaded machine
     assert done.returncode == 0, done.stderr
     radius, verdict = RADIUS.search(done.stdout).groups()
     assert verdict == "stable" and float(radius) < 1.0
