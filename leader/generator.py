@@ -10,6 +10,7 @@ q̈_0 − ρ̈ = −(K_1 e + K_2 ė)/m_0, so q_0 tracks ρ.
 
 from __future__ import annotations
 
+import cmath
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -135,6 +136,43 @@ class CommandGenerator:
         self.q = q + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
         self.qd = qd + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
         self.step_index += 1
+
+
+def rk4_growth(p: LeaderParameters, h: float) -> float:
+    """How much one RK4 step of length h multiplies the leader's tracking error at most:
+    |R(hλ)| over the eigenvalues λ of ë = −(K_1 e + K_2 ė)/m_0 (the loop of (64)-(65)), with
+    R(z) = 1 + z + z²/2 + z³/6 + z⁴/24 RK4's amplification. Below 1 the integrator is stable;
+    at or above it the leader's own state blows up, whatever the followers do."""
+    a, b = p.K2 / p.m0, p.K1 / p.m0  # λ² + a λ + b = 0
+    root = cmath.sqrt(a * a - 4.0 * b)
+    growth = 0.0
+    for lam in ((-a + root) / 2.0, (-a - root) / 2.0):
+        z = h * lam
+        growth = max(growth, abs(1 + z + z * z / 2 + z**3 / 6 + z**4 / 24))
+    return growth
+
+
+def largest_rk4_period(p: LeaderParameters, start: float) -> float:
+    """The largest h ≤ start at which `rk4_growth` is below 1, to 0.1 % (halving, then bisecting)."""
+    high = start
+    low = start / 2.0
+    while rk4_growth(p, low) >= 1.0 and low > 1e-12:
+        high, low = low, low / 2.0
+    while high - low > 1e-3 * low:
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if rk4_growth(p, middle) < 1.0 else (low, middle)
+    return low
+
+
+def period_problem(p: LeaderParameters, h: float) -> str | None:
+    """Why the leader cannot be stepped at h, or None: past `largest_rk4_period` its own state
+    blows up, and a divergence verdict would blame the first follower left behind."""
+    growth = rk4_growth(p, h)
+    if growth < 1.0:
+        return None
+    return (f"the leader's own integrator (RK4 of (64)-(65) with K1 = {p.K1:g}, K2 = {p.K2:g}, "
+            f"m0 = {p.m0:g}) is unstable at this period (its error grows {growth:.3g}-fold a step); "
+            f"it is stable up to h = {largest_rk4_period(p, h):.3g} s, or lower leader.K1 and leader.K2")
 
 
 @dataclass(frozen=True)

@@ -390,6 +390,10 @@ def child_arguments(scenario: Scenario, run_id: str, endpoint: str, overrides: l
         common += ["--loss", repr(float(loss))]
     if metrics_window is not None:
         common += ["--metrics-window", repr(float(metrics_window))]
+    if scenario.control.gains == "sampled":  # chosen once, here: a child searching again costs
+        # minutes on a large network, and each of them would
+        control = scenario.control
+        common += ["--sampled-gains", f"{control.c!r},{control.lam!r},{control.adaptation_gain!r}"]
     if mesh:
         common.append("--mesh")
     return common

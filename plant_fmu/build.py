@@ -101,17 +101,17 @@ def build_fmu(spec: ModelSpec, version: int, out_dir: Path, force: bool = False)
     return fmu
 
 
-def build_all(out_dir: Path = CHECKOUT_FMUS, force: bool = False) -> list[Path]:
-    """Build Pendulum, FrictionPendulum, PendulumME and Gear for FMI 2.0 and 3.0, and the plants
-    of plant_fmu/external with their own generators; returns the FMU paths."""
+def build_all(out_dir: Path = CHECKOUT_FMUS, force: bool = False, external: bool = True) -> list[Path]:
+    """Build Pendulum, FrictionPendulum, PendulumME and Gear for FMI 2.0 and 3.0 (and, into the
+    checkout, the geared arm's SSP), and (``external``) the plants of plant_fmu/external with
+    their own generators; returns the paths."""
     from plant_fmu.external.build import build_external
 
-    own = [build_fmu(spec, version, out_dir, force)
-           for spec in ALL_PLANTS + SYSTEM_PARTS for version in spec.fmi_versions]
-    built = own + build_external(out_dir, force)
+    built = [build_fmu(spec, version, out_dir, force)
+             for spec in ALL_PLANTS + SYSTEM_PARTS for version in spec.fmi_versions]
     if Path(out_dir).resolve() == CHECKOUT_FMUS.resolve():
         built.append(build_geared_arm_ssp())
-    return built
+    return built + (build_external(out_dir, force) if external else [])
 
 
 def build_geared_arm_ssp() -> Path:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import fcntl
 import json
+import math
 import os
 import re
 import tempfile
@@ -34,6 +35,9 @@ def scenario_arguments(p: argparse.ArgumentParser, seed: bool = True) -> None:
                    help="set the plants' parameters from an SSV parameter set (SSP), every "
                         "follower's or follower N's: plants.[N|default].parameter_set "
                         "(repeatable; over the scenario file's own parameters)")
+    # what `cosim run` chose for control.gains = "sampled", handed to its children (not for users)
+    p.add_argument("--sampled-gains", type=sampled_gains_argument, default=None,
+                   help=argparse.SUPPRESS)
 
 
 def parameter_set_override(text: str) -> str:
@@ -44,6 +48,17 @@ def parameter_set_override(text: str) -> str:
     if not path:
         raise argparse.ArgumentTypeError(f"{text!r}: expected [N=]FILE.ssv")
     return f"plants.{follower}.parameter_set={json.dumps(str(Path(path).expanduser().absolute()))}"
+
+
+def sampled_gains_argument(text: str) -> tuple[float, float, float]:
+    """--sampled-gains C,LAMBDA,PI: three finite numbers, c and λ positive, Π not negative."""
+    try:
+        c, lam, pi = (float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not C,LAMBDA,PI") from None
+    if not all(math.isfinite(v) for v in (c, lam, pi)) or c <= 0 or lam <= 0 or pi < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: c and lambda > 0, adaptation gain >= 0, finite")
+    return c, lam, pi
 
 
 def loss_argument(p: argparse.ArgumentParser) -> None:
@@ -207,7 +222,7 @@ def load_scenario(args: argparse.Namespace, loss: float | None = None,
     from orchestrator.scenario.plants import check_plants  # loads fmpy: only for commands that run
 
     scenario = load(args.scenario, args.overrides, args.duration, args.seed, loss,
-                    args.metrics_window)
+                    args.metrics_window, sampled_gains=getattr(args, "sampled_gains", None))
     check_plants(scenario)
     if check_period:
         from orchestrator.scenario.sampling import check_sampling

@@ -19,7 +19,7 @@ from orchestrator.cli.common import (
     out_arguments,
     scenario_arguments,
 )
-from orchestrator.cli.report import print_error, print_summary
+from orchestrator.cli.report import plural, print_error, print_summary
 from orchestrator.errors import (
     EXIT_BAD_INPUT,
     EXIT_BROKEN_PIPE,
@@ -39,7 +39,7 @@ def cmd_build_fmu(args: argparse.Namespace) -> int:
 
     out = CHECKOUT_FMUS if args.out is None else make_folder(args.out.absolute())
     try:
-        paths = build_all(out, force=args.force)
+        paths = build_all(out, force=args.force, external=not args.own)
     except BuildError as exc:
         print_error("build-fmu", str(exc))
         return 1
@@ -67,20 +67,24 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
         print(tomli_w.dumps(scenario.document), end="")
         return 0
+    from orchestrator.scenario.sampling import MODELLED_PROTOCOLS
+
     lam, c = scenario.gains()
+    # λ and c are the law (28)'s: a plug-in or an FMU controller has its own, or none
+    law = (f", lambda = {lam:g}, c = {c:g}" if scenario.control.protocol in MODELLED_PROTOCOLS
+           else f", control.protocol = {scenario.control.protocol}")
     print(f"{scenario.source}: ok ({scenario.graph.followers} followers, "
-          f"{len(scenario.graph.edges)} edges, {scenario.steps} steps of {scenario.h:g} s, "
-          f"lambda = {lam:g}, c = {c:g}"
+          f"{len(scenario.graph.edges)} edges, {scenario.steps} {plural(scenario.steps, 'step')} "
+          f"of {scenario.h:g} s{law}"
           + (f", adaptation_gain = {scenario.control.adaptation_gain:g}, chosen for h"
              if scenario.control.gains == "sampled" else "") + ")")
     report = args.sampling_report
     if report is not None:
         print(report.line())
-    elif scenario.simulation.sampling_check == "off":
-        print("sampled loop: not checked (simulation.sampling_check = off)")
     else:
-        print(f"sampled loop: not checked (the check models das-lewis and das-lewis-age, not "
-              f"control.protocol = \"{scenario.control.protocol}\")")
+        from orchestrator.scenario.sampling import unchecked_reason
+
+        print(f"sampled loop: not checked ({unchecked_reason(scenario)})")
     return 0
 
 
@@ -146,6 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="build into DIR/fmi2, DIR/fmi3, ... (default: the checkout's build/fmus, where "
                         "the shipped scenarios look, from whatever folder this runs in)")
     p.add_argument("--force", action="store_true", help="rebuild even if up to date")
+    p.add_argument("--own", action="store_true",
+                   help="only the project's own C plants, not those of plant_fmu/external, whose "
+                        "generators (pythonfmu) are test extras")
     p.set_defaults(func=cmd_build_fmu)
 
     p = sub.add_parser("reference", help="run the whole network in one process (the oracle, "

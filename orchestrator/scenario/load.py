@@ -395,6 +395,9 @@ def read_document(path: Path, extended_by: tuple[Path, ...] = ()) -> dict[str, A
             raise ScenarioError(f"{source}: extends: {exc}") from None
     base = read_document(parent_path, (*extended_by, path.resolve()))
     _forget_swapped_plants(base, raw)
+    if "description" not in raw and (raw.get("control") or {}).get("protocol") not in (
+            None, (base.get("control") or {}).get("protocol", DEFAULTS["control"]["protocol"])):
+        base.pop("description", None)  # it describes the parent's law ("NN on"), not this one
     return merge(base, raw)
 
 
@@ -450,6 +453,7 @@ def load(
     loss: float | None = None,
     metrics_window: float | None = None,
     document: dict[str, Any] | None = None,
+    sampled_gains: tuple[float, float, float] | None = None,
 ) -> Scenario:
     """Read, merge with the defaults, apply overrides, check, resolve.
 
@@ -457,6 +461,8 @@ def load(
     `metrics_window` their simulation.* key, `seed` simulation.seed, and `loss` the p of
     every Bernoulli link (`_apply_loss`). ``document``: the file's `read_document`, read once
     by a caller that loads it many times (a sweep's points); it is not changed here.
+    ``sampled_gains``: (c, λ, Π) that `cosim run` chose once for control.gains = "sampled" and
+    hands its children, which then skip the search (a large network's takes minutes).
     """
     path = resolve_path(name_or_path)
     source = str(path)
@@ -490,10 +496,17 @@ def load(
     folder = path.absolute().parent
     scenario = build_scenario(source, data, graph, _controller_factory(source, data["control"], folder),
                               folder)
+    from leader.generator import period_problem
+
+    if (problem := period_problem(scenario.leader_generator().params, scenario.h)) is not None:
+        raise ScenarioError(f"{scenario.source}: simulation.step = {scenario.h:g} s: {problem}")
     if scenario.control.gains == "sampled":  # every process resolves them alike, from the FMUs
         from orchestrator.scenario.sampling import resolve_sampled_gains
 
-        scenario = resolve_sampled_gains(scenario)
+        scenario = resolve_sampled_gains(scenario, sampled_gains)
+    elif sampled_gains is not None:
+        raise ScenarioError(f"{source}: --sampled-gains: only for control.gains = \"sampled\", "
+                            f"not \"{scenario.control.gains}\"")
     return scenario
 
 

@@ -23,11 +23,12 @@ from agents.sampling import (
     NetworkModel,
     NotIdentifiable,
     SampledPlant,
-    largest_stable,
     loop_radius,
     phi_norm2,
     plant_from_impulse_response,
     sampled_gains,
+    stable_interval,
+    starts_at_zero,
 )
 from orchestrator.errors import ScenarioError
 from orchestrator.scenario.model import PlantConfig, Scenario
@@ -48,7 +49,17 @@ IMPULSE_STATE_SIZE = 1e-6
 # The protocols whose sampled loop (S4)-(S5) is: das-lewis, and das-lewis-age, which is the same
 # law on lossless, undelayed links (docs/PROTOCOL.md §C2), the links the check assumes.
 MODELLED_PROTOCOLS = frozenset({"das-lewis", "das-lewis-age"})
+# The check finds ρ of a 3N×3N matrix some 300 times (the stable ranges of c and Π, bisected):
+# O(N³) each, seconds at 64 followers, minutes at 300. Larger networks run unchecked, said so.
+MAX_CHECKED_FOLLOWERS = 64
 _NOTED: set[str] = set()  # the unmodelled protocols already said to run unchecked
+
+
+def _stretch(interval: tuple[float, float]) -> str:
+    low, high = interval
+    if starts_at_zero(interval):
+        return "for every value" if math.isinf(high) else f"up to {high:.4g}"
+    return f"from {low:.4g} up" if math.isinf(high) else f"from {low:.4g} to {high:.4g}"
 
 
 @dataclass(frozen=True)
@@ -59,24 +70,33 @@ class SamplingReport:
     lam: float
     c: float
     radius: float
-    largest_c: float | None  # at this λ and h; None: no c is stable
+    c_range: tuple[float, float] | None  # stable c at this λ, Π and h; None: no c is stable
     largest_h: float | None = None  # when no c is stable: the largest h for these gains
+    adaptation_gain: float = 0.0  # Π in force
+    pi_range: tuple[float, float] | None = None  # stable Π at this c, λ and h
 
     @property
     def stable(self) -> bool:
         return self.radius < 1.0
 
+    @property
+    def largest_c(self) -> float | None:
+        return None if self.c_range is None else self.c_range[1]
+
     def line(self) -> str:
         verdict = "stable" if self.stable else "UNSTABLE"
         text = (f"sampled loop at h = {self.h:g} s: spectral radius {self.radius:.6g} ({verdict}; "
-                f"c = {self.c:g}, lambda = {self.lam:g}")
-        if self.largest_c is None:
+                f"c = {self.c:g}, lambda = {self.lam:g}, adaptation_gain = {self.adaptation_gain:g}")
+        if self.c_range is None:
             period = ("" if self.largest_h is None
                       else f"; these gains are stable up to h = {self.largest_h:.3g} s")
             return text + f"; no c is stable at this h, lambda and adaptation_gain{period})"
-        if math.isinf(self.largest_c):
-            return text + "; stable for every c)"
-        return text + f"; the largest stable c at this h and lambda is {self.largest_c:.4g})"
+        text += f"; at this h, lambda and adaptation_gain c is stable {_stretch(self.c_range)}"
+        if self.adaptation_gain > 0.0:
+            pis = ("no adaptation_gain is stable" if self.pi_range is None
+                   else f"adaptation_gain is stable {_stretch(self.pi_range)}")
+            text += f"; at c = {self.c:g} {pis}"
+        return text + ")"
 
 
 def _impulse_response(plant: PlantFMU, start: object | None, reopen: Callable[[], PlantFMU],
@@ -205,38 +225,62 @@ def largest_period(scenario: Scenario, lam: float, c: float) -> float | None:
 
 
 def sampling_report(scenario: Scenario) -> SamplingReport:
-    """ρ of the scenario's sampled loop with the gains in force, and the largest stable c."""
+    """ρ of the scenario's sampled loop with the gains in force, the stable range of c with
+    everything else held, and the stable range of Π at this c: a loop can be unstable because
+    c is too large, or too small for Π, and the line says which."""
     network = network_model(scenario)
     lam, c = scenario.gains()
-    radius = loop_radius(network, loop_gains(scenario, lam, c))
-    largest = largest_stable(lambda c_try: loop_radius(network, loop_gains(scenario, lam, c_try)),
-                             max(c, 1.0))
+    gains = loop_gains(scenario, lam, c)
+    radius = loop_radius(network, gains)
+    c_range = stable_interval(
+        lambda c_try: loop_radius(network, dataclasses.replace(gains, c=c_try)), max(c, 1.0))
+    pi_range = None
+    if gains.adaptation_gain > 0.0:
+        pi_range = stable_interval(
+            lambda pi: loop_radius(network, dataclasses.replace(gains, adaptation_gain=pi)),
+            gains.adaptation_gain)
     period = None
-    if radius >= 1.0 and largest is None:  # no c helps: say which period these gains need
+    if radius >= 1.0 and c_range is None:  # no c helps: say which period these gains need
         period = largest_period(scenario, lam, c)
-    return SamplingReport(h=scenario.h, lam=lam, c=c, radius=radius, largest_c=largest,
-                          largest_h=period)
+    return SamplingReport(h=scenario.h, lam=lam, c=c, radius=radius, c_range=c_range,
+                          largest_h=period, adaptation_gain=gains.adaptation_gain,
+                          pi_range=pi_range)
+
+
+def unchecked_reason(scenario: Scenario) -> str | None:
+    """Why the sampling check does not judge this scenario, in a few words; None if it does."""
+    if scenario.simulation.sampling_check == "off":
+        return "simulation.sampling_check = off"
+    if scenario.control.protocol not in MODELLED_PROTOCOLS:
+        return (f"the check models the law (28), (30) of {', '.join(sorted(MODELLED_PROTOCOLS))}, "
+                f"not control.protocol = \"{scenario.control.protocol}\"")
+    if len(scenario.followers) > MAX_CHECKED_FOLLOWERS:
+        return (f"the check linearises at most {MAX_CHECKED_FOLLOWERS} followers, this network "
+                f"has {len(scenario.followers)}")
+    return None
 
 
 def check_sampling(scenario: Scenario) -> SamplingReport | None:
     """simulation.sampling_check: "refuse" raises a ScenarioError (exit 2) when the sampled loop
-    is unstable; "warn" prints the line on stderr and goes on; "off" computes nothing."""
-    mode = scenario.simulation.sampling_check
-    if mode == "off":
+    is unstable; "warn" prints the line on stderr and goes on; "off" computes nothing. A
+    scenario the check does not model (`unchecked_reason`) runs unchecked, with a note."""
+    if scenario.simulation.sampling_check == "off":
         return None
-    if scenario.control.protocol not in MODELLED_PROTOCOLS:
-        if scenario.control.protocol in _NOTED:  # once per process: a sweep checks every point
+    if (reason := unchecked_reason(scenario)) is not None:
+        if reason in _NOTED:  # once per process: a sweep checks every point
             return None
-        _NOTED.add(scenario.control.protocol)
-        print(f"cosim: note: {scenario.source}: the sampling check models the law (28), (30) of "
-              f"{', '.join(sorted(MODELLED_PROTOCOLS))}; control.protocol = "
-              f"\"{scenario.control.protocol}\" runs unchecked", file=sys.stderr, flush=True)
+        _NOTED.add(reason)
+        print(f"cosim: note: {scenario.source}: not sampling-checked: {reason}; it runs unchecked",
+              file=sys.stderr, flush=True)
         return None
+    mode = scenario.simulation.sampling_check
     report = sampling_report(scenario)
     if report.stable:
         return report
     advice = ('control.gains = "sampled" chooses gains for this period; '
-              'simulation.sampling_check = "warn" runs it anyway')
+              if scenario.control.gains != "sampled" else "a shorter simulation.step helps; ")
+    advice += 'simulation.sampling_check = "warn" runs it anyway'
+
     if mode == "refuse":
         raise ScenarioError(f"{scenario.source}: simulation.sampling_check: {report.line()}; {advice}")
     print(f"cosim: warning: {scenario.source}: {report.line()}; running anyway "
@@ -244,16 +288,28 @@ def check_sampling(scenario: Scenario) -> SamplingReport | None:
     return report
 
 
-def resolve_sampled_gains(scenario: Scenario) -> Scenario:
+def resolve_sampled_gains(scenario: Scenario,
+                          chosen_before: tuple[float, float, float] | None = None) -> Scenario:
     """The scenario with control.gains = "sampled" resolved for its h (S7): λ, c and Π replaced
-    by the chosen ones, in every process alike (the FMUs step deterministically)."""
+    by the chosen ones, in every process alike (the FMUs step deterministically).
+    ``chosen_before``: (c, λ, Π) chosen by the process that started this one (`cosim run`
+    hands them to its children), taken as they are instead of searched for again."""
     control = scenario.control
     if control.protocol not in MODELLED_PROTOCOLS:
         raise ScenarioError(
             f"{scenario.source}: control.gains = \"sampled\" chooses c, lambda and the adaptation "
             f"gain of the law (28), (30), which control.protocol = \"{control.protocol}\" does not use")
-    chosen = sampled_gains(network_model(scenario), loop_gains(scenario, control.lam, control.c),
-                           SAMPLED_GAIN_MARGIN, SAMPLED_LAMBDA_FRACTION)
+    if chosen_before is None and len(scenario.followers) > MAX_CHECKED_FOLLOWERS:
+        raise ScenarioError(
+            f"{scenario.source}: control.gains = \"sampled\": the search linearises at most "
+            f"{MAX_CHECKED_FOLLOWERS} followers, this network has {len(scenario.followers)}; give "
+            "control.c, control.lambda and control.adaptation_gain instead")
+    if chosen_before is not None:
+        c, lam, pi = chosen_before
+        chosen: LoopGains | None = LoopGains(c, lam, control.kappa, pi, scenario.h)
+    else:
+        chosen = sampled_gains(network_model(scenario), loop_gains(scenario, control.lam, control.c),
+                               SAMPLED_GAIN_MARGIN, SAMPLED_LAMBDA_FRACTION)
     if chosen is None:
         raise ScenarioError(
             f"{scenario.source}: control.gains = \"sampled\": no c is stable at h = {scenario.h:g} s "
