@@ -19,6 +19,11 @@ from mcap.writer import IndexType
 # moves to disk (docs/BENCHMARKS.md, "Recorder"). Message indexes stay: Foxglove's indexed reader
 # refuses chunks without them.
 CHUNK_SIZE = 1024 * 1024
+# The most a reader decompresses of one chunk. mcap's Writer closes a chunk once its records pass
+# CHUNK_SIZE, so a chunk holds at most 1 MiB plus the one record that crossed it (this project's
+# messages are a few KiB; a scene of 50 arms about 60 KiB). 64 chunk sizes is a wide margin: a chunk
+# declaring more, or decompressing to more than it declares, is damage (a zstd bomb), not read.
+MAX_CHUNK_BYTES = 64 * CHUNK_SIZE
 INDEXES = IndexType.ALL
 # The Data End record's CRC of the whole data section: the chunks carry CRCs of their own, but
 # the metadata records between them only have this one (mcap's Writer leaves it 0 by default).

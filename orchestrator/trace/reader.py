@@ -4,9 +4,11 @@ One walk over the file serves every trace tool. It frames the records itself
 (opcode and length, the MCAP record layout) so that a record that fails its
 check is skipped by its length and reading goes on with the next one:
 
-- a chunk whose data does not decompress, or whose uncompressed CRC does not
-  match, is *damaged*: its byte range is noted (with the number of messages its
-  message indexes say it held) and its messages are not read;
+- a chunk whose data does not decompress, declares more than a chunk of this
+  project can hold, decompresses to more or less than it declares, or whose
+  uncompressed CRC does not match, is *damaged* (`orchestrator.trace.chunks`):
+  its byte range is noted (with the number of messages its message indexes say
+  it held) and its messages are not read;
 - the data section's CRC (in the Data End record) and the summary's CRC (in the
   Footer) catch a change outside the chunks;
 - a file that ends before its footer is *cut short* (a recorder killed): read
@@ -44,10 +46,11 @@ from mcap.records import (
     Metadata,
     Schema,
 )
-from mcap.stream_reader import MAGIC_SIZE, breakup_chunk, get_chunk_data_stream
+from mcap.stream_reader import MAGIC_SIZE
 
 from orchestrator.bus.codec import decode
 from orchestrator.bus.topics import topic_kind
+from orchestrator.trace.chunks import chunk_data, chunk_records
 from orchestrator.trace.contract import FOREIGN, METADATA_TYPES, conforms
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -168,8 +171,8 @@ def _next_chunk(stream: IO[bytes], start: int, size: int) -> int | None:
             if at + 9 + length <= len(data):
                 try:
                     chunk = _parse(Opcode.CHUNK, data[at + 9: at + 9 + length])
-                    breakup_chunk(chunk, validate_crc=True)
                     if isinstance(chunk, Chunk) and chunk.uncompressed_crc:
+                        chunk_records(chunk)
                         return start + at
                 except READ_ERRORS:
                     pass
@@ -180,8 +183,7 @@ def _next_chunk(stream: IO[bytes], start: int, size: int) -> int | None:
 def _indexes_of(chunk: Chunk) -> dict[int, list[tuple[int, int]]]:
     """What the chunk's message indexes must hold: per channel, (log time, offset of the
     message in the chunk's uncompressed records), in the chunk's order."""
-    stream, size = get_chunk_data_stream(chunk)
-    data = stream.read(size)
+    data = chunk_data(chunk)
     indexes: dict[int, list[tuple[int, int]]] = {}
     at = 0
     while at + 9 <= len(data):
@@ -275,7 +277,7 @@ def iter_file(path: Path, contents: TraceContents) -> Iterator[McapRecord]:
             if isinstance(record, Chunk):
                 last_chunk = None
                 try:
-                    inner = breakup_chunk(record, validate_crc=True)
+                    inner = chunk_records(record)  # bounded: a zstd bomb is damage
                 except READ_ERRORS as exc:
                     last_chunk = Damage(end - 9 - length, end, "chunk", f"{type(exc).__name__}: {exc}")
                     contents.damaged.append(last_chunk)
