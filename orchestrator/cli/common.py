@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import fcntl
 import os
 import re
@@ -12,6 +13,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from orchestrator.errors import TRACE_FILE, UsageError
+from orchestrator.outputs import APPEND, OutputRefused, make_own_folder, open_output
 from orchestrator.scenario import Scenario, load
 
 
@@ -75,10 +77,12 @@ def port_argument(text: str) -> int:
 
 def make_folder(out: Path, option: str = "--out") -> Path:
     """OUT made (with its parents) and shown writable; one line if it cannot be."""
-    try:
-        out.mkdir(parents=True, exist_ok=True)
+    try:  # where no other user can arrange it (orchestrator/outputs.py)
+        make_own_folder(out)
         with tempfile.TemporaryFile(dir=out):  # mkdir succeeds on a folder we cannot write into
             pass
+    except OutputRefused as exc:
+        raise UsageError(f"{option} {exc}") from None
     except OSError as exc:  # a file in the way, no permission, a read-only mount, a name too long
         raise UsageError(f"{option} {out}: cannot write into this folder ({exc.strerror or exc})") from None
     return out
@@ -91,12 +95,16 @@ def writable_file(path: Path, option: str = "--out") -> bool:
         existed = path.exists()  # a name too long fails here already
         if path.is_dir():
             raise UsageError(f"{option} {path}: is a folder; give the name of a file")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with open(path, "ab"):
+        make_own_folder(path.parent)
+        with open_output(path, "ab", APPEND):  # not through a symlink at its name
             pass
         if not existed:
             path.unlink()
+    except OutputRefused as exc:
+        raise UsageError(f"{option} {exc}") from None
     except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise UsageError(f"{option} {path}: is a symlink; refused, it may lead anywhere") from None
         raise UsageError(f"{option} {path}: cannot write this file ({exc.strerror or exc})") from None
     return existed
 
@@ -148,7 +156,7 @@ def folder_lock(folder: Path, option: str = "--out") -> Iterator[None]:
     made = not path.exists()
     for _attempt in range(10):
         try:
-            lock = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            lock = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
         except OSError as exc:
             raise UsageError(f"{option} {folder}: cannot write into this folder "
                              f"({exc.strerror or exc})") from None

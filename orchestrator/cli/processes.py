@@ -35,6 +35,7 @@ from orchestrator.errors import (
     exit_cleanly_on_sigterm,
     interrupted_exit_code,
 )
+from orchestrator.outputs import OutputRefused, make_own_folder
 from orchestrator.scenario import Scenario
 
 
@@ -341,7 +342,9 @@ def cmd_credentials(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {args.out}: already holds credentials ({' and '.join(what)}); use --force "
                          "to replace them (the runs that use them then need the new ones)")
     try:
-        args.out.mkdir(mode=0o700, parents=True, exist_ok=True)
+        make_own_folder(args.out, 0o700)
+    except OutputRefused as exc:
+        raise UsageError(f"--out {exc}") from None
     except OSError as exc:
         raise UsageError(f"--out {args.out}: cannot make this folder ({exc.strerror or exc})") from None
     passwords = new_passwords(participant_names(scenario.followers))

@@ -17,6 +17,7 @@ from typing import Any
 from orchestrator.cli.common import folder_lock, make_folder, writable_file
 from orchestrator.cli.report import format_report, print_error
 from orchestrator.errors import EXIT_DAMAGED, UsageError, is_disk_full
+from orchestrator.outputs import replace_file
 from plant_fmu.bounded_files import FileRefused, open_regular
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -71,16 +72,12 @@ def refuse_outputs(folder: Path, pattern: str, force: bool, what: str) -> None:
 def write_whole(out: Path, text: str) -> None:
     """OUT written whole or not at all (under a temporary name, then renamed): a disk that
     fills up leaves no file cut short; "disk full" is then main's one line."""
-    partial = out.with_name(f".{out.name}.partial")
     try:
-        partial.write_text(text)
-        partial.replace(out)
+        replace_file(out, text.encode())
     except OSError as exc:
         if is_disk_full(exc):
             raise OSError(exc.errno, exc.strerror, str(out)) from None
         raise UsageError(f"--out {out}: {exc.strerror}") from None
-    finally:
-        partial.unlink(missing_ok=True)
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:

@@ -14,6 +14,7 @@ import zenoh
 from orchestrator.bus.codec import clock_message, decode
 from orchestrator.bus.topics import Topics
 from orchestrator.errors import Terminated, signals_deferred
+from orchestrator.outputs import open_output
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -57,7 +58,7 @@ class Children:
 
     def start(self, name: str, argv: list[str], secret: str | None = None) -> None:
         """``secret``: one line written to the child's stdin, which is then closed."""
-        log = open(self.logs / f"{name}.log", "wb")  # noqa: SIM115 - owned by the child
+        log = open_output(self.logs / f"{name}.log")  # not through a symlink planted at its name
         with signals_deferred:  # a child started but not filed here would never be stopped
             proc = self.procs[name] = subprocess.Popen(
                 [sys.executable, "-m", "orchestrator.cli", *argv],

@@ -37,6 +37,7 @@ from orchestrator.errors import (
     interrupted_exit_code,
     write_failure,
 )
+from orchestrator.outputs import make_own_folder
 from orchestrator.run import scheduling
 from orchestrator.run.children import Children, Progress
 from orchestrator.run.recorder import RecorderThread
@@ -45,6 +46,7 @@ from orchestrator.scenario import Scenario
 from orchestrator.trace.metadata import gains_report
 from orchestrator.trace.metrics import trace_metrics
 from orchestrator.trace.reader import read_metadata
+from orchestrator.trace.writer import adopt_partial
 
 GRACE_S = 15.0  # for the others to finish after the orchestrator exits
 ORCHESTRATOR_VERDICT_S = 3.0  # after a child failed, for the orchestrator to say why
@@ -83,7 +85,7 @@ class Outcome:
 def launch(request: RunRequest) -> Outcome:
     for stale in ("summary.json", "recording.json"):
         (request.out / stale).unlink(missing_ok=True)
-    (request.out / "logs").mkdir(exist_ok=True)
+    make_own_folder(request.out / "logs")  # a real folder of ours, not a link another user left
     router = open_router(request.endpoint, users=request.passwords, run_id=request.run_id,
                          mesh=request.mesh)
     # the router's threads as COSIM_SCHED asks; this thread, the recorder's and the live view's
@@ -146,6 +148,7 @@ def _run_on(router: Any, children: Children, request: RunRequest) -> Outcome:
         children.stop()
         if recorder is not None:
             recorder.finish(RECORDER_FINISH_S)
+            adopt_partial(out / TRACE_FILE)  # a recorder that never ended: its trace, cut short
     failed = recorder.failure() if recorder is not None else None
     outcome = report(request, children, problem, code, time.perf_counter() - started, failed)
     if outcome.summary is not None:

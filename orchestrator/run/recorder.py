@@ -31,6 +31,7 @@ from orchestrator.bus.participant import Participant, rss_kb
 from orchestrator.bus.topics import is_viewer_topic, participant_of_token, topic_owner
 from orchestrator.bus.truths import expand_truths
 from orchestrator.errors import EXIT_WRITE_FAILED, TRACE_FILE, write_failure
+from orchestrator.outputs import replace_file
 from orchestrator.scenario import Scenario
 from orchestrator.trace.metadata import write_run_metadata
 from orchestrator.trace.writer import TraceWriter
@@ -248,7 +249,7 @@ class Recorder:
         if self.end_event is not None:
             self.writer.metadata("end", self.end_event)
         self.writer.finish()
-        (self.out / "recording.json").write_text(json.dumps(check, indent=2) + "\n")
+        replace_file(self.out / "recording.json", (json.dumps(check, indent=2) + "\n").encode())
 
 
 class RecorderThread:

@@ -6,15 +6,9 @@ import json
 from pathlib import Path
 from typing import Any
 
+from orchestrator.outputs import replace_file
+
 
 def write_summary(out: Path, summary: dict[str, Any]) -> Path:
     """summary.json, whole or not at all: a disk that fills up leaves no file cut short."""
-    path = out / "summary.json"
-    partial = out / ".summary.json.partial"
-    try:
-        partial.write_text(json.dumps(summary, indent=2) + "\n")
-        partial.replace(path)
-    except OSError:
-        partial.unlink(missing_ok=True)
-        raise
-    return path
+    return replace_file(out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.errors import UsageError
+from orchestrator.outputs import open_output
 from orchestrator.sweep.table import COLUMN_LABELS, MAX_SPEC_BYTES, SPEC_FILE, read_table
 from plant_fmu.bounded_files import read_regular
 
@@ -128,7 +129,8 @@ def plot_sweep(folder: Path, out: Path | None = None, threshold: float | None = 
     fig.tight_layout()
     path = out / f"sweep-{metric}.png"
     try:
-        fig.savefig(path)
+        with open_output(path) as png:  # not through a symlink at its name
+            fig.savefig(png, format=path.suffix.lstrip(".") or "png")
     except OSError as exc:  # a folder named like the figure, a full disk
         raise UsageError(f"{path}: cannot write the figure ({exc.strerror or exc})") from None
     finally:

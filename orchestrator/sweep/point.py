@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import orchestrator
+from orchestrator.outputs import make_own_folder
 from orchestrator.sweep.grid import Point
 
 PACKAGE_ROOT = Path(orchestrator.__file__).resolve().parents[1]  # where `python -m orchestrator.cli` runs
@@ -82,7 +83,7 @@ def _run_reference(job: PointJob) -> tuple[dict | None, str, dict[str, float]]:
     out = None
     if job.trace_dir is not None:
         out = Path(job.trace_dir)
-        out.mkdir(parents=True, exist_ok=True)
+        make_own_folder(out)
     result = run_reference(scenario, out, "sweep", tap=tap)
     outcome = outcome_of(result["error"])
     # what the trace's own records would say, so the metrics are the trace's (`cosim inspect`)

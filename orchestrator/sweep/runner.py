@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.errors import ScenarioError, UsageError, exit_cleanly_on_sigterm
+from orchestrator.outputs import replace_file
 from orchestrator.sweep import engines
 from orchestrator.sweep.grid import Axis, Point, points
 from orchestrator.sweep.point import PointJob, trace_folder
@@ -207,7 +208,7 @@ def _write_timing(request: SweepRequest, outcome: SweepOutcome, timings: list[di
               "point_cpu_s": sum(t.get("point_cpu_s", 0.0) for t in timings),
               "interrupted": outcome.interrupt is not None}
     if outcome.ran:
-        (request.out / TIMING_FILE).write_text(json.dumps(record, indent=1) + "\n")
+        replace_file(request.out / TIMING_FILE, (json.dumps(record, indent=1) + "\n").encode())
 
 
 def overhead_fraction(outcome: SweepOutcome, jobs: int) -> float | None:

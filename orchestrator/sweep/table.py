@@ -17,6 +17,7 @@ from typing import Any
 
 from agents.divergence import verdict_step
 from orchestrator.errors import UsageError
+from orchestrator.outputs import APPEND, OutputRefused, fresh_partial, make_own_folder, open_output
 from orchestrator.sweep.grid import Point
 from plant_fmu.bounded_files import MIB, FileRefused, open_regular, read_regular
 
@@ -82,7 +83,9 @@ def prepare_folder(out: Path, spec: dict[str, Any]) -> None:
     if out.exists() and (not out.is_dir() or any(p.name != SPEC_FILE for p in out.iterdir())):
         raise UsageError(f"--out {out}: exists and holds something other than a sweep")
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        make_own_folder(out)
+    except OutputRefused as exc:
+        raise UsageError(f"--out {exc}") from None
     except OSError as exc:
         raise UsageError(f"--out {out}: cannot make this folder ({exc.strerror or exc})") from None
     write_whole(path, json.dumps(spec, indent=1) + "\n")
@@ -101,9 +104,9 @@ def _started_without_points(out: Path) -> bool:
 
 def write_whole(path: Path, text: str) -> None:
     """PATH holding TEXT, or (on any error: a full disk) left as it was, with no partial file."""
-    partial = path.with_name(f".{path.name}.partial")
+    partial = fresh_partial(path)  # made afresh: no symlink of anyone's followed
     try:
-        with open(partial, "w") as out:
+        with open_output(partial, "w") as out:
             out.write(text)
             out.flush()
             os.fsync(out.fileno())
@@ -141,7 +144,7 @@ class Journal:
     """Appends finished points to points.jsonl, each on disk before the next is taken."""
 
     def __init__(self, out: Path) -> None:
-        self._file = open(out / JOURNAL_FILE, "a")  # noqa: SIM115 - closed by close()
+        self._file = open_output(out / JOURNAL_FILE, "a", APPEND)  # noqa: SIM115 - closed by close()
 
     def append(self, record: dict[str, Any]) -> None:
         self._file.write(json.dumps(record) + "\n")

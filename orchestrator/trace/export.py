@@ -20,6 +20,7 @@ from typing import IO, Any
 
 from orchestrator.bus.codec import decode
 from orchestrator.bus.topics import is_viewer_topic, parse_topic, topic_kind
+from orchestrator.outputs import make_own_folder, open_output
 from orchestrator.trace.reader import TraceContents, iter_records
 
 TABLE_NAMES = {"event": "events", "count": "counts"}
@@ -111,7 +112,7 @@ class CsvTable:
     def __init__(self, path: Path, with_node: bool) -> None:
         self.path = path
         self.body_path = path.with_name(f".{path.name}.body")
-        self._body: IO[str] = open(self.body_path, "w", newline="")  # noqa: SIM115
+        self._body: IO[str] = open_output(self.body_path, "w")  # noqa: SIM115
         self._writer = csv.writer(self._body, lineterminator="\n")
         self.columns = ["t", "node"] if with_node else ["t"]
         self.index = {name: i for i, name in enumerate(self.columns)}
@@ -171,7 +172,7 @@ class CsvTable:
     def close(self) -> Path:
         self._body.close()
         final = len(self.columns)
-        with open(self.path, "w", newline="") as out:
+        with open_output(self.path, "w") as out:
             csv.writer(out, lineterminator="\n").writerow(self.columns)
             with open(self.body_path, newline="") as body:
                 if all(width == final for _rows, width in self.widths):
@@ -216,7 +217,7 @@ class ExportResult:
 
 def export_csv(trace: Path, out: Path) -> ExportResult:
     """Write <kind>.csv files into `out`, streaming, in one pass over the trace."""
-    out.mkdir(parents=True, exist_ok=True)
+    make_own_folder(out)
     return _export_kinds(trace, out)
 
 

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from orchestrator.outputs import make_own_folder, open_output
 from orchestrator.trace.series import TraceData, aligned, read_trace
 
 TRANSIENT_S = 2.0  # span of the left-hand "transient" panels
@@ -82,7 +83,7 @@ def plot_trace(trace: Path, out: Path, data: TraceData | None = None) -> list[Pa
     import matplotlib.pyplot as plt
 
     data = data or read_trace(trace)
-    out.mkdir(parents=True, exist_ok=True)
+    make_own_folder(out)
     nodes = sorted(data.plant)
     cmap = plt.get_cmap("tab10")
     figures = Figures(data, nodes, {i: cmap((i - 1) % 10) for i in nodes}, plt)
@@ -98,7 +99,8 @@ def plot_trace(trace: Path, out: Path, data: TraceData | None = None) -> list[Pa
         fig = draw(figures)
         fig.suptitle(f"{fig.get_suptitle()}\n{tag}", fontsize=9)
         fig.tight_layout()
-        fig.savefig(out / name, dpi=90)
+        with open_output(out / name) as png:  # not through a symlink at its name
+            fig.savefig(png, format="png", dpi=90)
         plt.close(fig)
         paths.append(out / name)
     return paths

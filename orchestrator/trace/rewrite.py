@@ -22,8 +22,10 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from orchestrator.errors import empty_selection
+from orchestrator.outputs import open_output
 from orchestrator.trace.contract import CHUNK_SIZE, DATA_CRC, INDEXES
 from orchestrator.trace.reader import READ_ERRORS, TraceContents, iter_records
+from orchestrator.trace.writer import fresh
 
 COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "": CompressionType.NONE}
 Keep = Callable[[str, Message], bool]
@@ -104,7 +106,7 @@ def rewrite(source: Path, target: Path, keep: Keep | None = None,
     contents = TraceContents()
     partial = target.with_name(f".{target.name}.partial")
     try:
-        with open(partial, "wb") as out:
+        with open_output(fresh(partial)) as out:  # made afresh, no symlink followed
             copy = _Copy(out, header, contents)
             for topic, record in iter_records(source, contents, include_foreign=True):
                 if keep is None or keep(topic, record):

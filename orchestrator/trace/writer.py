@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import struct
 import tempfile
 from collections.abc import Iterator
@@ -25,6 +26,7 @@ from mcap.writer import CompressionType, Writer
 
 from orchestrator.bus.codec import decode, encode
 from orchestrator.bus.topics import Topics, topic_kind
+from orchestrator.outputs import NOFOLLOW, open_output
 from orchestrator.scenario import Scenario
 from orchestrator.trace.contract import CHUNK_SIZE, DATA_CRC, FOREIGN, INDEXES, SCHEMAS, foxglove_schema
 from orchestrator.trace.viewer import FOXGLOVE_SCHEMAS, ViewerChannels
@@ -167,7 +169,11 @@ class TraceWriter:
     def __init__(self, path: Path, stream: IO[bytes] | None = None, scenario: Scenario | None = None,
                  run_id: str | None = None) -> None:
         self.path = path
-        self._file = stream or open(path, "wb")  # noqa: SIM115 - closed in finish()
+        # written under a name of its own and renamed over PATH when it ends (finished, or cut
+        # short by a full disk), so that a trace already there (--force) stays whole until then
+        # and a writer killed outright leaves PATH alone and its own file named as partial
+        self.partial = None if stream is not None else partial_trace(path)
+        self._file = stream or open_output(fresh(self.partial))  # noqa: SIM115 - closed in finish()
         self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD,
                               index_types=INDEXES, enable_data_crcs=DATA_CRC)
         # mcap.writer.Writer has no hook for where it keeps chunk indexes: swap its private
@@ -260,6 +266,11 @@ class TraceWriter:
         self._writer.finish()
         self._chunk_indexes.close()
         self._file.close()
+        self._put_in_place()
+
+    def _put_in_place(self) -> None:
+        if self.partial is not None:
+            os.replace(self.partial, self.path)
 
     def _now_ns(self) -> int:
         """The latest time on the trace's simulated timeline (0 before any step)."""
@@ -274,3 +285,29 @@ class TraceWriter:
             self._file.close()  # flushes its buffer: the disk may still take part of it
         except OSError:
             pass
+        self._put_in_place()  # the trace of this run, cut short: there for `cosim repair`
+
+
+def partial_trace(path: Path) -> Path:
+    """The name a trace is written under until it ends: trace.mcap -> trace.partial.mcap."""
+    return path.with_name(f"{path.stem}.partial{path.suffix}")
+
+
+def fresh(path: Path) -> Path:
+    """PATH made afresh (O_EXCL, no symlink followed): a stale one of an earlier writer removed."""
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass
+    os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | NOFOLLOW, 0o644))
+    return path
+
+
+def adopt_partial(path: Path) -> bool:
+    """A trace whose writer never ended (a thread stuck, a process killed): its partial file
+    put in place, cut short, for the run's summary and `cosim repair`; whether there was one."""
+    try:
+        os.replace(partial_trace(path), path)
+    except FileNotFoundError:
+        return False
+    return True

@@ -59,5 +59,36 @@ def main(port: int, flood: int) -> None:
         print(f"idle {idle}", flush=True)
 
 
+OTHER_USER = "cosim-outsider"  # a local account of its own, made by the tests that need one
+
+
+def other_user() -> str:
+    """A second local user (useradd, no home, no password); the test is skipped where none can be made."""
+    import pwd
+    import subprocess
+
+    import pytest
+
+    if os.geteuid() != 0:
+        pytest.skip("acting as another local user needs root (useradd, runuser)")
+    try:
+        pwd.getpwnam(OTHER_USER)
+    except KeyError:
+        made = subprocess.run(["useradd", "--no-create-home", "--shell", "/bin/sh", OTHER_USER],
+                              capture_output=True, text=True)
+        if made.returncode != 0 and "already exists" not in made.stderr:
+            pytest.skip(f"cannot add a local user here: {made.stderr.strip()}")
+    return OTHER_USER
+
+
+def as_user(user: str, command: str, timeout: float = 120.0) -> str:
+    """`command` run by ``sh`` as ``user`` (runuser); its stdout and stderr."""
+    import subprocess
+
+    done = subprocess.run(["runuser", "-u", user, "--", "sh", "-c", command], capture_output=True,
+                          text=True, timeout=timeout, cwd="/")
+    return done.stdout + done.stderr
+
+
 if __name__ == "__main__":
     main(int(sys.argv[1]), int(sys.argv[2]) if len(sys.argv) > 2 else 1000)
