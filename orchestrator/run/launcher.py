@@ -124,7 +124,10 @@ def _run_on(router: Any, children: Children, request: RunRequest) -> Outcome:
             from orchestrator.run.live import LiveView
 
             live = LiveView(router, scenario, Topics(request.run_id), request.live_port)
-            progress.say(f"live view: Foxglove WebSocket on ws://127.0.0.1:{live.port}")
+            progress.say(f"live view: Foxglove WebSocket on {live.url} (the token is its login)")
+            if not live.loopback.private:
+                progress.say(f"live view: warning: the viewer server's inner port 127.0.0.1:"
+                             f"{live.server.port} is open to every local user: {live.loopback.why_not}")
         recorder = RecorderThread(scenario, request.run_id, out, router)
         start_children(children, request)
         problem = supervise(children, progress, scenario.simulation.on_agent_loss == "abort", fault,

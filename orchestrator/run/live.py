@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import queue
+import secrets
 import threading
 from typing import Any
 
@@ -24,6 +25,7 @@ from orchestrator.bus.session import free_loopback_port
 from orchestrator.bus.topics import Topics, is_viewer_topic, topic_kind
 from orchestrator.bus.truths import expand_truths
 from orchestrator.run.live_relay import SubprotocolRelay
+from orchestrator.run.private_net import PrivateLoopback
 from orchestrator.scenario import Scenario
 from orchestrator.trace.contract import SCHEMAS, foxglove_schema
 from orchestrator.trace.viewer import FOXGLOVE_SCHEMAS, ViewerChannels
@@ -38,15 +40,21 @@ class LiveView:
         import foxglove  # optional dependency: only --live needs it
 
         self._foxglove = foxglove
-        # the SDK's server on a private port; the user's port is the relay's (live_relay.py says why)
-        self.server = foxglove.start_server(name=f"cosim {topics.run_id}", host="127.0.0.1",
-                                            port=free_loopback_port())
+        # the SDK's server on a private port, on a loopback of this process alone where the kernel
+        # allows (private_net.py); the user's port is the relay's, which checks the run's token
+        # (live_relay.py says why)
+        self.loopback = PrivateLoopback()
+        self.server = self.loopback.call(lambda: foxglove.start_server(
+            name=f"cosim {topics.run_id}", host="127.0.0.1", port=free_loopback_port()))
+        self.token = secrets.token_urlsafe(24)
         try:
-            self.relay = SubprotocolRelay("127.0.0.1", port, self.server.port)
+            self.relay = SubprotocolRelay("127.0.0.1", port, self.server.port, self.token,
+                                          dial=self.loopback.dial)
         except OSError:
             self.server.stop()
             raise
         self.port = self.relay.port
+        self.url = f"ws://127.0.0.1:{self.port}/?token={self.token}"
         self._channels: dict[str, Any] = {}
         self.topics = topics
         self.timeline = SimulatedTime(scenario)
@@ -98,3 +106,4 @@ class LiveView:
         self._thread.join(timeout=5.0)
         self.relay.close()
         self.server.stop()
+        self.loopback.close()

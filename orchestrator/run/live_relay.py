@@ -12,12 +12,21 @@ it binds with SO_REUSEADDR, renames the
 old subprotocol to the new one in the client's handshake (and back in the
 server's answer, which the client checks), then copies bytes both ways. The
 frames themselves do not depend on the name.
+
+Access: the SDK's server has no login, and a loopback port is open to every user of the
+machine. So the relay admits a client only if its handshake's URL carries the run's token
+(`ws://127.0.0.1:PORT/?token=...`, printed by `cosim run --live` to its own user, so that the
+URL alone opens the view in Foxglove); any other request is answered 401 before a byte reaches
+the SDK, whose own port is on a loopback of the launcher's alone (private_net.py).
 """
 
 from __future__ import annotations
 
+import hmac
 import socket
 import threading
+from collections.abc import Callable
+from urllib.parse import parse_qs, urlsplit
 
 NEW, OLD = b"foxglove.sdk.v1", b"foxglove.websocket.v1"
 HEADER = b"sec-websocket-protocol:"
@@ -65,6 +74,23 @@ def rename_protocol(head: bytes, old: bytes, new: bytes) -> bytes:
     return b"\r\n".join(lines)
 
 
+UNAUTHORIZED = (b"HTTP/1.1 401 Unauthorized\r\nContent-Type: text/plain\r\nConnection: close\r\n"
+                b"Content-Length: 45\r\n\r\nthe live view's URL with its token is needed\n")
+
+
+def admitted(head: bytes, token: str) -> bytes | None:
+    """The handshake with its token taken out of the URL, if it carries ``token``; else None."""
+    line, _, rest = head.partition(b"\r\n")
+    parts = line.split(b" ")
+    if len(parts) != 3:
+        return None
+    target = urlsplit(parts[1].decode("latin-1"))
+    offered_tokens = parse_qs(target.query).get("token", [])
+    if len(offered_tokens) != 1 or not hmac.compare_digest(offered_tokens[0].encode(), token.encode()):
+        return None
+    return b" ".join([parts[0], (target.path or "/").encode("latin-1"), parts[2]]) + b"\r\n" + rest
+
+
 def pump(source: socket.socket, target: socket.socket) -> None:
     try:
         while chunk := source.recv(65536):
@@ -82,8 +108,11 @@ def pump(source: socket.socket, target: socket.socket) -> None:
 class SubprotocolRelay:
     """Listens on ``port`` (0: any) and relays each connection to the SDK server on ``upstream``."""
 
-    def __init__(self, host: str, port: int, upstream: int) -> None:
+    def __init__(self, host: str, port: int, upstream: int, token: str,
+                 dial: Callable[[tuple[str, int], float], socket.socket] = socket.create_connection) -> None:
         self.upstream = (host, upstream)
+        self.token = token
+        self.dial = dial  # connects to the SDK's server: on its private loopback (private_net.py)
         self._listener = listening_socket(host, port)
         self.port = int(self._listener.getsockname()[1])
         self._closed = False
@@ -102,12 +131,20 @@ class SubprotocolRelay:
             head, rest = read_head(client)
             if not head:
                 return
+            checked = admitted(head, self.token)
+            if checked is None:  # no token, or not the run's: nothing of the run is shown
+                try:
+                    client.sendall(UNAUTHORIZED)
+                except OSError:
+                    pass
+                return
+            head = checked
             names = offered(head)
             renamed = OLD in names and NEW not in names
             if renamed:
                 head = rename_protocol(head, OLD, NEW)
             try:
-                server = socket.create_connection(self.upstream, timeout=10.0)
+                server = self.dial(self.upstream, 10.0)
             except OSError:
                 return
             with server:

@@ -29,12 +29,27 @@ def start_live_run(tmp_path: Path, port: int) -> subprocess.Popen[str]:
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
 
 
+def live_url(run: subprocess.Popen[str]) -> str:
+    """The URL `cosim run --live` prints for its user (with the token that is its login)."""
+    url: str | None = getattr(run, "live_url", None)
+    while url is None:
+        assert run.stderr is not None
+        line = run.stderr.readline()
+        if not line:
+            raise AssertionError(f"cosim run exited {run.wait()} before its live view came up")
+        if line.startswith("live view: Foxglove WebSocket on "):
+            url = line.split(" on ", 1)[1].split()[0]
+            run.live_url = url  # type: ignore[attr-defined]
+    return url
+
+
 def connect(run: subprocess.Popen[str], port: int, subprotocols: list[str]) -> Any:
     deadline = time.monotonic() + 60
+    url = live_url(run)
+    assert url.startswith(f"ws://127.0.0.1:{port}"), url
     while True:
         try:
-            return websockets_sync.connect(f"ws://127.0.0.1:{port}", subprotocols=subprotocols,
-                                           open_timeout=2)
+            return websockets_sync.connect(url, subprotocols=subprotocols, open_timeout=2)
         except OSError:
             if run.poll() is not None:
                 raise AssertionError(f"cosim run exited {run.returncode}: "
