@@ -47,6 +47,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print_error("sweep", f"interrupted after {outcome.done} of {outcome.total} points; "
                     "the same command resumes it")
         return interrupted_exit_code(outcome.interrupt)
+    if outcome.unwritten:  # no rows for them: they are not results, the disk was
+        print_error("sweep", f"{len(outcome.unwritten)} point{'s' if len(outcome.unwritten) > 1 else ''} "
+                    f"could not write {'their traces' if len(outcome.unwritten) > 1 else 'its trace'} "
+                    f"({outcome.unwritten[0]}) and {'are' if len(outcome.unwritten) > 1 else 'is'} not in "
+                    "the table; the same command runs them once there is room")
+        return EXIT_WRITE_FAILED
     return EXIT_FAILED if outcome.counts.get("error") else 0
 
 

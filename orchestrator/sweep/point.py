@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import orchestrator
+from orchestrator.errors import EXIT_WRITE_FAILED, TRACE_FILE, is_disk_full, write_failure
 from orchestrator.outputs import make_own_folder
 from orchestrator.sweep.grid import Point
 
@@ -45,13 +46,27 @@ class PointJob:
 def run_point(job: PointJob) -> dict[str, Any]:
     """The point's row: its metrics and outcome, and how long it took ("timing")."""
     started, cpu_started = time.perf_counter(), time.process_time()
+    unwritten = None  # the point's trace could not be written (a full disk): not a result
     try:
         metrics, outcome, timing = (_run_reference if job.mode == "reference" else _run_distributed)(job)
+    except Unwritten as exc:
+        metrics, outcome, timing, unwritten = None, f"error: {exc}", {}, str(exc)
     except Exception as exc:  # noqa: BLE001 - a point that cannot run is a result, not a crash
-        metrics, outcome, timing = None, f"error: {first_line(exc)}", {}
+        if not is_disk_full(exc):
+            metrics, outcome, timing = None, f"error: {first_line(exc)}", {}
+        else:
+            unwritten = write_failure(exc, Path(job.trace_dir) / TRACE_FILE if job.trace_dir else None)
+            metrics, outcome, timing = None, f"error: {unwritten}", {}
+    if unwritten is not None and job.trace_dir is not None:
+        shutil.rmtree(job.trace_dir, ignore_errors=True)  # a trace cut short: it runs again whole
     timing["point_s"] = time.perf_counter() - started
     timing["point_cpu_s"] = time.process_time() - cpu_started  # this process's: a distributed run's are not
-    return {"key": job.point.key, "outcome": outcome, "metrics": metrics, "timing": timing}
+    return {"key": job.point.key, "outcome": outcome, "metrics": metrics, "timing": timing,
+            **({"unwritten": unwritten} if unwritten is not None else {})}
+
+
+class Unwritten(Exception):
+    """What a point wrote could not be written (a full disk): the point is run again later."""
 
 
 def first_line(exc: BaseException) -> str:
@@ -115,8 +130,10 @@ def _run_distributed(job: PointJob) -> tuple[dict | None, str, dict[str, float]]
     finally:
         if job.trace_dir is None:
             shutil.rmtree(work, ignore_errors=True)
+    last = (done.stderr.strip().splitlines() or [f"exit code {done.returncode}"])[-1]
+    if done.returncode == EXIT_WRITE_FAILED:  # `cosim run`'s "disk full writing ...": no result
+        raise Unwritten(last.removeprefix("cosim run: "))
     if summary is None:
-        last = (done.stderr.strip().splitlines() or [f"exit code {done.returncode}"])[-1]
         return None, f"error: {last}", {}
     metrics = {key: summary[key] for key in ("window_s", "window", "steady_state", "completion",
                                              "last_5s", "whole_run", "steps", "simulated_time_s",

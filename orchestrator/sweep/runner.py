@@ -50,6 +50,7 @@ class SweepOutcome:
     done: int
     ran: int
     counts: dict[str, int] = field(default_factory=dict)  # ok / diverged / error, of the whole table
+    unwritten: list[str] = field(default_factory=list)  # points whose trace hit a full disk
     wall_s: float = 0.0
     run_s: float = 0.0  # the points' own simulation time, summed
     jobs: int = 1  # the local pool's processes (--jobs, capped at the usable CPUs and the points)
@@ -143,6 +144,10 @@ def _run(request: SweepRequest, grid: list[Point], source: str, client: Any) -> 
 
     def on_done(record: dict[str, Any]) -> None:
         nonlocal tables_written
+        if "unwritten" in record:  # its trace hit a full disk: no row, the next run of the command runs it
+            outcome.unwritten.append(record["unwritten"])
+            progress.point_done(record["outcome"])
+            return
         journal.append(record)
         done[record["key"]] = record
         timings.append(record["timing"])

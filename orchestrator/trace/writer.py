@@ -263,9 +263,13 @@ class TraceWriter:
         self.finished = True
         if self.viewer is not None:
             self._write_viewer([*self.viewer.flush(), self.viewer.ended(self._now_ns())])
-        self._writer.finish()
-        self._chunk_indexes.close()
-        self._file.close()
+        try:
+            self._writer.finish()
+            self._chunk_indexes.close()
+            self._file.close()
+        except OSError:  # the disk filled as the summary went in: the trace, cut short, in place
+            self.abandon()
+            raise
         self._put_in_place()
 
     def _put_in_place(self) -> None:
