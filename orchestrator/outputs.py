@@ -12,6 +12,7 @@ It imports nothing of the project: every layer that writes uses it.
 
 from __future__ import annotations
 
+import errno
 import grp
 import os
 import stat
@@ -79,8 +80,8 @@ def check_folder(folder: Path) -> None:
             raise OutputRefused(folder, f"is a symlink made by another user (uid {info.st_uid}); "
                                         f"refused, it may lead anywhere")
         info = os.stat(folder)
-    if not stat.S_ISDIR(info.st_mode):
-        raise OutputRefused(folder, "is not a folder")
+    if not stat.S_ISDIR(info.st_mode):  # said as mkdir would say it
+        raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(folder))
     if (why := whose(info)) is not None:
         raise OutputRefused(folder, f"is {why}, who could replace what is written there; "
                                     f"choose a folder of your own")
@@ -116,6 +117,17 @@ def make_own_folder(folder: Path, mode: int = 0o777) -> Path:
             check_folder(made)
     else:
         check_folder(folder)
+    return folder
+
+
+def make_folder_for(file: Path) -> Path:
+    """The folder a file is written into: made as `make_own_folder` makes one, or, if it exists,
+    checked as the folder an output is made in (ours alone, or sticky: `--out /tmp/fixed.mcap`)."""
+    folder = file.parent
+    if os.path.isdir(folder):
+        check_parent(folder)
+    else:
+        make_own_folder(folder)
     return folder
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import errno
 import fcntl
 import os
 import re
@@ -13,7 +12,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from orchestrator.errors import TRACE_FILE, UsageError
-from orchestrator.outputs import APPEND, OutputRefused, make_own_folder, open_output
+from orchestrator.outputs import APPEND, OutputRefused, make_folder_for, make_own_folder, open_output
 from orchestrator.scenario import Scenario, load
 
 
@@ -95,16 +94,15 @@ def writable_file(path: Path, option: str = "--out") -> bool:
         existed = path.exists()  # a name too long fails here already
         if path.is_dir():
             raise UsageError(f"{option} {path}: is a folder; give the name of a file")
-        make_own_folder(path.parent)
-        with open_output(path, "ab", APPEND):  # not through a symlink at its name
-            pass
+        make_folder_for(path)
+        if not path.is_symlink():  # a symlink there is replaced by the rename, never followed
+            with open_output(path, "ab", APPEND):
+                pass
         if not existed:
             path.unlink()
     except OutputRefused as exc:
         raise UsageError(f"{option} {exc}") from None
     except OSError as exc:
-        if exc.errno == errno.ELOOP:
-            raise UsageError(f"{option} {path}: is a symlink; refused, it may lead anywhere") from None
         raise UsageError(f"{option} {path}: cannot write this file ({exc.strerror or exc})") from None
     return existed
 
