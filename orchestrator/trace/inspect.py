@@ -12,6 +12,7 @@ never counted in.
 from __future__ import annotations
 
 import fnmatch
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +45,7 @@ def inspect_trace(path: Path, topic: str | None = None, t_from: float | None = N
     metrics, contents = trace_metrics(path, t_from, t_to)
     filtered = t_from is not None or t_to is not None
     sound = not (contents.truncated or contents.damaged)
-    indexed = None if (filtered or not sound) else _summary_counts(path)
+    indexed = None if (filtered or not sound) else _summary_counts(path, contents.sound_chunks)
     h = (contents.metadata.get("run") or {}).get("step")
     if indexed is None or not metrics["simulated_time_s"]:
         # filtered, damaged, or without the states steps are counted from (a cut of some
@@ -109,15 +110,18 @@ def _edge_selected(edge: str, topic: str | None, counts: dict[str, int]) -> bool
                and str(ref.node) == receiver)
 
 
-def _summary_counts(path: Path) -> tuple[dict[str, int], dict[str, int]] | None:
+def _summary_counts(path: Path, sound_chunks: set[int]) -> tuple[dict[str, int], dict[str, int]] | None:
     """Messages per topic, the owners' and the foreign, from the Statistics record;
-    None if the file has none."""
+    None if the file has none, or if its chunk index names a chunk the walk did not check
+    (mcap's indexed reader, which reads the events, decompresses a chunk unbounded)."""
     try:
         with open(path, "rb") as stream:
             summary = make_reader(stream).get_summary()
-    except (McapError, OSError, ValueError, EOFError):
+    except (McapError, OSError, ValueError, EOFError, struct.error):
         return None
     if summary is None or summary.statistics is None:
+        return None
+    if any(index.chunk_start_offset not in sound_chunks for index in summary.chunk_indexes):
         return None
     counts: dict[str, int] = {}
     foreign: dict[str, int] = {}

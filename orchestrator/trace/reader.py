@@ -100,6 +100,7 @@ class TraceContents:
     malformed_metadata: list[str] = field(default_factory=list)  # names of records skipped
     metadata_records: list[Metadata] = field(default_factory=list)  # as read, in file order
     orphans: int = 0  # messages on a channel declared nowhere readable: skipped
+    sound_chunks: set[int] = field(default_factory=set)  # offsets of the chunks that passed every check
 
     def damage_note(self) -> str | None:
         """One line naming what failed its check, or None for a sound file."""
@@ -283,6 +284,7 @@ def iter_file(path: Path, contents: TraceContents) -> Iterator[McapRecord]:
                     contents.damaged.append(last_chunk)
                 else:
                     sound_chunks.append((end - 9 - length, end, []))
+                    contents.sound_chunks.add(end - 9 - length)
                     yield from inner
             elif isinstance(record, MessageIndex):
                 if last_chunk is not None:
