@@ -45,9 +45,10 @@ def wait_until_stepping(out: Path, run_id: str, timeout: float = 60.0) -> dict[s
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         pids = pids_of(run_id)
-        trace = out / "trace.mcap"
-        if "orchestrator" in pids and trace.exists() and trace.stat().st_size > 200_000:
-            return pids
+        # the trace being written is trace.partial.mcap, renamed trace.mcap when it ends
+        for trace in (out / "trace.partial.mcap", out / "trace.mcap"):
+            if "orchestrator" in pids and trace.exists() and trace.stat().st_size > 200_000:
+                return pids
         time.sleep(0.2)
     raise AssertionError(f"run {run_id} did not start stepping within {timeout} s")
 

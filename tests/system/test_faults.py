@@ -100,7 +100,8 @@ def test_core_process_killed_everyone_exits(tmp_path: Path, fmus: Path, victim: 
 def test_launcher_killed_with_its_router_and_recorder_everyone_exits(tmp_path: Path, fmus: Path) -> None:
     """The recorder runs inside `cosim run`, on the router's own session: killing that process
     takes the router and the recorder with it. Every child must still exit by itself, and the
-    trace, cut short, stays readable up to its last complete chunk."""
+    trace, cut short, stays readable up to its last complete chunk: under its temporary name,
+    trace.partial.mcap, since nobody was left to put it in place (docs/TRACES.md)."""
     run_id = "fault-launcher"
     proc = start_run(tmp_path / "run", run_id)
     pids = wait_until_stepping(tmp_path / "run", run_id)
@@ -108,8 +109,9 @@ def test_launcher_killed_with_its_router_and_recorder_everyone_exits(tmp_path: P
     proc.communicate(timeout=10)
     assert_all_gone({n: p for n, p in pids.items() if n != "run"}, within=15.0)
     contents = TraceContents()
-    messages = list(iter_messages(tmp_path / "run" / "trace.mcap", contents))
+    messages = list(iter_messages(tmp_path / "run" / "trace.partial.mcap", contents))
     assert contents.truncated and len(messages) > 1000
+    assert not (tmp_path / "run" / "trace.mcap").exists()
 
 
 @pytest.mark.parametrize(("sig", "expected"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
