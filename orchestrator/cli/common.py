@@ -14,6 +14,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from orchestrator.errors import TRACE_FILE, UsageError
+from orchestrator.outputs import APPEND, OutputRefused, make_folder_for, make_own_folder, open_output
 from orchestrator.scenario import Scenario, load
 
 
@@ -106,10 +107,12 @@ def port_argument(text: str) -> int:
 
 def make_folder(out: Path, option: str = "--out") -> Path:
     """OUT made (with its parents) and shown writable; one line if it cannot be."""
-    try:
-        out.mkdir(parents=True, exist_ok=True)
+    try:  # where no other user can arrange it (orchestrator/outputs.py)
+        make_own_folder(out)
         with tempfile.TemporaryFile(dir=out):  # mkdir succeeds on a folder we cannot write into
             pass
+    except OutputRefused as exc:
+        raise UsageError(f"{option} {exc}") from None
     except OSError as exc:  # a file in the way, no permission, a read-only mount, a name too long
         raise UsageError(f"{option} {out}: cannot write into this folder ({exc.strerror or exc})") from None
     return out
@@ -122,11 +125,14 @@ def writable_file(path: Path, option: str = "--out") -> bool:
         existed = path.exists()  # a name too long fails here already
         if path.is_dir():
             raise UsageError(f"{option} {path}: is a folder; give the name of a file")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with open(path, "ab"):
-            pass
+        make_folder_for(path)
+        if not path.is_symlink():  # a symlink there is replaced by the rename, never followed
+            with open_output(path, "ab", APPEND):
+                pass
         if not existed:
             path.unlink()
+    except OutputRefused as exc:
+        raise UsageError(f"{option} {exc}") from None
     except OSError as exc:
         raise UsageError(f"{option} {path}: cannot write this file ({exc.strerror or exc})") from None
     return existed
@@ -179,7 +185,7 @@ def folder_lock(folder: Path, option: str = "--out") -> Iterator[None]:
     made = not path.exists()
     for _attempt in range(10):
         try:
-            lock = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            lock = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
         except OSError as exc:
             raise UsageError(f"{option} {folder}: cannot write into this folder "
                              f"({exc.strerror or exc})") from None

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.errors import ScenarioError, UsageError, exit_cleanly_on_sigterm
+from orchestrator.outputs import replace_file
 from orchestrator.sweep import engines
 from orchestrator.sweep.grid import Axis, Point, points
 from orchestrator.sweep.point import PointJob, trace_folder
@@ -49,6 +50,7 @@ class SweepOutcome:
     done: int
     ran: int
     counts: dict[str, int] = field(default_factory=dict)  # ok / diverged / error, of the whole table
+    unwritten: list[str] = field(default_factory=list)  # points whose trace hit a full disk
     wall_s: float = 0.0
     run_s: float = 0.0  # the points' own simulation time, summed
     jobs: int = 1  # the local pool's processes (--jobs, capped at the usable CPUs and the points)
@@ -142,6 +144,10 @@ def _run(request: SweepRequest, grid: list[Point], source: str, client: Any) -> 
 
     def on_done(record: dict[str, Any]) -> None:
         nonlocal tables_written
+        if "unwritten" in record:  # its trace hit a full disk: no row, the next run of the command runs it
+            outcome.unwritten.append(record["unwritten"])
+            progress.point_done(record["outcome"])
+            return
         journal.append(record)
         done[record["key"]] = record
         timings.append(record["timing"])
@@ -207,7 +213,7 @@ def _write_timing(request: SweepRequest, outcome: SweepOutcome, timings: list[di
               "point_cpu_s": sum(t.get("point_cpu_s", 0.0) for t in timings),
               "interrupted": outcome.interrupt is not None}
     if outcome.ran:
-        (request.out / TIMING_FILE).write_text(json.dumps(record, indent=1) + "\n")
+        replace_file(request.out / TIMING_FILE, (json.dumps(record, indent=1) + "\n").encode())
 
 
 def overhead_fraction(outcome: SweepOutcome, jobs: int) -> float | None:
