@@ -20,6 +20,8 @@ import functools
 import json
 import os
 import platform
+import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -37,6 +39,7 @@ from orchestrator.bus.session import CLIENT_RUNTIME, free_loopback_port, mesh_pl
 from orchestrator.bus.truths import PER_PLANT_ENV
 from orchestrator.errors import UsageError
 from orchestrator.run import scheduling
+from orchestrator.run.lineage import end_group
 from orchestrator.scenario import REPO_ROOT
 from orchestrator.trace.metadata import software_versions
 
@@ -75,9 +78,31 @@ def ring_with_chords(followers: int, truth: bool = True) -> str:
 
 
 def _cosim_process(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
+    """A process of a bench run, the leader of its own process group (orchestrator/run/lineage.py),
+    dying with the bench (``--launcher-pid``)."""
     with open(log, "wb") as out:
-        return subprocess.Popen([sys.executable, "-m", "orchestrator.cli", *argv], stdout=out,
-                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        return subprocess.Popen([sys.executable, "-m", "orchestrator.cli", *argv,
+                                 "--launcher-pid", str(os.getpid())], stdout=out,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True)
+
+
+def _failed_run(out: Path, followers: int, code: int,
+                procs: dict[str, subprocess.Popen[bytes]]) -> BenchRunFailed:
+    """A failed run's line: the orchestrator's last words and how each process that failed ended;
+    its folder (trace, every process's log) is kept, outside the bench's temporary folder."""
+    from orchestrator.run.lineage import exit_cause, last_words
+
+    kept = Path(tempfile.mkdtemp(prefix=f"cosim-bench-failed-n{followers}-"))
+    shutil.copytree(out, kept, dirs_exist_ok=True)
+    ended = [f"{name} {exit_cause(proc.returncode)}: {last_words(out / f'{name}.log')}"
+             for name, proc in procs.items()
+             if name != "orchestrator" and proc.returncode not in (None, 0, -signal.SIGKILL)]
+    return BenchRunFailed(f"a run of N = {followers} failed (exit {code}): "
+                          f"{last_words(out / 'orchestrator.log')}"
+                          + "".join(f"; {line}" for line in ended[:3])
+                          + (f" (and {len(ended) - 3} more)" if len(ended) > 3 else "")
+                          + f"; its logs are kept in {kept}")
 
 
 class BenchRunFailed(Exception):
@@ -100,7 +125,7 @@ def gains_for_period(scenario: Path, period: float) -> list[str]:
 
 
 def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "router", bare: bool = False,
-             period: float | None = None, mesh: bool = False) -> dict[str, Any]:
+             period: float | None = None, mesh: bool = False, sched: str | None = None) -> dict[str, Any]:
     """One distributed run of ``steps`` steps; the orchestrator's own step timings.
 
     ``recorder``: where the recorder runs: "router" (in the router's process, on its session),
@@ -108,6 +133,7 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
     and messages without FMUs, controller maths or MCAP writing (`orchestrator.bench.bare`).
     ``period``: --realtime at this control period [s] (else as fast as the bus allows).
     ``mesh``: the processes as loopback peers linked to each other (``--mesh``).
+    ``sched``: --sched of every process and of the router's threads (orchestrator/run/scheduling.py).
     """
     from orchestrator.bench.bare import CountingWriter
     from orchestrator.run.recorder import RecorderThread
@@ -122,14 +148,14 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
     followers = loaded.graph.followers
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
     router = open_router(endpoint, mesh=mesh)
-    # as the launcher of `cosim run` does: Zenoh's threads as COSIM_SCHED asks, ours normal (the
+    # as the launcher of `cosim run` does: Zenoh's threads as --sched asks, ours normal (the
     # recorder's thread is started from this one, below)
-    scheduling.apply_to_router(keep_normal=[threading.get_native_id()])
+    scheduling.apply_to_router(scheduling.asked(sched), keep_normal=[threading.get_native_id()])
     run_id = (f"bench{os.getpid()}n{followers}{recorder or 'none'}{'bare' if bare else ''}"
               f"{'mesh' if mesh else ''}").replace("-", "")
     common = [str(scenario), "--run-id", run_id, "--endpoint", endpoint, "--duration", repr(steps * h),
               *(arg for kv in sets for arg in ("--set", kv)), *(["--bare"] if bare else []),
-              *(["--mesh"] if mesh else [])]
+              *(["--mesh"] if mesh else []), *(["--sched", sched] if sched else [])]
     out = work / run_id
     out.mkdir(parents=True, exist_ok=True)
     procs = []
@@ -147,7 +173,7 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
         procs.append(_cosim_process(["leader", *common, *links["leader"]], out / "leader.log"))
         for i in range(1, followers + 1):
             procs.append(_cosim_process(["agent", *common, *links[f"agent-{i}"], "--id", str(i)],
-                                        out / f"agent{i}.log"))
+                                        out / f"agent-{i}.log"))
         stats = out / "stats.json"
         orchestrator = [*common, *links["orchestrator"], "--stats", str(stats),
                         *([] if recorder else ["--no-recorder"]),
@@ -167,13 +193,14 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
         for proc in procs:
             if proc.poll() is None:
                 proc.kill()
+            end_group(proc.pid)  # with whatever it forked
         router.close()
-        if scheduling.asked():  # the next run starts from the normal scheduler
+        if scheduling.asked(sched):  # the next run starts from the normal scheduler
             scheduling.restore_normal(scheduling.process_threads())
     if code != 0:
-        said = (out / "orchestrator.log").read_text(errors="replace").strip().splitlines()
-        raise BenchRunFailed(f"a run of N = {followers} failed (exit {code}): "
-                             f"{said[-1] if said else 'no output'}")
+        named = [n for n in names if n != "orchestrator"]
+        raise _failed_run(out, followers, code, {**dict(zip(named, procs, strict=True)),
+                                                 "orchestrator": orchestrator_proc})
     result = json.loads(stats.read_text())
     timing = result["step_time_us"]
     window = result.get("stepping_monotonic_s")
@@ -464,14 +491,14 @@ LEVERS: list[tuple[str, dict[str, Any], dict[str, Any], str]] = [
      {"recorder": "router"}, "clients of the router: every message between processes through the router"),
     # real-time rigs' scheduling, under --realtime at the period the bench found held at N = 5 and
     # at the next faster one: what each does to the lateness (orchestrator/run/scheduling.py)
-    ("SCHED_FIFO priorities (COSIM_SCHED=fifo)", {"recorder": "router", "realtime": True,
-                                                   "env": {scheduling.SCHED_ENV: "fifo"}},
+    ("SCHED_FIFO priorities (--sched fifo)", {"recorder": "router", "realtime": True,
+                                               "sched": "fifo"},
      {"recorder": "router", "realtime": True}, "the normal scheduler"),
-    ("CPU affinity, processes spread over the CPUs (COSIM_SCHED=pin)",
-     {"recorder": "router", "realtime": True, "env": {scheduling.SCHED_ENV: "pin"}},
+    ("CPU affinity, processes spread over the CPUs (--sched pin)",
+     {"recorder": "router", "realtime": True, "sched": "pin"},
      {"recorder": "router", "realtime": True}, "no pinning"),
-    ("SCHED_FIFO and CPU affinity (COSIM_SCHED=fifo,pin)",
-     {"recorder": "router", "realtime": True, "env": {scheduling.SCHED_ENV: "fifo,pin"}},
+    ("SCHED_FIFO and CPU affinity (--sched fifo,pin)",
+     {"recorder": "router", "realtime": True, "sched": "fifo,pin"},
      {"recorder": "router", "realtime": True}, "the normal scheduler, no pinning"),
 ]
 
@@ -491,7 +518,8 @@ def measure_levers(scenario: Path, steps: int, work: Path, rounds: int,
             try:
                 return lockstep(scenario.parent / variant.get("scenario", scenario.name),
                                 max(50, round(realtime_s / period)) if period else steps, work,
-                                variant["recorder"], mesh=variant.get("mesh", False), period=period)
+                                variant["recorder"], mesh=variant.get("mesh", False), period=period,
+                                sched=variant.get("sched"))
             finally:
                 for k, v in saved.items():
                     if v is None:

@@ -35,6 +35,7 @@ from orchestrator.errors import (
     is_disk_full,
     write_failure,
 )
+from orchestrator.run import lineage
 from orchestrator.run.summary import write_summary
 from plant_fmu.errors import FMUError
 
@@ -197,9 +198,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# the commands whose user code (plug-ins, FMUs) runs in this process or its children: what that
+# code forks or spawns and leaves is ended with the command (orchestrator/run/lineage.py)
+ENDS_ITS_DESCENDANTS = ("run", "reference", "sweep")
+
+
 def _run(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    ends_descendants = argv is None and args.command in ENDS_ITS_DESCENDANTS
+    if ends_descendants:
+        lineage.adopt_orphans()
     try:
         return int(args.func(args) or 0)
     except (UsageError, GraphError, FMUError) as exc:  # ScenarioError is a UsageError
@@ -217,6 +226,8 @@ def _run(argv: list[str] | None) -> int:
         return EXIT_WRITE_FAILED
     finally:
         _close_sessions()
+        if ends_descendants:
+            lineage.end_descendants()
 
 
 def _close_sessions() -> None:

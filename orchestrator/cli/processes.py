@@ -51,6 +51,11 @@ def _process_arguments(p: argparse.ArgumentParser, bare: bool = True) -> None:
         return  # cosim run: the launcher hosts the router (--port) and gives each process its links
     p.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
                    help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--sched", choices=SCHED_CHOICES, default=None, metavar="off|fifo|pin|fifo,pin",
+                   help="this process's scheduling, as cosim run --sched (which hands its own to "
+                        "every child on this option: the environment turns nothing on)")
+    # internal: the pid of the launcher (cosim run, cosim bench) this process dies with
+    p.add_argument("--launcher-pid", type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--mesh-listen", default=None, metavar="ENDPOINT",
                    help="with --mesh: the endpoint (Unix socket or loopback) this process listens "
                         "on for its peers")
@@ -81,16 +86,19 @@ def _realtime_arguments(p: argparse.ArgumentParser) -> None:
 SCHED_CHOICES = ("off", "fifo", "pin", "fifo,pin")
 
 
-def use_scheduling(args: argparse.Namespace) -> None:
-    """--sched for every process of the run, through the environment they inherit
-    (orchestrator/run/scheduling.py). Off unless asked: at a period the machine does not hold,
-    processes at real-time priority that catch up on late steps take 95 % of every core
-    (kernel.sched_rt_runtime_us), and the user's shell, the recorder and everything else share
-    the 5 % left until the run ends."""
-    from orchestrator.run.scheduling import SCHED_ENV
+def use_scheduling(args: argparse.Namespace) -> str | None:
+    """--sched for every process of the run, handed to each child on its command line
+    (orchestrator/run/scheduling.py); None for off. Off unless asked: at a period the machine
+    does not hold, processes at real-time priority that catch up on late steps take 95 % of
+    every core (kernel.sched_rt_runtime_us), and the user's shell, the recorder and everything
+    else share the 5 % left until the run ends. ``COSIM_SCHED`` in the environment, which
+    earlier versions read, turns nothing on: a warning says so."""
+    from orchestrator.run.scheduling import OLD_ENV
 
-    if args.sched is not None:
-        os.environ[SCHED_ENV] = "" if args.sched == "off" else args.sched
+    if os.environ.get(OLD_ENV):
+        print_error("run", f"warning: {OLD_ENV}={os.environ[OLD_ENV]} in the environment is ignored "
+                           "(scheduling is --sched only)")
+    return None if args.sched in (None, "off") else args.sched
 
 
 def realtime_policy(args: argparse.Namespace) -> str:
@@ -193,11 +201,14 @@ def _load(args: argparse.Namespace, check_period: bool = False) -> tuple[Scenari
 def _start_process(args: argparse.Namespace, name: str) -> tuple[Scenario, str]:
     """What every process of a run does first: SIGTERM as an exception, the bus policy and login,
     the scenario."""
-    exit_cleanly_on_sigterm()
-    if name != "recorder":  # before the session opens: Zenoh's threads inherit it
-        from orchestrator.run import scheduling
+    from orchestrator.run import lineage, scheduling
 
-        scheduling.apply(name)  # quietly nothing where the OS refuses
+    exit_cleanly_on_sigterm()
+    lineage.dump_stacks_on_signals()  # a crash or a hang leaves its stack in this process's log
+    if args.launcher_pid is not None:  # started by cosim run or the bench: die with it
+        lineage.die_with_launcher(name, args.launcher_pid, args.endpoint)
+    if name != "recorder":  # before the session opens: Zenoh's threads inherit it
+        scheduling.apply(name, scheduling.asked(args.sched))  # quietly nothing where the OS refuses
     _use_mesh(args, args.endpoint)  # before anything is said, loaded or opened
     _secure_bus(args, args.endpoint)
     _log_in(args, name)
@@ -353,7 +364,8 @@ def cmd_credentials(args: argparse.Namespace) -> int:
     return 0
 
 
-def _child_arguments(args: argparse.Namespace, scenario: Scenario, run_id: str, endpoint: str) -> list[str]:
+def _child_arguments(args: argparse.Namespace, scenario: Scenario, run_id: str, endpoint: str,
+                     sched: str | None) -> list[str]:
     """The arguments every child of `cosim run` gets, so that each loads the same scenario."""
     common = [scenario.source, "--run-id", run_id, "--endpoint", endpoint]
     for override in args.overrides:
@@ -368,7 +380,9 @@ def _child_arguments(args: argparse.Namespace, scenario: Scenario, run_id: str, 
         common += ["--metrics-window", repr(args.metrics_window)]
     if args.mesh:
         common.append("--mesh")
-    return common
+    if sched is not None:
+        common += ["--sched", sched]
+    return common + ["--launcher-pid", str(os.getpid())]
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -377,7 +391,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     exit_cleanly_on_sigterm()
     policy = realtime_policy(args)
-    use_scheduling(args)
+    sched = use_scheduling(args)
     scenario, run_id = _load(args, check_period=True)  # every check of the input, before any process
     if args.port is not None and port_in_use("127.0.0.1", args.port):
         raise UsageError(f"--port {args.port}: port already in use on 127.0.0.1")
@@ -397,7 +411,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         endpoint = (f"tcp/127.0.0.1:{args.port}" if args.port is not None
                     else unix_socket_endpoint(sockets, "router"))
         outcome = launch(RunRequest(scenario, run_id, out, endpoint,
-                                    _child_arguments(args, scenario, run_id, endpoint), passwords,
+                                    _child_arguments(args, scenario, run_id, endpoint, sched),
+                                    passwords, sched=sched,
                                     realtime=args.realtime, realtime_policy=policy,
                                     live_port=args.live_port if args.live else None, mesh=args.mesh,
                                     sockets=sockets))

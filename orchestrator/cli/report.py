@@ -5,6 +5,8 @@ from __future__ import annotations
 import sys
 from typing import Any
 
+from orchestrator.run.summary import why_incomplete
+
 
 def window_label(metrics: dict[str, Any], scope: str = "run") -> str:
     """What the sync metrics' window really is: the steady state (the last seconds of a
@@ -69,8 +71,9 @@ def print_recording(recording: dict[str, Any]) -> None:
     if recording.get("published") is None:
         print("recording: not checked (the recorder did not finish the trace)")
         return
+    state = "complete" if recording.get("complete") else f"INCOMPLETE: {why_incomplete(recording)}"
     print(f"recording: {recording.get('recorded')} of {recording.get('published')} messages "
-          f"published on the bus ({'complete' if recording.get('complete') else 'INCOMPLETE'})")
+          f"published on the bus ({state})")
 
 
 def print_realtime(realtime: dict[str, Any]) -> None:
@@ -160,7 +163,7 @@ def _run_section(meta: dict[str, Any]) -> list[str]:
                    f"[{start}, {end}] s, {cut.get('messages')} messages kept")
     recording = meta.get("recording")
     if recording:
-        state = "complete" if recording.get("complete") else "INCOMPLETE"
+        state = "complete" if recording.get("complete") else f"INCOMPLETE: {why_incomplete(recording)}"
         whose = " of the source run, before the cut" if isinstance(cut, dict) else ""
         out.append(f"recording{whose}: {recording.get('recorded')} of {recording.get('published')} "
                    f"messages published on the bus ({state})")

@@ -14,8 +14,19 @@ import zenoh
 from orchestrator.bus.codec import clock_message, decode
 from orchestrator.bus.topics import Topics
 from orchestrator.errors import Terminated, signals_deferred
+from orchestrator.run.lineage import (
+    DUMP_HEADER,
+    STACK_SIGNAL,
+    end_group,
+    exit_cause,
+    last_words,
+    log_tail,
+    stack_of,
+)
+from orchestrator.run.stalls import STATES, process_state
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
+STACK_DUMP_S = 3.0  # for the children told to dump their stacks to have written them
 
 
 class Children:
@@ -51,9 +62,9 @@ class Children:
         self.kill_all()
 
     def kill_all(self) -> None:
+        """Every child's whole process group: what its user code forked goes with it."""
         for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.kill()
+            end_group(proc.pid)
 
     def start(self, name: str, argv: list[str], secret: str | None = None) -> None:
         """``secret``: one line written to the child's stdin, which is then closed."""
@@ -76,6 +87,10 @@ class Children:
     def failed(self) -> list[str]:
         return [n for n, p in self.procs.items() if p.poll() is not None and p.returncode != 0]
 
+    def exited(self) -> list[str]:
+        """The children that have exited, with any code."""
+        return [n for n, p in self.procs.items() if p.poll() is not None]
+
     def wait_all(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
         for proc in self.procs.values():
@@ -85,25 +100,61 @@ class Children:
                 pass
 
     def stop(self, names: list[str] | None = None, timeout: float = 5.0) -> None:
-        """SIGTERM (they finish cleanly), then SIGKILL for any that does not."""
-        chosen = [p for n, p in self.procs.items() if names is None or n in names]
-        for proc in chosen:
+        """SIGTERM (they finish cleanly), then, for any that does not, its stack into its log
+        and SIGKILL; last, each one's process group, so that nothing its code forked is left."""
+        chosen = {n: p for n, p in self.procs.items() if names is None or n in names}
+        for proc in chosen.values():
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
                 proc.send_signal(signal.SIGCONT)  # a stopped (hung) process must run to exit
         deadline = time.monotonic() + timeout
-        for proc in chosen:
+        for name, proc in chosen.items():
             try:
                 proc.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
+                self.dump_stacks([name])
                 proc.kill()
                 proc.wait()
+        for proc in chosen.values():
+            end_group(proc.pid)
+
+    def dump_stacks(self, names: list[str]) -> dict[str, str | None]:
+        """Have each running child of ``names`` write every thread's stack into its log
+        (lineage.STACK_SIGNAL); where each one's main thread was, from that dump (None if it
+        wrote none within STACK_DUMP_S; a stopped one's state, which it cannot write)."""
+        offsets, found = {}, {}
+        for name in names:
+            proc = self.procs[name]
+            state = process_state(proc.pid)
+            if proc.poll() is not None:
+                continue
+            if state in ("T", "t"):  # it cannot run its handler until it is continued
+                found[name] = STATES[state]
+                continue
+            offsets[name] = (self.logs / f"{name}.log").stat().st_size
+            proc.send_signal(STACK_SIGNAL)
+            found[name] = None
+        sizes: dict[str, int] = {}
+        deadline = time.monotonic() + STACK_DUMP_S
+        while time.monotonic() < deadline and None in found.values():
+            time.sleep(0.1)
+            for name, offset in offsets.items():
+                if found[name] is not None:
+                    continue
+                dump = log_tail(self.logs / f"{name}.log", offset)
+                # written whole once it has stopped growing (the handler writes it at once)
+                if DUMP_HEADER in dump and sizes.get(name) == len(dump):
+                    found[name] = stack_of(dump)
+                sizes[name] = len(dump)
+        return found
+
+    def cause(self, name: str) -> str:
+        """``exited with code 3`` or ``was killed by signal 11 (SIGSEGV)``, and its last words."""
+        return f"{exit_cause(self.procs[name].returncode)}: {last_words(self.logs / f'{name}.log')}"
 
     def failure(self, name: str) -> str:
-        """One line: who failed, with what code, and the last thing it said."""
-        lines = (self.logs / f"{name}.log").read_text(errors="replace").strip().splitlines()
-        last = lines[-1] if lines else "(no output)"
-        return f"{name} exited with code {self.procs[name].returncode}: {last}"
+        """One line: who failed, with what code or signal, and the last thing it said."""
+        return f"{name} {self.cause(name)}"
 
 
 class Progress:
@@ -111,7 +162,8 @@ class Progress:
     clock; warnings and errors of the run's events on lines of their own."""
 
     def __init__(self, session: zenoh.Session, topics: Topics, steps: int, h: float,
-                 processes: int) -> None:
+                 processes: int, children: Children | None = None) -> None:
+        """``children``: whose exits explain the orchestrator's "token vanished" (`_event`)."""
         self.subscriber = session.declare_subscriber(topics.clock, zenoh.handlers.RingChannel(1))
         self.events = session.declare_subscriber(topics.all_events, zenoh.handlers.FifoChannel(1024))
         self.steps, self.h, self.processes = steps, h, processes
@@ -119,6 +171,9 @@ class Progress:
         self.last_step = -1
         self.tty = sys.stderr.isatty()
         self.last_print = 0.0
+        self.children = children
+        self.late: list[str] = []  # who the orchestrator found late at a step deadline
+        self.vanished: dict[str, int] = {}  # participant -> the step its token vanished at
 
     def update(self) -> None:
         sample = self.subscriber.try_recv()
@@ -150,12 +205,38 @@ class Progress:
                 f"real-time factor {done * self.h / elapsed:5.2f}  ETA {eta:6.1f} s")
 
     def _event(self, event: dict[str, Any] | None) -> None:
-        """A warning or error of the run, on a line of its own (the progress line then goes on)."""
-        if event is None or event.get("level") not in ("warning", "error"):
+        """A warning or error of the run, on a line of its own (the progress line then goes on).
+        A participant whose token vanished is said with what the launcher saw of its process:
+        its exit code or signal and its last words, not the token's vanishing."""
+        if event is None:
+            return
+        message = event.get("message")
+        if event.get("source") == "orchestrator":
+            self.late += [str(n) for n in event.get("late") or [] if str(n) not in self.late]
+            if isinstance(gone := event.get("vanished"), str):
+                self.vanished.setdefault(gone, self.last_step)
+                if (said := self.lost_line(gone)) is not None:
+                    message = said
+        if event.get("level") not in ("warning", "error"):
             return
         prefix = "\n" if self.tty else ""
-        print(f"{prefix}{event.get('source')}: {event.get('level')}: {event.get('message')}",
+        print(f"{prefix}{event.get('source')}: {event.get('level')}: {message}",
               file=sys.stderr, flush=True)
+
+    def lost_line(self, name: str) -> str | None:
+        """``agent 2 lost at step 300: its process exited with code 5: ...`` for a participant
+        whose token vanished, if its process has exited (None if it has not, or is no child)."""
+        children = self.children
+        if children is None or name not in children.procs or children.procs[name].poll() is None:
+            return None
+        step = self.vanished.get(name, self.last_step)
+        when = "before step 0" if step < 0 else f"at step {step}"
+        label = name.replace("-", " ") if name.startswith("agent-") else f"the {name}"
+        cause = children.cause(name)
+        if children.procs[name].returncode == -signal.SIGKILL:  # cosim kills only after the run
+            cause = cause.replace("(SIGKILL)", "(SIGKILL, not sent by cosim: the kernel's "
+                                  "out-of-memory killer?)", 1)
+        return f"{label} lost {when}: its process {cause}"
 
     def say(self, line: str) -> None:
         print(line, file=sys.stderr, flush=True)

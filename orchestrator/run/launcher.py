@@ -40,7 +40,8 @@ from orchestrator.errors import (
 from orchestrator.run import scheduling
 from orchestrator.run.children import Children, Progress
 from orchestrator.run.recorder import RecorderThread
-from orchestrator.run.summary import write_summary
+from orchestrator.run.summary import why_incomplete, write_summary
+from orchestrator.run.verdicts import blame, startup_exit
 from orchestrator.scenario import Scenario
 from orchestrator.trace.metadata import gains_report
 from orchestrator.trace.metrics import trace_metrics
@@ -66,6 +67,7 @@ class RunRequest:
     live_port: int | None = None  # serve --live on this port
     mesh: bool = False  # the children are peers linked to each other (--mesh, in child_arguments too)
     sockets: Path | None = None  # a private folder for the mesh's Unix sockets (else loopback ports)
+    sched: str | None = None  # --sched for the router's threads and every child (None: off)
 
 
 @dataclass
@@ -86,9 +88,9 @@ def launch(request: RunRequest) -> Outcome:
     (request.out / "logs").mkdir(exist_ok=True)
     router = open_router(request.endpoint, users=request.passwords, run_id=request.run_id,
                          mesh=request.mesh)
-    # the router's threads as COSIM_SCHED asks; this thread, the recorder's and the live view's
+    # the router's threads as --sched asks; this thread, the recorder's and the live view's
     # (started from it below) stay under the normal scheduler
-    scheduling.apply_to_router(keep_normal=[threading.get_native_id()])
+    scheduling.apply_to_router(scheduling.asked(request.sched), keep_normal=[threading.get_native_id()])
     children = Children(request.out / "logs")
     previous = children.take_signals()
     outcome: Outcome | None = None
@@ -117,7 +119,7 @@ def _run_on(router: Any, children: Children, request: RunRequest) -> Outcome:
         if fault is not None:
             fault.tick()
         progress = Progress(router, Topics(request.run_id), scenario.steps, scenario.h,
-                            processes=len(scenario.followers) + 2)
+                            processes=len(scenario.followers) + 2, children=children)
         if request.live_port is not None:
             from orchestrator.run.live import LiveView
 
@@ -147,7 +149,8 @@ def _run_on(router: Any, children: Children, request: RunRequest) -> Outcome:
         if recorder is not None:
             recorder.finish(RECORDER_FINISH_S)
     failed = recorder.failure() if recorder is not None else None
-    outcome = report(request, children, problem, code, time.perf_counter() - started, failed)
+    outcome = report(request, children, problem, code, time.perf_counter() - started, failed,
+                     progress)
     if outcome.summary is not None:
         try:
             outcome.summary_path = write_summary(out, outcome.summary)
@@ -188,6 +191,9 @@ def supervise(children: Children, progress: Progress, abort_on_loss: bool,
     while orchestrator.poll() is None:
         if fault is not None:
             fault.tick()
+        progress.update()
+        if (early := startup_exit(children, progress)) is not None:
+            return early
         if recorder is not None and (failure := recorder.failure()) is not None:
             return (f"the recording failed at t = {progress.simulated_s():.3f} s: {failure}; "
                     "the run was stopped, its trace cut short there (cosim repair mends it)")
@@ -201,14 +207,16 @@ def supervise(children: Children, progress: Progress, abort_on_loss: bool,
             except subprocess.TimeoutExpired:
                 return children.failure(failed[0])
             break
-        progress.update()
         time.sleep(0.2)
     progress.update()
-    return children.failure("orchestrator") if orchestrator.returncode != 0 else None
+    if orchestrator.returncode == 0:
+        return None
+    return blame(children, progress, children.failure("orchestrator"))
 
 
 def report(request: RunRequest, children: Children, problem: str | None, code: int,
-           wall: float, recording_failed: str | None = None) -> Outcome:
+           wall: float, recording_failed: str | None = None,
+           progress: Progress | None = None) -> Outcome:
     """summary.json's content from the trace, and the exit code."""
     scenario, trace = request.scenario, request.out / TRACE_FILE
     if not trace.exists():
@@ -239,11 +247,15 @@ def report(request: RunRequest, children: Children, problem: str | None, code: i
         summary["realtime"] = end.get("realtime")
     if lost:
         summary["lost_agents"] = sorted(lost)
-        outcome.warnings.append(f"warning: {', '.join(sorted(lost))} lost during the run; "
-                                f"policy {end.get('policy')} kept the run going")
+        causes = [said for name in sorted(lost)
+                  if progress is not None and name in progress.vanished
+                  and (said := progress.lost_line(name)) is not None]
+        outcome.warnings.append(f"warning: {', '.join(sorted(lost))} lost during the run"
+                                + "".join(f" ({said})" for said in causes)
+                                + f"; policy {end.get('policy')} kept the run going")
     if problem:
         outcome.code = code or 1
     elif not recording.get("complete"):
-        outcome.problem = "the recording is incomplete (see summary.json 'recording')"
+        outcome.problem = f"the recording is incomplete: {why_incomplete(recording)}"
         outcome.code = 1
     return outcome

@@ -87,9 +87,12 @@ class Orchestrator:
                 continue
             del self.vanishing[name]
             self.alive.discard(name)
+            # `vanished`: the launcher (cosim run) then says how the process ended, which it sees
             if name.startswith("agent-"):
-                self._agent_lost(int(name.split("-")[1]), "its liveliness token vanished (process gone)")
+                self._agent_lost(int(name.split("-")[1]), "its liveliness token vanished (process gone)",
+                                 vanished=name)
             elif name == "leader":
+                self.me.event("error", "leader_lost", "the leader process vanished", vanished=name)
                 raise RunFault("the leader process vanished")
             elif name == "recorder":  # a thread of the launcher's, in cosim run
                 raise RunFault(f"the recorder vanished{launcher_note()}")
@@ -99,14 +102,18 @@ class Orchestrator:
         until = min([deadline, *(since + LIVELINESS_GRACE_S for since in self.vanishing.values())])
         return max(0.0, until - time.monotonic())
 
-    def _agent_lost(self, i: int, why: str, step: int | None = None) -> None:
+    def _agent_lost(self, i: int, why: str, step: int | None = None, abort: bool = True,
+                    **extra: Any) -> None:
+        """``abort``: False to only say it (the caller raises for several at once)."""
         if i in self.lost:
             return
         message = f"agent {i} lost: {why}"
         self.me.event("error", "agent_lost", message, step=step, agent=i, policy=self.policy,
-                      wall_time=time.time())
+                      wall_time=time.time(), **extra)
         if self.policy == "abort":
-            raise RunFault(message)
+            if abort:
+                raise RunFault(message)
+            return
         self.lost.add(i)
         print(f"orchestrator: {message}; policy {self.policy}: continuing", file=sys.stderr)
 
@@ -163,6 +170,33 @@ class Orchestrator:
         roots = [i for i in missing if i not in blocked]
         return roots or missing
 
+    def _late_agents(self, k: int, missing: list[int]) -> None:
+        """At the step deadline: each agent with no control is lost, unless it may only be
+        waiting on another late one. Under abort, one line names them all: when every late agent
+        also waits on another (a cycle of them), which hang is not known here, and the line says
+        so rather than blame the first (the launcher adds where each one's stack was)."""
+        hung = self.hung_agents(missing)
+        late = [f"agent-{j}" for j in missing]
+        deadline = f"within the {self.deadline:g} s step deadline"
+        for i in hung:
+            waiting = [j for j in missing if j not in hung and j in self.graph.out_neighbours(i)]
+            also = (f"; agent(s) {', '.join(map(str, waiting))} missed it too, maybe only "
+                    "waiting on it") if waiting else ""
+            self._agent_lost(i, f"no control for step {k} {deadline} (hung?){also}", step=k,
+                             abort=False, late=late)
+        if self.policy != "abort":
+            return
+        if len(hung) == 1:
+            waiting = [j for j in missing if j not in hung]
+            also = (f"; agent(s) {', '.join(map(str, waiting))} missed it too, maybe only "
+                    "waiting on it") if waiting else ""
+            raise RunFault(f"agent {hung[0]} lost: no control for step {k} {deadline} (hung?){also}")
+        names = ", ".join(map(str, hung))
+        cycle = all(any(j in missing for j, _w in self.graph.in_neighbours(i)) for i in missing)
+        why = ("each also waits on another of them, so which of them hang is not known from "
+               "here" if cycle else "hung?")
+        raise RunFault(f"agents {names} lost: none sent its control for step {k} {deadline} ({why})")
+
     def _note_leader(self, received: Received) -> None:
         tick = clock_message(received.payload)  # only its step and t matter here
         if tick is None or not self.me.sent_by(received, "leader"):
@@ -196,11 +230,7 @@ class Orchestrator:
                 if not self.me.router_answers(PROBE_TIMEOUT_S):  # the bus, not a process, is silent
                     raise RunFault(silent_router(self.endpoint, k, self.deadline))
                 self._check_leader(k, missing)
-                for i in self.hung_agents(missing):
-                    waiting = [j for j in missing if j != i and j in self.graph.out_neighbours(i)]
-                    also = f"; agent(s) {', '.join(map(str, waiting))} wait on it" if waiting else ""
-                    self._agent_lost(i, f"no control for step {k} within the {self.deadline:g} s "
-                                        f"step deadline (hung?){also}", step=k)
+                self._late_agents(k, missing)
                 waiting_since = time.monotonic()
                 continue
             if received.alive is not None:

@@ -1,7 +1,8 @@
 """Scheduling a run's processes as real-time rigs do: SCHED_FIFO priorities and CPU affinity.
 
-What a process does is asked for by ``COSIM_SCHED`` in its environment (`cosim run --sched`
-and the bench set it for their children): a comma-separated list of
+What a process does is asked for on its command line (``--sched``: `cosim run --sched` and
+the bench hand it to every child explicitly; nothing in the environment turns it on), a
+comma-separated list of
 
 - ``fifo``: the process's threads run under SCHED_FIFO, at the priority of its role
   (`PRIORITY`): the orchestrator highest (every step waits on it), then the router's threads
@@ -21,16 +22,15 @@ from __future__ import annotations
 import os
 from collections.abc import Iterable
 
-SCHED_ENV = "COSIM_SCHED"
+OLD_ENV = "COSIM_SCHED"  # read by earlier versions; now only named in a warning (cosim run)
 CHOICES = ("fifo", "pin")
 PRIORITY = {"orchestrator": 50, "router": 45, "leader": 40, "agent": 40}
 ALL_CPUS = os.sched_getaffinity(0)  # what this process may run on, before anything pins it
 
 
-def asked(environ: dict[str, str] | None = None) -> set[str]:
-    """What ``COSIM_SCHED`` asks for (unknown words are left out)."""
-    value = (os.environ if environ is None else environ).get(SCHED_ENV, "")
-    return {word.strip() for word in value.split(",")} & set(CHOICES)
+def asked(value: str | None) -> set[str]:
+    """What a ``--sched`` value asks for (``off``, None and unknown words ask for nothing)."""
+    return {word.strip() for word in (value or "").split(",")} & set(CHOICES)
 
 
 def role_of(name: str) -> str:
@@ -54,12 +54,12 @@ def _set_fifo(tid: int, priority: int) -> str | None:
     return None
 
 
-def apply(name: str, threads: Iterable[int] | None = None) -> list[str]:
-    """Apply ``COSIM_SCHED`` to this process as participant ``name``; what could not be done.
+def apply(name: str, wanted: set[str], threads: Iterable[int] | None = None) -> list[str]:
+    """Apply ``wanted`` (`asked`) to this process as participant ``name``; what could not be done.
 
     ``threads``: the thread ids to raise to SCHED_FIFO (default: the calling thread, whose
     later threads inherit it: call it before the process opens its Zenoh session)."""
-    wanted, failed = asked(), []
+    failed: list[str] = []
     if "fifo" in wanted:
         priority = PRIORITY.get(role_of(name), PRIORITY["agent"])
         for tid in [0] if threads is None else threads:
@@ -84,12 +84,12 @@ def process_threads() -> list[int]:
         return []
 
 
-def apply_to_router(keep_normal: Iterable[int] = ()) -> list[str]:
+def apply_to_router(wanted: set[str], keep_normal: Iterable[int] = ()) -> list[str]:
     """Raise every thread of this process but ``keep_normal`` (the recorder's, the supervisor's)
     as the router's: Zenoh's runtime threads are the process's own and outlive any one session,
     so they are found in /proc rather than inherited."""
     skip = set(keep_normal)
-    return apply("router", [tid for tid in process_threads() if tid not in skip])
+    return apply("router", wanted, [tid for tid in process_threads() if tid not in skip])
 
 
 def restore_normal(threads: Iterable[int]) -> None:

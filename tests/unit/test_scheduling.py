@@ -17,7 +17,7 @@ from orchestrator.run.scheduling import PRIORITY, cpu_of
 PROBE = """
 import json, os, threading
 from orchestrator.run import scheduling
-failed = scheduling.apply(NAME)
+failed = scheduling.apply(NAME, scheduling.asked(SCHED))
 seen = {}
 def later():
     seen["thread"] = os.sched_getscheduler(threading.get_native_id())
@@ -29,12 +29,11 @@ print(json.dumps({"failed": failed, "policy": os.sched_getscheduler(0),
 
 
 def _probe(name: str, sched: str | None, without_sys_nice: bool = False) -> dict:
-    env = {k: v for k, v in os.environ.items() if k != "COSIM_SCHED"}
-    if sched is not None:
-        env["COSIM_SCHED"] = sched
+    env = dict(os.environ)
     # without CAP_SYS_NICE even root may not raise a priority: a machine that does not allow it
     drop = ["setpriv", "--bounding-set=-sys_nice"] if without_sys_nice else []
-    done = subprocess.run([*drop, sys.executable, "-c", PROBE.replace("NAME", repr(name))], env=env,
+    probe = PROBE.replace("NAME", repr(name)).replace("SCHED", repr(sched))
+    done = subprocess.run([*drop, sys.executable, "-c", probe], env=env,
                           capture_output=True, text=True, timeout=60,
                           cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
     assert done.returncode == 0, done.stderr
