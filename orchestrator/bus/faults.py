@@ -5,7 +5,7 @@ soon as its Zenoh session is open, and the leader when it takes its 400th
 message from its inbox (mid-run). Names are participant names, and
 "launcher" (`cosim run` itself: 0 is just after its router opened, N its Nth
 look at the children). Unset, as in every real run, nothing happens. Only
-tests/system/test_bounded_exit.py sets it.
+tests/system/test_bounded_exit.py and test_bench.py set it.
 """
 
 from __future__ import annotations

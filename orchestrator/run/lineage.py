@@ -28,6 +28,7 @@ import re
 import shutil
 import signal
 import sys
+import sysconfig
 import threading
 import time
 from pathlib import Path
@@ -190,6 +191,21 @@ def where(frame: str) -> str:
     return f"{found.group(3)} ({Path(found.group(1)).name}:{found.group(2)})"
 
 
+LIBRARIES = (sysconfig.get_paths()["stdlib"], sysconfig.get_paths()["purelib"],
+             sysconfig.get_paths()["platlib"], "<frozen ")
+
+
+def innermost(frames: list[str]) -> str:
+    """The innermost frame of code that is neither Python's nor an installed library's (the
+    user's own or cosim's), else the innermost: a segfault inside ctypes is said where the
+    user's code called it."""
+    for frame in frames:
+        path = frame.split('"')[1] if frame.count('"') >= 2 else ""
+        if not path.startswith(LIBRARIES):
+            return frame
+    return frames[0]
+
+
 def stack_of(dump: str) -> str | None:
     """Where a process was, from a faulthandler dump: ``waiting for a message`` if its main
     thread waited on the bus, else its innermost frame; None if there is no dump."""
@@ -198,7 +214,7 @@ def stack_of(dump: str) -> str | None:
         return None
     if any(" in _receive_one" in frame or " in receive" in frame for frame in frames):
         return "waiting for a message on the bus"
-    return f"in {where(frames[0])}"
+    return f"in {where(innermost(frames))}"
 
 
 def last_words(log: Path) -> str:
@@ -208,6 +224,6 @@ def last_words(log: Path) -> str:
     if (fatal := text.rfind("Fatal Python error:")) >= 0:
         said = text[fatal:].splitlines()[0].strip()
         frames = _main_thread_block(text[fatal:])
-        return f"{said}, {where(frames[0])}" if frames else said
+        return f"{said}, {where(innermost(frames))}" if frames else said
     lines = [line for line in text.splitlines() if line.strip()]
     return lines[-1].strip() if lines else "(no output)"

@@ -4,11 +4,13 @@ The bench itself takes half an hour (`make bench`); nothing here is timed."""
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
 
-from orchestrator.bench.measure import lockstep, ring_with_chords
+from orchestrator.bench.measure import BenchRunFailed, lockstep, ring_with_chords
+from orchestrator.bus.faults import ENV
 
 STEPS = 60
 
@@ -71,3 +73,20 @@ def test_the_cpu_budget_names_every_process_and_adds_up(ring5: Path, tmp_path: P
     assert set(cpu) == expected | {"total"}
     assert all(cpu[name] is not None and cpu[name] > 0 for name in expected), cpu
     assert cpu["total"] == pytest.approx(sum(cpu[name] for name in expected))
+
+
+def test_a_failed_run_names_how_its_process_ended_and_keeps_the_logs(
+        ring5: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The bench's runs live in a temporary folder: a failed one's logs were removed with it, and
+    its line said only what the orchestrator saw ("agent 2 lost: its liveliness token vanished")."""
+    monkeypatch.setenv(ENV, "agent-2:100")  # agent 2 raises at its 100th message (bus/faults.py)
+    with pytest.raises(BenchRunFailed) as failed:
+        lockstep(ring5, STEPS, tmp_path)
+    line = str(failed.value)
+    assert "agent-2 exited with code 1: orchestrator.bus.faults.InjectedFault: agent-2: fault" in line
+    kept = Path(line.rsplit("its logs are kept in ", 1)[1])
+    try:
+        assert "InjectedFault" in (kept / "agent-2.log").read_text()
+        assert (kept / "orchestrator.log").exists()
+    finally:
+        shutil.rmtree(kept)

@@ -61,3 +61,17 @@ def test_a_machine_that_refuses_runs_as_without(tmp_path: Path, fmus: Path) -> N
 def test_an_unknown_choice_is_one_line(tmp_path: Path) -> None:
     done = cosim(*RUN, "--sched", "deadline", "--out", str(tmp_path / "run"), check=False)
     assert done.returncode == 2 and "--sched" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_cosim_sched_in_the_environment_turns_nothing_on(tmp_path: Path, fmus: Path) -> None:
+    """Scheduling is --sched only, handed to each child on its command line: an environment
+    variable left set (earlier versions read COSIM_SCHED) is said, and does nothing."""
+    done = subprocess.run([sys.executable, "-m", "orchestrator.cli", *RUN, "--out", str(tmp_path / "run")],
+                          cwd=REPO, capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL,
+                          env={**os.environ, "COSIM_SCHED": "fifo,pin"})
+    assert done.returncode == 0, done.stderr
+    assert ("cosim run: warning: COSIM_SCHED=fifo,pin in the environment is ignored (scheduling is "
+            "--sched only)") in done.stderr
+    seen = _schedulers(tmp_path / "run")
+    assert {s["policy"] for s in seen.values()} == {"normal"}
+    assert {len(s["cpus"]) for s in seen.values()} == {len(os.sched_getaffinity(0))}
