@@ -174,6 +174,7 @@ class Progress:
         self.children = children
         self.late: list[str] = []  # who the orchestrator found late at a step deadline
         self.vanished: dict[str, int] = {}  # participant -> the step its token vanished at
+        self.outlived: set[str] = set()  # participants whose process ran on after its token vanished
 
     def update(self) -> None:
         sample = self.subscriber.try_recv()
@@ -215,6 +216,11 @@ class Progress:
             self.late += [str(n) for n in event.get("late") or [] if str(n) not in self.late]
             if isinstance(gone := event.get("vanished"), str):
                 self.vanished.setdefault(gone, self.last_step)
+                # the orchestrator says so LIVELINESS_GRACE_S after the token went: a process
+                # that died is reaped by then, as its session closed with it
+                if self.children is not None and gone in self.children.procs \
+                        and self.children.procs[gone].poll() is None:
+                    self.outlived.add(gone)
                 if (said := self.lost_line(gone)) is not None:
                     message = said
         if event.get("level") not in ("warning", "error"):
@@ -227,11 +233,17 @@ class Progress:
         """``agent 2 lost at step 300: its process exited with code 5: ...`` for a participant
         whose token vanished, if its process has exited (None if it has not, or is no child)."""
         children = self.children
-        if children is None or name not in children.procs or children.procs[name].poll() is None:
+        if children is None or name not in children.procs:
             return None
         step = self.vanished.get(name, self.last_step)
         when = "before step 0" if step < 0 else f"at step {step}"
         label = name.replace("-", " ") if name.startswith("agent-") else f"the {name}"
+        if name in self.outlived:  # its session, not its process, was lost
+            return (f"{label} lost {when}: its liveliness token vanished while its process "
+                    f"(pid {children.procs[name].pid}) was still running: its session with the "
+                    "router was dropped (starved of CPU past Zenoh's lease?)")
+        if children.procs[name].poll() is None:
+            return None
         cause = children.cause(name)
         if children.procs[name].returncode == -signal.SIGKILL:  # cosim kills only after the run
             cause = cause.replace("(SIGKILL)", "(SIGKILL, not sent by cosim: the kernel's "

@@ -11,6 +11,7 @@ their stack (`blame`), which says whether each was in its own code or waiting fo
 
 from __future__ import annotations
 
+from orchestrator.errors import EXIT_PEER_LOST
 from orchestrator.run.children import Children, Progress
 
 
@@ -18,11 +19,16 @@ def startup_exit(children: Children, progress: Progress) -> str | None:
     """A child other than the orchestrator that exited before step 0, named at once with its
     code or signal and its last words (the orchestrator would wait its whole start-up
     timeout for it)."""
-    if progress.last_step >= 0:
-        return None
+    if progress.last_step >= 0 or "orchestrator" in children.exited():
+        return None  # an orchestrator that exited says why itself
     for name in children.exited():
-        if name != "orchestrator":
-            return f"startup: {name} {children.cause(name)} (before step 0)"
+        if name == "orchestrator":
+            continue
+        cause = children.cause(name)
+        # it saw the orchestrator vanish (which the next look sees, and its verdict): no cause
+        if children.procs[name].returncode == EXIT_PEER_LOST and "orchestrator" in cause:
+            continue
+        return f"startup: {name} {cause} (before step 0)"
     return None
 
 
@@ -31,7 +37,10 @@ def blame(children: Children, progress: Progress, problem: str) -> str:
     token vanished, said with how its process ended; agents late at a step deadline, with
     where each one's stack was (written into its log)."""
     for name in progress.vanished:
-        if (said := progress.lost_line(name)) is not None:
+        # only the one the orchestrator failed on: under hold, one lost earlier is not the cause
+        blamed = ("the leader process vanished" if name == "leader"
+                  else f"{name.replace('-', ' ')} lost: its liveliness token vanished")
+        if blamed in problem and (said := progress.lost_line(name)) is not None:
             return said
     late = [name for name in progress.late if name in children.procs]
     if not late:
