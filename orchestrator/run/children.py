@@ -174,7 +174,8 @@ class Progress:
         self.children = children
         self.late: list[str] = []  # who the orchestrator found late at a step deadline
         self.vanished: dict[str, int] = {}  # participant -> the step its token vanished at
-        self.outlived: set[str] = set()  # participants whose process ran on after its token vanished
+        # participant -> its process's state when it was found to have run on after its token vanished
+        self.outlived: dict[str, str | None] = {}
 
     def update(self) -> None:
         sample = self.subscriber.try_recv()
@@ -220,7 +221,7 @@ class Progress:
                 # that died is reaped by then, as its session closed with it
                 if self.children is not None and gone in self.children.procs \
                         and self.children.procs[gone].poll() is None:
-                    self.outlived.add(gone)
+                    self.outlived[gone] = process_state(self.children.procs[gone].pid)
                 if (said := self.lost_line(gone)) is not None:
                     message = said
         if event.get("level") not in ("warning", "error"):
@@ -239,9 +240,11 @@ class Progress:
         when = "before step 0" if step < 0 else f"at step {step}"
         label = name.replace("-", " ") if name.startswith("agent-") else f"the {name}"
         if name in self.outlived:  # its session, not its process, was lost
+            state = STATES.get(self.outlived[name] or "", "running")
             return (f"{label} lost {when}: its liveliness token vanished while its process "
-                    f"(pid {children.procs[name].pid}) was still running: its session with the "
-                    "router was dropped (starved of CPU past Zenoh's lease?)")
+                    f"(pid {children.procs[name].pid}) was still there, {state}: the router "
+                    "dropped its session (Zenoh's lease ran out: a process stopped, or starved "
+                    "of CPU, for longer than that)")
         if children.procs[name].poll() is None:
             return None
         cause = children.cause(name)

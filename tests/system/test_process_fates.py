@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from tests.helpers.cosim import REPO, cosim, pid_alive
-from tests.helpers.runs import pids_of, start_run, wait_until_stepping
+from tests.helpers.runs import finish, pids_of, start_run, wait_until_stepping
 
 BOUND_S = 120.0  # generous bounds on what must end by itself: the machine is shared
 
@@ -99,6 +99,24 @@ def test_hung_agents_are_all_named_with_where_each_hung(tmp_path: Path, fmus: Pa
         assert "most recent call first" in log and "misbehaves.py" in log, log[-2000:]
     recording = next(line for line in done.stdout.splitlines() if line.startswith("recording:"))
     assert "complete)" in recording or "INCOMPLETE: no counts from" in recording, recording
+
+
+def test_a_token_that_vanishes_while_its_process_lives_is_not_a_process_gone(
+        tmp_path: Path, fmus: Path) -> None:
+    """A 100-follower ring under load failed "agent 9 lost: its liveliness token vanished
+    (process gone)" before step 0, with an empty log: the process was alive, and the router had
+    dropped its session. A stopped agent, with a step deadline longer than the session's lease,
+    is the same, and is said as it is."""
+    run_id = "fates-lease"
+    proc = start_run(tmp_path / "run", run_id, "--set", "simulation.step_deadline=300")
+    pids = wait_until_stepping(tmp_path / "run", run_id)
+    os.kill(pids["agent-3"], signal.SIGSTOP)
+    code, err = finish(proc, timeout=BOUND_S)
+    assert code == 1
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("cosim run: agent 3 lost at step "), last
+    assert (f"its liveliness token vanished while its process (pid {pids['agent-3']}) was still "
+            "there, stopped (SIGSTOP?): the router dropped its session") in last, last
 
 
 def _socket_folder(pid: int) -> Path:
