@@ -108,13 +108,17 @@ class Children:
                 proc.send_signal(signal.SIGTERM)
                 proc.send_signal(signal.SIGCONT)  # a stopped (hung) process must run to exit
         deadline = time.monotonic() + timeout
+        late = []
         for name, proc in chosen.items():
             try:
                 proc.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                self.dump_stacks([name])
-                proc.kill()
-                proc.wait()
+                late.append(name)
+        if late:
+            self.dump_stacks(late)  # all at once: STACK_DUMP_S at most, however many
+        for name in late:
+            self.procs[name].kill()
+            self.procs[name].wait()
         for proc in chosen.values():
             end_group(proc.pid)
 
