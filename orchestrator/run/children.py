@@ -26,6 +26,7 @@ from orchestrator.run.lineage import (
 from orchestrator.run.stalls import STATES, process_state
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
+SETTLE_S = 3.0  # for a process whose token vanished to exit, before it is said to live on
 STACK_DUMP_S = 3.0  # for the children told to dump their stacks to have written them
 
 
@@ -178,8 +179,7 @@ class Progress:
         self.children = children
         self.late: list[str] = []  # who the orchestrator found late at a step deadline
         self.vanished: dict[str, int] = {}  # participant -> the step its token vanished at
-        # participant -> its process's state when it was found to have run on after its token vanished
-        self.outlived: dict[str, str | None] = {}
+        self.said: dict[str, str | None] = {}  # participant -> how it was lost (`settle`)
 
     def update(self) -> None:
         sample = self.subscriber.try_recv()
@@ -221,12 +221,7 @@ class Progress:
             self.late += [str(n) for n in event.get("late") or [] if str(n) not in self.late]
             if isinstance(gone := event.get("vanished"), str):
                 self.vanished.setdefault(gone, self.last_step)
-                # the orchestrator says so LIVELINESS_GRACE_S after the token went: a process
-                # that died is reaped by then, as its session closed with it
-                if self.children is not None and gone in self.children.procs \
-                        and self.children.procs[gone].poll() is None:
-                    self.outlived[gone] = process_state(self.children.procs[gone].pid)
-                if (said := self.lost_line(gone)) is not None:
+                if (said := self.lost_line(gone)) is not None:  # it has exited: say how
                     message = said
         if event.get("level") not in ("warning", "error"):
             return
@@ -234,25 +229,39 @@ class Progress:
         print(f"{prefix}{event.get('source')}: {event.get('level')}: {message}",
               file=sys.stderr, flush=True)
 
-    def lost_line(self, name: str) -> str | None:
+    def settle(self, wait_s: float = SETTLE_S) -> None:
+        """Judge every participant whose token vanished (`said`): a process that closed its
+        session on its way out (SystemExit, Ctrl-C in its code) may take a moment to exit;
+        one still there after ``wait_s`` lived on without its session."""
+        deadline = time.monotonic() + wait_s
+        for name in self.vanished:
+            self.said[name] = self.lost_line(name, wait_s=max(0.0, deadline - time.monotonic()))
+
+    def lost_line(self, name: str, wait_s: float | None = None) -> str | None:
         """``agent 2 lost at step 300: its process exited with code 5: ...`` for a participant
-        whose token vanished, if its process has exited (None if it has not, or is no child)."""
+        whose token vanished (None if it is no child). A process still there: None if
+        ``wait_s`` is None, else after waiting that long for it, that its session, not its
+        process, was lost."""
         children = self.children
         if children is None or name not in children.procs:
             return None
+        proc = children.procs[name]
         step = self.vanished.get(name, self.last_step)
         when = "before step 0" if step < 0 else f"at step {step}"
         label = name.replace("-", " ") if name.startswith("agent-") else f"the {name}"
-        if name in self.outlived:  # its session, not its process, was lost
-            state = STATES.get(self.outlived[name] or "", "running")
-            return (f"{label} lost {when}: its liveliness token vanished while its process "
-                    f"(pid {children.procs[name].pid}) was still there, {state}: the router "
-                    "dropped its session (Zenoh's lease ran out: a process stopped, or starved "
-                    "of CPU, for longer than that)")
-        if children.procs[name].poll() is None:
-            return None
+        if proc.poll() is None:
+            if wait_s is None:
+                return None
+            try:
+                proc.wait(timeout=wait_s)
+            except subprocess.TimeoutExpired:
+                state = STATES.get(process_state(proc.pid) or "", "running")
+                return (f"{label} lost {when}: its liveliness token vanished while its process "
+                        f"(pid {proc.pid}) was still there, {state}: the router dropped its "
+                        "session (Zenoh's lease ran out: a process stopped, or starved of CPU, "
+                        "for longer than that)")
         cause = children.cause(name)
-        if children.procs[name].returncode == -signal.SIGKILL:  # cosim kills only after the run
+        if proc.returncode == -signal.SIGKILL:  # cosim kills only after the run
             cause = cause.replace("(SIGKILL)", "(SIGKILL, not sent by cosim: the kernel's "
                                   "out-of-memory killer?)", 1)
         return f"{label} lost {when}: its process {cause}"

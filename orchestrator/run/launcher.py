@@ -129,6 +129,8 @@ def _run_on(router: Any, children: Children, request: RunRequest) -> Outcome:
         start_children(children, request)
         problem = supervise(children, progress, scenario.simulation.on_agent_loss == "abort", fault,
                             recorder)
+        if not progress.said:  # how each process lost on the way was lost, before any is stopped
+            progress.settle()
         if recorder.failure() is not None:
             code = EXIT_WRITE_FAILED  # the others are stopped at once, below
         elif children.procs["orchestrator"].poll() is not None:  # else it is stuck: stop it now
@@ -249,7 +251,7 @@ def report(request: RunRequest, children: Children, problem: str | None, code: i
         summary["lost_agents"] = sorted(lost)
         causes = [said for name in sorted(lost)
                   if progress is not None and name in progress.vanished
-                  and (said := progress.lost_line(name)) is not None]
+                  and (said := progress.said.get(name)) is not None]
         outcome.warnings.append(f"warning: {', '.join(sorted(lost))} lost during the run"
                                 + "".join(f" ({said})" for said in causes)
                                 + f"; policy {end.get('policy')} kept the run going")

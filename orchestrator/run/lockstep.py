@@ -89,8 +89,9 @@ class Orchestrator:
             self.alive.discard(name)
             # `vanished`: the launcher (cosim run) then says how the process ended, which it sees
             if name.startswith("agent-"):
-                self._agent_lost(int(name.split("-")[1]), "its liveliness token vanished (process gone)",
-                                 vanished=name)
+                # the bus cannot tell a process gone from a session the router dropped
+                self._agent_lost(int(name.split("-")[1]), "its liveliness token vanished (its "
+                                 "process gone, or its session dropped)", vanished=name)
             elif name == "leader":
                 self.me.event("error", "leader_lost", "the leader process vanished", vanished=name)
                 raise RunFault("the leader process vanished")

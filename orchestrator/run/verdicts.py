@@ -36,11 +36,12 @@ def blame(children: Children, progress: Progress, problem: str) -> str:
     """The line for a run whose orchestrator failed with ``problem``: a participant whose
     token vanished, said with how its process ended; agents late at a step deadline, with
     where each one's stack was (written into its log)."""
+    progress.settle()
     for name in progress.vanished:
         # only the one the orchestrator failed on: under hold, one lost earlier is not the cause
         blamed = ("the leader process vanished" if name == "leader"
                   else f"{name.replace('-', ' ')} lost: its liveliness token vanished")
-        if blamed in problem and (said := progress.lost_line(name)) is not None:
+        if blamed in problem and (said := progress.said.get(name)) is not None:
             return said
     late = [name for name in progress.late if name in children.procs]
     if not late:
