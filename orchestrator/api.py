@@ -377,8 +377,10 @@ def distributed(scenario: str | Path | None = "default", *, overrides: Overrides
 
 def child_arguments(scenario: Scenario, run_id: str, endpoint: str, overrides: list[str],
                     duration: float | None, seed: int | None, loss: float | None,
-                    metrics_window: float | None, mesh: bool) -> list[str]:
-    """The arguments every child of a run gets, so that each loads the same scenario."""
+                    metrics_window: float | None, mesh: bool, sched: str | None = None) -> list[str]:
+    """The arguments every child of a run gets, so that each loads the same scenario; each is
+    told the launcher's pid (it dies with it, and names it) and the scheduling it is to ask
+    for (--sched, never read from the environment)."""
     common = [scenario.source, "--run-id", run_id, "--endpoint", endpoint]
     for override in overrides:
         common += ["--set", override]
@@ -396,14 +398,16 @@ def child_arguments(scenario: Scenario, run_id: str, endpoint: str, overrides: l
         common += ["--sampled-gains", f"{control.c!r},{control.lam!r},{control.adaptation_gain!r}"]
     if mesh:
         common.append("--mesh")
-    return common
+    if sched is not None:
+        common += ["--sched", sched]
+    return common + ["--launcher-pid", str(os.getpid())]
 
 
 def launch_run(scenario: str | Path | None, overrides: list[str], duration: float | None,
                seed: int | None, loss: float | None, metrics_window: float | None, out: Path | None,
                force: bool, run_id: str | None, mesh: bool, realtime: bool, policy: str,
                live_port: int | None, port: int | None, passwords: dict[str, str] | None,
-               ros2: str | None = None, ros2_domain: int = 0) -> Run:
+               ros2: str | None = None, ros2_domain: int = 0, sched: str | None = None) -> Run:
     """`distributed` and `cosim run`: the checks of the input, then the run (``out`` None:
     the command's default folder, runs/<name>)."""
     from orchestrator.bus.access import new_passwords, participant_names
@@ -434,11 +438,11 @@ def launch_run(scenario: str | Path | None, overrides: list[str], duration: floa
         endpoint = (f"tcp/127.0.0.1:{port}" if port is not None
                     else unix_socket_endpoint(sockets, "router"))
         arguments = child_arguments(resolved, run_id, endpoint, overrides, duration, seed, loss,
-                                    metrics_window, mesh)
+                                    metrics_window, mesh, sched)
         outcome = launch(RunRequest(resolved, run_id, folder, endpoint, arguments, passwords,
                                     realtime=realtime, realtime_policy=policy,
                                     live_port=live_port, mesh=mesh, sockets=sockets, ros2=ros2,
-                                    ros2_domain=ros2_domain))
+                                    ros2_domain=ros2_domain, sched=sched))
     return Run(outcome.summary or {}, outcome.code,
                outcome.trace if outcome.trace.exists() else None, outcome.problem,
                list(outcome.warnings), outcome.summary_path)

@@ -51,6 +51,11 @@ def _process_arguments(p: argparse.ArgumentParser, bare: bool = True) -> None:
         return  # cosim run: the launcher hosts the router (--port) and gives each process its links
     p.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
                    help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT})")
+    p.add_argument("--sched", choices=SCHED_CHOICES, default=None, metavar="off|fifo|pin|fifo,pin",
+                   help="this process's scheduling, as cosim run --sched (which hands its own to "
+                        "every child on this option: the environment turns nothing on)")
+    # internal: the pid of the launcher (cosim run, cosim bench) this process dies with
+    p.add_argument("--launcher-pid", type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--mesh-listen", default=None, metavar="ENDPOINT",
                    help="with --mesh: the endpoint (Unix socket or loopback) this process listens "
                         "on for its peers")
@@ -82,16 +87,19 @@ SCHED_CHOICES = ("off", "fifo", "pin", "fifo,pin")
 ROS2_ROUTER = "tcp/localhost:7447"  # where rmw_zenoh's router (rmw_zenohd) listens by default
 
 
-def use_scheduling(args: argparse.Namespace) -> None:
-    """--sched for every process of the run, through the environment they inherit
-    (orchestrator/run/scheduling.py). Off unless asked: at a period the machine does not hold,
-    processes at real-time priority that catch up on late steps take 95 % of every core
-    (kernel.sched_rt_runtime_us), and the user's shell, the recorder and everything else share
-    the 5 % left until the run ends."""
-    from orchestrator.run.scheduling import SCHED_ENV
+def use_scheduling(args: argparse.Namespace) -> str | None:
+    """--sched for every process of the run, handed to each child on its command line
+    (orchestrator/run/scheduling.py); None for off. Off unless asked: at a period the machine
+    does not hold, processes at real-time priority that catch up on late steps take 95 % of
+    every core (kernel.sched_rt_runtime_us), and the user's shell, the recorder and everything
+    else share the 5 % left until the run ends. ``COSIM_SCHED`` in the environment, which
+    earlier versions read, turns nothing on: a warning says so."""
+    from orchestrator.run.scheduling import OLD_ENV
 
-    if args.sched is not None:
-        os.environ[SCHED_ENV] = "" if args.sched == "off" else args.sched
+    if os.environ.get(OLD_ENV):
+        print_error("run", f"warning: {OLD_ENV}={os.environ[OLD_ENV]} in the environment is ignored "
+                           "(scheduling is --sched only)")
+    return None if args.sched in (None, "off") else args.sched
 
 
 def realtime_policy(args: argparse.Namespace) -> str:
@@ -194,11 +202,14 @@ def _load(args: argparse.Namespace, check_period: bool = False) -> tuple[Scenari
 def _start_process(args: argparse.Namespace, name: str) -> tuple[Scenario, str]:
     """What every process of a run does first: SIGTERM as an exception, the bus policy and login,
     the scenario."""
-    exit_cleanly_on_sigterm()
-    if name != "recorder":  # before the session opens: Zenoh's threads inherit it
-        from orchestrator.run import scheduling
+    from orchestrator.run import lineage, scheduling
 
-        scheduling.apply(name)  # quietly nothing where the OS refuses
+    exit_cleanly_on_sigterm()
+    lineage.dump_stacks_on_signals()  # a crash or a hang leaves its stack in this process's log
+    if args.launcher_pid is not None:  # started by cosim run or the bench: die with it
+        lineage.die_with_launcher(name, args.launcher_pid, args.endpoint)
+    if name != "recorder":  # before the session opens: Zenoh's threads inherit it
+        scheduling.apply(name, scheduling.asked(args.sched))  # quietly nothing where the OS refuses
     _use_mesh(args, args.endpoint)  # before anything is said, loaded or opened
     _secure_bus(args, args.endpoint)
     _log_in(args, name)
@@ -361,7 +372,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     exit_cleanly_on_sigterm()
     realtime_policy(args)  # refused without --realtime, before anything else
-    use_scheduling(args)
+    sched = use_scheduling(args)
     if args.ros2 is not None:  # checked before the run's own inputs: it opens a session
         if not 0 <= args.ros2_domain <= 232:  # what ROS 2 allows as a ROS_DOMAIN_ID
             raise UsageError(f"--ros2-domain {args.ros2_domain}: a ROS_DOMAIN_ID is 0..232")
@@ -369,7 +380,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     run = api.launch_run(args.scenario, args.overrides, args.duration, args.seed, args.loss,
                          args.metrics_window, args.out, args.force, args.run_id, args.mesh,
                          args.realtime, realtime_policy(args), args.live_port if args.live else None,
-                         args.port, _users(args.users), ros2=args.ros2, ros2_domain=args.ros2_domain)
+                         args.port, _users(args.users), ros2=args.ros2, ros2_domain=args.ros2_domain,
+                         sched=sched)
     for warning in run.warnings:
         print_error("run", warning)
     if run.summary:
