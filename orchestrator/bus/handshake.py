@@ -43,6 +43,10 @@ from orchestrator.bus.codec import decode, encode
 from orchestrator.bus.mailbox import Received
 from orchestrator.bus.participant import Participant
 
+# The version of the wire (docs/WIRE.md) every hello says it speaks: a participant that says
+# another, or none, is refused before step 0, by name. Raise it with every change to a key,
+# a field or the lifecycle that a participant written from docs/WIRE.md would notice.
+WIRE_VERSION = 1
 HELLO_PERIOD_S = 0.05  # how often a participant says hello until the orchestrator says go
 FULL_EVERY = 10  # every this many hellos (0.5 s) carry the whole scenario, the others its digest
 NAMED_KEYS = 3  # keys a disagreement names with their values
@@ -66,6 +70,7 @@ class Handshake:
         self.scenario = scenario
         self.digest = None if scenario is None else scenario_digest(scenario)
         self.digests: dict[str, Any] = {}  # participant -> the digest its last hello carried
+        self.wires: dict[str, Any] = {}  # participant -> the wire version its last hello said
         self.scenarios: dict[str, Any] = {}  # participant -> the scenario its last full hello carried
         self._differences: dict[tuple[str, str], str] = {}  # (participant, digest) -> the keys
         self._said = 0  # hellos said
@@ -99,10 +104,11 @@ class Handshake:
         """Say hello if one is due (at once with ``go``); seconds until the next one is due."""
         now = time.monotonic()
         if go or now >= self._next_hello:
-            self.me.session.put(self.me.topics.hello(self.me.name),
-                                encode({"waiting": self.missing(), "go": go, "digest": self.digest,
-                                        "scenario": self.scenario if self._said % FULL_EVERY == 0
-                                        else None}),
+            hello: dict[str, Any] = {"wire": WIRE_VERSION, "waiting": self.missing(), "go": go,
+                                     "digest": self.digest}
+            if self._said % FULL_EVERY == 0 and self.scenario is not None:
+                hello["scenario"] = self.scenario  # absent, never null (docs/WIRE.md)
+            self.me.session.put(self.me.topics.hello(self.me.name), encode(hello),
                                 attachment=self.me.nonce.encode())
             self._next_hello = now + HELLO_PERIOD_S
             self._said += 1
@@ -121,6 +127,7 @@ class Handshake:
         if not self.me.sent_by(received, name) or not isinstance(message, dict):
             return True
         self.heard.add(name)
+        self.wires[name] = message.get("wire")
         self.digests[name] = message.get("digest")
         if isinstance(message.get("scenario"), dict):
             self.scenarios[name] = message["scenario"]
@@ -141,6 +148,13 @@ class Handshake:
     def disagreement(self) -> str | None:
         """The first participant heard whose scenario is not ours, and how, in one line (None
         while the one that differs has not yet sent a hello with its keys: `ready` waits)."""
+        for name in sorted(self.wires):
+            theirs = self.wires[name]
+            if theirs != WIRE_VERSION:
+                said = f"wire version {theirs}" if isinstance(theirs, int) and not isinstance(
+                    theirs, bool) else "no wire version"
+                return (f"{name} speaks {said}, the {self.me.name} wire version {WIRE_VERSION} "
+                        f"(docs/WIRE.md); run every participant at the same version")
         if self.digest is None:
             return None
         for name in sorted(self.digests):

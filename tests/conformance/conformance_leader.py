@@ -1,0 +1,280 @@
+"""A leader written from docs/WIRE.md alone: plain zenoh-python and the wire's JSON Schemas.
+
+It imports nothing of the project (a lint rule in pyproject.toml enforces it): it is the
+proof that the spec is enough to write a participant. Run it as the run's leader, in place
+of `cosim leader`:
+
+    python tests/conformance/conformance_leader.py --endpoint tcp/127.0.0.1:7447 --run-id r1 \\
+        --password-file creds/leader.password --schemas orchestrator/bus/wire
+
+What it does, in the order of WIRE.md §4 (the lifecycle):
+1. log in as `leader` (Zenoh usrpwd) as a client of the router;
+2. subscribe to the clock and to the orchestrator's events, watch the liveliness tokens,
+   subscribe to the orchestrator's hellos, then declare its own token with a fresh nonce;
+3. once a hello of the orchestrator carried the scenario (and its digest checks out), say
+   hello every 50 ms with that digest (the leader adopts the orchestrator's scenario and
+   reads its leader settings and period from it), until the orchestrator says go;
+4. at each clock tick k, publish x_0(t_k) and advance the generator over [t_k, t_k + h]
+   (WIRE.md §6: the generator as it must be computed);
+5. at the end event, publish its counts and wait for the recorder's receipt.
+Every message it sends is checked against its schema first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import os
+import queue
+import secrets
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import zenoh
+
+WIRE_VERSION = 1
+HELLO_PERIOD_S = 0.05
+RECEIPT_TIMEOUT_S = 3.0
+RESEND_S = 0.5
+NAME = "leader"
+
+
+class Schemas:
+    """The wire's JSON Schemas, one file per message kind (WIRE.md §3)."""
+
+    def __init__(self, folder: Path) -> None:
+        self._validators = {}
+        for path in sorted(folder.glob("*.schema.json")):
+            schema = json.loads(path.read_text())
+            self._validators[path.name.removesuffix(".schema.json")] = \
+                jsonschema.Draft202012Validator(schema)
+
+    def check(self, kind: str, message: dict[str, Any]) -> dict[str, Any]:
+        self._validators[kind].validate(message)
+        return message
+
+
+# ------------------------------------------------------------ the generator (WIRE.md §6)
+
+def reference(leader: dict[str, Any], t: float) -> tuple[float, float, float]:
+    """rho(t), rho'(t), rho''(t) of the scenario's leader.signal (only "sine" here)."""
+    if leader["signal"] != "sine":
+        raise SystemExit(f"conformance leader: signal {leader['signal']!r} is not written here")
+    a, beta = leader["amplitude"], leader["beta"]
+    s, c = math.sin(beta * t), math.cos(beta * t)
+    return a * s, a * beta * c, -a * beta * beta * s
+
+
+def leader_input(p: dict[str, Any], q: float, qd: float, rho: tuple[float, float, float]) -> float:
+    r, dr, ddr = rho
+    return -(p["K1"] * (q - r) + p["K2"] * (qd - dr)) + p["d0"] * qd + p["k0"] * q + p["m0"] * ddr
+
+
+def derivative(p: dict[str, Any], t: float, q: float, qd: float) -> tuple[float, float]:
+    u0 = leader_input(p, q, qd, reference(p, t))
+    return qd, (u0 - p["d0"] * qd - p["k0"] * q) / p["m0"]
+
+
+def rk4(p: dict[str, Any], t: float, h: float, q: float, qd: float) -> tuple[float, float]:
+    k1 = derivative(p, t, q, qd)
+    k2 = derivative(p, t + h / 2, q + h / 2 * k1[0], qd + h / 2 * k1[1])
+    k3 = derivative(p, t + h / 2, q + h / 2 * k2[0], qd + h / 2 * k2[1])
+    k4 = derivative(p, t + h, q + h * k3[0], qd + h * k3[1])
+    return (q + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]),
+            qd + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1]))
+
+
+# ------------------------------------------------------------------- the wire
+
+def digest_of(scenario: dict[str, Any]) -> str:
+    """WIRE.md §4.2: "sha256:" and the first 16 hex digits of the SHA-256 of the scenario's
+    keys as JSON with sorted keys (Python's json.dumps separators)."""
+    text = json.dumps(scenario, sort_keys=True)
+    return "sha256:" + hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+class Leader:
+    def __init__(self, endpoint: str, run_id: str, password: str, schemas: Schemas,
+                 wire: int = WIRE_VERSION) -> None:
+        self.run_id = run_id
+        self.wire = wire  # another version only to test that the orchestrator refuses it
+        self.schemas = schemas
+        self.nonce = secrets.token_hex(8)
+        config = zenoh.Config()
+        config.insert_json5("mode", '"client"')
+        config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        config.insert_json5("scouting/multicast/enabled", "false")
+        config.insert_json5("transport/auth/usrpwd", json.dumps({"user": NAME,
+                                                                  "password": password}))
+        self.session = zenoh.open(config)
+        self.inbox: queue.SimpleQueue[tuple[str, str, bytes, bytes | None]] = queue.SimpleQueue()
+        self.counts: dict[str, int] = {}
+        self.publishers: dict[str, Any] = {}
+        self.peers: dict[str, set[bytes]] = {}  # name -> nonces its tokens announced
+
+    # The callbacks only queue: nothing blocks in them (WIRE.md §1, a Zenoh rule).
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        attachment = sample.attachment
+        self.inbox.put(("data", str(sample.key_expr), sample.payload.to_bytes(),
+                        attachment.to_bytes() if attachment is not None else None))
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        kind = "alive" if sample.kind == zenoh.SampleKind.PUT else "gone"
+        self.inbox.put((kind, str(sample.key_expr), b"", None))
+
+    def key(self, rest: str) -> str:
+        return f"cosim/{self.run_id}/{rest}"
+
+    def put(self, key: str, kind: str, message: dict[str, Any]) -> None:
+        self.schemas.check(kind, message)
+        publisher = self.publishers.get(key)
+        if publisher is None:
+            publisher = self.publishers[key] = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK)
+            self.counts[key] = 0
+        publisher.put(json.dumps(message, allow_nan=False), attachment=self.nonce.encode())
+        self.counts[key] += 1
+
+    def from_orchestrator(self, sender: bytes | None) -> bool:
+        return sender is not None and sender in self.peers.get("orchestrator", set())
+
+    def note_token(self, kind: str, key: str) -> str:
+        parts = key.split("/")  # cosim-alive/<run>/<name>/<nonce>
+        name = parts[2] if len(parts) > 3 else ""
+        if kind == "alive":
+            self.peers.setdefault(name, set()).add(parts[3].encode())
+        return name
+
+    def run(self) -> int:
+        subscribers = [
+            self.session.declare_subscriber(self.key("clock"), self._on_sample),
+            self.session.declare_subscriber(self.key("events/orchestrator"), self._on_sample),
+            self.session.liveliness().declare_subscriber(f"cosim-alive/{self.run_id}/**",
+                                                         self._on_token, history=True),
+            self.session.declare_subscriber(f"cosim-hello/{self.run_id}/orchestrator", self._on_sample),
+        ]
+        token = self.session.liveliness().declare_token(f"cosim-alive/{self.run_id}/{NAME}/{self.nonce}")
+        try:
+            settings = self.handshake()
+            code = self.step(settings)
+            self.send_counts()
+            return code
+        finally:
+            token.undeclare()
+            for subscriber in subscribers:
+                subscriber.undeclare()
+            self.session.close()
+
+    def handshake(self) -> dict[str, Any]:
+        """Hello until go; the orchestrator's scenario, adopted (WIRE.md §4.2)."""
+        heard, digest, scenario = False, None, None
+        next_hello = 0.0
+        parked: list[tuple[str, str, bytes, bytes | None]] = []
+        while True:
+            now = time.monotonic()
+            # no hello before the orchestrator's scenario came: a hello's digest is never absent
+            if digest is not None and now >= next_hello:
+                hello = {"wire": self.wire, "waiting": [] if heard else ["orchestrator"],
+                         "go": False, "digest": digest}
+                self.schemas.check("hello", hello)
+                self.session.put(f"cosim-hello/{self.run_id}/{NAME}", json.dumps(hello),
+                                 attachment=self.nonce.encode())
+                next_hello = now + HELLO_PERIOD_S
+            try:
+                wait = HELLO_PERIOD_S if digest is None else max(0.0, next_hello - time.monotonic())
+                item = self.inbox.get(timeout=wait)
+            except queue.Empty:
+                continue
+            kind, key, payload, sender = item
+            if kind != "data":
+                self.note_token(kind, key)
+                continue
+            if not self.from_orchestrator(sender):
+                parked.append(item)  # may be from before its token reached us
+                continue
+            if key.startswith("cosim-hello/"):
+                message = json.loads(payload)
+                heard = True
+                if isinstance(message.get("scenario"), dict) and \
+                        digest_of(message["scenario"]) == message.get("digest"):
+                    scenario, digest = message["scenario"], message["digest"]
+                if message.get("go") and scenario is not None:
+                    for early in parked:
+                        self.inbox.put(early)
+                    return scenario
+            else:
+                parked.append(item)  # a tick before go's hello: kept for the steps
+
+    def step(self, scenario: dict[str, Any]) -> int:
+        """WIRE.md §4.3: at tick k publish x_0(t_k), then advance to t_k + h."""
+        p = {name.removeprefix("leader."): value for name, value in scenario.items()
+             if name.startswith("leader.")}
+        h = scenario["simulation.step"]
+        rho = reference(p, 0.0)
+        q, qd, k = rho[0], rho[1], 0
+        while True:
+            kind, key, payload, sender = self.inbox.get()
+            if kind != "data":
+                if self.note_token(kind, key) == "orchestrator" and kind == "gone":
+                    return 3  # the orchestrator vanished without an end
+                continue
+            if not self.from_orchestrator(sender):
+                continue
+            message = json.loads(payload)
+            if key == self.key("events/orchestrator"):
+                if message.get("kind") == "end":
+                    return 0
+                continue
+            if key != self.key("clock") or message.get("step") != k:
+                continue
+            t = k * h
+            rho = reference(p, t)
+            self.put(self.key("leader/state"), "leader_state",
+                     {"step": k, "t": t, "q": q, "qd": qd, "u0": leader_input(p, q, qd, rho),
+                      "reference": rho[0]})
+            q, qd = rk4(p, t, h, q, qd)
+            k += 1
+
+    def send_counts(self) -> None:
+        """WIRE.md §4.4: the counts, sent again until the recorder's receipt comes."""
+        receipts: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        receiver = self.session.declare_subscriber(
+            f"cosim-ack/{self.run_id}/{NAME}",
+            lambda s: receipts.put(s.attachment.to_bytes() if s.attachment is not None else None))
+        counts = {"process": NAME, "counts": [{"key": k, "count": n} for k, n in self.counts.items()],
+                  "rejected": 0, "name": NAME, "pid": os.getpid(), "external": True,
+                  "argv": sys.argv[1:]}
+        recorder = self.peers.get("recorder", set())
+        try:
+            deadline = time.monotonic() + RECEIPT_TIMEOUT_S
+            while time.monotonic() < deadline:
+                self.put(self.key(f"count/{NAME}"), "count", counts)
+                try:
+                    if receipts.get(timeout=RESEND_S) in recorder:
+                        return
+                except queue.Empty:
+                    continue
+        finally:
+            receiver.undeclare()
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--endpoint", required=True)
+    parser.add_argument("--run-id", required=True)
+    parser.add_argument("--password-file", type=Path, required=True)
+    parser.add_argument("--schemas", type=Path, required=True)
+    parser.add_argument("--wire", type=int, default=WIRE_VERSION,
+                        help="say another wire version (to test the orchestrator's refusal)")
+    args = parser.parse_args()
+    password = args.password_file.read_text().strip()
+    return Leader(args.endpoint, args.run_id, password, Schemas(args.schemas), args.wire).run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
