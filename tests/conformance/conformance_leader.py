@@ -41,7 +41,16 @@ WIRE_VERSION = 1
 HELLO_PERIOD_S = 0.05
 RECEIPT_TIMEOUT_S = 3.0
 RESEND_S = 0.5
+NO_ORCHESTRATOR_S = 90.0
 NAME = "leader"
+
+
+class Ended(Exception):
+    """The run ended without us: exit with ``code`` (WIRE.md §4.5)."""
+
+    def __init__(self, code: int, why: str) -> None:
+        super().__init__(why)
+        self.code = code
 
 
 class Schemas:
@@ -112,6 +121,7 @@ class Leader:
         config.insert_json5("transport/auth/usrpwd", json.dumps({"user": NAME,
                                                                   "password": password}))
         self.session = zenoh.open(config)
+        self.opened = time.monotonic()
         self.inbox: queue.SimpleQueue[tuple[str, str, bytes, bytes | None]] = queue.SimpleQueue()
         self.counts: dict[str, int] = {}
         self.publishers: dict[str, Any] = {}
@@ -160,7 +170,11 @@ class Leader:
         ]
         token = self.session.liveliness().declare_token(f"cosim-alive/{self.run_id}/{NAME}/{self.nonce}")
         try:
-            settings = self.handshake()
+            try:
+                settings = self.handshake()
+            except Ended as ended:
+                print(f"conformance leader: {ended}; exiting", file=sys.stderr)
+                return ended.code
             code = self.step(settings)
             self.send_counts()
             return code
@@ -185,6 +199,8 @@ class Leader:
                 self.session.put(f"cosim-hello/{self.run_id}/{NAME}", json.dumps(hello),
                                  attachment=self.nonce.encode())
                 next_hello = now + HELLO_PERIOD_S
+            if "orchestrator" not in self.peers and time.monotonic() - self.opened > NO_ORCHESTRATOR_S:
+                raise Ended(3, f"no orchestrator after {NO_ORCHESTRATOR_S:g} s")
             try:
                 wait = HELLO_PERIOD_S if digest is None else max(0.0, next_hello - time.monotonic())
                 item = self.inbox.get(timeout=wait)
@@ -192,8 +208,11 @@ class Leader:
                 continue
             kind, key, payload, sender = item
             if kind != "data":
-                self.note_token(kind, key)
+                if self.note_token(kind, key) == "orchestrator" and kind == "gone":
+                    raise Ended(3, "the orchestrator vanished before step 0")
                 continue
+            if "orchestrator" not in self.peers and time.monotonic() - self.opened > NO_ORCHESTRATOR_S:
+                raise Ended(3, f"no orchestrator after {NO_ORCHESTRATOR_S:g} s")
             if not self.from_orchestrator(sender):
                 parked.append(item)  # may be from before its token reached us
                 continue

@@ -73,7 +73,8 @@ def run_with_foreign_leader(tmp_path: Path, options: list[str],
         code = orchestrator.wait(timeout=TIMEOUT_S)
         for child in children:
             child.wait(timeout=TIMEOUT_S)
-        _wait_for_line(logs / "router.log", "recorded:", router)  # the trace is finished
+        if code == 0:
+            _wait_for_line(logs / "router.log", "recorded:", router)  # the trace is finished
     finally:
         for proc in [*children, router]:
             if proc.poll() is None:

@@ -13,7 +13,7 @@ import orjson
 
 from orchestrator.bus import handshake as handshake_module
 from orchestrator.bus.codec import encode
-from orchestrator.bus.handshake import FULL_EVERY, Handshake, scenario_digest
+from orchestrator.bus.handshake import FULL_EVERY, WIRE_VERSION, Handshake, scenario_digest
 from orchestrator.bus.mailbox import Received
 from orchestrator.bus.topics import Topics
 
@@ -24,9 +24,13 @@ def _me() -> SimpleNamespace:
     return SimpleNamespace(topics=Topics("hs"), name="orchestrator", sent_by=lambda received, name: True)
 
 
-def _hello(name: str, leaves: dict, full: bool) -> Received:
-    return Received(Topics("hs").hello(name), encode({
-        "waiting": [], "go": False, "digest": scenario_digest(leaves), "scenario": leaves if full else None}))
+def _hello(name: str, leaves: dict, full: bool, wire: int | None = WIRE_VERSION) -> Received:
+    hello = {"waiting": [], "go": False, "digest": scenario_digest(leaves)}
+    if wire is not None:
+        hello["wire"] = wire
+    if full:
+        hello["scenario"] = leaves
+    return Received(Topics("hs").hello(name), encode(hello))
 
 
 def test_the_same_scenario_is_ready_without_comparing_keys(monkeypatch) -> None:
@@ -67,6 +71,18 @@ def test_every_tenth_hello_carries_the_leaves() -> None:
     hs = Handshake(me, set(), MINE)
     for _ in range(2 * FULL_EVERY):
         hs.say(go=True)
-    full = [i for i, payload in enumerate(said) if orjson.loads(payload)["scenario"] is not None]
-    assert full == [0, FULL_EVERY]
+    full = [i for i, payload in enumerate(said) if "scenario" in orjson.loads(payload)]
+    assert full == [0, FULL_EVERY]  # absent from the others, never null (docs/WIRE.md)
     assert all(orjson.loads(p)["digest"] == scenario_digest(MINE) for p in said)
+    assert all(orjson.loads(p)["wire"] == WIRE_VERSION for p in said)
+
+
+def test_another_wire_version_or_none_is_named() -> None:
+    """docs/WIRE.md: a participant of another wire version is refused by name before step 0,
+    whatever its scenario; so is one whose hello says no version (an older cosim)."""
+    for wire, said in ((2, "wire version 2"), (None, "no wire version")):
+        hs = Handshake(_me(), {"agent-1"}, MINE)
+        hs.note(_hello("agent-1", dict(MINE), full=True, wire=wire))
+        line = hs.disagreement()
+        assert line is not None and line.startswith(f"agent-1 speaks {said}, the orchestrator "
+                                                    f"wire version {WIRE_VERSION}"), line
