@@ -17,6 +17,8 @@ from typing import Any
 
 from mcap.writer import IndexType
 
+from orchestrator.bus.schemas import wire_schema
+
 # A recorder killed mid-run loses its open chunk, so chunks are not large; mcap's Writer
 # keeps one ChunkIndex per chunk until finish(), which `orchestrator.trace.writer.ChunkIndexSpill`
 # moves to disk (docs/BENCHMARKS.md, "Recorder"). Message indexes stay: Foxglove's indexed reader
@@ -31,98 +33,25 @@ INDEXES = IndexType.ALL
 # The Data End record's CRC of the whole data section: the chunks carry CRCs of their own, but
 # the metadata records between them only have this one (mcap's Writer leaves it 0 by default).
 DATA_CRC = True
-NUMBER = {"type": "number"}
-INTEGER = {"type": "integer"}
-
-
-def _schema(title: str, properties: dict[str, Any], required: list[str]) -> dict[str, Any]:
-    return {
-        "$schema": "https://json-schema.org/draft/2020-12/schema",
-        "title": title,
-        "type": "object",
-        "properties": properties,
-        "required": required,
-    }
-
-
-STEP_FIELDS = {"step": INTEGER, "t": NUMBER}
-STATE = {**STEP_FIELDS, "q": NUMBER, "qd": NUMBER}
-STRING = {"type": "string"}
-# What viewers' JSON-Schema decoders accept (Foxglove's builds its message types from the
-# schema and refuses anything else): a type on every field, one type (no unions: a value
-# that may be missing is an absent field), objects with their properties (a map is an
-# array of records). tests/unit/test_contract.py checks every schema here keeps to it.
-LINK_DECISION = {
-    "type": "object",
-    "properties": {
-        "from": INTEGER,
-        "fate": {"type": "string", "enum": ["delivered", "delayed", "dropped"]},
-        # steps since the value used was sent; absent while the receiver holds none from that source
-        "age": INTEGER,
-    },
-    "required": ["from", "fate"],
+# kind -> (schema name, JSON schema). The schemas are the wire's (docs/WIRE.md): one file per
+# message in orchestrator/bus/wire/, the spec a participant written elsewhere follows; the trace
+# carries the same schema for each message it records. They use only what viewers' JSON-Schema
+# decoders accept (Foxglove's builds its message types from the schema and refuses anything
+# else): a type on every field, one type (no unions: a value that may be missing is an absent
+# field), objects with their properties (a map is an array of records); tests/unit/test_contract.py
+# checks every schema here keeps to it.
+SCHEMA_NAMES = {
+    "plant_state": "cosim.PlantState",
+    "plant_truth": "cosim.PlantTruth",
+    "leader_state": "cosim.LeaderState",
+    "agent_state": "cosim.AgentState",
+    "agent_control": "cosim.AgentControl",
+    "clock": "cosim.Clock",
+    "event": "cosim.Event",
+    "count": "cosim.PublishCount",
 }
-PUBLISHED = {  # one topic's total in a process's publish counts
-    "type": "object",
-    "properties": {"topic": STRING, "count": INTEGER},
-    "required": ["topic", "count"],
-}
-SCHEDULER = {
-    "type": "object",
-    "properties": {"policy": STRING, "priority": INTEGER, "cpus": {"type": "array", "items": INTEGER}},
-    "required": ["policy", "priority", "cpus"],
-}
-
-# kind -> (schema name, JSON schema)
 SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
-    "plant_state": ("cosim.PlantState", _schema("Plant state", STATE, ["step", "t", "q", "qd"])),
-    "plant_truth": (
-        "cosim.PlantTruth",
-        _schema("True nonlinearity f_i (evaluation only)", {**STEP_FIELDS, "f": NUMBER},
-                ["step", "t", "f"]),
-    ),
-    "leader_state": (
-        "cosim.LeaderState",
-        _schema("Leader state", {**STATE, "u0": NUMBER, "reference": NUMBER},
-                ["step", "t", "q", "qd"]),
-    ),
-    "agent_state": ("cosim.AgentState", _schema("Agent state", STATE, ["step", "t", "q", "qd"])),
-    "agent_control": (
-        "cosim.AgentControl",
-        _schema(
-            "Agent control",
-            {
-                **STEP_FIELDS,
-                "u": NUMBER, "e1": NUMBER, "e2": NUMBER, "r": NUMBER, "f_hat": NUMBER,
-                "W": {"type": "array", "items": NUMBER},
-                "links": {"type": "array", "items": LINK_DECISION},
-            },
-            # only the torque is every protocol's: e1, e2, r, f_hat and W are das-lewis's signals
-            # (docs/PROTOCOL.md §C1), typed here when present; a protocol's other signals are free
-            ["step", "t", "u"],
-        ),
-    ),
-    "clock": ("cosim.Clock", _schema("Lockstep clock", STEP_FIELDS, ["step", "t"])),
-    "event": (
-        "cosim.Event",
-        _schema(
-            "Fault or lifecycle event",
-            # t and step are absent for an event between steps (an agent lost before step 0, say)
-            {**STEP_FIELDS, "level": STRING, "source": STRING, "kind": STRING, "message": STRING},
-            ["level", "source", "kind", "message"],
-        ),
-    ),
-    "count": (
-        "cosim.PublishCount",
-        _schema("Messages a process published, per topic, and who the process was",
-                {"process": STRING, "counts": {"type": "array", "items": PUBLISHED},
-                 "rejected": INTEGER, "name": STRING, "pid": INTEGER, "host": STRING,
-                 "argv": {"type": "array", "items": STRING}, "started": NUMBER,
-                 "ended": NUMBER, "rss_start_kb": INTEGER, "rss_end_kb": INTEGER, "cpu_s": NUMBER,
-                 "scheduler": SCHEDULER},
-                ["process", "counts"]),
-    ),
-}
+    kind: (name, wire_schema(kind)) for kind, name in SCHEMA_NAMES.items()}
 
 
 _FOXGLOVE_FILE = Path(__file__).with_name("foxglove_schemas.json")
