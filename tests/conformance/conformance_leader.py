@@ -265,7 +265,7 @@ class Leader:
         receiver = self.session.declare_subscriber(
             f"cosim-ack/{self.run_id}/{NAME}",
             lambda s: receipts.put(s.attachment.to_bytes() if s.attachment is not None else None))
-        counts = {"process": NAME, "counts": [{"key": k, "count": n} for k, n in self.counts.items()],
+        counts = {"process": NAME, "counts": [{"topic": k, "count": n} for k, n in self.counts.items()],
                   "rejected": 0, "name": NAME, "pid": os.getpid(), "external": True,
                   "argv": sys.argv[1:]}
         recorder = self.peers.get("recorder", set())
