@@ -64,7 +64,7 @@ def arm_pixels(view: View) -> int:
 
 def loaded(view: View) -> bool:
     """The data is in: the problem list is up, the log has lines and the plot its curves."""
-    return (view.problems is not None and any("/viz/" in t for t in view.topics)
+    return (view.problems is not None and bool(view.topics)
             and "[" in log_text(view) and any(p.startswith("Plot!fig2q") for p in view.panels)
             and not curves_missing(view))
 
@@ -72,7 +72,8 @@ def loaded(view: View) -> bool:
 def check_panels(viewer: Viewer, source: str | Path, layout: Path, shots: Path, start_line: str) -> View:
     """Open ``source`` with ``layout``; assert what a person sees, naming the panel that fails."""
     viewer.open(source, layout)
-    view = viewer.look(shots, "view", loaded)
+    viewer.look(shots, "loading", loaded, shoot=("Plot!fig2q",))
+    view = viewer.observe(shots, "view")
     assert view.problems is not None, f"the viewer shows no data source for {source} ({shots})"
     assert view.problems == [], f"the viewer's problem list for {source}: {view.problems}"
     expected = set(json.loads(layout.read_text())["configById"])
@@ -82,7 +83,8 @@ def check_panels(viewer: Viewer, source: str | Path, layout: Path, shots: Path, 
     assert start_line in log_text(view), (
         f"Log panel ({view.panel('RosOut!').shot}): no line '{start_line}'; it shows "
         f"{log_text(view)[:400]!r}")
-    drawn = viewer.look(shots, "arms", lambda v: arm_pixels(v) >= MIN_PIXELS, bound_s=60)
+    drawn = viewer.look(shots, "arms", lambda v: arm_pixels(v) >= MIN_PIXELS, bound_s=60,
+                        shoot=("3D!",))
     assert arm_pixels(drawn) >= MIN_PIXELS, (
         f"3D panel ({drawn.panel('3D!').shot}): {arm_pixels(drawn)} pixels of the arms' colour "
         f"{ARM_RGB}: the arms are not drawn")

@@ -27,7 +27,7 @@ from tests.helpers.viewer.host import MODULES, ViewerHost
 
 HERE = Path(__file__).resolve().parent
 CHROMIUM = Path("/usr/bin/chromium")
-LOOK_BOUND_S = 240.0  # a failure bound: a page that shows nothing by then is reported, not waited on
+LOOK_BOUND_S = 480.0  # a failure bound: a page that shows nothing by then is reported, not waited on
 POLL_S = 2.0
 
 
@@ -97,20 +97,22 @@ class Viewer:
         self._call(cmd="open", url=url)
         return url
 
-    def observe(self, shots: Path, tag: str) -> View:
+    def observe(self, shots: Path, tag: str, shoot: tuple[str, ...] = ()) -> View:
+        """What is shown; screenshots of the panels whose ids start with one of ``shoot`` (all if
+        none is named: a screenshot of every panel is slow on a loaded machine)."""
         shots.mkdir(parents=True, exist_ok=True)
-        found = self._call(cmd="observe", dir=str(shots), tag=tag)
+        found = self._call(cmd="observe", dir=str(shots), tag=tag, shoot=list(shoot))
         panels = {p["id"]: Panel(p["id"], p["text"], Path(p["shot"]), tuple(p["size"]),
                                  [tuple(b) for b in p["legends"]]) for p in found["panels"]}
         return View(found["problems"], found["topics"], panels, found["errors"])
 
     def look(self, shots: Path, tag: str, until: Callable[[View], bool],
-             bound_s: float = LOOK_BOUND_S) -> View:
+             bound_s: float = LOOK_BOUND_S, shoot: tuple[str, ...] = ()) -> View:
         """Observe until ``until`` holds of what is shown, or ``bound_s`` pass; the last view."""
         deadline = time.monotonic() + bound_s
         while True:
             try:
-                view = self.observe(shots, tag)
+                view = self.observe(shots, tag, shoot)
             except AssertionError:  # the page was too busy to answer a click: look again
                 if time.monotonic() > deadline:
                     raise

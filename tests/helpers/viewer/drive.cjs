@@ -2,8 +2,9 @@
 // one browser for the whole test session, one page at a time. Commands come as JSON lines on
 // stdin, each answered by one JSON line on stdout:
 //   {"cmd": "open", "url": U}              the page at U (the host page with a deep link)
-//   {"cmd": "observe", "dir": D, "tag": T} what a person sees: the problem list, the topics,
-//                                          each panel's id, title, text and screenshot (D/T-*.png)
+//   {"cmd": "observe", "dir": D, "tag": T, "shoot": [P, ...]}
+//       what a person sees: the problem list, the topics, each panel's id, text and (for the
+//       panels whose id starts with a P, or all) its screenshot D/T-<id>.png
 //   {"cmd": "quit"}
 // The page's console errors and failed requests come back with each observation.
 "use strict";
@@ -32,24 +33,24 @@ async function open(url) {
 }
 
 async function problems() {
-  // the data source sidebar's "Problems" tab: its list, or its "No problems found"
+  // the data source sidebar's "Problems" tab: its count badge, and its list when there is one
   const tab = page.getByRole("tab", { name: /^Problems/ });
   if ((await tab.count()) === 0) { return null; }
+  const label = (await tab.first().innerText()).trim();
+  if (label === "Problems") { return []; }  // no count badge: none
   await tab.first().click();
   const list = await page.locator("li").allInnerTexts();
-  const none = await page.getByText("No problems found").count();
-  return none > 0 ? [] : list.map((t) => t.trim()).filter((t) => t.length > 0);
+  await page.getByRole("tab", { name: /^Topics/ }).first().click();
+  const found = list.map((t) => t.trim()).filter((t) => t.length > 0);
+  return found.length > 0 ? found : [`${label.replace(/\s+/g, " ")} (the list did not show)`];
 }
 
 async function topics() {
-  const tab = page.getByRole("tab", { name: /^Topics/ });
-  if ((await tab.count()) === 0) { return []; }
-  await tab.first().click();
   const text = await page.locator("body").innerText();
   return [...new Set(text.match(/cosim\/[A-Za-z0-9_.\-]+\/[A-Za-z0-9_/\-]+/g) ?? [])];
 }
 
-async function observe(dir, tag) {
+async function observe(dir, tag, shoot) {
   const found = { problems: await problems(), topics: await topics(), panels: [] };
   const containers = page.locator('[data-testid^="panel-mouseenter-container "]');
   const n = await containers.count();
@@ -59,7 +60,11 @@ async function observe(dir, tag) {
     const box = await panel.boundingBox();
     if (!box || box.width < 2 || box.height < 2) { continue; }
     const shot = path.join(dir, `${tag}-${id.replace(/[^A-Za-z0-9_-]/g, "_")}.png`);
-    await panel.screenshot({ path: shot });
+    if (shoot.length === 0 || shoot.some((prefix) => id.startsWith(prefix))) {
+      // the page's pixels in the panel's box: an element screenshot first waits for the element
+      // to be still, which a busy page (a trace loading, a live run) may never be
+      await page.screenshot({ path: shot, clip: box, timeout: 120000 });
+    }
     // boxes (relative to the panel) of what is drawn over a plot and is not a curve: the legend
     const legends = [];
     for (const item of await panel.locator("button, [class*='legend' i]").all()) {
@@ -75,7 +80,7 @@ async function observe(dir, tag) {
 async function handle(command) {
   switch (command.cmd) {
     case "open": return open(command.url);
-    case "observe": return observe(command.dir, command.tag);
+    case "observe": return observe(command.dir, command.tag, command.shoot ?? []);
     case "quit": await browser.close(); process.exit(0); break;
     default: throw new Error(`unknown command ${command.cmd}`);
   }
