@@ -180,6 +180,7 @@ class Progress:
         self.late: list[str] = []  # who the orchestrator found late at a step deadline
         self.vanished: dict[str, int] = {}  # participant -> the step its token vanished at
         self.said: dict[str, str | None] = {}  # participant -> how it was lost (`settle`)
+        self.ended = False  # the orchestrator said the run is over: the others now exit
 
     def update(self) -> None:
         sample = self.subscriber.try_recv()
@@ -218,6 +219,7 @@ class Progress:
             return
         message = event.get("message")
         if event.get("source") == "orchestrator":
+            self.ended = self.ended or event.get("kind") == "end"
             self.late += [str(n) for n in event.get("late") or [] if str(n) not in self.late]
             if isinstance(gone := event.get("vanished"), str):
                 self.vanished.setdefault(gone, self.last_step)

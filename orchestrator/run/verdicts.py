@@ -19,8 +19,8 @@ def startup_exit(children: Children, progress: Progress) -> str | None:
     """A child other than the orchestrator that exited before step 0, named at once with its
     code or signal and its last words (the orchestrator would wait its whole start-up
     timeout for it)."""
-    if progress.last_step >= 0 or "orchestrator" in children.exited():
-        return None  # an orchestrator that exited says why itself
+    if progress.last_step >= 0 or progress.ended or "orchestrator" in children.exited():
+        return None  # an orchestrator that ended the run, or exited, says why itself
     for name in children.exited():
         if name == "orchestrator":
             continue
