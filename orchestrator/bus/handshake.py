@@ -39,6 +39,7 @@ import time
 from collections.abc import Iterable
 from typing import Any
 
+from orchestrator.bus.collector import settle
 from orchestrator.bus.codec import decode, encode
 from orchestrator.bus.mailbox import Received
 from orchestrator.bus.participant import Participant
@@ -87,6 +88,7 @@ class Handshake:
         of direct links to other peers goes into the participant's row of the trace's process
         table (0 for a client of the router)."""
         self.me.identity["peer_links_at_step0"] = len(list(self.me.session.info.peers_zid()))
+        settle()  # the garbage collector's start-up heap frozen (orchestrator/bus/collector.py)
         for subscriber in self._subscribers:
             self.me.inbox.unsubscribe(subscriber)
         self._subscribers.clear()

@@ -13,6 +13,7 @@ from typing import Any
 import zenoh
 
 from orchestrator.bus.codec import decode, encode
+from orchestrator.bus.collector import watch
 from orchestrator.bus.faults import fault_plan
 from orchestrator.bus.mailbox import Inbox, Outbox, Received
 from orchestrator.bus.session import open_session
@@ -219,7 +220,7 @@ class Participant:
              # samples still parked were never vouched for by any participant: rejected too
              "rejected": self.rejected + self._n_parked,
              **self.identity, "ended": time.time(), "rss_end_kb": rss_kb(),
-             "cpu_s": time.process_time()})
+             "cpu_s": time.process_time(), "gc": watch().report()})
         self.outbox.put(self.topics.count(self.name), counts)
         if receipts is None or recorder_tokens is None:
             return

@@ -75,8 +75,15 @@ def print_recording(recording: dict[str, Any]) -> None:
 
 def print_realtime(realtime: dict[str, Any]) -> None:
     """Whether a --realtime run kept real time, in one line."""
-    tail = (f"real-time factor {realtime['rtf']:.3f}, lateness p99 {realtime['lateness_p99_ms']:.3g} ms, "
-            f"max {realtime['lateness_max_ms']:.3g} ms, period {realtime['period_ms']:g} ms")
+    tail = (f"real-time factor {_g(realtime['rtf'], '.3f')}, lateness p99 "
+            f"{_g(realtime['lateness_p99_ms'], '.3g')} ms, p99.9 {_g(realtime.get('lateness_p999_ms'), '.3g')} "
+            f"ms, max {realtime['lateness_max_ms']:.3g} ms, period {realtime['period_ms']:g} ms")
+    first, rest = realtime.get("first_100"), realtime.get("after_100")
+    if first:  # the first steps after the warm-up apart from the rest (docs: "Real time")
+        tail += (f"; steps 1-{first['steps']}: max {first['max_ms']:.3g} ms, {first['overruns']} "
+                 f"overruns; after them: max {_g(rest and rest['max_ms'], '.3g')} ms, "
+                 f"{rest['overruns'] if rest else 0} overruns; warm-up step "
+                 f"{_g(realtime.get('warmup_step_ms'), '.3g')} ms")
     if realtime.get("kept"):
         print(f"real time: kept ({tail})")
     else:

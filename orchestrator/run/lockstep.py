@@ -308,7 +308,7 @@ class Orchestrator:
             me.close()
         return code
 
-    def realtime_report(self) -> dict[str, float | int | bool | None] | None:
+    def realtime_report(self) -> dict[str, Any] | None:
         return self.pacing.report(self.pacing.lateness.n) if self.pacing else None
 
     def _realtime_lost(self, k: int, late: float) -> None:

@@ -24,6 +24,7 @@ from typing import Any
 
 import zenoh
 
+from orchestrator.bus import collector
 from orchestrator.bus.codec import decode
 from orchestrator.bus.handshake import Handshake
 from orchestrator.bus.mailbox import Received
@@ -77,6 +78,7 @@ class Recorder:
         # step −1: we hear everyone
         self.handshake = Handshake(self.me, self.expected_publishers(), scenario.leaves)
         self.write_error: OSError | None = None  # the trace could not be written (disk full)
+        self.settled = False  # the garbage collector settled for stepping (at the orchestrator's go)
 
     def expected_publishers(self) -> set[str]:
         return {"orchestrator", "leader", *(f"agent-{i}" for i in self.scenario.followers)}
@@ -144,7 +146,11 @@ class Recorder:
                             break
                     else:
                         self.vanished_at.setdefault(name, time.monotonic())
-                elif not self.handshake.note(received):
+                elif self.handshake.note(received):
+                    if self.handshake.go and not self.settled:
+                        collector.settle()  # step 0 is on its way (orchestrator/bus/collector.py)
+                        self.settled = True
+                else:
                     self.last_sample_at = time.monotonic()
                     try:
                         self._file(received, time.time_ns())
@@ -242,7 +248,8 @@ class Recorder:
         self.writer.metadata("recording", check)
         self.participants["recorder"] = {**self.me.identity, "ended": time.time(),
                                          "rss_end_kb": rss_kb(), "cpu_s": time.process_time(),
-                                         "inbox_backlog_max": self.backlog_max}
+                                         "inbox_backlog_max": self.backlog_max,
+                                         "gc": collector.watch().report()}
         self.writer.metadata("participants", sorted(self.participants.values(),
                                                     key=lambda p: str(p.get("name"))))
         if self.end_event is not None:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.bench.measure import lockstep, ring_with_chords
+from orchestrator.bench.runs import lockstep, ring_with_chords
 
 STEPS = 60
 
@@ -45,7 +45,7 @@ def test_the_real_time_probe_runs_slow_periods_with_the_gains_chosen_for_them(
         ring5: Path, tmp_path: Path) -> None:
     """At 10 ms the scenario's own gains are refused by the sampling check; the probe's are
     those of control.gains = "sampled", which pass it, and the paced run completes."""
-    from orchestrator.bench.measure import gains_for_period
+    from orchestrator.bench.runs import gains_for_period
     from orchestrator.scenario import load
     from orchestrator.scenario.sampling import sampling_report
 

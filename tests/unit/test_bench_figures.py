@@ -6,7 +6,9 @@ from __future__ import annotations
 import os
 
 from orchestrator.bench.cpu import CpuSampler, cpu_seconds
-from orchestrator.bench.measure import PERIODS, fastest_held, gains_for_period, median_cpu, ring_with_chords
+from orchestrator.bench.pairs import median_cpu
+from orchestrator.bench.realtime import PERIODS, fastest_held
+from orchestrator.bench.runs import gains_for_period, ring_with_chords
 from orchestrator.bench.report import check_targets
 
 
@@ -100,7 +102,7 @@ def _arm(steps_per_s: float, p99_ms: float | None = None, overruns: int = 0) -> 
 
 
 def test_a_realtime_lever_is_the_ratio_of_its_lateness_and_says_its_overruns() -> None:
-    from orchestrator.bench.measure import lever_result
+    from orchestrator.bench.levers import lever_result
     from orchestrator.bench.report import lever_lines
 
     pairs = {"with": [_arm(300, 0.05), _arm(310, 0.2, overruns=3), _arm(305, 0.06)],
