@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+
 def interleaved(runs: dict[str, Any], rounds: int) -> dict[str, list[dict[str, Any]]]:
     """Each named run, in turn, ``rounds`` times (A B A B ...): drifts of a shared machine's
     speed hit every variant alike, and ratios are taken pair by pair."""

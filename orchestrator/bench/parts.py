@@ -12,6 +12,7 @@ from pathlib import Path
 from orchestrator.bus.session import free_loopback_port, open_router
 from orchestrator.scenario import REPO_ROOT
 
+
 def bus_floor(samples: int, work: Path, express: bool = False) -> dict[str, float]:
     """Median and p99 of a 3-hop relay A → B → C → A, three processes."""
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"

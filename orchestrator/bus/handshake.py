@@ -39,8 +39,8 @@ import time
 from collections.abc import Iterable
 from typing import Any
 
-from orchestrator.bus.collector import settle
 from orchestrator.bus.codec import decode, encode
+from orchestrator.bus.collector import settle
 from orchestrator.bus.mailbox import Received
 from orchestrator.bus.participant import Participant
 

@@ -76,7 +76,8 @@ def print_recording(recording: dict[str, Any]) -> None:
 def print_realtime(realtime: dict[str, Any]) -> None:
     """Whether a --realtime run kept real time, in one line."""
     tail = (f"real-time factor {_g(realtime['rtf'], '.3f')}, lateness p99 "
-            f"{_g(realtime['lateness_p99_ms'], '.3g')} ms, p99.9 {_g(realtime.get('lateness_p999_ms'), '.3g')} "
+            f"{_g(realtime['lateness_p99_ms'], '.3g')} ms, "
+            f"p99.9 {_g(realtime.get('lateness_p999_ms'), '.3g')} "
             f"ms, max {realtime['lateness_max_ms']:.3g} ms, period {realtime['period_ms']:g} ms")
     first, rest = realtime.get("first_100"), realtime.get("after_100")
     if first:  # the first steps after the warm-up apart from the rest (docs: "Real time")

@@ -8,8 +8,8 @@ import os
 from orchestrator.bench.cpu import CpuSampler, cpu_seconds
 from orchestrator.bench.pairs import median_cpu
 from orchestrator.bench.realtime import PERIODS, fastest_held
-from orchestrator.bench.runs import gains_for_period, ring_with_chords
 from orchestrator.bench.report import check_targets
+from orchestrator.bench.runs import gains_for_period, ring_with_chords
 
 
 def _search(first_held: int, start: int, max_probes: int) -> tuple[int | None, list[int]]:
