@@ -85,6 +85,10 @@ def print_realtime(realtime: dict[str, Any]) -> None:
                  f"overruns; after them: max {_g(rest and rest['max_ms'], '.3g')} ms, "
                  f"{rest['overruns'] if rest else 0} overruns; warm-up step "
                  f"{_g(realtime.get('warmup_step_ms'), '.3g')} ms")
+    if stalls := realtime.get("stalls"):
+        phases = ", ".join(f"{phase} {n}" for phase, n in stalls["by_phase"].items() if n)
+        tail += (f"; steps over {stalls['threshold_ms']:g} ms: {stalls['count']}"
+                 + (f" ({phases})" if phases else ""))
     if realtime.get("kept"):
         print(f"real time: kept ({tail})")
     else:

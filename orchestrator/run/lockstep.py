@@ -25,7 +25,7 @@ from orchestrator.bus.truths import per_plant, truth_bundle
 from orchestrator.errors import EXIT_DIVERGED
 from orchestrator.run.pacing import Pacing, RealtimeLost, percentiles_us
 from orchestrator.run.plants import PlantFault, open_plants, plant_messages, step_plant
-from orchestrator.run.stalls import PROBE_TIMEOUT_S, launcher_note, silent_router
+from orchestrator.run.stalls import PROBE_TIMEOUT_S, StallLog, launcher_note, silent_router
 from orchestrator.run.timing import DurationHistogram
 from orchestrator.scenario import Scenario
 
@@ -52,6 +52,8 @@ class Orchestrator:
         self.recorder = recorder  # False only for benchmarks of the lockstep without recording
         self.open_plants = plants  # the FMUs; stand-ins only to measure the bus's ceiling (cosim bench)
         self.step_times = DurationHistogram()  # wall seconds of each whole step
+        self.stalls = StallLog()  # the steps that took far longer than the rest: where, and whose
+        self.last_control_from: int | None = None  # the agent whose control of the step came last
         # monotonic clock (system-wide) at step 0 and after the last step: `cosim bench`'s CPU budget
         self.stepping: tuple[float, float] | None = None
         self.control_key = {self.me.topics.agent_control(i): i for i in self.followers}
@@ -222,6 +224,7 @@ class Orchestrator:
             step = message["step"]
             if step == k:
                 torques.setdefault(i, message["u"])
+                self.last_control_from = i
             elif step > k:
                 self.me.reject(received.key, f"control for step {step} while at step {k}")
             else:
@@ -271,12 +274,17 @@ class Orchestrator:
                         forces[i] = truth["f"]
                 if forces:
                     me.outbox.put(topics.plant_truths, truth_bundle(k, t, forces))
+                published = time.perf_counter()
                 torques = self.gather_controls(k)
+                gathered = time.perf_counter()
                 for i, plant in plants.items():
                     outputs[i] = step_plant(i, plant, torques[i], k, h)
                     self.last_torque[i] = torques[i]
                 leader.advance()
-                self.step_times.add(time.perf_counter() - step_started)
+                stepped = time.perf_counter()
+                self.step_times.add(stepped - step_started)
+                self.stalls.note(k, (published - step_started, gathered - published, stepped - gathered),
+                                 self.last_control_from)
             k = self.scenario.steps
             code = 0
             self.stepping = (stepping_from, time.monotonic())
@@ -309,7 +317,8 @@ class Orchestrator:
         return code
 
     def realtime_report(self) -> dict[str, Any] | None:
-        return self.pacing.report(self.pacing.lateness.n) if self.pacing else None
+        report = self.pacing.report(self.pacing.lateness.n) if self.pacing else None
+        return None if report is None else {**report, "stalls": self.stalls.report()}
 
     def _realtime_lost(self, k: int, late: float) -> None:
         """Say when real time is first lost (the launcher prints it on the console)."""

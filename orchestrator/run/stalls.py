@@ -56,3 +56,40 @@ def silent_router(endpoint: str, k: int, deadline_s: float) -> str:
             f"answered no query within {PROBE_TIMEOUT_S:g} s: the router is silent, not the leader "
             "or an agent")
     return what + (launcher_note() or f"; is the router's process ({endpoint}) stopped or hung?")
+
+
+STALL_S = 0.01  # a step of the lockstep longer than this is a stall (a 3 ms step is ~1 ms of work)
+PHASES = ("publish", "controls", "plants")  # a step: its puts, the wait for every control, the FMUs
+
+
+class StallLog:
+    """Which part of a step each stall was spent in, and for a wait on controls, whose came
+    last: what `summary.json` says under `realtime.stalls` (and the bench's stats.json)."""
+
+    def __init__(self, threshold_s: float = STALL_S) -> None:
+        self.threshold_s = threshold_s
+        self.count = 0
+        self.by_phase = dict.fromkeys(PHASES, 0)
+        self.last_control: dict[str, int] = {}  # agent -> stalls its control was the last of
+        self.worst: tuple[float, int, str] | None = None  # (seconds, step, phase)
+
+    def note(self, k: int, phases: tuple[float, float, float], last_agent: int | None) -> None:
+        """Step ``k`` took ``phases`` seconds in each of PHASES."""
+        total = sum(phases)
+        if total <= self.threshold_s:
+            return
+        self.count += 1
+        phase = PHASES[max(range(len(PHASES)), key=lambda i: phases[i])]
+        self.by_phase[phase] += 1
+        if phase == "controls" and last_agent is not None:
+            name = f"agent-{last_agent}"
+            self.last_control[name] = self.last_control.get(name, 0) + 1
+        if self.worst is None or total > self.worst[0]:
+            self.worst = (total, k, phase)
+
+    def report(self) -> dict[str, object]:
+        worst = self.worst
+        return {"threshold_ms": 1e3 * self.threshold_s, "count": self.count, "by_phase": self.by_phase,
+                "last_control": self.last_control,
+                "worst": None if worst is None else {"ms": 1e3 * worst[0], "step": worst[1],
+                                                     "phase": worst[2]}}

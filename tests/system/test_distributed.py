@@ -88,7 +88,7 @@ def test_realtime_mode_is_paced_and_reports_lateness(tmp_path: Path, fmus: Path)
     assert set(realtime) == {"kept", "policy", "period_ms", "rtf", "overruns", "deadline_misses",
                              "first_overrun_step", "first_overrun_late_ms", "skipped_ms",
                              "lateness_p50_ms", "lateness_p99_ms", "lateness_p999_ms",
-                             "lateness_max_ms", "warmup_step_ms", "first_100", "after_100"}
+                             "lateness_max_ms", "warmup_step_ms", "first_100", "after_100", "stalls"}
     assert realtime["policy"] == "warn" and realtime["period_ms"] == 1.0
     assert realtime["kept"] == (realtime["overruns"] == 0)
     # paced to the wall clock: never faster than real time
