@@ -9,9 +9,10 @@ from typing import Any
 
 from orchestrator.bench.pairs import interleaved, median, median_cpu
 from orchestrator.bench.runs import lockstep, ring_with_chords
+from orchestrator.bus.collector import GC_ENV
 from orchestrator.bus.mailbox import INBOX_ENV
 from orchestrator.bus.participant import EXPRESS_ENV
-from orchestrator.bus.session import CLIENT_RUNTIME
+from orchestrator.bus.session import CLIENT_RUNTIME, LOWLATENCY_ENV
 from orchestrator.bus.truths import PER_PLANT_ENV
 from orchestrator.run import scheduling
 
@@ -39,6 +40,24 @@ LEVERS: list[tuple[str, dict[str, Any], dict[str, Any], str]] = [
      {"recorder": "router", "env": {EXPRESS_ENV: "1"}}, "express=True: every put sent at once"),
     ("loopback peer mesh with the step -1 handshake (--mesh)", {"recorder": "router", "mesh": True},
      {"recorder": "router"}, "clients of the router: every message between processes through the router"),
+    # the hops (issue 30): each message's way through the router, and what it costs there
+    ("lowlatency transport on every session (COSIM_LOWLATENCY=1: no batching, QoS off)",
+     {"recorder": "router", "env": {LOWLATENCY_ENV: "1"}}, {"recorder": "router"},
+     "Zenoh's default transport (batching, QoS priorities)"),
+    ("the router's Zenoh runtimes handed over to one (ZENOH_RUNTIME in the router's process)",
+     {"recorder": "router", "router_env": {"ZENOH_RUNTIME": CLIENT_RUNTIME}},
+     {"recorder": "router", "router_env": {"ZENOH_RUNTIME": ZENOH_DEFAULT_RUNTIME}},
+     "the router (in a process of its own in both arms) with Zenoh's default runtimes"),
+    ("lowlatency and the router's runtimes handed over to one",
+     {"recorder": "router", "env": {LOWLATENCY_ENV: "1"}, "router_env": {"ZENOH_RUNTIME": CLIENT_RUNTIME}},
+     {"recorder": "router", "router_env": {"ZENOH_RUNTIME": ZENOH_DEFAULT_RUNTIME}},
+     "neither (the router in a process of its own in both arms)"),
+    ("the start-up heap collected and frozen at step 0 (orchestrator/bus/collector.py)",
+     {"recorder": "router", "realtime": True}, {"recorder": "router", "realtime": True,
+                                                 "env": {GC_ENV: "default"}},
+     "Python's collector as it comes (COSIM_GC=default)"),
+    ("loopback peer mesh under --realtime (--mesh)", {"recorder": "router", "realtime": True, "mesh": True},
+     {"recorder": "router", "realtime": True}, "clients of the router"),
     # real-time rigs' scheduling, under --realtime at the period the bench found held at N = 5 and
     # at the next faster one: what each does to the lateness (orchestrator/run/scheduling.py)
     ("SCHED_FIFO priorities (COSIM_SCHED=fifo)", {"recorder": "router", "realtime": True,
@@ -68,7 +87,8 @@ def measure_levers(scenario: Path, steps: int, work: Path, rounds: int,
             try:
                 return lockstep(scenario.parent / variant.get("scenario", scenario.name),
                                 max(50, round(realtime_s / period)) if period else steps, work,
-                                variant["recorder"], mesh=variant.get("mesh", False), period=period)
+                                variant["recorder"], mesh=variant.get("mesh", False), period=period,
+                                router_env=variant.get("router_env"))
             finally:
                 for k, v in saved.items():
                     if v is None:

@@ -28,9 +28,11 @@ from typing import Any
 from orchestrator.bench.levers import measure_levers
 from orchestrator.bench.pairs import interleaved, median, median_cpu
 from orchestrator.bench.parts import bus_floor, fmu_cost, reference_speed, writer_cost
-from orchestrator.bench.realtime import PERIODS, sustainable_period
+from orchestrator.bench.realtime import PERIODS, fixed_probes, sustainable_period
 from orchestrator.bench.runs import BenchRunFailed, lockstep, ring_with_chords
+from orchestrator.bench.skeleton import part_costs, skeleton_pairs
 from orchestrator.errors import UsageError
+from orchestrator.scenario import REPO_ROOT
 from orchestrator.trace.metadata import software_versions
 
 FOLLOWERS = (5, 10, 20, 50)
@@ -121,6 +123,13 @@ def run_bench(quick: bool, levers: bool = False) -> dict[str, Any]:
         for key in ("ceiling_steps_per_s", "ratio_to_ceiling", "ratio_valid", "cpu_us_per_step",
                     "cpu_budget_us_per_step", "realtime_sustainable_period_s"):
             report[key] = n5[key]  # N = 5 with recording, the headline row
+        # issue 30: the project's skeleton against the minimal pattern, in the same bench run
+        report["skeleton"] = skeleton_pairs(work / "ring5.toml", steps[5], work, rounds)
+        report["part_costs"] = part_costs()
+        print("bench: the minimal pattern done", file=sys.stderr, flush=True)
+        report["realtime_probes"] = fixed_probes(REPO_ROOT / "scenarios" / "default.toml",
+                                                 10.0 if quick else 60.0, work)
+        print("bench: the real-time probes done", file=sys.stderr, flush=True)
         if levers:
             held = report["realtime_sustainable_period_s"]
             faster = [p for p in PERIODS if held is not None and p < held][-1:]

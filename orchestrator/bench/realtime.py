@@ -70,3 +70,39 @@ def fastest_held(probe: Callable[[int], bool], start: int, n: int, max_probes: i
         else:
             not_held = middle
     return held
+
+
+# the real-time probes of issue 30: `default` (N = 5) with the gains chosen for each period, 60 s
+FIXED_PERIODS = (0.002, 0.003, 0.005)
+SCHEDULERS = ("off", "fifo")
+
+
+def fixed_probes(scenario: Path, seconds: float, work: Path) -> list[dict[str, Any]]:
+    """Each of FIXED_PERIODS under --realtime, with the normal scheduler and with SCHED_FIFO
+    (COSIM_SCHED, orchestrator/run/scheduling.py), in turn: lateness percentiles, the first 100
+    steps apart (the warm-up, orchestrator/run/pacing.py), stalls by cause, CPU per step."""
+    import os
+
+    from orchestrator.run import scheduling
+
+    probes = []
+    for period in FIXED_PERIODS:
+        for sched in SCHEDULERS:
+            saved = os.environ.get(scheduling.SCHED_ENV)
+            os.environ[scheduling.SCHED_ENV] = sched
+            try:
+                run = lockstep(scenario, round(seconds / period), work, "router", period=period)
+            finally:
+                if saved is None:
+                    os.environ.pop(scheduling.SCHED_ENV, None)
+                else:
+                    os.environ[scheduling.SCHED_ENV] = saved
+            rt = run["realtime"] or {}
+            held = (rt.get("lateness_p99_ms") or float("inf")) < REALTIME_LATENESS_FRACTION * 1e3 * period
+            probes.append({"period_s": period, "sched": sched, "seconds": seconds, "held": held,
+                           "steps": run["steps"], "cpu_us_per_step": run["cpu_us_per_step"],
+                           **{key: rt.get(key) for key in (
+                               "rtf", "overruns", "lateness_p50_ms", "lateness_p99_ms",
+                               "lateness_p999_ms", "lateness_max_ms", "warmup_step_ms", "first_100",
+                               "after_100", "stalls")}})
+    return probes

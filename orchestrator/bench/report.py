@@ -105,8 +105,73 @@ def markdown(report: dict[str, Any]) -> str:
     for t in check_targets(report):
         lines.append(f"| {t['target']} | {_g(t['measured'], '.3g')} | {'yes' if t['met'] else 'NO'} | "
                      f"{'' if t['met'] else t['short_by']} |")
+    lines += skeleton_lines(report)
+    lines += probe_lines(report.get("realtime_probes") or [])
     lines += lever_lines(report.get("levers") or [])
     return "\n".join(lines) + "\n"
+
+
+def skeleton_lines(report: dict[str, Any]) -> list[str]:
+    """The bare run beside the minimal pattern (orchestrator/bench/minimal.py), and each part."""
+    skeleton, parts = report.get("skeleton"), report.get("part_costs")
+    if not skeleton:
+        return []
+    ratios = ", ".join(f"{x:.2f}" for x in skeleton["ratios"])
+    cpu = skeleton["cpu_us_per_step"]
+    lines = ["", f"The minimal pattern (plain zenoh-python, the bare run's keys and payloads, N = 5; "
+                 f"{skeleton['rounds']} interleaved rounds of {skeleton['steps']} steps): bare / minimal "
+                 f"= {skeleton['bare_over_minimal']:.2f} of steps/s ({ratios}).", "",
+             "| variant | steps/s | CPU per step, total [µs] | launcher | orchestrator | leader | "
+             "agents (sum) |",
+             "|---|---|---|---|---|---|---|"]
+    for name, speed in skeleton["steps_per_s"].items():
+        row = cpu.get(name) or {}
+        agents = [v for k, v in row.items() if k.startswith("agent-") and v is not None]
+        lines.append(f"| {name} | {speed:.0f} | {_g(row.get('total'), '.0f')} | "
+                     f"{_g(row.get('launcher'), '.0f')} | {_g(row.get('orchestrator'), '.0f')} | "
+                     f"{_g(row.get('leader'), '.0f')} | {_g(sum(agents) if agents else None, '.0f')} |")
+    lines += ["", "What each part costs, CPU µs per step (differences of the variants' totals, medians "
+                  "of the rounds):", ""]
+    lines += [f"- {part}: {_g(us, '.0f')}" for part, us in skeleton["parts_us_per_step"].items()]
+    if parts:
+        lines += ["", f"Timed alone in one process (least of 5 tries; per step at N = 5: "
+                      f"{parts['puts_per_step']} puts, {parts['takes_per_step']} takes): our inbox's take "
+                      f"{parts['inbox_take_us']:.2f} µs against a FIFO channel's "
+                      f"{parts['channel_take_us']:.2f} "
+                      f"(mailbox {parts['mailbox_per_step_us']:.0f} µs per step); attachment "
+                      f"{parts['attachment_per_step_us']:.0f} µs per step; counts "
+                      f"{parts['counts_per_step_us']:.1f} µs per step; codec: encode a control "
+                      f"{parts['encode_control_us']:.2f} µs, decode and check it "
+                      f"{parts['decode_control_checked_us']:.2f} µs, a state "
+                      f"{parts['decode_state_checked_us']:.2f} µs."]
+    return lines
+
+
+def probe_lines(probes: list[dict[str, Any]]) -> list[str]:
+    """The real-time probes of `default` at 2, 3 and 5 ms, with and without SCHED_FIFO."""
+    if not probes:
+        return []
+    lines = ["", f"Real-time probes: `default` (N = 5, recorded, `control.gains = \"sampled\"`), "
+                 f"{probes[0]['seconds']:g} s each; step 0 is the unpaced warm-up; stalls: steps over "
+                 "10 ms, by the part of the step they were spent in:", "",
+             "| period | scheduler | held | rtf | p50 / p99 / p99.9 / max lateness [ms] | overruns | "
+             "steps 1-100: overruns, max [ms] | warm-up step [ms] | stalls (controls, publish, plants) | "
+             "CPU per step [µs] |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for p in probes:
+        first, stalls = p.get("first_100") or {}, p.get("stalls") or {}
+        phases = stalls.get("by_phase") or {}
+        lines.append(
+            f"| {1e3 * p['period_s']:g} ms | {'SCHED_FIFO' if p['sched'] == 'fifo' else 'normal'} | "
+            f"{'yes' if p['held'] else 'no'} | {_g(p.get('rtf'), '.3f')} | "
+            f"{_g(p.get('lateness_p50_ms'), '.3g')} / {_g(p.get('lateness_p99_ms'), '.3g')} / "
+            f"{_g(p.get('lateness_p999_ms'), '.3g')} / {_g(p.get('lateness_max_ms'), '.3g')} | "
+            f"{_g(p.get('overruns'), 'd')} | {_g(first.get('overruns'), 'd')}, "
+            f"{_g(first.get('max_ms'), '.3g')} | "
+            f"{_g(p.get('warmup_step_ms'), '.3g')} | {_g(stalls.get('count'), 'd')} "
+            f"({phases.get('controls', 0)}, {phases.get('publish', 0)}, {phases.get('plants', 0)}) | "
+            f"{_g((p.get('cpu_us_per_step') or {}).get('total'), '.0f')} |")
+    return lines
 
 
 def write_section(text: str, path: Path = BENCHMARKS_MD) -> None:

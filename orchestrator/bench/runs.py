@@ -8,6 +8,7 @@ per step of each process over the stepping window (orchestrator/bench/cpu.py).
 from __future__ import annotations
 
 import functools
+import gc
 import json
 import os
 import subprocess
@@ -68,7 +69,8 @@ def gains_for_period(scenario: Path, period: float) -> list[str]:
 
 
 def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "router", bare: bool = False,
-             period: float | None = None, mesh: bool = False) -> dict[str, Any]:
+             period: float | None = None, mesh: bool = False,
+             router_env: dict[str, str] | None = None) -> dict[str, Any]:
     """One distributed run of ``steps`` steps; the orchestrator's own step timings.
 
     ``recorder``: where the recorder runs: "router" (in the router's process, on its session),
@@ -76,6 +78,9 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
     and messages without FMUs, controller maths or MCAP writing (`orchestrator.bench.bare`).
     ``period``: --realtime at this control period [s] (else as fast as the bus allows).
     ``mesh``: the processes as loopback peers linked to each other (``--mesh``).
+    ``router_env``: the router (and the recorder, on its session) as a `cosim router` process of
+    its own with these variables in its environment (a lever's; its CPU is then "router"), since
+    Zenoh reads ZENOH_RUNTIME once per process, when its first session opens.
     """
     from orchestrator.bench.bare import CountingWriter
     from orchestrator.run.recorder import RecorderThread
@@ -89,7 +94,7 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
     loaded = load(str(scenario), sets, duration=steps * h)
     followers = loaded.graph.followers
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-    router = open_router(endpoint, mesh=mesh)
+    router = None if router_env is not None else open_router(endpoint, mesh=mesh)
     # as the launcher of `cosim run` does: Zenoh's threads as COSIM_SCHED asks, ours normal (the
     # recorder's thread is started from this one, below)
     scheduling.apply_to_router(keep_normal=[threading.get_native_id()])
@@ -101,9 +106,12 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
     out = work / run_id
     out.mkdir(parents=True, exist_ok=True)
     procs = []
-    in_router = None
+    in_router = router_proc = None
     try:
-        if recorder == "router":
+        if router_env is not None:
+            router_proc = _router_process(endpoint, scenario, run_id, sets, steps * h, router_env,
+                                          out if recorder == "router" else None, out / "router.log")
+        elif recorder == "router":
             in_router = RecorderThread(loaded, run_id, out, router,
                                        writer=CountingWriter() if bare else None)  # type: ignore[arg-type]
         names = [*(["recorder"] if recorder == "process" else []), "leader",
@@ -122,7 +130,8 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
                         *(["--realtime"] if period else [])]
         started = time.perf_counter()
         orchestrator_proc = _cosim_process(["orchestrator", *orchestrator], out / "orchestrator.log")
-        sampler = CpuSampler({"launcher": os.getpid(), "orchestrator": orchestrator_proc.pid,
+        host = {"router": router_proc.pid} if router_proc is not None else {"launcher": os.getpid()}
+        sampler = CpuSampler({**host, "orchestrator": orchestrator_proc.pid,
                               **{name: proc.pid for name, proc in zip(
                                   [n for n in names if n != "orchestrator"], procs, strict=True)}})
         code = _sample_until_exit(sampler, orchestrator_proc, procs)
@@ -131,11 +140,18 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
             proc.wait(timeout=30)
         if in_router is not None:
             in_router.finish(30.0)
+        if router_proc is not None and recorder == "router":
+            _await_line(out / "router.log", "recorded:", 30.0)
     finally:
         for proc in procs:
             if proc.poll() is None:
                 proc.kill()
-        router.close()
+        if router is not None:
+            router.close()
+        if router_proc is not None:
+            router_proc.terminate()
+            router_proc.wait(timeout=30)
+        gc.unfreeze()  # a recorder in this process froze its heap (orchestrator/bus/collector.py)
         if scheduling.asked():  # the next run starts from the normal scheduler
             scheduling.restore_normal(scheduling.process_threads())
     if code != 0:
@@ -151,6 +167,32 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
             "steps": steps, "steps_per_s": steps / timing["total_s"],  # lockstep only, start-up excluded
             "wall_s": wall, "step_p50_us": timing["p50"], "step_p99_us": timing["p99"],
             "period_s": period, "realtime": result.get("realtime"), "cpu_us_per_step": cpu}
+
+
+def _router_process(endpoint: str, scenario: Path, run_id: str, sets: list[str], duration: float,
+                    env: dict[str, str], record: Path | None, log: Path) -> subprocess.Popen[bytes]:
+    """`cosim router` on ``endpoint`` with ``env`` (recording into ``record``), once it listens."""
+    argv = ["router", "--listen", endpoint, str(scenario), "--run-id", run_id, "--duration",
+            repr(duration), *(arg for kv in sets for arg in ("--set", kv)),
+            *(["--record", str(record)] if record is not None else [])]
+    with open(log, "wb") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", *argv], stdout=out,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env={**os.environ, **env})
+    if not _await_line(log, "listening on", 60.0):
+        proc.kill()
+        raise BenchRunFailed(f"the router process did not listen: {log.read_text(errors='replace')[-300:]}")
+    return proc
+
+
+def _await_line(log: Path, text: str, timeout_s: float) -> bool:
+    """Whether ``text`` appears in ``log`` within ``timeout_s``."""
+    until = time.monotonic() + timeout_s
+    while time.monotonic() < until:
+        if text in log.read_text(errors="replace"):
+            return True
+        time.sleep(0.05)
+    return False
 
 
 def _sample_until_exit(sampler: CpuSampler, orchestrator: subprocess.Popen[bytes],

@@ -88,7 +88,7 @@ def part_costs(followers: int = 5, samples: int = 20_000) -> dict[str, Any]:
     from orchestrator.bus.mailbox import Inbox, Outbox
     from orchestrator.errors import signals_deferred
 
-    control = {"step": 7, "t": 0.007, "u": _U, "e1": _Q, "e2": _QD, "r": _F, "f_hat": _U, "W": [_U] * 26,
+    control = {"step": 7, "t": 0.007, "u": _U, "e1": _Q, "e2": _QD, "r": _F, "f_hat": _U, "W": [_U] * 10,
                "links": [{"from": 2, "fate": "delivered", "age": 0}]}
     state = {"step": 7, "t": 0.007, "q": _Q, "qd": _QD}
     control_bytes, state_bytes = encode(control), encode(state)

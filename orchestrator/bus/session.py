@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import resource
 import shutil
 import socket
@@ -43,6 +44,9 @@ SOCKET_PATH_MAX = 107  # bytes of a Unix socket's path (sun_path: 108 with its N
 # `leader` and `record` set it unless the user did (orchestrator/cli/processes.py). With it, a
 # process's last put before close was seen lost; the counts handshake
 # (`Participant.publish_counts`) now holds every process open until the recorder has them.
+# "1": every session (router, clients, peers) with Zenoh's lowlatency transport (no batching, no
+# QoS priorities); read when a session opens, so it must be set in every process of a run alike
+LOWLATENCY_ENV = "COSIM_LOWLATENCY"
 CLIENT_RUNTIME = "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app))"
 
 
@@ -82,6 +86,9 @@ def session_config(connect: list[str] | None = None, listen: list[str] | None = 
     config.insert_json5("transport/unicast/accept_timeout",
                         str(REACHABLE_ACCEPT_TIMEOUT_MS if reachable else HANDSHAKE_TIMEOUT_MS))
     config.insert_json5("transport/unicast/accept_pending", str(MAX_PENDING_LINKS))
+    if os.environ.get(LOWLATENCY_ENV) == "1":  # the bench's lever only; every side of a link alike
+        config.insert_json5("transport/unicast/lowlatency", "true")
+        config.insert_json5("transport/unicast/qos/enabled", "false")  # lowlatency requires it
     return config
 
 
