@@ -71,3 +71,37 @@ def test_the_cpu_budget_names_every_process_and_adds_up(ring5: Path, tmp_path: P
     assert set(cpu) == expected | {"total"}
     assert all(cpu[name] is not None and cpu[name] > 0 for name in expected), cpu
     assert cpu["total"] == pytest.approx(sum(cpu[name] for name in expected))
+
+
+def test_the_router_in_a_process_of_its_own_records_and_is_measured(ring5: Path, tmp_path: Path) -> None:
+    """The lever of the router's runtimes: `cosim router --record` as a child with ZENOH_RUNTIME."""
+    from orchestrator.bus.session import CLIENT_RUNTIME
+
+    result = lockstep(ring5, STEPS, tmp_path, router_env={"ZENOH_RUNTIME": CLIENT_RUNTIME})
+    assert result["steps"] == STEPS
+    assert "router" in result["cpu_us_per_step"] and "launcher" not in result["cpu_us_per_step"]
+    traces = list(tmp_path.glob("*/trace.mcap"))
+    assert len(traces) == 1 and traces[0].stat().st_size > 0
+
+
+def test_a_run_with_lowlatency_on_every_session_completes(ring5: Path, tmp_path: Path,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    from orchestrator.bus.session import LOWLATENCY_ENV
+
+    monkeypatch.setenv(LOWLATENCY_ENV, "1")  # the router in this process and every child alike
+    assert lockstep(ring5, STEPS, tmp_path)["steps"] == STEPS
+
+
+@pytest.mark.parametrize("options", [{}, {"attachment": True, "recorder": "count"},
+                                     {"codec": False, "recorder": None}],
+                         ids=["minimal", "attachment", "no-codec-no-recorder"])
+def test_the_minimal_pattern_steps_and_its_recorder_takes_every_message(
+        ring5: Path, tmp_path: Path, options: dict) -> None:
+    from orchestrator.bench.minimal import minimal_lockstep
+
+    result = minimal_lockstep(ring5, STEPS, tmp_path, **options)
+    assert result["steps"] == STEPS and result["steps_per_s"] > 0
+    # clock, 5 plant states, the truth bundle, the leader's state, each agent's state and control
+    assert result["recorded"] == (None if options.get("recorder", "decode") is None else 18 * STEPS)
+    assert set(result["cpu_us_per_step"]) == {"launcher", "orchestrator", "leader", "total",
+                                              *(f"agent-{i}" for i in range(1, 6))}
