@@ -41,6 +41,12 @@ LEVERS: list[tuple[str, dict[str, Any], dict[str, Any], str]] = [
     ("loopback peer mesh with the step -1 handshake (--mesh)", {"recorder": "router", "mesh": True},
      {"recorder": "router"}, "clients of the router: every message between processes through the router"),
     # the hops (issue 30): each message's way through the router, and what it costs there
+    ("the router in the orchestrator's process, the recorder on its session",
+     {"recorder": "router", "router_in_orchestrator": True}, {"recorder": "router"},
+     "the router and the recorder in the launcher's process, as `cosim run` has them"),
+    ("the router in the orchestrator's process, the recorder a client process",
+     {"recorder": "process", "router_in_orchestrator": True}, {"recorder": "router"},
+     "the router and the recorder in the launcher's process, as `cosim run` has them"),
     ("lowlatency transport on every session (COSIM_LOWLATENCY=1: no batching, QoS off)",
      {"recorder": "router", "env": {LOWLATENCY_ENV: "1"}}, {"recorder": "router"},
      "Zenoh's default transport (batching, QoS priorities)"),
@@ -88,7 +94,8 @@ def measure_levers(scenario: Path, steps: int, work: Path, rounds: int,
                 return lockstep(scenario.parent / variant.get("scenario", scenario.name),
                                 max(50, round(realtime_s / period)) if period else steps, work,
                                 variant["recorder"], mesh=variant.get("mesh", False), period=period,
-                                router_env=variant.get("router_env"))
+                                router_env=variant.get("router_env"),
+                                router_in_orchestrator=variant.get("router_in_orchestrator", False))
             finally:
                 for k, v in saved.items():
                     if v is None:

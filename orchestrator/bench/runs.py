@@ -43,10 +43,11 @@ def ring_with_chords(followers: int, truth: bool = True) -> str:
             + ("" if truth else MAP_WITHOUT_TRUTH))
 
 
-def _cosim_process(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
+def _cosim_process(argv: list[str], log: Path, env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
     with open(log, "wb") as out:
         return subprocess.Popen([sys.executable, "-m", "orchestrator.cli", *argv], stdout=out,
-                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env=None if env is None else {**os.environ, **env})
 
 
 class BenchRunFailed(Exception):
@@ -70,7 +71,8 @@ def gains_for_period(scenario: Path, period: float) -> list[str]:
 
 def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "router", bare: bool = False,
              period: float | None = None, mesh: bool = False,
-             router_env: dict[str, str] | None = None) -> dict[str, Any]:
+             router_env: dict[str, str] | None = None,
+             router_in_orchestrator: bool = False) -> dict[str, Any]:
     """One distributed run of ``steps`` steps; the orchestrator's own step timings.
 
     ``recorder``: where the recorder runs: "router" (in the router's process, on its session),
@@ -81,8 +83,11 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
     ``router_env``: the router (and the recorder, on its session) as a `cosim router` process of
     its own with these variables in its environment (a lever's; its CPU is then "router"), since
     Zenoh reads ZENOH_RUNTIME once per process, when its first session opens.
+    ``router_in_orchestrator``: the orchestrator's process hosts the router (recorder "router":
+    on its session there), started first (`orchestrator.run.lockstep.HOST_ROUTER_ENV`).
     """
     from orchestrator.bench.bare import CountingWriter
+    from orchestrator.run.lockstep import HOST_ROUTER_ENV
     from orchestrator.run.recorder import RecorderThread
     from orchestrator.scenario import load
 
@@ -94,7 +99,7 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
     loaded = load(str(scenario), sets, duration=steps * h)
     followers = loaded.graph.followers
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-    router = None if router_env is not None else open_router(endpoint, mesh=mesh)
+    router = None if router_env is not None or router_in_orchestrator else open_router(endpoint, mesh=mesh)
     # as the launcher of `cosim run` does: Zenoh's threads as COSIM_SCHED asks, ours normal (the
     # recorder's thread is started from this one, below)
     scheduling.apply_to_router(keep_normal=[threading.get_native_id()])
@@ -111,12 +116,21 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
         if router_env is not None:
             router_proc = _router_process(endpoint, scenario, run_id, sets, steps * h, router_env,
                                           out if recorder == "router" else None, out / "router.log")
-        elif recorder == "router":
+        elif recorder == "router" and not router_in_orchestrator:
             in_router = RecorderThread(loaded, run_id, out, router,
                                        writer=CountingWriter() if bare else None)  # type: ignore[arg-type]
         names = [*(["recorder"] if recorder == "process" else []), "leader",
                  *(f"agent-{i}" for i in range(1, followers + 1)), "orchestrator"]
         links = mesh_plan(names) if mesh else dict.fromkeys(names, [])  # in starting order
+        stats = out / "stats.json"
+        orchestrator = [*common, *links["orchestrator"], "--stats", str(stats),
+                        *([] if recorder else ["--no-recorder"]),
+                        *(["--realtime"] if period else [])]
+        orchestrator_proc = None
+        if router_in_orchestrator:  # the others connect to its router: it comes first
+            orchestrator_proc = _cosim_process(["orchestrator", *orchestrator], out / "orchestrator.log",
+                                               env={HOST_ROUTER_ENV: str(out)})
+            _await_listening(endpoint, orchestrator_proc, 60.0)
         if recorder == "process":
             procs.append(_cosim_process(["record", *common, *links["recorder"], "--out", str(out)],
                                         out / "recorder.log"))
@@ -124,13 +138,11 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
         for i in range(1, followers + 1):
             procs.append(_cosim_process(["agent", *common, *links[f"agent-{i}"], "--id", str(i)],
                                         out / f"agent{i}.log"))
-        stats = out / "stats.json"
-        orchestrator = [*common, *links["orchestrator"], "--stats", str(stats),
-                        *([] if recorder else ["--no-recorder"]),
-                        *(["--realtime"] if period else [])]
         started = time.perf_counter()
-        orchestrator_proc = _cosim_process(["orchestrator", *orchestrator], out / "orchestrator.log")
-        host = {"router": router_proc.pid} if router_proc is not None else {"launcher": os.getpid()}
+        if orchestrator_proc is None:
+            orchestrator_proc = _cosim_process(["orchestrator", *orchestrator], out / "orchestrator.log")
+        host = ({"router": router_proc.pid} if router_proc is not None else {} if router_in_orchestrator
+                else {"launcher": os.getpid()})
         sampler = CpuSampler({**host, "orchestrator": orchestrator_proc.pid,
                               **{name: proc.pid for name, proc in zip(
                                   [n for n in names if n != "orchestrator"], procs, strict=True)}})
@@ -183,6 +195,21 @@ def _router_process(endpoint: str, scenario: Path, run_id: str, sets: list[str],
         proc.kill()
         raise BenchRunFailed(f"the router process did not listen: {log.read_text(errors='replace')[-300:]}")
     return proc
+
+
+def _await_listening(endpoint: str, proc: subprocess.Popen[bytes], timeout_s: float) -> None:
+    """Until a TCP connection to ``endpoint`` (tcp/HOST:PORT) is accepted."""
+    import socket
+
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    until = time.monotonic() + timeout_s
+    while time.monotonic() < until and proc.poll() is None:
+        try:
+            with socket.create_connection((host, int(port)), timeout=1.0):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise BenchRunFailed(f"the orchestrator's router did not listen on {endpoint}")
 
 
 def _await_line(log: Path, text: str, timeout_s: float) -> bool:

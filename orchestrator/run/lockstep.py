@@ -11,9 +11,11 @@ answers nothing (orchestrator/run/stalls.py).
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from agents.divergence import Diverged, check_states
@@ -21,15 +23,20 @@ from orchestrator.bus.codec import clock_message, control_message, decode, encod
 from orchestrator.bus.handshake import Handshake
 from orchestrator.bus.mailbox import Received
 from orchestrator.bus.participant import END, Participant
+from orchestrator.bus.session import open_router
 from orchestrator.bus.truths import per_plant, truth_bundle
 from orchestrator.errors import EXIT_DIVERGED
 from orchestrator.run.pacing import Pacing, RealtimeLost, percentiles_us
 from orchestrator.run.plants import PlantFault, open_plants, plant_messages, step_plant
+from orchestrator.run.recorder import RecorderThread
 from orchestrator.run.stalls import PROBE_TIMEOUT_S, StallLog, launcher_note, silent_router
 from orchestrator.run.timing import DurationHistogram
 from orchestrator.scenario import Scenario
 
 STARTUP_TIMEOUT_S = 60.0
+# the bench's lever only (docs/BENCHMARKS.md, "Levers"): DIR = this process hosts the run's router
+# on its endpoint, and the recorder on the router's session, recording into DIR
+HOST_ROUTER_ENV = "COSIM_BENCH_HOST_ROUTER"
 LIVELINESS_GRACE_S = 0.3  # a token gone this long means its process is gone
 
 
@@ -42,7 +49,11 @@ class Orchestrator:
                  recorder: bool = True, plants: Callable[[Scenario], dict[int, Any]] = open_plants,
                  realtime_policy: str = "warn") -> None:
         self.scenario = scenario
-        self.me = Participant("orchestrator", run_id, endpoint)
+        hosted = os.environ.get(HOST_ROUTER_ENV)
+        self.router = open_router(endpoint) if hosted else None
+        self.me = Participant("orchestrator", run_id, endpoint, session=self.router)
+        self.hosted_recorder = (RecorderThread(scenario, run_id, Path(hosted), self.router)
+                                if hosted and recorder and self.router is not None else None)
         self.endpoint = endpoint
         self.followers = scenario.followers
         self.graph = scenario.graph
@@ -314,6 +325,10 @@ class Orchestrator:
                      step_time_us=percentiles_us(self.step_times), **verdict)
             me.publish_counts()
             me.close()
+            if self.hosted_recorder is not None:
+                self.hosted_recorder.finish(30.0)
+            if self.router is not None:
+                self.router.close()
         return code
 
     def realtime_report(self) -> dict[str, Any] | None:

@@ -105,3 +105,16 @@ def test_the_minimal_pattern_steps_and_its_recorder_takes_every_message(
     assert result["recorded"] == (None if options.get("recorder", "decode") is None else 18 * STEPS)
     assert set(result["cpu_us_per_step"]) == {"launcher", "orchestrator", "leader", "total",
                                               *(f"agent-{i}" for i in range(1, 6))}
+
+
+@pytest.mark.parametrize("recorder", ["router", "process"])
+def test_the_router_in_the_orchestrators_process_records_the_run(ring5: Path, tmp_path: Path,
+                                                                  recorder: str) -> None:
+    """The lever of the hop: the orchestrator hosts the router, the recorder on its session or a
+    client; the recording is complete either way."""
+    import json
+
+    result = lockstep(ring5, STEPS, tmp_path, recorder, router_in_orchestrator=True)
+    assert result["steps"] == STEPS and "launcher" not in result["cpu_us_per_step"]
+    checks = [json.loads(p.read_text()) for p in tmp_path.glob("*/recording.json")]
+    assert len(checks) == 1 and checks[0]["complete"] is True, checks
