@@ -38,7 +38,7 @@ CLOSE_JOIN_S = 2.0  # how long close() waits for each of our threads to leave Ze
 WAKE_CHUNK = "_wake"  # in the key of a wake-up sample put on a wildcard subscription
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: a frozen one took 0.73 µs to build, this 0.20 (40 a step)
 class Received:
     """One sample as the main loop sees it; ``alive`` is set for liveliness changes.
 
