@@ -57,6 +57,19 @@ def test_distributed_run_equals_reference_bit_for_bit(tmp_path: Path, fmus: Path
         assert dropped > 0
 
 
+def test_a_paced_run_with_its_warm_up_step_equals_reference_bit_for_bit(tmp_path: Path, fmus: Path) -> None:
+    """--realtime's step 0 is the warm-up (orchestrator/run/pacing.py): the run's own messages,
+    so the trace is the reference's, whatever the pacing and the frozen collector do."""
+    extra = ["--duration", "0.3", "--seed", "3", "--set", "links.default.p=0.2"]
+    cosim("reference", "default", *extra, "--out", str(tmp_path / "ref"))
+    cosim("run", "default", *extra, "--realtime", "--out", str(tmp_path / "run"))
+    assert plant_states(tmp_path / "run" / "trace.mcap") == plant_states(tmp_path / "ref" / "trace.mcap")
+    realtime = summary(tmp_path / "run")["realtime"]
+    assert realtime["first_100"]["steps"] == 100 and realtime["after_100"]["steps"] == 199
+    participants = read_metadata(tmp_path / "run" / "trace.mcap")["participants"]
+    assert {p["gc"]["policy"] for p in participants} == {"frozen"}
+
+
 def test_two_lossy_runs_with_one_seed_are_identical_and_run_at_once(tmp_path: Path, fmus: Path) -> None:
     """Two runs started together on one machine: same seed, same trace; no cross-talk."""
     import subprocess
