@@ -10,7 +10,7 @@ FMUS := build/fmus/fmi2/Pendulum.fmu build/fmus/fmi3/Pendulum.fmu \
         build/fmus/pythonfmu/PyPendulum.fmu build/fmus/pythonfmu3/PyStateSpace.fmu \
         build/fmus/pythonfmu3/PyArmStop.fmu
 
-.PHONY: run test lint fmus reference paper soak bench starts clean
+.PHONY: run test lint fmus reference paper soak bench bench-realtime starts clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -59,6 +59,10 @@ soak: $(FMUS)
 
 bench: $(FMUS)
 	$(BIN)/cosim bench --levers --write-docs
+
+# issue 30 alone: real-time probes at 2, 3, 5 ms with and without SCHED_FIFO, the minimal pattern, the hops
+bench-realtime: $(FMUS)
+	$(BIN)/python scripts/realtime_bench.py
 
 # 200 consecutive starts of a 30-step run in the peer mesh (--mesh): stalls, time to step 0
 starts: $(FMUS)

@@ -117,3 +117,32 @@ def test_a_realtime_lever_is_the_ratio_of_its_lateness_and_says_its_overruns() -
     rows = lever_lines([lever, free])
     assert "SCHED_FIFO, --realtime at 5 ms" in rows[-2] and "overruns [0, 3, 0] against [0, 0, 7]" in rows[-2]
     assert rows[-1].startswith("| mesh | router | 400 | 200 | 2500 / 5000 | 2.000 (2.00) |")
+
+
+def test_the_real_time_probes_say_the_first_steps_and_the_stalls_by_cause() -> None:
+    from orchestrator.bench.report import probe_lines
+
+    probe = {"period_s": 0.002, "sched": "fifo", "seconds": 60.0, "held": False, "rtf": 0.97,
+             "overruns": 12, "lateness_p50_ms": 0.02, "lateness_p99_ms": 0.3, "lateness_p999_ms": 4.1,
+             "lateness_max_ms": 101.0, "warmup_step_ms": 6.5,
+             "first_100": {"steps": 100, "overruns": 0, "max_ms": 0.9},
+             "stalls": {"count": 3, "by_phase": {"controls": 2, "publish": 0, "plants": 1}},
+             "cpu_us_per_step": {"total": 3900.0}}
+    row = probe_lines([probe])[-1]
+    assert row.startswith("| 2 ms | SCHED_FIFO | no | 0.970 | 0.02 / 0.3 / 4.1 / 101 | 12 | 0, 0.9 | 6.5 |")
+    assert "| 3 (2, 0, 1) | 3900 |" in row
+
+
+def test_the_skeleton_lines_give_the_ratio_and_every_part() -> None:
+    from orchestrator.bench.report import skeleton_lines
+    from orchestrator.bench.skeleton import PARTS
+
+    cpu = {"launcher": 1000.0, "orchestrator": 500.0, "leader": 200.0, "agent-1": 300.0, "total": 2000.0}
+    report = {"skeleton": {"rounds": 2, "steps": 600, "bare_over_minimal": 0.8, "ratios": [0.79, 0.81],
+                           "steps_per_s": {"bare": 400.0, "minimal": 500.0},
+                           "cpu_us_per_step": {"bare": cpu, "minimal": cpu},
+                           "parts_us_per_step": dict.fromkeys(PARTS, 50.0)}}
+    text = "\n".join(skeleton_lines(report))
+    assert "bare / minimal = 0.80 of steps/s (0.79, 0.81)" in text
+    assert "| bare | 400 | 2000 | 1000 | 500 | 200 | 300 |" in text
+    assert all(f"- {part}: 50" in text for part in PARTS)
