@@ -294,8 +294,9 @@ class Orchestrator:
                 leader.advance()
                 stepped = time.perf_counter()
                 self.step_times.add(stepped - step_started)
-                self.stalls.note(k, (published - step_started, gathered - published, stepped - gathered),
-                                 self.last_control_from)
+                if k > 0:  # step 0, the warm-up, is `warmup_step_ms` (orchestrator/run/pacing.py)
+                    self.stalls.note(k, (published - step_started, gathered - published,
+                                         stepped - gathered), self.last_control_from)
             k = self.scenario.steps
             code = 0
             self.stepping = (stepping_from, time.monotonic())
@@ -316,6 +317,8 @@ class Orchestrator:
             code = 1
         finally:
             wall = time.perf_counter() - started
+            if self.pacing is not None:
+                self.pacing.stop()
             for plant in plants.values():
                 plant.close()
             verdict = {"outcome": str(diverged), "diverged": diverged.record()} if diverged else {}

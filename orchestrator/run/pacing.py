@@ -62,6 +62,7 @@ class Pacing:
     overruns: int = 0
     first_overrun: tuple[int, float] | None = None  # (step, seconds late)
     skipped_s: float = 0.0  # wall time moved out of the schedule by the skip policy
+    stopped: float | None = None  # when the last step ended (`stop`): the real-time factor's end
 
     def wait_for(self, k: int) -> float | None:
         """Sleep until step k is due; return how late it starts if that is an overrun. Step 0,
@@ -97,6 +98,12 @@ class Pacing:
             self.skipped_s += late
         return late
 
+    def stop(self) -> None:
+        """The last step has ended: what comes after (the end of the run, the counts' receipts)
+        is not part of the real-time factor. The first call counts."""
+        if self.stopped is None:
+            self.stopped = time.perf_counter()
+
     def report(self, steps: int) -> dict[str, Any] | None:
         """What summary.json says about real time: kept or not, by how much, from when;
         ``steps``: the paced steps run (step 0, the warm-up, is not one)."""
@@ -104,7 +111,8 @@ class Pacing:
             return None  # not even step 1 began
         # ``steps`` paced steps (1..n) since step 1 was due, at start + h; the skip policy moved
         # the start on by the time it skipped, which the wall time still includes
-        wall = time.perf_counter() - (self.start + self.h) + self.skipped_s
+        end = self.stopped if self.stopped is not None else time.perf_counter()
+        wall = end - (self.start + self.h) + self.skipped_s
         first = self.first_overrun
         return {
             "kept": self.overruns == 0,

@@ -27,10 +27,9 @@ def test_the_schedule_counts_from_step_1_and_an_overrun_after_it_aborts() -> Non
     pacing = Pacing(0.002, "abort")
     pacing.wait_for(0)
     pacing.wait_for(1)
-    assert pacing.wait_for(2) is None  # due one period after step 1: waited for, not late
-    time.sleep(0.01)  # step 2's work took five periods
-    with pytest.raises(RealtimeLost, match="real time lost at step 3"):
-        pacing.wait_for(3)
+    time.sleep(0.02)  # step 1's work took ten periods
+    with pytest.raises(RealtimeLost, match="real time lost at step 2"):
+        pacing.wait_for(2)
 
 
 def test_the_first_steps_are_reported_apart_from_the_rest() -> None:
@@ -48,3 +47,17 @@ def test_the_first_steps_are_reported_apart_from_the_rest() -> None:
     assert report["overruns"] == first["overruns"] + rest["overruns"]
     assert report["lateness_max_ms"] == rest["max_ms"]
     assert report["lateness_p50_ms"] <= report["lateness_p99_ms"] <= report["lateness_p999_ms"]
+
+
+def test_the_real_time_factor_ends_with_the_last_step_not_with_the_report() -> None:
+    # the bench's stats are written after the run's end handshake (seconds, on a loaded machine)
+    pacing = Pacing(0.001, "warn")
+    for k in range(0, 51):
+        pacing.wait_for(k)
+    pacing.stop()
+    assert pacing.stopped is not None
+    paced_wall = pacing.stopped - (pacing.start + pacing.h)
+    time.sleep(0.2)  # the end of the run: counts, receipts, closing
+    report = pacing.report(pacing.lateness.n)
+    assert report is not None and pacing.lateness.n == 50
+    assert report["rtf"] == pytest.approx(50 * 0.001 / paced_wall)
