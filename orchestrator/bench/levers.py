@@ -110,7 +110,8 @@ def measure_levers(scenario: Path, steps: int, work: Path, rounds: int,
             pairs = interleaved({"with": run(kept, period), "without": run(alternative, period)}, rounds)
             results.append(lever_result(name, against, period, pairs))
             print(f"bench: lever {name}{'' if period is None else f' at {1e3 * period:g} ms'}: "
-                  f"{results[-1]['ratio']:.3f}", file=sys.stderr, flush=True)
+                  f"{results[-1]['ratio']:.3f}; CPU per step {results[-1]['with_cpu_us_per_step']} / "
+                  f"{results[-1]['without_cpu_us_per_step']} µs", file=sys.stderr, flush=True)
     return results
 
 

@@ -153,7 +153,7 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
         if in_router is not None:
             in_router.finish(30.0)
         if router_proc is not None and recorder == "router":
-            _await_line(out / "router.log", "recorded:", 30.0)
+            _await_line(out / "router.log", "recorded:", 120.0)
     finally:
         for proc in procs:
             if proc.poll() is None:
@@ -162,7 +162,11 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
             router.close()
         if router_proc is not None:
             router_proc.terminate()
-            router_proc.wait(timeout=30)
+            try:
+                router_proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:  # its recorder's trace is finished by now
+                router_proc.kill()
+                router_proc.wait()
         gc.unfreeze()  # a recorder in this process froze its heap (orchestrator/bus/collector.py)
         if scheduling.asked():  # the next run starts from the normal scheduler
             scheduling.restore_normal(scheduling.process_threads())
