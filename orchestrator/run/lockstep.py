@@ -28,7 +28,6 @@ from orchestrator.bus.truths import per_plant, truth_bundle
 from orchestrator.errors import EXIT_DIVERGED
 from orchestrator.run.pacing import Pacing, RealtimeLost, percentiles_us
 from orchestrator.run.plants import PlantFault, open_plants, plant_messages, step_plant
-from orchestrator.run.recorder import RecorderThread
 from orchestrator.run.stalls import PROBE_TIMEOUT_S, StallLog, launcher_note, silent_router
 from orchestrator.run.timing import DurationHistogram
 from orchestrator.scenario import Scenario
@@ -52,8 +51,11 @@ class Orchestrator:
         hosted = os.environ.get(HOST_ROUTER_ENV)
         self.router = open_router(endpoint) if hosted else None
         self.me = Participant("orchestrator", run_id, endpoint, session=self.router)
-        self.hosted_recorder = (RecorderThread(scenario, run_id, Path(hosted), self.router)
-                                if hosted and recorder and self.router is not None else None)
+        self.hosted_recorder = None
+        if hosted and recorder and self.router is not None:
+            from orchestrator.run.recorder import RecorderThread  # the bench's lever only
+
+            self.hosted_recorder = RecorderThread(scenario, run_id, Path(hosted), self.router)
         self.endpoint = endpoint
         self.followers = scenario.followers
         self.graph = scenario.graph
