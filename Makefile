@@ -14,7 +14,7 @@ EXTERNAL_FMUS := build/fmus/pythonfmu/PyPendulum.fmu build/fmus/pythonfmu3/PySta
         build/fmus/pythonfmu3/PyArmStop.fmu
 FMUS := $(OWN_FMUS) $(EXTERNAL_FMUS)
 
-.PHONY: run test lint fmus viewer reference paper soak bench starts clean
+.PHONY: run test lint fmus viewer reference paper soak bench bench-realtime starts clean
 
 $(RUN_STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -89,6 +89,10 @@ soak: $(FMUS)
 
 bench: $(FMUS)
 	$(BIN)/cosim bench --levers --write-docs
+
+# issue 30 alone: real-time probes at 2, 3, 5 ms with and without SCHED_FIFO, the minimal pattern, the hops
+bench-realtime: $(FMUS)
+	$(BIN)/python scripts/realtime_bench.py
 
 # 200 consecutive starts of a 30-step run in the peer mesh (--mesh): stalls, time to step 0
 starts: $(FMUS)

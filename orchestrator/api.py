@@ -335,7 +335,6 @@ def distributed(scenario: str | Path | None = "default", *, overrides: Overrides
     (--live on that port), ``port`` (loopback TCP instead of a private Unix socket) and
     ``passwords`` (--users: participant -> password; default fresh ones)."""
     from orchestrator.run.pacing import POLICIES
-    from orchestrator.run.scheduling import SCHED_ENV
 
     if threading.current_thread() is not threading.main_thread():
         raise InputError("api.distributed: call it from the main thread (a run takes SIGINT and "
@@ -351,28 +350,20 @@ def distributed(scenario: str | Path | None = "default", *, overrides: Overrides
         if run_id is not None and not re.fullmatch(r"[A-Za-z0-9_-]+", run_id):
             raise UsageError(f"{run_id!r} is not a run id: letters, digits, '_' and '-' only (it "
                              "becomes one chunk of the bus's key cosim/<run>/...)")
-    before = os.environ.get(SCHED_ENV)
-    if sched is not None:  # the children inherit it (orchestrator/run/scheduling.py)
-        os.environ[SCHED_ENV] = "" if sched == "off" else sched
-    try:
-        if out is not None:
-            return launch_run(scenario, override_texts(overrides), duration, seed, loss,
-                                metrics_window, Path(out), force, run_id, mesh, realtime,
-                                realtime_policy or "warn", live_port, port, passwords)
-        with tempfile.TemporaryDirectory(prefix="cosim-run-") as folder:
-            run = launch_run(scenario, override_texts(overrides), duration, seed, loss,
-                               metrics_window, Path(folder), True, run_id, mesh, realtime,
-                               realtime_policy or "warn", live_port, port, passwords)
-            if run.trace is not None and run.trace.exists():
-                run._tables = load_trace(run.trace)
-            run.trace = run.summary_path = None  # gone with the folder
-            return run
-    finally:
-        if sched is not None:
-            if before is None:
-                os.environ.pop(SCHED_ENV, None)
-            else:
-                os.environ[SCHED_ENV] = before
+    # handed to every child as --sched, and to the router's threads by the launcher
+    sched = None if sched in (None, "off") else sched
+    if out is not None:
+        return launch_run(scenario, override_texts(overrides), duration, seed, loss,
+                          metrics_window, Path(out), force, run_id, mesh, realtime,
+                          realtime_policy or "warn", live_port, port, passwords, sched=sched)
+    with tempfile.TemporaryDirectory(prefix="cosim-run-") as folder:
+        run = launch_run(scenario, override_texts(overrides), duration, seed, loss,
+                         metrics_window, Path(folder), True, run_id, mesh, realtime,
+                         realtime_policy or "warn", live_port, port, passwords, sched=sched)
+        if run.trace is not None and run.trace.exists():
+            run._tables = load_trace(run.trace)
+        run.trace = run.summary_path = None  # gone with the folder
+        return run
 
 
 def child_arguments(scenario: Scenario, run_id: str, endpoint: str, overrides: list[str],

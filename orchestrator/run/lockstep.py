@@ -11,9 +11,11 @@ answers nothing (orchestrator/run/stalls.py).
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from agents.divergence import Diverged, check_states
@@ -21,15 +23,19 @@ from orchestrator.bus.codec import clock_message, control_message, decode, encod
 from orchestrator.bus.handshake import Handshake
 from orchestrator.bus.mailbox import Received
 from orchestrator.bus.participant import END, Participant
+from orchestrator.bus.session import open_router
 from orchestrator.bus.truths import per_plant, truth_bundle
 from orchestrator.errors import EXIT_DIVERGED
 from orchestrator.run.pacing import Pacing, RealtimeLost, percentiles_us
 from orchestrator.run.plants import PlantFault, open_plants, plant_messages, step_plant
-from orchestrator.run.stalls import PROBE_TIMEOUT_S, launcher_note, silent_router
+from orchestrator.run.stalls import PROBE_TIMEOUT_S, StallLog, launcher_note, silent_router
 from orchestrator.run.timing import DurationHistogram
 from orchestrator.scenario import Scenario
 
 STARTUP_TIMEOUT_S = 60.0
+# the bench's lever only (docs/BENCHMARKS.md, "Levers"): DIR = this process hosts the run's router
+# on its endpoint, and the recorder on the router's session, recording into DIR
+HOST_ROUTER_ENV = "COSIM_BENCH_HOST_ROUTER"
 LIVELINESS_GRACE_S = 0.3  # a token gone this long means its process is gone
 
 
@@ -42,7 +48,14 @@ class Orchestrator:
                  recorder: bool = True, plants: Callable[[Scenario], dict[int, Any]] = open_plants,
                  realtime_policy: str = "warn") -> None:
         self.scenario = scenario
-        self.me = Participant("orchestrator", run_id, endpoint)
+        hosted = os.environ.get(HOST_ROUTER_ENV)
+        self.router = open_router(endpoint) if hosted else None
+        self.me = Participant("orchestrator", run_id, endpoint, session=self.router)
+        self.hosted_recorder = None
+        if hosted and recorder and self.router is not None:
+            from orchestrator.run.recorder import RecorderThread  # the bench's lever only
+
+            self.hosted_recorder = RecorderThread(scenario, run_id, Path(hosted), self.router)
         self.endpoint = endpoint
         self.followers = scenario.followers
         self.graph = scenario.graph
@@ -52,6 +65,8 @@ class Orchestrator:
         self.recorder = recorder  # False only for benchmarks of the lockstep without recording
         self.open_plants = plants  # the FMUs; stand-ins only to measure the bus's ceiling (cosim bench)
         self.step_times = DurationHistogram()  # wall seconds of each whole step
+        self.stalls = StallLog()  # the steps that took far longer than the rest: where, and whose
+        self.last_control_from: int | None = None  # the agent whose control of the step came last
         # monotonic clock (system-wide) at step 0 and after the last step: `cosim bench`'s CPU budget
         self.stepping: tuple[float, float] | None = None
         self.control_key = {self.me.topics.agent_control(i): i for i in self.followers}
@@ -253,6 +268,7 @@ class Orchestrator:
             step = message["step"]
             if step == k:
                 torques.setdefault(i, message["u"])
+                self.last_control_from = i
             elif step > k:
                 self.me.reject(received.key, f"control for step {step} while at step {k}")
             else:
@@ -302,12 +318,18 @@ class Orchestrator:
                         forces[i] = truth["f"]
                 if forces:
                     me.outbox.put(topics.plant_truths, truth_bundle(k, t, forces))
+                published = time.perf_counter()
                 torques = self.gather_controls(k)
+                gathered = time.perf_counter()
                 for i, plant in plants.items():
                     outputs[i] = step_plant(i, plant, torques[i], k, h)
                     self.last_torque[i] = torques[i]
                 leader.advance()
-                self.step_times.add(time.perf_counter() - step_started)
+                stepped = time.perf_counter()
+                self.step_times.add(stepped - step_started)
+                if k > 0:  # step 0, the warm-up, is `warmup_step_ms` (orchestrator/run/pacing.py)
+                    self.stalls.note(k, (published - step_started, gathered - published,
+                                         stepped - gathered), self.last_control_from)
             k = self.scenario.steps
             code = 0
             self.stepping = (stepping_from, time.monotonic())
@@ -328,6 +350,8 @@ class Orchestrator:
             code = 1
         finally:
             wall = time.perf_counter() - started
+            if self.pacing is not None:
+                self.pacing.stop()
             for plant in plants.values():
                 plant.close()
             verdict = {"outcome": str(diverged), "diverged": diverged.record()} if diverged else {}
@@ -340,10 +364,15 @@ class Orchestrator:
                      step_time_us=percentiles_us(self.step_times), **verdict)
             me.publish_counts()
             me.close()
+            if self.hosted_recorder is not None:
+                self.hosted_recorder.finish(30.0)
+            if self.router is not None:
+                self.router.close()
         return code
 
-    def realtime_report(self) -> dict[str, float | int | bool | None] | None:
-        return self.pacing.report(self.pacing.lateness.n) if self.pacing else None
+    def realtime_report(self) -> dict[str, Any] | None:
+        report = self.pacing.report(self.pacing.lateness.n) if self.pacing else None
+        return None if report is None else {**report, "stalls": self.stalls.report()}
 
     def _realtime_lost(self, k: int, late: float) -> None:
         """Say when real time is first lost (the launcher prints it on the console)."""

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.bench.measure import BenchRunFailed, lockstep, ring_with_chords
+from orchestrator.bench.runs import BenchRunFailed, lockstep, ring_with_chords
 from orchestrator.bus.faults import ENV
 
 STEPS = 60
@@ -47,7 +47,7 @@ def test_the_real_time_probe_runs_slow_periods_with_the_gains_chosen_for_them(
         ring5: Path, tmp_path: Path) -> None:
     """At 10 ms the scenario's own gains are refused by the sampling check; the probe's are
     those of control.gains = "sampled", which pass it, and the paced run completes."""
-    from orchestrator.bench.measure import gains_for_period
+    from orchestrator.bench.runs import gains_for_period
     from orchestrator.scenario import load
     from orchestrator.scenario.sampling import sampling_report
 
@@ -90,3 +90,48 @@ def test_a_failed_run_names_how_its_process_ended_and_keeps_the_logs(
         assert (kept / "orchestrator.log").exists()
     finally:
         shutil.rmtree(kept)
+def test_the_router_in_a_process_of_its_own_records_and_is_measured(ring5: Path, tmp_path: Path) -> None:
+    """The lever of the router's runtimes: `cosim router --record` as a child with ZENOH_RUNTIME."""
+    from orchestrator.bus.session import CLIENT_RUNTIME
+
+    result = lockstep(ring5, STEPS, tmp_path, router_env={"ZENOH_RUNTIME": CLIENT_RUNTIME})
+    assert result["steps"] == STEPS
+    assert "router" in result["cpu_us_per_step"] and "launcher" not in result["cpu_us_per_step"]
+    traces = list(tmp_path.glob("*/trace.mcap"))
+    assert len(traces) == 1 and traces[0].stat().st_size > 0
+
+
+def test_a_run_with_lowlatency_on_every_session_completes(ring5: Path, tmp_path: Path,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    from orchestrator.bus.session import LOWLATENCY_ENV
+
+    monkeypatch.setenv(LOWLATENCY_ENV, "1")  # the router in this process and every child alike
+    assert lockstep(ring5, STEPS, tmp_path)["steps"] == STEPS
+
+
+@pytest.mark.parametrize("options", [{}, {"attachment": True, "recorder": "count"},
+                                     {"codec": False, "recorder": None}],
+                         ids=["minimal", "attachment", "no-codec-no-recorder"])
+def test_the_minimal_pattern_steps_and_its_recorder_takes_every_message(
+        ring5: Path, tmp_path: Path, options: dict) -> None:
+    from orchestrator.bench.minimal import minimal_lockstep
+
+    result = minimal_lockstep(ring5, STEPS, tmp_path, **options)
+    assert result["steps"] == STEPS and result["steps_per_s"] > 0
+    # clock, 5 plant states, the truth bundle, the leader's state, each agent's state and control
+    assert result["recorded"] == (None if options.get("recorder", "decode") is None else 18 * STEPS)
+    assert set(result["cpu_us_per_step"]) == {"launcher", "orchestrator", "leader", "total",
+                                              *(f"agent-{i}" for i in range(1, 6))}
+
+
+@pytest.mark.parametrize("recorder", ["router", "process"])
+def test_the_router_in_the_orchestrators_process_records_the_run(ring5: Path, tmp_path: Path,
+                                                                  recorder: str) -> None:
+    """The lever of the hop: the orchestrator hosts the router, the recorder on its session or a
+    client; the recording is complete either way."""
+    import json
+
+    result = lockstep(ring5, STEPS, tmp_path, recorder, router_in_orchestrator=True)
+    assert result["steps"] == STEPS and "launcher" not in result["cpu_us_per_step"]
+    checks = [json.loads(p.read_text()) for p in tmp_path.glob("*/recording.json")]
+    assert len(checks) == 1 and checks[0]["complete"] is True, checks
