@@ -283,18 +283,20 @@ class ViewerChannels:
             out.append((LOG, log_message(ns, "warning", str(ref.process),
                                          f"rejected: {rejected} messages it could not use"), ns))
         elif self.every and isinstance(step, int):
-            if ref.kind == "clock" and step > self.clock:
+            ticked = ref.kind == "clock" and step > self.clock
+            if ticked:
                 self.clock = step
-            self._note(ref.kind, ref.node, step, message, ns)
-            out += self._make_ready()
+            if self._note(ref.kind, ref.node, step, message, ns) or (ticked and self.frames):
+                out += self._make_ready()
         return out
 
-    def _note(self, kind: str, node: int | None, step: int, message: dict[str, Any], ns: int) -> None:
+    def _note(self, kind: str, node: int | None, step: int, message: dict[str, Any], ns: int) -> bool:
         """Keep what step ``step``'s frame needs of one message (a frame step's, not too late,
-        and not further ahead of the clock than a frame waits: a bogus step holds no memory)."""
+        and not further ahead of the clock than a frame waits: a bogus step holds no memory);
+        whether it was kept. On the recorder's path: most messages are of no frame step."""
         if (step % self.every or step <= self.made or step >= self.steps
                 or step > self.clock + self.window):
-            return
+            return False
         inputs = self.frames.get(step)
         if inputs is None:
             inputs = self.frames[step] = StepInputs(ns)
@@ -302,6 +304,7 @@ class ViewerChannels:
             inputs.q[LEADER if node is None else node] = float(message["q"])
         elif kind == "agent_control" and node is not None:
             inputs.fates[node] = link_fates(message.get("links"))
+        return True
 
     def _make_ready(self) -> list[tuple[str, dict, int]]:
         """The frames whose inputs are all in, or that waited long enough, oldest first."""
