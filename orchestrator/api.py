@@ -257,7 +257,7 @@ def reference(scenario: str | Path | Scenario | None = "default", *, overrides: 
     trace.mcap and summary.json go there (refused if it holds a trace, unless ``force``);
     without, nothing is written and the tables are kept in memory."""
     from agents.divergence import outcome_of
-    from orchestrator.run.reference import end_record, run_reference
+    from orchestrator.run.reference import run_reference, trace_records
     from orchestrator.trace.metadata import gains_report
     from orchestrator.trace.metrics import SyncMetrics, trace_metrics
 
@@ -277,12 +277,7 @@ def reference(scenario: str | Path | Scenario | None = "default", *, overrides: 
             kinds.add(topic, message)
 
         result = run_reference(resolved, None, run_id_of(resolved.name), tap=tap)
-        sim = resolved.simulation  # what the trace's own records would say (as a sweep's point)
-        held = {"run": {"step": resolved.h, "steps": resolved.steps},
-                "scenario": {"simulation": {"divergence_bound": sim.divergence_bound,
-                                            "divergence_velocity_bound": sim.divergence_velocity_bound}},
-                "end": end_record(result["error_step"] if result["error"] else resolved.steps,
-                                  result["error"], result["diverged"])}
+        held = trace_records(resolved, result)  # what its trace would say: the metrics are the trace's
         summary = _reference_summary(resolved, metrics.result(held), result, gains_report, outcome_of)
         return Run(summary, _reference_code(result), None, result["error"], _tables=Tables(kinds))
     from orchestrator.cli.common import claim_out

@@ -124,6 +124,17 @@ def end_record(steps: int, error: str | None, diverged: dict | None) -> dict:
             **({"diverged": diverged} if diverged else {})}
 
 
+def trace_records(scenario: Scenario, result: dict[str, Any]) -> dict[str, Any]:
+    """What the metadata records of this run's trace would say that the metrics read
+    (`SyncMetrics.result`), for a run that wrote no trace: so that its metrics are the trace's."""
+    sim = scenario.simulation
+    return {"run": {"step": scenario.h, "steps": scenario.steps},
+            "scenario": {"simulation": {"divergence_bound": sim.divergence_bound,
+                                        "divergence_velocity_bound": sim.divergence_velocity_bound}},
+            "end": end_record(result["error_step"] if result["error"] else scenario.steps,
+                              result["error"], result["diverged"])}
+
+
 def open_network(scenario: Scenario, out_dir: Path | None, run_id: str, tap: Tap | None = None) -> Network:
     nodes = {i: scenario.follower_node(i) for i in scenario.followers}
     writer = None

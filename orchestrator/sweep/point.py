@@ -67,7 +67,7 @@ def _load(job: PointJob) -> Any:
 
 def _run_reference(job: PointJob) -> tuple[dict | None, str, dict[str, float]]:
     from agents.divergence import outcome_of
-    from orchestrator.run.reference import end_record, run_reference
+    from orchestrator.run.reference import run_reference, trace_records
     from orchestrator.trace.metrics import SyncMetrics
 
     scenario = _load(job)
@@ -86,13 +86,7 @@ def _run_reference(job: PointJob) -> tuple[dict | None, str, dict[str, float]]:
     result = run_reference(scenario, out, "sweep", tap=tap)
     outcome = outcome_of(result["error"])
     # what the trace's own records would say, so the metrics are the trace's (`cosim inspect`)
-    sim = scenario.simulation
-    held = {"run": {"step": scenario.h, "steps": scenario.steps},
-            "scenario": {"simulation": {"divergence_bound": sim.divergence_bound,
-                                        "divergence_velocity_bound": sim.divergence_velocity_bound}},
-            "end": end_record(result["error_step"] if result["error"] else scenario.steps,
-                              result["error"], result["diverged"])}
-    return (metrics.result(held), outcome,
+    return (metrics.result(trace_records(scenario, result)), outcome,
             {"run_s": result["wall_time_s"] - tapped[0], "metrics_s": tapped[0]})
 
 
