@@ -102,7 +102,11 @@ def check_states(step: int, t: float, states: Mapping[int, PlantState], leader: 
         raise Diverged(step, t, what)
 
 
-def nonfinite_control(node: int, u: float, protocol: str = "das-lewis") -> str:
-    """What a control u_i that is NaN or inf is called in the verdict."""
+def nonfinite_control(node: int, u: float, protocol: str = "das-lewis", sampled: bool = True) -> str:
+    """What a control u_i that is NaN or inf is called in the verdict. ``sampled``: a protocol
+    whose sampled loop is checked, for which gains too high for h are the likely cause; a
+    plug-in's NaN is its own (nothing checked its loop)."""
+    if not sampled:
+        return f"agent {node}'s control u = {u} is not finite (protocol {protocol}, which returned it)"
     return (f"agent {node}'s control u = {u} is not finite (protocol {protocol}; likely cause: gains "
             "too high for the control period: the sampled loop is unstable)")

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple, Protocol
 
+from agents import usercode
 from agents.protocol import State
 
 Signals = Mapping[str, Any]  # "u" and the named signals, numbers or lists of numbers
@@ -127,11 +128,14 @@ def controller_class(spec: str, folder: Path | None) -> Factory:
         raise ControllerSpecError(f"{spec!r}: expected 'package.module:Class'")
     if folder is not None and str(folder) not in sys.path:
         sys.path.append(str(folder))  # after the environment's: a scenario folder shadows nothing
+    usercode.enter(usercode.AGENT, 0, usercode.IMPORT, usercode.BEFORE_START)  # timed: it may hang
     try:
         module = importlib.import_module(module_name)
-    except Exception as exc:  # noqa: BLE001 - a user's module may raise anything on import
+    except (Exception, SystemExit) as exc:  # noqa: BLE001 - a user's module may raise anything on import
         raise ControllerSpecError(f"{spec!r}: module {module_name} does not import: "
                                   f"{type(exc).__name__}: {exc}".splitlines()[0]) from None
+    finally:
+        usercode.leave()
     cls = getattr(module, class_name, None)
     if cls is None:
         raise ControllerSpecError(f"{spec!r}: module {module_name} has no {class_name}")

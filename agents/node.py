@@ -15,6 +15,7 @@ import numbers
 from collections.abc import Callable, Mapping
 from typing import Any
 
+from agents import usercode
 from agents.divergence import Diverged, nonfinite_control
 from agents.interface import RESERVED_SIGNALS, Controller, Held, Observation
 from agents.links import LEADER, HeldInput
@@ -22,6 +23,11 @@ from agents.protocol import State
 
 # (source node, send step) -> the state sent then, or None if it will never come (source lost)
 Fetch = Callable[[int, int], State | None]
+
+
+# the protocols whose sampled loop `cosim validate` checks (orchestrator/scenario/sampling.py):
+# only for them is a NaN torque likely the gains' fault
+SAMPLING_CHECKED = frozenset({"das-lewis", "das-lewis-age"})
 
 
 class NumericalFault(Diverged):
@@ -54,6 +60,7 @@ class FollowerNode:
         self.inputs = inputs  # source -> receiver-side link, the leader under key 0
         self.held: dict[int, State] = {}
         self.held_step: dict[int, int] = {}  # source -> send step of the value held
+        self._call = usercode.word(usercode.AGENT, node, usercode.STEP, 0)  # + k << 17: the step's
 
     def step(self, k: int, t: float, own: State, fetch: Fetch) -> dict[str, Any]:
         """The control message of step k."""
@@ -68,18 +75,31 @@ class FollowerNode:
             age = None if held_step is None else k - held_step
             decisions.append({"from": source, "fate": fate, "age": age})
         observation = self._observation(k, t, own)
+        calls = usercode.WORDS
+        calls[0] = self._call + (k << 17)  # in step(): a supervisor times it (agents/usercode.py)
         try:
             control = self.controller.step(observation)
-        except Exception as exc:  # noqa: BLE001 - a user's controller may raise anything
+        except (Exception, SystemExit) as exc:  # noqa: BLE001 - a user's controller may raise anything
+            # the cause is kept: whoever prints the line logs its traceback (the user's file and line)
             raise ControllerFault(f"agent {self.node}: protocol {self.protocol} failed at step {k} "
-                                 f"(t = {t:g} s): {type(exc).__name__}: {exc}".splitlines()[0]) from None
+                                  f"(t = {t:g} s): {exception_line(exc)}") from exc
+        finally:
+            calls[0] = 0
         return {"step": k, "t": t, **self._checked(control, k, t), "links": decisions}
 
     def close(self) -> None:
         """Release what the controller holds (an FMU's instance), if it has a close()."""
         close = getattr(self.controller, "close", None)
-        if callable(close):
+        if not callable(close):
+            return
+        usercode.enter(usercode.AGENT, self.node, usercode.CLOSE, usercode.AFTER_RUN)
+        try:
             close()
+        except (Exception, SystemExit) as exc:  # noqa: BLE001 - a user's close() may raise anything
+            raise ControllerFault(f"agent {self.node}: protocol {self.protocol} failed in close(): "
+                                  f"{exception_line(exc)}") from exc
+        finally:
+            usercode.leave()
 
     def _observation(self, k: int, t: float, own: State) -> Observation:
         """What the node holds at step k, each value with its age."""
@@ -109,17 +129,19 @@ class FollowerNode:
                                      "by a string other than step, t, links")
             plain = _plain_signal(value)
             if plain is None and _not_finite(value):  # a NaN or an inf: the run diverged
-                what = (nonfinite_control(self.node, value, self.protocol) if name == "u" else
+                what = (nonfinite_control(self.node, value, self.protocol,
+                                          sampled=self.protocol in SAMPLING_CHECKED) if name == "u" else
                         f"agent {self.node}'s signal {name} = {value!r} is not finite "
                         f"(protocol {self.protocol})")
                 raise NumericalFault(k, t, what)
-            if plain is None:
-                raise ControllerFault(f"{where}: {'control' if name == 'u' else 'signal'} {name} is "
-                                      f"{value!r} {when}: not a number or a list of numbers")
-            if name == "u" and type(plain) is not float:
-                plain = None if isinstance(plain, list) else float(plain)
-                if plain is None:
-                    raise ControllerFault(f"{where}: control u is a list {when}; u is one torque")
+            if name == "u":
+                if plain is None or isinstance(plain, list):  # one message, whatever the container
+                    raise ControllerFault(f"{where}: control u is {_shown(value)} {when}: u is one "
+                                          "torque, a finite number (a float or an int)")
+                plain = float(plain)
+            elif plain is None:
+                raise ControllerFault(f"{where}: signal {name} is {_shown(value)} {when}: not a "
+                                      "finite number (within a float's range) or a list of them")
             out[name] = plain
         return out
 
@@ -144,7 +166,7 @@ def _plain_and_finite(control: Mapping[str, Any]) -> bool:
             try:
                 if not isfinite(sum(value, 0.0)) or (value and set(map(type, value)) != _FLOATS):
                     return False
-            except TypeError:
+            except (TypeError, OverflowError):  # OverflowError: an int beyond a float's range
                 return False
         else:
             return False
@@ -167,14 +189,46 @@ def _not_finite(value: Any) -> bool:
     """A number, or a list or tuple holding one, that is NaN or inf."""
     if isinstance(value, list | tuple):
         return any(_not_finite(v) for v in value)
-    return isinstance(value, numbers.Real) and not isinstance(value, bool) and not math.isfinite(value)
+    if not isinstance(value, numbers.Real) or isinstance(value, bool):
+        return False
+    try:
+        return not math.isfinite(value)
+    except OverflowError:  # an int beyond a float's range is finite, just not a float
+        return False
+
+
+INT_LIMIT = 2 ** 63  # a signal's int must fit the trace's 64-bit integers (and a float's range)
 
 
 def _plain_number(value: Any) -> float | int | None:
-    """A finite int or float (numpy's scalars included) as a plain one; bools are not numbers."""
-    if type(value) is float or type(value) is int:
+    """A finite int or float (numpy's scalars included) as a plain one; bools are not numbers,
+    nor ints beyond 64 bits (a float holds no 10**400, and the trace no int beyond 2**63)."""
+    if type(value) is float:
         return value if math.isfinite(value) else None
+    if type(value) is int:
+        return value if -INT_LIMIT <= value < INT_LIMIT else None
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         return None
-    plain = int(value) if isinstance(value, numbers.Integral) else float(value)
+    try:
+        plain = int(value) if isinstance(value, numbers.Integral) else float(value)
+    except (OverflowError, ValueError, TypeError):
+        return None
+    if type(plain) is int:
+        return plain if -INT_LIMIT <= plain < INT_LIMIT else None
     return plain if math.isfinite(plain) else None
+
+
+def exception_line(exc: BaseException) -> str:
+    """'KeyError: 'k'': the exception's type and the first line of its message."""
+    text = str(exc).strip()
+    return f"{type(exc).__name__}: {text.splitlines()[0]}" if text else type(exc).__name__
+
+
+def _shown(value: Any) -> str:
+    """A value as a line shows it: its type, and its repr cut to 60 characters."""
+    text = repr(value)
+    if len(text) > 60:
+        text = text[:57] + "..."
+    kind = type(value)
+    module = "" if kind.__module__ == "builtins" else f"{kind.__module__}."
+    return f"{text} (type {module}{kind.__name__})"

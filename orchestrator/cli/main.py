@@ -10,32 +10,30 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from agents.graph import GraphError
+from agents.node import ControllerFault
 from orchestrator.cli import fmu, processes, sweep, traces
 from orchestrator.cli.common import (
-    claim_out,
     load_scenario,
     loss_argument,
     make_folder,
     out_arguments,
-    run_id_of,
     scenario_arguments,
 )
-from orchestrator.cli.report import print_error, print_summary
+from orchestrator.cli.reference import cmd_reference, cmd_validate_controllers
+from orchestrator.cli.report import print_error
 from orchestrator.errors import (
     EXIT_BAD_INPUT,
     EXIT_BROKEN_PIPE,
     EXIT_DAMAGED,
-    EXIT_DIVERGED,
     EXIT_FAILED,
     EXIT_WRITE_FAILED,
-    TRACE_FILE,
     DamagedSelection,
     UsageError,
     interrupted_exit_code,
     is_disk_full,
     write_failure,
 )
-from orchestrator.run.summary import write_summary
+from orchestrator.run.supervision import UserCodeFailed, run_supervised
 from plant_fmu.errors import FMUError
 
 
@@ -53,34 +51,16 @@ def cmd_build_fmu(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_reference(args: argparse.Namespace) -> int:
-    from agents.divergence import outcome_of
-    from orchestrator.run.reference import run_reference
-    from orchestrator.trace.metadata import gains_report
-    from orchestrator.trace.metrics import trace_metrics
-
-    scenario = load_scenario(args, loss=args.loss, check_period=True)
-    with claim_out(args.out, scenario.name, args.force) as out:
-        try:
-            result = run_reference(scenario, out, run_id_of(scenario.name))
-        except OSError as exc:  # a write to the open trace carries no name: give it
-            raise OSError(exc.errno, exc.strerror, exc.filename or str(out / TRACE_FILE)) from None
-        metrics, _ = trace_metrics(out / TRACE_FILE, window_s=scenario.simulation.metrics_window)
-        summary = {"mode": "reference", "scenario": scenario.name, **metrics,
-                   "wall_time_s": result["wall_time_s"], "gains": gains_report(scenario),
-                   "error": result["error"], "outcome": outcome_of(result["error"]),
-                   "diverged": result["diverged"]}
-        summary_path = write_summary(out, summary)
-    print_summary(summary)
-    print(f"trace: {out / TRACE_FILE}\nsummary: {summary_path}")
-    if result["error"]:
-        print_error("reference", result["error"])
-        return EXIT_DIVERGED if result["diverged"] else EXIT_FAILED
-    return 0
-
-
 def cmd_validate(args: argparse.Namespace) -> int:
+    # under the user-code deadline: the import, the FMUs' checks, the sampling check's steps and
+    # every controller's __init__ run in a supervised child (orchestrator/run/supervision.py)
+    return run_supervised(lambda: _validate(args))
+
+
+def _validate(args: argparse.Namespace) -> int:
     scenario = load_scenario(args, loss=args.loss, check_period=not args.print_resolved)
+    if not args.print_resolved:
+        cmd_validate_controllers(scenario)
     if args.print_resolved:
         import tomli_w
 
@@ -208,6 +188,9 @@ def _run(argv: list[str] | None) -> int:
     except DamagedSelection as exc:
         print_error(args.command, str(exc))
         return EXIT_DAMAGED
+    except (UserCodeFailed, ControllerFault) as exc:  # a plug-in or FMU hung, crashed or raised
+        print_error(args.command, str(exc))
+        return EXIT_FAILED
     except KeyboardInterrupt as interrupt:  # Ctrl-C, or SIGTERM (errors.Terminated)
         return interrupted_exit_code(interrupt)
     except OSError as exc:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from agents import usercode
 from agents.divergence import Diverged
 from orchestrator.bus.truths import truth_message
 from orchestrator.scenario import Scenario
@@ -26,15 +27,32 @@ def open_plants(scenario: Scenario) -> dict[int, PlantFMU]:
     try:
         for i in scenario.followers:
             config = scenario.plant(i)
+            usercode.enter(usercode.PLANT, i, usercode.INSTANTIATE, usercode.BEFORE_START)
             plants[i] = PlantFMU(
                 config.fmu, config.mapping, config.parameters, config.structural_parameters,
                 solver=config.solver, instance_name=f"plant{i}",
             )
+            usercode.leave()
     except BaseException:
-        for plant in plants.values():
-            plant.close()
+        usercode.leave()
+        close_plants(plants)
         raise
     return plants
+
+
+def close_plants(plants: dict[int, PlantFMU]) -> None:
+    """Terminate and free every plant, each call of the FMU timed (agents/usercode.py)."""
+    for i, plant in plants.items():
+        usercode.enter(usercode.PLANT, i, usercode.RELEASE, usercode.AFTER_RUN)
+        try:
+            plant.close()
+        finally:
+            usercode.leave()
+
+
+def plant_names(scenario: Scenario) -> dict[str, str]:
+    """Each follower's FMU file name, for the lines that name a plant (agents/usercode.py)."""
+    return {str(i): scenario.plant(i).fmu.name for i in scenario.followers}
 
 
 def plant_messages(k: int, t: float, out: PlantOutputs) -> tuple[dict, dict | None]:
@@ -50,6 +68,8 @@ def step_plant(i: int, plant: PlantFMU, torque: float, k: int, h: float) -> Plan
     diverged at step k + 1, as `agents.divergence.check_states` would say of it there (in
     `cosim reference` and the lockstep alike); any other failure of the FMU is a PlantFault.
     """
+    calls = usercode.WORDS
+    calls[0] = usercode.word(usercode.PLANT, i, usercode.DO_STEP, k)  # timed (agents/usercode.py)
     try:
         return plant.do_step(torque, h)
     except NonFiniteOutput as exc:
@@ -57,3 +77,5 @@ def step_plant(i: int, plant: PlantFMU, torque: float, k: int, h: float) -> Plan
                                            f"u = {torque:g} ({exc})") from None
     except FMUError as exc:
         raise PlantFault(i, torque, exc) from None
+    finally:
+        calls[0] = 0

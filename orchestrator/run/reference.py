@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from agents import usercode
 from agents.divergence import Diverged, check_states
 from agents.links import LEADER
 from agents.node import ControllerFault, FollowerNode
@@ -23,8 +24,16 @@ from agents.protocol import State
 from leader.generator import CommandGenerator
 from orchestrator.bus.codec import encode
 from orchestrator.bus.topics import Topics
-from orchestrator.errors import TRACE_FILE
-from orchestrator.run.plants import PlantFault, open_plants, plant_messages, step_plant
+from orchestrator.errors import TRACE_FILE, Terminated
+from orchestrator.run.plants import (
+    PlantFault,
+    close_plants,
+    open_plants,
+    plant_messages,
+    plant_names,
+    step_plant,
+)
+from orchestrator.run.supervision import on_hang
 from orchestrator.scenario import Scenario
 from orchestrator.trace.metadata import write_run_metadata
 from orchestrator.trace.writer import TraceWriter
@@ -79,42 +88,95 @@ def link_horizon(nodes: dict[int, FollowerNode]) -> int:
                     for node in nodes.values() for held in node.inputs.values()), default=0)
 
 
-def run_reference(scenario: Scenario, out_dir: Path | None, run_id: str, tap: Tap | None = None) -> dict:
+def run_reference(scenario: Scenario, out_dir: Path | None, run_id: str, tap: Tap | None = None,
+                  log: Callable[[BaseException], None] | None = None) -> dict:
     """Run the scenario in-process; write out_dir/trace.mcap (none if out_dir is None) and
     hand every message to ``tap``; return the wall time, the error if any, the step it
     happened at (None without an error), and the verdict if the run diverged
     (`agents.divergence`: a state beyond the bounds, a NaN or inf). A plant that fails
-    otherwise is an error that ends the run too."""
+    otherwise, or a controller, is an error that ends the run too; ``log`` is given the
+    exception of a failure of user code (its traceback, the user's file and line).
+
+    Whatever ends the run, the trace is finished with an `end` record that says how: an
+    interrupt (SIGTERM, Ctrl-C) is recorded as such and returned (``interrupt``), an error of
+    ours recorded and raised."""
     network = open_network(scenario, out_dir, run_id, tap)
     started = time.perf_counter()
     error: str | None = None
     diverged: Diverged | None = None
+    uncaught: BaseException | None = None
     k = 0
-    try:
-        for k in range(scenario.steps):
-            step(network, k)
-        k = scenario.steps
-    except Diverged as exc:  # NumericalFault (a control) included
-        diverged, error, k = exc, str(exc), exc.step
-    except PlantFault as exc:
-        error = f"{exc} at step {k} (t = {k * scenario.h:g} s)"
-    except ControllerFault as exc:  # its message names the agent, the protocol and the step
-        error = str(exc)
-    finally:
-        for plant in network.plants.values():
-            plant.close()
-        for node in network.nodes.values():
-            node.close()
-        wall = time.perf_counter() - started
-        if error:
-            network.write(network.topics.events("reference"),
-                          {"t": k * scenario.h, "step": k, "level": "error", "source": "reference",
-                           "kind": "diverged" if diverged else "numerical", "message": error}, k)
-        if network.writer is not None:
-            network.writer.metadata("end", end_record(k, error, diverged and diverged.record()))
-            network.writer.finish()
+
+    def finish_on_hang(line: str, call: usercode.Call) -> None:  # the watchdog's: main thread hung
+        _finish(network, call.step if call.step >= 0 else k, line, "hung")
+        usercode.set_info(trace_finished=True)
+
+    with on_hang(finish_on_hang):
+        try:
+            for k in range(scenario.steps):
+                step(network, k)
+            k = scenario.steps
+        except Diverged as exc:  # NumericalFault (a control) included
+            diverged, error, k = exc, str(exc), exc.step
+        except PlantFault as exc:
+            error = f"{exc} at step {k} (t = {k * scenario.h:g} s)"
+        except ControllerFault as exc:  # its message names the agent, the protocol and the step
+            error = str(exc)
+            if log is not None:
+                log(exc)
+        except BaseException as exc:  # an interrupt, or a fault of ours: recorded as it is
+            uncaught = exc
+            error = f"{interruption(exc)} at step {k} (t = {k * scenario.h:g} s)"
+            if not isinstance(exc, KeyboardInterrupt):
+                raise  # ours: its traceback is the report, once the trace is finished
+        finally:
+            wall = time.perf_counter() - started
+            closing = _close_all(network)
+            if closing is not None:
+                if log is not None:
+                    log(closing)
+                error = error or str(closing)
+            kind = "diverged" if diverged else "interrupted" if uncaught else "numerical"
+            _finish(network, k, error, kind, diverged)
     return {"wall_time_s": wall, "error": error, "error_step": k if error else None,
-            "diverged": diverged.record() if diverged else None}
+            "diverged": diverged.record() if diverged else None,
+            "interrupt": uncaught}  # the caller raises it once it has said what was recorded
+
+
+def _finish(network: Network, k: int, error: str | None, kind: str,
+            diverged: Diverged | None = None) -> None:
+    """The error event if any, the `end` record and the trace's summary; once."""
+    if network.writer is not None and network.writer.finished:
+        return
+    h = network.scenario.h
+    if error:
+        network.write(network.topics.events("reference"),
+                      {"t": k * h, "step": k, "level": "error", "source": "reference",
+                       "kind": kind, "message": error}, k)
+    if network.writer is not None:
+        network.writer.metadata("end", end_record(k, error, diverged and diverged.record()))
+        network.writer.finish()
+
+
+def interruption(exc: BaseException) -> str:
+    """How an exception that is no fault of the run's user code ended it, in a few words."""
+    if isinstance(exc, Terminated):
+        return "interrupted (SIGTERM)"
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted (Ctrl-C)"
+    return f"failed: {type(exc).__name__}: {str(exc).strip().splitlines()[0] if str(exc).strip() else ''}"
+
+
+def _close_all(network: Network) -> ControllerFault | None:
+    """Close every plant and controller, whichever fails; the first controller's failure."""
+    close_plants(network.plants)
+    failed = None
+    for node in network.nodes.values():
+        try:
+            node.close()
+        except ControllerFault as exc:
+            failed = failed or exc
+    return failed
 
 
 def end_record(steps: int, error: str | None, diverged: dict | None) -> dict:
@@ -125,15 +187,38 @@ def end_record(steps: int, error: str | None, diverged: dict | None) -> dict:
 
 
 def open_network(scenario: Scenario, out_dir: Path | None, run_id: str, tap: Tap | None = None) -> Network:
-    nodes = {i: scenario.follower_node(i) for i in scenario.followers}
+    usercode.set_deadline(scenario.simulation.step_deadline)
+    usercode.set_info(protocol=scenario.control.protocol, plants=plant_names(scenario), h=scenario.h)
+    nodes = build_nodes(scenario)
     writer = None
     if out_dir is not None:
         writer = TraceWriter(out_dir / TRACE_FILE, scenario=scenario, run_id=run_id)
         write_run_metadata(writer, scenario, run_id, mode="reference")
-    plants = open_plants(scenario)
+    try:
+        plants = open_plants(scenario)
+    except BaseException:
+        if writer is not None:
+            writer.finish()
+        raise
     return Network(scenario, Topics(run_id), writer, nodes, scenario.leader_generator(), plants,
                    History(link_horizon(nodes)), {i: plant.outputs() for i, plant in plants.items()},
                    round(scenario.h * 1e9), tap)
+
+
+def build_nodes(scenario: Scenario) -> dict[int, FollowerNode]:
+    """Every follower's node, its controller built; those built are closed if one fails."""
+    nodes: dict[int, FollowerNode] = {}
+    try:
+        for i in scenario.followers:
+            nodes[i] = scenario.follower_node(i)
+    except BaseException:
+        for node in nodes.values():
+            try:
+                node.close()
+            except ControllerFault:
+                pass  # the first failure is the one to say
+        raise
+    return nodes
 
 
 def step(net: Network, k: int) -> None:

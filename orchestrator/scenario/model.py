@@ -15,11 +15,12 @@ from typing import Any
 
 import numpy as np
 
+from agents import usercode
 from agents.divergence import DivergenceBounds
 from agents.graph import Graph, lyapunov_p, theorem_gains
 from agents.interface import ControllerSetup, Factory
 from agents.links import LEADER, HeldInput, LinkModel, LinkSpec
-from agents.node import FollowerNode
+from agents.node import ControllerFault, FollowerNode, exception_line
 from leader.generator import CommandGenerator, LeaderSettings, build_leader
 from orchestrator.scenario.defaults import REPO_ROOT, merge
 from orchestrator.scenario.fingerprint import scenario_leaves
@@ -152,7 +153,15 @@ class Scenario:
         if self.graph.pinning_gain(i) > 0:
             sources.append(LEADER)
         inputs = {src: HeldInput(LinkModel(self.link(src, i), self.seed, src, i)) for src in sources}
-        controller = self.control.factory(self.controller_setup(i))
+        setup = self.controller_setup(i)
+        usercode.enter(usercode.AGENT, i, usercode.INIT, usercode.BEFORE_START)  # timed: it may hang
+        try:
+            controller = self.control.factory(setup)
+        except (Exception, SystemExit) as exc:  # noqa: BLE001 - a user's __init__ may raise anything
+            raise ControllerFault(f"agent {i}: protocol {self.control.protocol} failed in __init__: "
+                                  f"{exception_line(exc)}") from exc
+        finally:
+            usercode.leave()
         return FollowerNode(controller, in_edges, inputs, node=i, h=self.h,
                             pinning_gain=self.graph.pinning_gain(i), protocol=self.control.protocol)
 

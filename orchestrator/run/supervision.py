@@ -1,0 +1,244 @@
+"""User code under a deadline, in the modes that run it in one process: `cosim reference`,
+`cosim validate` and a sweep point run their work in a forked child and watch it from here.
+
+In one process, a plug-in that spins in C, an FMU that segfaults, calls ``exit(0)`` in its
+``doStep`` or sleeps for ever cannot be stopped or survived; a parent can do both. The child
+is the same program (fork: no Zenoh session exists in these modes, and no import is repeated),
+so its numbers are those of the process itself, bit for bit. It records each call of user code
+it makes (`agents.usercode`); here the parent wakes every `POLL_S` and reads the record:
+
+- a call that has not returned within ``simulation.step_deadline``: its stacks are dumped
+  (faulthandler, to the child's log), the child is killed, and the failure is one line;
+- a child that dies inside a call: the line names the call, the step and how it died;
+- a child that exits without having finished (an FMU's ``exit(0)``): the same, never a success.
+
+SIGTERM and SIGINT are passed on to the child, which stops as the command does in-process
+(its `finally` blocks finish the trace); a second one kills it at once.
+"""
+
+from __future__ import annotations
+
+import faulthandler
+import os
+import pickle
+import select
+import signal
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any, TypeVar
+
+from agents import usercode
+from orchestrator.errors import Terminated, signals_deferred
+
+T = TypeVar("T")
+POLL_S = 0.05  # how often the record is read: a hang is seen within this of its deadline
+PARENT_GRACE_S = 3.0  # the parent kills a hung child only if the child's own watchdog could not act
+DUMP_GRACE_S = 0.5  # after asking the child for its stacks, before killing it
+# what the child's watchdog runs on a hang, before it ends the child: finish the trace (the main
+# thread is inside the user's call, so the writer is idle); (line, call) -> None
+_hang_hooks: list[Callable[[str, usercode.Call], None]] = []
+
+
+@contextmanager
+def on_hang(hook: Callable[[str, usercode.Call], None]) -> Iterator[None]:
+    """While the block runs, ``hook(line, call)`` finishes what it can if a call hangs."""
+    _hang_hooks.append(hook)
+    try:
+        yield
+    finally:
+        _hang_hooks.remove(hook)
+
+
+class UserCodeFailed(Exception):
+    """User code hung past its deadline or ended the process it ran in; the message is the line."""
+
+    def __init__(self, line: str, call: usercode.Call | None) -> None:
+        super().__init__(line)
+        self.call = call
+        self.interrupted = False  # by SIGTERM or SIGINT, passed on to the child, which then died
+        self.elapsed_s = 0.0  # wall seconds from the child's start to its end
+
+
+class _RemoteTraceback(Exception):
+    def __init__(self, text: str) -> None:
+        super().__init__(text)
+
+    def __str__(self) -> str:
+        return self.args[0]
+
+
+def _signal_name(number: int) -> str:
+    try:
+        return signal.Signals(number).name
+    except ValueError:
+        return f"signal {number}"
+
+
+def _child(work: Callable[[], Any], write_fd: int) -> None:
+    """Run ``work`` and send what it returned or raised; never returns."""
+    status = 1
+    raised = [False]
+
+    def once(signum: int, _frame: Any) -> None:  # the first SIGTERM/SIGINT stops the work, in order
+        if signals_deferred.defer(signum) or raised[0]:
+            return
+        raised[0] = True
+        raise KeyboardInterrupt if signum == signal.SIGINT else Terminated(f"signal {signum}")
+
+    try:
+        signal.signal(signal.SIGTERM, once)
+        signal.signal(signal.SIGINT, once)
+        faulthandler.enable(file=sys.stderr, all_threads=True)
+        faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True)
+        threading.Thread(target=_watchdog, name="user-code deadline", daemon=True).start()
+        try:
+            payload = pickle.dumps(("ok", work()))
+        except BaseException as exc:  # noqa: BLE001 - every ending goes back to the parent
+            text = "".join(traceback.format_exception(exc))
+            try:
+                payload = pickle.dumps(("raised", exc, text))
+            except Exception:  # noqa: BLE001 - an exception that does not pickle
+                payload = pickle.dumps(("raised", RuntimeError(f"{type(exc).__name__}: {exc}"), text))
+        usercode.mark_done()
+        view = memoryview(payload)
+        while view:
+            view = view[os.write(write_fd, view):]
+        status = 0
+    finally:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            os._exit(status)  # no atexit, no wait for threads a plug-in left running
+
+
+def _hang_line(call: usercode.Call, info: dict) -> str:
+    log = info.get("log")
+    kept = f" (its stack is in {log})" if log else " (its stack is above)"
+    return (f"{usercode.describe(call, info)} did not return within the {usercode.deadline():g} s "
+            f"deadline (simulation.step_deadline); stopped{kept}")
+
+
+def _watchdog() -> None:
+    """The child's own watch: at a call's deadline, dump every thread's stack, let the hooks
+    finish the trace, and end the process (the hung call cannot be unwound)."""
+    last, since = 0, time.monotonic()
+    while True:
+        time.sleep(POLL_S)
+        now, value = time.monotonic(), usercode.current()
+        if value != last:
+            last, since = value, now
+            continue
+        if not value or now - since <= usercode.deadline():
+            continue
+        call = usercode.decode(value)
+        assert call is not None
+        info = usercode.read_info()
+        try:
+            log_path = info.get("log")
+            with open(log_path, "a") if log_path else open(os.dup(2), "w") as log:  # noqa: SIM115
+                faulthandler.dump_traceback(file=log, all_threads=True)
+            line = _hang_line(call, info)
+            for hook in list(_hang_hooks):
+                hook(line, call)
+        finally:
+            usercode.mark_hung(value)
+            os._exit(1)
+
+
+def run_supervised(work: Callable[[], T], on_failure: Callable[[UserCodeFailed], None] | None = None) -> T:
+    """``work()`` in a forked child under the user-code deadline: what it returns, or what it
+    raises, raised here; UserCodeFailed if it hung or died (``on_failure`` sees it first, with
+    the record as the child left it: its out folder, its log)."""
+    usercode.reset()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    read_fd, write_fd = os.pipe()
+    started = time.perf_counter()
+    pid = os.fork()
+    if pid == 0:
+        os.close(read_fd)
+        _child(work, write_fd)
+    os.close(write_fd)
+    signals: list[int] = []
+    previous = {}
+
+    def forward(signum: int, _frame: Any) -> None:
+        signals.append(signum)
+        try:
+            os.kill(pid, signum if len(signals) == 1 else signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        previous[signum] = signal.signal(signum, forward)
+    try:
+        payload, hung = _watch(pid, read_fd)
+        _, status = os.waitpid(pid, 0)
+    finally:
+        os.close(read_fd)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    if payload and usercode.done():
+        answer = pickle.loads(payload)
+        if answer[0] == "ok":
+            return answer[1]
+        exc = answer[1]
+        exc.__cause__ = _RemoteTraceback(f"\n\nin the supervised child:\n{answer[2]}")
+        raise exc
+    failure = _failure(status, hung, signals)
+    failure.interrupted = bool(signals)
+    failure.elapsed_s = time.perf_counter() - started
+    if on_failure is not None:
+        on_failure(failure)
+    if signals:
+        raise Terminated("signal") if signals[0] == signal.SIGTERM else KeyboardInterrupt
+    raise failure
+
+
+def _watch(pid: int, read_fd: int) -> tuple[bytes, usercode.Call | None]:
+    """Read the child's answer until it ends; kill it if a call overruns the deadline."""
+    chunks: list[bytes] = []
+    last, since = 0, time.monotonic()
+    while True:
+        try:
+            ready, _, _ = select.select([read_fd], [], [], POLL_S)
+        except InterruptedError:
+            ready = []
+        if ready:
+            chunk = os.read(read_fd, 1 << 16)
+            if not chunk:
+                return b"".join(chunks), None
+            chunks.append(chunk)
+        now, value = time.monotonic(), usercode.current()
+        if value != last:
+            last, since = value, now
+        elif value and now - since > usercode.deadline() + PARENT_GRACE_S:
+            os.kill(pid, signal.SIGUSR1)  # faulthandler: every thread's stack, to its log
+            time.sleep(DUMP_GRACE_S)
+            os.kill(pid, signal.SIGKILL)
+            return b"", usercode.decode(value)
+
+
+def _failure(status: int, hung: usercode.Call | None, signals: list[int]) -> UserCodeFailed:
+    info = usercode.read_info()
+    log = info.get("log")
+    kept = f" (its stack is in {log})" if log else " (its stack is above)"
+    hung = hung or usercode.decode(usercode.hung())  # by the parent, or by the child's watchdog
+    if hung is not None:
+        return UserCodeFailed(_hang_line(hung, info), hung)
+    call = usercode.decode(usercode.current())
+    if signals:
+        return UserCodeFailed(f"interrupted ({_signal_name(signals[0])}), then killed by a second "
+                              "signal" + (f" in {usercode.describe(call, info)}" if call else ""), call)
+    if os.WIFSIGNALED(status):
+        how = f"died of {_signal_name(os.WTERMSIG(status))}"
+    else:
+        how = f"ended the process (exit code {os.WEXITSTATUS(status)})"
+    if call is not None:
+        return UserCodeFailed(f"{usercode.describe(call, info)}: {how}{kept}", call)
+    return UserCodeFailed(f"the work process {how} outside user code", None)
