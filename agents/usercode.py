@@ -144,7 +144,9 @@ def reset() -> None:
 def describe(call: Call, info: dict | None = None) -> str:
     """'agent 2: protocol x:Y, step() at step 300 (t = 0.3 s)' and the like."""
     info = read_info() if info is None else info
-    if call.kind == AGENT:
+    if call.call == IMPORT:
+        who = f"protocol {info.get('protocol', '?')}: its module's"
+    elif call.kind == AGENT:
         who = f"agent {call.node}: protocol {info.get('protocol', '?')}"
     else:
         plants = info.get("plants") or {}

@@ -9,14 +9,12 @@ the run ended), summary.json, the lock; and one line names the call.
 from __future__ import annotations
 
 import argparse
-import faulthandler
 import fcntl
 import json
 import os
-import signal
 import traceback
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 from agents import usercode
 from agents.node import ControllerFault
@@ -24,7 +22,7 @@ from orchestrator.cli.common import LOCK_FILE, claim_out, load_scenario, run_id_
 from orchestrator.cli.report import print_error, print_summary
 from orchestrator.errors import EXIT_DIVERGED, EXIT_FAILED, TRACE_FILE
 from orchestrator.run.summary import write_summary
-from orchestrator.run.supervision import UserCodeFailed, run_supervised
+from orchestrator.run.supervision import UserCodeFailed, run_supervised, user_code_log
 
 LOG = Path("logs") / "reference.log"  # in the output folder: tracebacks and stacks of user code
 
@@ -44,27 +42,14 @@ def cmd_validate_controllers(scenario: Any) -> None:
         node.close()
 
 
-def _open_log(out: Path) -> IO[str]:
-    """DIR/logs/reference.log, appended to; faulthandler's stacks go there from now on."""
-    path = out / LOG
-    path.parent.mkdir(exist_ok=True)
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND | os.O_NOFOLLOW, 0o644)
-    log = os.fdopen(fd, "a", buffering=1)
-    faulthandler.enable(file=log, all_threads=True)
-    faulthandler.register(signal.SIGUSR1, file=log, all_threads=True)
-    return log
-
-
 def _reference(args: argparse.Namespace) -> int:
     from agents.divergence import outcome_of
     from orchestrator.run.reference import run_reference
     from orchestrator.trace.metadata import gains_report
 
     scenario = load_scenario(args, loss=args.loss, check_period=True)
-    with claim_out(args.out, scenario.name, args.force) as out:
-        log = _open_log(out)
-        usercode.set_info(out=str(out), log=str(out / LOG), scenario=scenario.name,
-                          window=scenario.simulation.metrics_window)
+    with claim_out(args.out, scenario.name, args.force) as out, user_code_log(out / LOG) as log:
+        usercode.set_info(out=str(out), scenario=scenario.name, window=scenario.simulation.metrics_window)
         logged: list[BaseException] = []
 
         def keep(exc: BaseException) -> None:  # a failure of user code: its traceback, in the log

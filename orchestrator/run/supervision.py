@@ -29,7 +29,8 @@ import time
 import traceback
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import Any, TypeVar
+from pathlib import Path
+from typing import IO, Any, TypeVar
 
 from agents import usercode
 from orchestrator.errors import Terminated, signals_deferred
@@ -78,7 +79,7 @@ def _signal_name(number: int) -> str:
         return f"signal {number}"
 
 
-def _child(work: Callable[[], Any], write_fd: int) -> None:
+def _child(work: Callable[[], Any], write_fd: int, ignore_sigint: bool) -> None:
     """Run ``work`` and send what it returned or raised; never returns."""
     status = 1
     raised = [False]
@@ -91,7 +92,7 @@ def _child(work: Callable[[], Any], write_fd: int) -> None:
 
     try:
         signal.signal(signal.SIGTERM, once)
-        signal.signal(signal.SIGINT, once)
+        signal.signal(signal.SIGINT, signal.SIG_IGN if ignore_sigint else once)  # a pool's worker
         faulthandler.enable(file=sys.stderr, all_threads=True)
         faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True)
         threading.Thread(target=_watchdog, name="user-code deadline", daemon=True).start()
@@ -114,6 +115,28 @@ def _child(work: Callable[[], Any], write_fd: int) -> None:
             sys.stderr.flush()
         finally:
             os._exit(status)  # no atexit, no wait for threads a plug-in left running
+
+
+@contextmanager
+def user_code_log(path: Path, keep_empty: bool = True) -> Iterator[IO[str]]:
+    """PATH (appended to) as where the stacks of user code that hangs or crashes go
+    (faulthandler) and where the caller writes tracebacks; removed at the end if nothing was
+    written to it and not ``keep_empty``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND | os.O_NOFOLLOW, 0o644)
+    log = os.fdopen(fd, "a", buffering=1)
+    faulthandler.enable(file=log, all_threads=True)
+    faulthandler.register(signal.SIGUSR1, file=log, all_threads=True)
+    usercode.set_info(log=str(path))
+    try:
+        yield log
+    finally:
+        faulthandler.enable(file=sys.stderr, all_threads=True)
+        faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True)
+        empty = log.tell() == 0
+        log.close()
+        if empty and not keep_empty:
+            path.unlink(missing_ok=True)
 
 
 def _hang_line(call: usercode.Call, info: dict) -> str:
@@ -159,23 +182,25 @@ def run_supervised(work: Callable[[], T], on_failure: Callable[[UserCodeFailed],
     sys.stderr.flush()
     read_fd, write_fd = os.pipe()
     started = time.perf_counter()
+    previous = {signum: signal.getsignal(signum) for signum in (signal.SIGTERM, signal.SIGINT)}
     pid = os.fork()
     if pid == 0:
         os.close(read_fd)
-        _child(work, write_fd)
+        _child(work, write_fd, ignore_sigint=previous[signal.SIGINT] is signal.SIG_IGN)
     os.close(write_fd)
     signals: list[int] = []
-    previous = {}
 
     def forward(signum: int, _frame: Any) -> None:
+        if previous[signum] is signal.SIG_IGN:
+            return  # this process ignores it (a sweep's pool worker): so does its child
         signals.append(signum)
         try:
             os.kill(pid, signum if len(signals) == 1 else signal.SIGKILL)
         except ProcessLookupError:
             pass
 
-    for signum in (signal.SIGTERM, signal.SIGINT):
-        previous[signum] = signal.signal(signum, forward)
+    for signum in previous:
+        signal.signal(signum, forward)
     try:
         payload, hung = _watch(pid, read_fd)
         _, status = os.waitpid(pid, 0)
@@ -236,9 +261,9 @@ def _failure(status: int, hung: usercode.Call | None, signals: list[int]) -> Use
         return UserCodeFailed(f"interrupted ({_signal_name(signals[0])}), then killed by a second "
                               "signal" + (f" in {usercode.describe(call, info)}" if call else ""), call)
     if os.WIFSIGNALED(status):
-        how = f"died of {_signal_name(os.WTERMSIG(status))}"
+        how = f"died of {_signal_name(os.WTERMSIG(status))}{kept}"
     else:
-        how = f"ended the process (exit code {os.WEXITSTATUS(status)})"
+        how = f"ended the process (exit code {os.WEXITSTATUS(status)}): a failure, not an end"
     if call is not None:
-        return UserCodeFailed(f"{usercode.describe(call, info)}: {how}{kept}", call)
+        return UserCodeFailed(f"{usercode.describe(call, info)}: {how}", call)
     return UserCodeFailed(f"the work process {how} outside user code", None)

@@ -15,6 +15,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from agents import usercode
 from agents.graph import Graph, GraphError, check_spanning_tree
 from agents.interface import ControllerSpecError, Factory, check_settings, controller_class
 from orchestrator.errors import ScenarioError
@@ -480,6 +481,8 @@ def load(
         _apply_loss(source, data["links"], loss)
     graph = _build_graph(source, data["graph"])
     _check_values(source, data, graph)
+    usercode.set_deadline(float(data["simulation"]["step_deadline"]))  # from the import on
+    usercode.set_info(protocol=data["control"].get("protocol"))
     folder = path.absolute().parent
     scenario = build_scenario(source, data, graph, _controller_factory(source, data["control"], folder),
                               folder)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from agents import usercode
 from orchestrator.errors import ScenarioError
 from orchestrator.scenario.model import Scenario
 from plant_fmu.adapter import FMUError, check_fmu
@@ -14,6 +15,8 @@ def check_plants(scenario: Scenario) -> None:
     adapter runs again in the process that opens the FMU.
     """
     checked: set[str] = set()
+    usercode.set_info(protocol=scenario.control.protocol, h=scenario.h,  # for the lines that name one
+                      plants={str(i): scenario.plant(i).fmu.name for i in scenario.followers})
     for i in scenario.followers:
         config = scenario.plant(i)
         key = repr((str(config.fmu), config.mapping, config.parameters,
@@ -21,8 +24,11 @@ def check_plants(scenario: Scenario) -> None:
         if key in checked:
             continue
         checked.add(key)
+        usercode.enter(usercode.PLANT, i, usercode.INSTANTIATE, usercode.BEFORE_START)  # timed
         try:
             check_fmu(config.fmu, config.mapping, config.parameters, config.structural_parameters,
                       config.solver)
         except FMUError as exc:
             raise ScenarioError(f"{scenario.source}: plants.{i}: {exc}") from None
+        finally:
+            usercode.leave()

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from agents import usercode
 from agents.protocol import basis_phi, make_basis
 from agents.sampling import (
     LoopGains,
@@ -163,12 +164,16 @@ def network_model(scenario: Scenario, h: float | None = None) -> NetworkModel:
     norms = []
     for i in scenario.followers:
         config = scenario.plant(i)
+        # the check steps the FMU: timed like the run's doStep (agents/usercode.py)
+        usercode.enter(usercode.PLANT, i, usercode.DO_STEP, usercode.SAMPLING)
         try:
             plant, start = measure_plant(config, h)
         except (FMUError, NotIdentifiable) as exc:
             raise ScenarioError(f"{scenario.source}: simulation.sampling_check: plant of follower "
                                 f"{i} cannot be linearised at h = {h:g} s: {exc} (set "
                                 f"simulation.sampling_check = \"off\" to run unchecked)") from None
+        finally:
+            usercode.leave()
         basis = make_basis(scenario.control.neurons, scenario.control.slope, scenario.seed, i,
                            scenario.control.input_scale)
         plants.append(plant)

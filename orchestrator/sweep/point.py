@@ -17,6 +17,8 @@ import subprocess
 import sys
 import tempfile
 import time
+import traceback
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,13 +41,19 @@ class PointJob:
     metrics_window: float | None
     mode: str  # "reference" | "distributed"
     trace_dir: str | None  # keep the point's trace here (--keep-traces)
+    log: str | None = None  # the stacks and tracebacks of its user code, if it fails
 
 
 def run_point(job: PointJob) -> dict[str, Any]:
     """The point's row: its metrics and outcome, and how long it took ("timing")."""
     started, cpu_started = time.perf_counter(), time.process_time()
     try:
-        metrics, outcome, timing = (_run_reference if job.mode == "reference" else _run_distributed)(job)
+        if job.mode == "reference":  # user code under its deadline: a hung point is an error row
+            from orchestrator.run.supervision import run_supervised
+
+            metrics, outcome, timing = run_supervised(lambda: _run_reference(job))
+        else:
+            metrics, outcome, timing = _run_distributed(job)
     except Exception as exc:  # noqa: BLE001 - a point that cannot run is a result, not a crash
         metrics, outcome, timing = None, f"error: {first_line(exc)}", {}
     timing["point_s"] = time.perf_counter() - started
@@ -66,6 +74,16 @@ def _load(job: PointJob) -> Any:
 
 
 def _run_reference(job: PointJob) -> tuple[dict | None, str, dict[str, float]]:
+    from orchestrator.run.supervision import user_code_log
+
+    if job.log is None:
+        return _reference_point(job)
+    with user_code_log(Path(job.log), keep_empty=False) as log:  # kept only if it says something
+        return _reference_point(job, lambda exc: log.write("".join(traceback.format_exception(exc))))
+
+
+def _reference_point(job: PointJob, log: Callable[[BaseException], None] | None = None,
+                     ) -> tuple[dict | None, str, dict[str, float]]:
     from agents.divergence import outcome_of
     from orchestrator.run.reference import end_record, run_reference
     from orchestrator.trace.metrics import SyncMetrics
@@ -83,7 +101,9 @@ def _run_reference(job: PointJob) -> tuple[dict | None, str, dict[str, float]]:
     if job.trace_dir is not None:
         out = Path(job.trace_dir)
         out.mkdir(parents=True, exist_ok=True)
-    result = run_reference(scenario, out, "sweep", tap=tap)
+    result = run_reference(scenario, out, "sweep", tap=tap, log=log)
+    if result["interrupt"] is not None:
+        raise result["interrupt"]
     outcome = outcome_of(result["error"])
     # what the trace's own records would say, so the metrics are the trace's (`cosim inspect`)
     sim = scenario.simulation
@@ -126,6 +146,11 @@ def _run_distributed(job: PointJob) -> tuple[dict | None, str, dict[str, float]]
     from agents.divergence import outcome_of
 
     return metrics, outcome_of(summary.get("error") or f"exit code {done.returncode}"), timing
+
+
+def log_file(out: Path, index: int) -> Path:
+    """Where the stacks and tracebacks of point number ``index``'s user code go, if it fails."""
+    return out / "logs" / f"point-{index:05d}.log"
 
 
 def trace_folder(out: Path, index: int) -> Path:

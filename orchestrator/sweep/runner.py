@@ -17,9 +17,10 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.errors import ScenarioError, UsageError, exit_cleanly_on_sigterm
+from orchestrator.run.supervision import run_supervised
 from orchestrator.sweep import engines
 from orchestrator.sweep.grid import Axis, Point, points
-from orchestrator.sweep.point import PointJob, trace_folder
+from orchestrator.sweep.point import PointJob, log_file, trace_folder
 from orchestrator.sweep.progress import Progress
 from orchestrator.sweep.table import Journal, prepare_folder, read_journal, write_tables
 
@@ -109,7 +110,9 @@ def spec_of(request: SweepRequest) -> dict[str, Any]:
 
 def run_sweep(request: SweepRequest) -> SweepOutcome:
     grid = points(list(request.axes), list(range(1, request.seeds + 1)))
-    source, warning = check_points(request, grid)
+    # every point loaded: the plug-in's import and the sampling check's FMU steps are user code,
+    # so under its deadline, in a supervised child (orchestrator/run/supervision.py)
+    source, warning = run_supervised(lambda: check_points(request, grid))
     client = engines.connect(request.scheduler) if request.scheduler else None  # unreachable: one line
     try:
         prepare_folder(request.out, spec_of(request))
@@ -126,7 +129,8 @@ def _run(request: SweepRequest, grid: list[Point], source: str, client: Any) -> 
     done = read_journal(request.out)
     order = run_order(grid)
     jobs = [PointJob(grid[i], source, request.overrides, request.duration, request.metrics_window,
-                     request.mode, str(trace_folder(request.out, i)) if request.keep_traces else None)
+                     request.mode, str(trace_folder(request.out, i)) if request.keep_traces else None,
+                     str(log_file(request.out, i)))
             for i in order if grid[i].key not in done]
     outcome = SweepOutcome(total=len(grid), done=len(grid) - len(jobs), ran=0)
     if client is None:
