@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import traceback
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -219,9 +220,12 @@ def _plain_number(value: Any) -> float | int | None:
 
 
 def exception_line(exc: BaseException) -> str:
-    """'KeyError: 'k'': the exception's type and the first line of its message."""
+    """"KeyError: 'k' (pd.py:3)": the exception's type, the first line of its message and
+    where it was raised (the innermost frame: the user's file and line)."""
     text = str(exc).strip()
-    return f"{type(exc).__name__}: {text.splitlines()[0]}" if text else type(exc).__name__
+    line = f"{type(exc).__name__}: {text.splitlines()[0]}" if text else type(exc).__name__
+    frames = traceback.extract_tb(exc.__traceback__)
+    return f"{line} ({frames[-1].filename}:{frames[-1].lineno})" if frames else line
 
 
 def _shown(value: Any) -> str:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import sys
 import time
+import traceback
 from typing import TYPE_CHECKING
 
 from agents.links import LEADER
@@ -24,6 +25,13 @@ from orchestrator.errors import EXIT_DIVERGED, EXIT_PEER_LOST
 if TYPE_CHECKING:
     from orchestrator.scenario import Scenario
 FAULT_LINGER_S = 10.0  # after a numerical fault, how long to wait for the end of the run
+
+
+def log_traceback(fault: BaseException) -> None:
+    """The traceback of what the user's code raised (its file and line), before the one line;
+    this process's stderr is its log (DIR/logs/agent-N.log)."""
+    if fault.__cause__ is not None:
+        traceback.print_exception(fault.__cause__, file=sys.stderr)
 
 
 class RunOver(Exception):
@@ -135,7 +143,7 @@ class AgentProcess:
 
     def run(self) -> int:
         topics = self.me.topics
-        k = 0
+        k, code = 0, 1
         try:
             self._subscribe()
             handshake = Handshake(self.me, self._sources(), self.scenario.leaves)
@@ -168,11 +176,17 @@ class AgentProcess:
             code = EXIT_DIVERGED
         except ControllerFault as fault:  # the controller itself failed: an error, not a divergence
             self.me.event("error", "controller", str(fault), step=k, t=k * self.scenario.h)
+            log_traceback(fault)
             print(f"cosim agent: {fault}", file=sys.stderr)
             self._wait_for_end(FAULT_LINGER_S)
             code = 1
         finally:
-            self.node.close()
+            try:
+                self.node.close()
+            except ControllerFault as fault:  # a close() that raised: said, the run's counts kept
+                log_traceback(fault)
+                print(f"cosim agent: {fault}", file=sys.stderr)
+                code = code or 1
             self.me.publish_counts()
             self.me.close()
         return code

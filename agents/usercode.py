@@ -16,6 +16,7 @@ recorded, in every mode. The page is shared anonymous memory, inherited across `
 
 from __future__ import annotations
 
+import atexit
 import json
 import mmap
 import os
@@ -52,6 +53,43 @@ def _open_page() -> mmap.mmap:
 _page = _open_page()
 WORDS = memoryview(_page).cast("q")  # the hot path writes WORDS[0] itself
 WORDS[_DEADLINE_US] = int(DEFAULT_DEADLINE_S * 1e6)
+if os.environ.get(ENV_RECORD):  # a normal end leaves no file: one left behind is a death's record
+    atexit.register(lambda path=os.environ[ENV_RECORD]: os.path.exists(path) and os.unlink(path))
+
+
+def died_in(path: str | os.PathLike[str], returncode: int | None) -> str | None:
+    """What the process that kept its record in ``path`` died in, as the end of a line
+    ("plant of agent 1 (Pendulum.fmu), doStep at step 3 (t = 0.003 s): died of SIGSEGV"),
+    or None if it died outside user code (or the file is not such a record)."""
+    try:
+        with open(path, "rb") as stream:
+            data = stream.read(PAGE)
+    except OSError:
+        return None
+    if len(data) != PAGE:
+        return None
+    words = memoryview(data).cast("q")
+    call = decode(words[_HUNG] or words[_NOW])
+    if call is None:
+        return None
+    n = words[_INFO_LEN]
+    try:
+        info = json.loads(data[_INFO_AT:_INFO_AT + n]) if 0 < n <= PAGE - _INFO_AT else {}
+    except ValueError:
+        info = {}
+    if words[_HUNG]:
+        how = (f"did not return within the {words[_DEADLINE_US] / 1e6:g} s deadline "
+               "(simulation.step_deadline); stopped (its stack is in its log)")
+    elif returncode is not None and returncode < 0:
+        import signal
+
+        try:
+            how = f"died of {signal.Signals(-returncode).name}"
+        except ValueError:
+            how = f"died of signal {-returncode}"
+    else:
+        how = f"ended the process (exit code {returncode}): a failure, not an end"
+    return f"{describe(call, info if isinstance(info, dict) else {})}{'' if words[_HUNG] else ':'} {how}"
 
 
 def word(kind: int, node: int, call: int, step: int) -> int:
@@ -145,8 +183,8 @@ def describe(call: Call, info: dict | None = None) -> str:
     """'agent 2: protocol x:Y, step() at step 300 (t = 0.3 s)' and the like."""
     info = read_info() if info is None else info
     if call.call == IMPORT:
-        who = f"protocol {info.get('protocol', '?')}: its module's"
-    elif call.kind == AGENT:
+        return f"protocol {info.get('protocol', '?')}, the import of its module {when(call.step)}"
+    if call.kind == AGENT:
         who = f"agent {call.node}: protocol {info.get('protocol', '?')}"
     else:
         plants = info.get("plants") or {}

@@ -227,6 +227,17 @@ def cmd_orchestrator(args: argparse.Namespace) -> int:
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
+    from agents.node import ControllerFault
+    from agents.process import log_traceback
+
+    try:
+        return _agent(args)
+    except ControllerFault as fault:  # its __init__ raised: the traceback in the log, then the line
+        log_traceback(fault)
+        raise
+
+
+def _agent(args: argparse.Namespace) -> int:
     from agents.process import AgentProcess
 
     scenario, run_id = _start_process(args, f"agent-{args.id}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -11,6 +12,7 @@ from typing import Any
 
 import zenoh
 
+from agents import usercode
 from orchestrator.bus.codec import clock_message, decode
 from orchestrator.bus.topics import Topics
 from orchestrator.errors import Terminated, signals_deferred
@@ -62,6 +64,8 @@ class Children:
             proc = self.procs[name] = subprocess.Popen(
                 [sys.executable, "-m", "orchestrator.cli", *argv],
                 stdout=log, stderr=subprocess.STDOUT,
+                # the call of user code it is in, read if it dies (agents/usercode.py)
+                env={**os.environ, usercode.ENV_RECORD: str(self._calls(name))},
                 stdin=subprocess.DEVNULL if secret is None else subprocess.PIPE,
                 start_new_session=True,  # Ctrl-C reaches us only; we stop them in order
             )
@@ -73,8 +77,15 @@ class Children:
             except BrokenPipeError:
                 pass  # the child is gone already; supervision says why
 
+    def _calls(self, name: str) -> Path:
+        return self.logs / f".{name}.calls"
+
     def failed(self) -> list[str]:
-        return [n for n, p in self.procs.items() if p.poll() is not None and p.returncode != 0]
+        """The children that ended with an error, or inside a call of user code (an FMU's exit(0))."""
+        ended = [(usercode.died_in(self._calls(n), p.returncode) is None, n)  # user code's first:
+                 for n, p in self.procs.items() if p.poll() is not None]  # the others follow it
+        return [n for outside, n in sorted(ended, key=lambda e: e[0])
+                if not outside or self.procs[n].returncode != 0]
 
     def wait_all(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
@@ -103,7 +114,8 @@ class Children:
         """One line: who failed, with what code, and the last thing it said."""
         lines = (self.logs / f"{name}.log").read_text(errors="replace").strip().splitlines()
         last = lines[-1] if lines else "(no output)"
-        return f"{name} exited with code {self.procs[name].returncode}: {last}"
+        code = self.procs[name].returncode
+        return f"{name} exited with code {code}: {usercode.died_in(self._calls(name), code) or last}"
 
 
 class Progress:

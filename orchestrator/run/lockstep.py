@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from agents import usercode
 from agents.divergence import Diverged, check_states
 from orchestrator.bus.codec import clock_message, control_message, decode, encode
 from orchestrator.bus.handshake import Handshake
@@ -24,8 +25,9 @@ from orchestrator.bus.participant import END, Participant
 from orchestrator.bus.truths import per_plant, truth_bundle
 from orchestrator.errors import EXIT_DIVERGED
 from orchestrator.run.pacing import Pacing, RealtimeLost, percentiles_us
-from orchestrator.run.plants import PlantFault, open_plants, plant_messages, step_plant
+from orchestrator.run.plants import PlantFault, close_plants, open_plants, plant_messages, step_plant
 from orchestrator.run.stalls import PROBE_TIMEOUT_S, launcher_note, silent_router
+from orchestrator.run.supervision import on_hang, start_watchdog
 from orchestrator.run.timing import DurationHistogram
 from orchestrator.scenario import Scenario
 
@@ -247,6 +249,11 @@ class Orchestrator:
         leader, bounds = self.scenario.leader_generator(), self.scenario.divergence_bounds
         truth_per_plant = per_plant()  # the bench's alternative to the bundle
         started = time.perf_counter()
+        # a plant's FMU call that hangs: the run ends at its deadline, said by this process
+        usercode.set_info(say="orchestrator")
+        start_watchdog()
+        hook = on_hang(lambda line, call: self._end_on_hang(line, call, started))
+        hook.__enter__()
         try:  # whatever happens from here on, everyone hears the end of the run
             plants = self.open_plants(self.scenario)
             self.wait_for_participants()
@@ -297,8 +304,8 @@ class Orchestrator:
             code = 1
         finally:
             wall = time.perf_counter() - started
-            for plant in plants.values():
-                plant.close()
+            close_plants(plants)
+            hook.__exit__(None, None, None)
             verdict = {"outcome": str(diverged), "diverged": diverged.record()} if diverged else {}
             me.event("info", END, "run over" if code == 0 else "run aborted", step=k, t=k * h,
                      ok=code == 0, steps=k, wall_time_s=wall, realtime=self.realtime_report(),
@@ -307,6 +314,17 @@ class Orchestrator:
             me.publish_counts()
             me.close()
         return code
+
+    def _end_on_hang(self, line: str, call: usercode.Call, started: float) -> None:
+        """The watchdog's, while the main thread is stuck in an FMU call: say the end of the run
+        (error, end event, counts) so that every process ends by itself and the recording adds up."""
+        k = max(call.step, 0)
+        me = self.me
+        me.event("error", "hung", line, step=k, t=k * self.scenario.h, agent=call.node)
+        me.event("info", END, "run aborted", step=k, t=k * self.scenario.h, ok=False, steps=k,
+                 wall_time_s=time.perf_counter() - started, realtime=None,
+                 lost_agents=sorted(self.lost), policy=self.policy, step_time_us=None)
+        me.publish_counts()  # the watchdog then says the line and ends this process
 
     def realtime_report(self) -> dict[str, float | int | bool | None] | None:
         return self.pacing.report(self.pacing.lateness.n) if self.pacing else None

@@ -95,7 +95,7 @@ def _child(work: Callable[[], Any], write_fd: int, ignore_sigint: bool) -> None:
         signal.signal(signal.SIGINT, signal.SIG_IGN if ignore_sigint else once)  # a pool's worker
         faulthandler.enable(file=sys.stderr, all_threads=True)
         faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True)
-        threading.Thread(target=_watchdog, name="user-code deadline", daemon=True).start()
+        start_watchdog()
         try:
             payload = pickle.dumps(("ok", work()))
         except BaseException as exc:  # noqa: BLE001 - every ending goes back to the parent
@@ -146,9 +146,15 @@ def _hang_line(call: usercode.Call, info: dict) -> str:
             f"deadline (simulation.step_deadline); stopped{kept}")
 
 
+def start_watchdog() -> None:
+    """This process's own watch of its calls of user code (`_watchdog`), in a daemon thread."""
+    threading.Thread(target=_watchdog, name="user-code deadline", daemon=True).start()
+
+
 def _watchdog() -> None:
-    """The child's own watch: at a call's deadline, dump every thread's stack, let the hooks
-    finish the trace, and end the process (the hung call cannot be unwound)."""
+    """At a call's deadline: dump every thread's stack, let the hooks finish what they can (the
+    trace, the run's end), say the line on stderr and end the process (the hung call cannot be
+    unwound). A call of C code that releases the GIL (ctypes, fmpy) leaves this thread free."""
     last, since = 0, time.monotonic()
     while True:
         time.sleep(POLL_S)
@@ -168,6 +174,8 @@ def _watchdog() -> None:
             line = _hang_line(call, info)
             for hook in list(_hang_hooks):
                 hook(line, call)
+            if not _hang_hooks or info.get("say"):
+                print(f"cosim {info.get('say') or 'process'}: {line}", file=sys.stderr, flush=True)
         finally:
             usercode.mark_hung(value)
             os._exit(1)
