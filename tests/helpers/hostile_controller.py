@@ -16,9 +16,8 @@ LIBC = ctypes.CDLL(None)
 
 
 def _spin_in_c() -> None:
-    # a C loop that never returns and never gives the interpreter a chance: qsort's comparator
-    # is C (libc's strcmp on two equal strings) and the array is re-sorted for ever by memmove
-    while True:  # each pass is one C call of about a second: the interpreter never sees a signal
+    # inside C for good: usleep of 1000 s per call, the interpreter never runs in between
+    while True:
         LIBC.usleep(1_000_000_000)
 
 
@@ -29,7 +28,7 @@ def _segfault() -> None:
 class Hostile:
     def __init__(self, setup):
         options = setup.control["options"]
-        self.do, self.at = options["do"], int(options.get("at", 0))
+        self.do, self.at, self.mark = options["do"], int(options.get("at", 0)), options.get("mark")
         if self.do == "init_raise":
             raise KeyError("k")
         if self.do == "init_hang":
@@ -59,6 +58,8 @@ class Hostile:
                 _segfault()
             if do == "exit":
                 os._exit(0)
+            if do == "mark":  # say that step K has run, then go on as a PD law
+                open(self.mark, "w").close()
             if do == "nan":
                 u = float("nan")
             if do == "array":
