@@ -210,8 +210,8 @@ def test_a_signal_to_cosim_reference_finishes_it_as_cosim_run_does(folder: Path,
                                                                   signum: int, code: int, said: str) -> None:
     out, mark = tmp_path / "out", tmp_path / "stepping"
     proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "reference",
-                             str(folder / "plugin.toml"), "--duration", "600", "--set", 'control.options.do="mark"',
-                             "--set", f'control.options.mark="{mark}"', "--out", str(out)],
+                             str(folder / "plugin.toml"), "--duration", "600",
+                             "--set", 'control.options.do="mark"', "--set", f'control.options.mark="{mark}"', "--out", str(out)],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         while not mark.exists():  # the plug-in's step 3 has run
