@@ -171,8 +171,10 @@ def test_a_plugin_init_or_close_that_raises_under_cosim_run_is_one_line(folder: 
                  "--out", str(tmp_path / "out"))
     assert done.returncode == 1
     call = "__init__: KeyError: 'k'" if do == "init_raise" else "close(): RuntimeError: cannot close"
-    assert f"{WHO} failed in {call}" in last_line(done), last_line(done)
-    log = (tmp_path / "out" / "logs" / "agent-1.log").read_text()
+    # every agent's controller fails alike: whichever the launcher saw first is named
+    said = re.search(rf"agent (\d): protocol {PLUGIN} failed in {re.escape(call)}", last_line(done))
+    assert said, last_line(done)
+    log = (tmp_path / "out" / "logs" / f"agent-{said.group(1)}.log").read_text()
     assert re.search(r'hostile_controller.py", line \d+', log)
 
 
@@ -211,7 +213,8 @@ def test_a_signal_to_cosim_reference_finishes_it_as_cosim_run_does(folder: Path,
     out, mark = tmp_path / "out", tmp_path / "stepping"
     proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "reference",
                              str(folder / "plugin.toml"), "--duration", "600",
-                             "--set", 'control.options.do="mark"', "--set", f'control.options.mark="{mark}"', "--out", str(out)],
+                             "--set", 'control.options.do="mark"',
+                             "--set", f'control.options.mark="{mark}"', "--out", str(out)],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         while not mark.exists():  # the plug-in's step 3 has run
