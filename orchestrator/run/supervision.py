@@ -102,6 +102,7 @@ def _child(work: Callable[[], Any], write_fd: int, ignore_sigint: bool) -> None:
             text = "".join(traceback.format_exception(exc))
             try:
                 payload = pickle.dumps(("raised", exc, text))
+                pickle.loads(payload)  # an exception whose __init__ takes other arguments fails here
             except Exception:  # noqa: BLE001 - an exception that does not pickle
                 payload = pickle.dumps(("raised", RuntimeError(f"{type(exc).__name__}: {exc}"), text))
         usercode.mark_done()
