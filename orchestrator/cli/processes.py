@@ -389,7 +389,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     exit_cleanly_on_sigterm()
     policy = realtime_policy(args)
     use_scheduling(args)
-    scenario, run_id = _load(args, check_period=True)  # every check of the input, before any process
+    # every check of the input, before any process; the plug-in's import and the sampling check's
+    # FMU steps are user code: first in a supervised child, under their deadline
+    from orchestrator.run.supervision import run_supervised
+
+    run_supervised(lambda: _load(args, check_period=True) and None)
+    scenario, run_id = _load(args)
     if args.port is not None and port_in_use("127.0.0.1", args.port):
         raise UsageError(f"--port {args.port}: port already in use on 127.0.0.1")
     # the live view's listener sets SO_REUSEADDR (orchestrator/run/live_relay.py), so a port in

@@ -229,3 +229,12 @@ def test_a_signal_to_cosim_reference_finishes_it_as_cosim_run_does(folder: Path,
     assert not (out / ".cosim.lock").exists()
     end = end_record(out / "trace.mcap")
     assert end["ok"] is False and end["outcome"] == summary(out)["error"]
+
+
+@pytest.mark.parametrize("command", ["run", "reference", "sweep"])
+def test_an_import_that_hangs_is_bounded_in_every_mode(folder: Path, tmp_path: Path, command: str) -> None:
+    extra = ["--vary", "control.c=1,2"] if command == "sweep" else []
+    done = cosim(command, str(folder / "import.toml"), *extra, "--out", str(tmp_path / "out"))
+    assert done.returncode == 1, done.stderr[-2000:]
+    assert last_line(done).startswith(f"cosim {command}: protocol hang_at_import:X, the import of its "
+                                      f"module before step 0 {HUNG}"), last_line(done)
