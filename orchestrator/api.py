@@ -277,8 +277,10 @@ def reference(scenario: str | Path | Scenario | None = "default", *, overrides: 
             kinds.add(topic, message)
 
         result = run_reference(resolved, None, run_id_of(resolved.name), tap=tap)
+        if result.get("interrupt") is not None:  # Ctrl-C or SIGTERM: the caller's to handle
+            raise result["interrupt"]
         held = trace_records(resolved, result)  # what its trace would say: the metrics are the trace's
-        summary = _reference_summary(resolved, metrics.result(held), result, gains_report, outcome_of)
+        summary = reference_summary(resolved, metrics.result(held), result, gains_report, outcome_of)
         return Run(summary, _reference_code(result), None, result["error"], _tables=Tables(kinds))
     from orchestrator.cli.common import claim_out
     from orchestrator.run.summary import write_summary
@@ -289,13 +291,15 @@ def reference(scenario: str | Path | Scenario | None = "default", *, overrides: 
         except OSError as exc:  # a write to the open trace carries no name: give it
             raise OSError(exc.errno, exc.strerror, exc.filename or str(folder / TRACE_FILE)) from None
         metrics_of_trace, _ = trace_metrics(folder / TRACE_FILE, window_s=window)
-        summary = _reference_summary(resolved, metrics_of_trace, result, gains_report, outcome_of)
+        summary = reference_summary(resolved, metrics_of_trace, result, gains_report, outcome_of)
         summary_path = write_summary(folder, summary)
+    if result.get("interrupt") is not None:  # the trace and summary say so; the caller handles it
+        raise result["interrupt"]
     return Run(summary, _reference_code(result), folder / TRACE_FILE, result["error"],
                summary_path=summary_path)
 
 
-def _reference_summary(scenario: Scenario, metrics: dict[str, Any], result: dict[str, Any],
+def reference_summary(scenario: Scenario, metrics: dict[str, Any], result: dict[str, Any],
                        gains_report: Any, outcome_of: Any) -> dict[str, Any]:
     return {"mode": "reference", "scenario": scenario.name, **metrics,
             "wall_time_s": result["wall_time_s"], "gains": gains_report(scenario),
@@ -393,7 +397,8 @@ def launch_run(scenario: str | Path | None, overrides: list[str], duration: floa
                seed: int | None, loss: float | None, metrics_window: float | None, out: Path | None,
                force: bool, run_id: str | None, mesh: bool, realtime: bool, policy: str,
                live_port: int | None, port: int | None, passwords: dict[str, str] | None,
-               ros2: str | None = None, ros2_domain: int = 0, sched: str | None = None) -> Run:
+               ros2: str | None = None, ros2_domain: int = 0, sched: str | None = None,
+               check_period: bool = True) -> Run:
     """`distributed` and `cosim run`: the checks of the input, then the run (``out`` None:
     the command's default folder, runs/<name>)."""
     from orchestrator.bus.access import new_passwords, participant_names
@@ -402,8 +407,10 @@ def launch_run(scenario: str | Path | None, overrides: list[str], duration: floa
     from orchestrator.run.launcher import RunRequest, launch
 
     with bad_input():  # every check of the input, before any process
+        # check_period False: the caller ran the sampling check already (cosim run: in a
+        # supervised child, as user code under its deadline)
         resolved = load_scenario(scenario, overrides=overrides, duration=duration, seed=seed,
-                                 loss=loss, metrics_window=metrics_window)
+                                 loss=loss, metrics_window=metrics_window, check_period=check_period)
         run_id = run_id or run_id_of(resolved.name)
         if port is not None and port_in_use("127.0.0.1", port):
             raise UsageError(f"--port {port}: port already in use on 127.0.0.1")

@@ -10,20 +10,22 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from agents.graph import GraphError
+from agents.node import ControllerFault
 from orchestrator.cli import fmu, processes, sweep, traces
 from orchestrator.cli.common import (
-    default_out,
     load_scenario,
     loss_argument,
     make_folder,
     out_arguments,
     scenario_arguments,
 )
-from orchestrator.cli.report import plural, print_error, print_summary
+from orchestrator.cli.reference import cmd_reference, cmd_validate_controllers
+from orchestrator.cli.report import plural, print_error
 from orchestrator.errors import (
     EXIT_BAD_INPUT,
     EXIT_BROKEN_PIPE,
     EXIT_DAMAGED,
+    EXIT_FAILED,
     EXIT_WRITE_FAILED,
     DamagedSelection,
     UsageError,
@@ -32,6 +34,7 @@ from orchestrator.errors import (
     write_failure,
 )
 from orchestrator.run import lineage
+from orchestrator.run.supervision import UserCodeFailed, run_supervised
 from plant_fmu.errors import FMUError
 
 
@@ -49,20 +52,16 @@ def cmd_build_fmu(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_reference(args: argparse.Namespace) -> int:
-    from orchestrator import api
-
-    scenario = load_scenario(args, loss=args.loss, check_period=True)
-    run = api.reference(scenario, out=default_out(args.out, scenario.name), force=args.force)
-    print_summary(run.summary)
-    print(f"trace: {run.trace}\nsummary: {run.summary_path}")
-    if run.problem:
-        print_error("reference", run.problem)
-    return run.code
-
-
 def cmd_validate(args: argparse.Namespace) -> int:
+    # under the user-code deadline: the import, the FMUs' checks, the sampling check's steps and
+    # every controller's __init__ run in a supervised child (orchestrator/run/supervision.py)
+    return run_supervised(lambda: _validate(args))
+
+
+def _validate(args: argparse.Namespace) -> int:
     scenario = load_scenario(args, loss=args.loss, check_period=not args.print_resolved)
+    if not args.print_resolved:
+        cmd_validate_controllers(scenario)
     if args.print_resolved:
         import tomli_w
 
@@ -205,6 +204,9 @@ def _run(argv: list[str] | None) -> int:
     except DamagedSelection as exc:
         print_error(args.command, str(exc))
         return EXIT_DAMAGED
+    except (UserCodeFailed, ControllerFault) as exc:  # a plug-in or FMU hung, crashed or raised
+        print_error(args.command, str(exc))
+        return EXIT_FAILED
     except KeyboardInterrupt as interrupt:  # Ctrl-C, or SIGTERM (errors.Terminated)
         return interrupted_exit_code(interrupt)
     except OSError as exc:

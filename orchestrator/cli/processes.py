@@ -239,6 +239,17 @@ def cmd_orchestrator(args: argparse.Namespace) -> int:
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
+    from agents.node import ControllerFault
+    from agents.process import log_traceback
+
+    try:
+        return _agent(args)
+    except ControllerFault as fault:  # its __init__ raised: the traceback in the log, then the line
+        log_traceback(fault)
+        raise
+
+
+def _agent(args: argparse.Namespace) -> int:
     from agents.process import AgentProcess
 
     scenario, run_id = _start_process(args, f"agent-{args.id}")
@@ -377,11 +388,16 @@ def cmd_run(args: argparse.Namespace) -> int:
         if not 0 <= args.ros2_domain <= 232:  # what ROS 2 allows as a ROS_DOMAIN_ID
             raise UsageError(f"--ros2-domain {args.ros2_domain}: a ROS_DOMAIN_ID is 0..232")
         _check_ros2_router(args.ros2)
+    # every check of the input, before any process; the plug-in's import and the sampling check's
+    # FMU steps are user code: first in a supervised child, under their deadline
+    from orchestrator.run.supervision import run_supervised
+
+    run_supervised(lambda: _load(args, check_period=True) and None)
     run = api.launch_run(args.scenario, args.overrides, args.duration, args.seed, args.loss,
                          args.metrics_window, args.out, args.force, args.run_id, args.mesh,
                          args.realtime, realtime_policy(args), args.live_port if args.live else None,
                          args.port, _users(args.users), ros2=args.ros2, ros2_domain=args.ros2_domain,
-                         sched=sched)
+                         sched=sched, check_period=False)
     for warning in run.warnings:
         print_error("run", warning)
     if run.summary:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -11,6 +12,7 @@ from typing import Any
 
 import zenoh
 
+from agents import usercode
 from orchestrator.bus.codec import clock_message, decode
 from orchestrator.bus.topics import Topics
 from orchestrator.errors import Terminated, signals_deferred
@@ -75,6 +77,8 @@ class Children:
             proc = self.procs[name] = subprocess.Popen(
                 [sys.executable, "-m", "orchestrator.cli", *argv],
                 stdout=log, stderr=subprocess.STDOUT,
+                # the call of user code it is in, read if it dies (agents/usercode.py)
+                env={**os.environ, usercode.ENV_RECORD: str(self._calls(name))},
                 stdin=subprocess.DEVNULL if secret is None else subprocess.PIPE,
                 start_new_session=True,  # Ctrl-C reaches us only; we stop them in order
             )
@@ -86,8 +90,15 @@ class Children:
             except BrokenPipeError:
                 pass  # the child is gone already; supervision says why
 
+    def _calls(self, name: str) -> Path:
+        return self.logs / f".{name}.calls"
+
     def failed(self) -> list[str]:
-        return [n for n, p in self.procs.items() if p.poll() is not None and p.returncode != 0]
+        """The children that ended with an error, or inside a call of user code (an FMU's exit(0))."""
+        ended = [(usercode.died_in(self._calls(n), p.returncode) is None, n)  # user code's first:
+                 for n, p in self.procs.items() if p.poll() is not None]  # the others follow it
+        return [n for outside, n in sorted(ended, key=lambda e: e[0])
+                if not outside or self.procs[n].returncode != 0]
 
     def exited(self) -> list[str]:
         """The children that have exited, with any code."""
@@ -159,8 +170,11 @@ class Children:
         return f"{exit_cause(self.procs[name].returncode)}: {last_words(self.logs / f'{name}.log')}"
 
     def failure(self, name: str) -> str:
-        """One line: who failed, with what code or signal, and the last thing it said."""
-        return f"{name} {self.cause(name)}"
+        """One line: who failed, with what code or signal, and the call of user code it died in
+        (from its call record, agents/usercode.py) or else the last thing it said."""
+        code = self.procs[name].returncode
+        inside = usercode.died_in(self._calls(name), code)
+        return f"{name} {exit_cause(code)}: {inside}" if inside else f"{name} {self.cause(name)}"
 
 
 class Progress:

@@ -17,6 +17,8 @@ import subprocess
 import sys
 import tempfile
 import time
+import traceback
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,6 +43,7 @@ class PointJob:
     metrics_window: float | None
     mode: str  # "reference" | "distributed"
     trace_dir: str | None  # keep the point's trace here (--keep-traces)
+    log: str | None = None  # the stacks and tracebacks of its user code, if it fails
 
 
 def run_point(job: PointJob) -> dict[str, Any]:
@@ -48,7 +51,12 @@ def run_point(job: PointJob) -> dict[str, Any]:
     started, cpu_started = time.perf_counter(), time.process_time()
     unwritten = None  # the point's trace could not be written (a full disk): not a result
     try:
-        metrics, outcome, timing = (_run_reference if job.mode == "reference" else _run_distributed)(job)
+        if job.mode == "reference":  # user code under its deadline: a hung point is an error row
+            from orchestrator.run.supervision import run_supervised
+
+            metrics, outcome, timing = run_supervised(lambda: _run_reference(job))
+        else:
+            metrics, outcome, timing = _run_distributed(job)
     except Unwritten as exc:
         metrics, outcome, timing, unwritten = None, f"error: {exc}", {}, str(exc)
     except Exception as exc:  # noqa: BLE001 - a point that cannot run is a result, not a crash
@@ -82,6 +90,16 @@ def _load(job: PointJob) -> Any:
 
 
 def _run_reference(job: PointJob) -> tuple[dict | None, str, dict[str, float]]:
+    from orchestrator.run.supervision import user_code_log
+
+    if job.log is None:
+        return _reference_point(job)
+    with user_code_log(Path(job.log), keep_empty=False) as log:  # kept only if it says something
+        return _reference_point(job, lambda exc: log.write("".join(traceback.format_exception(exc))))
+
+
+def _reference_point(job: PointJob, log: Callable[[BaseException], None] | None = None,
+                     ) -> tuple[dict | None, str, dict[str, float]]:
     from agents.divergence import outcome_of
     from orchestrator.run.reference import run_reference, trace_records
     from orchestrator.trace.metrics import SyncMetrics
@@ -99,7 +117,9 @@ def _run_reference(job: PointJob) -> tuple[dict | None, str, dict[str, float]]:
     if job.trace_dir is not None:
         out = Path(job.trace_dir)
         make_own_folder(out)
-    result = run_reference(scenario, out, "sweep", tap=tap)
+    result = run_reference(scenario, out, "sweep", tap=tap, log=log)
+    if result["interrupt"] is not None:
+        raise result["interrupt"]
     outcome = outcome_of(result["error"])
     # what the trace's own records would say, so the metrics are the trace's (`cosim inspect`)
     return (metrics.result(trace_records(scenario, result)), outcome,
@@ -138,6 +158,11 @@ def _run_distributed(job: PointJob) -> tuple[dict | None, str, dict[str, float]]
     from agents.divergence import outcome_of
 
     return metrics, outcome_of(summary.get("error") or f"exit code {done.returncode}"), timing
+
+
+def log_file(out: Path, index: int) -> Path:
+    """Where the stacks and tracebacks of point number ``index``'s user code go, if it fails."""
+    return out / "logs" / f"point-{index:05d}.log"
 
 
 def trace_folder(out: Path, index: int) -> Path:
