@@ -398,7 +398,7 @@ def launch_run(scenario: str | Path | None, overrides: list[str], duration: floa
                force: bool, run_id: str | None, mesh: bool, realtime: bool, policy: str,
                live_port: int | None, port: int | None, passwords: dict[str, str] | None,
                ros2: str | None = None, ros2_domain: int = 0, sched: str | None = None,
-               check_period: bool = True) -> Run:
+               check_period: bool = True, external: tuple[str, ...] = ()) -> Run:
     """`distributed` and `cosim run`: the checks of the input, then the run (``out`` None:
     the command's default folder, runs/<name>)."""
     from orchestrator.bus.access import new_passwords, participant_names
@@ -419,6 +419,10 @@ def launch_run(scenario: str | Path | None, overrides: list[str], duration: floa
         if live_port is not None and port_in_use("127.0.0.1", live_port, reuse_address=True):
             raise UsageError(f"--live-port {live_port}: port already in use on 127.0.0.1")
         names = participant_names(resolved.followers)
+        for name in external:  # the roles a participant written elsewhere may take (docs/WIRE.md)
+            if name not in names or name in ("orchestrator", "recorder"):
+                agents = f"agent-1..agent-{len(resolved.followers)}"
+                raise UsageError(f"--external {name}: not a role of this run; one of leader, {agents}")
         passwords = passwords or new_passwords(names)
         if missing := [n for n in names if n not in passwords]:
             raise UsageError(f"--users: no password for {', '.join(missing)}")
@@ -435,7 +439,8 @@ def launch_run(scenario: str | Path | None, overrides: list[str], duration: floa
         outcome = launch(RunRequest(resolved, run_id, folder, endpoint, arguments, passwords,
                                     realtime=realtime, realtime_policy=policy,
                                     live_port=live_port, mesh=mesh, sockets=sockets, ros2=ros2,
-                                    ros2_domain=ros2_domain, sched=sched))
+                                    ros2_domain=ros2_domain, sched=sched,
+                                    external=tuple(dict.fromkeys(external))))
     return Run(outcome.summary or {}, outcome.code,
                outcome.trace if outcome.trace.exists() else None, outcome.problem,
                list(outcome.warnings), outcome.summary_path)

@@ -397,7 +397,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                          args.metrics_window, args.out, args.force, args.run_id, args.mesh,
                          args.realtime, realtime_policy(args), args.live_port if args.live else None,
                          args.port, _users(args.users), ros2=args.ros2, ros2_domain=args.ros2_domain,
-                         sched=sched, check_period=False)
+                         sched=sched, check_period=False, external=tuple(args.external))
     for warning in run.warnings:
         print_error("run", warning)
     if run.summary:
@@ -474,6 +474,10 @@ def add_commands(sub: Any) -> None:
                         "normal), pin (each process on one CPU, spread), fifo,pin, or off (the "
                         "default). Where the OS refuses (not root, no CAP_SYS_NICE) the run goes on "
                         "unchanged")
+    p.add_argument("--external", action="append", default=[], metavar="ROLE",
+                   help="a participant this run does not start: leader or agent-N, which joins by "
+                        "itself as docs/WIRE.md says (repeatable); the run prints how to join and "
+                        "waits for it up to simulation.join_timeout")
     p.add_argument("--live", action="store_true",
                    help="serve the run over the Foxglove WebSocket protocol on localhost")
     p.add_argument("--live-port", type=port_argument, default=8765, help="port of --live (default 8765)")

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.divergence import outcome_of
-from orchestrator.bus.access import users_text
+from orchestrator.bus.access import users_text, write_private
 from orchestrator.bus.faults import FaultPlan, fault_plan
 from orchestrator.bus.session import close_router, mesh_plan, open_router
 from orchestrator.bus.topics import Topics
@@ -72,6 +72,8 @@ class RunRequest:
     ros2: str | None = None  # --ros2: the Zenoh router of ROS 2 (rmw_zenohd) to publish JointStates to
     ros2_domain: int = 0  # its ROS_DOMAIN_ID
     sched: str | None = None  # --sched for the router's threads and every child (None: off)
+    # --external: participants this run does not start; each joins by itself (docs/WIRE.md)
+    external: tuple[str, ...] = ()
 
 
 @dataclass
@@ -123,7 +125,8 @@ def _run_on(router: Any, children: Children, request: RunRequest) -> Outcome:
         if fault is not None:
             fault.tick()
         progress = Progress(router, Topics(request.run_id), scenario.steps, scenario.h,
-                            processes=len(scenario.followers) + 2, children=children)
+                            processes=len(scenario.followers) + 2 - len(set(request.external)),
+                            children=children)
         if request.live_port is not None:
             from orchestrator.run.live import LiveView
 
@@ -138,7 +141,10 @@ def _run_on(router: Any, children: Children, request: RunRequest) -> Outcome:
             ros2 = Ros2Bridge(router, scenario, Topics(request.run_id), request.ros2, request.ros2_domain)
             progress.say(f"ROS 2: JointStates to the Zenoh router on {request.ros2} "
                          f"(domain {request.ros2_domain}, rmw_zenoh's keys)")
-        recorder = RecorderThread(scenario, request.run_id, out, router)
+        recorder = RecorderThread(scenario, request.run_id, out, router,
+                                  external=set(request.external))
+        for name in request.external:  # how to join, before the others start waiting for it
+            progress.say(invite(request, name))
         start_children(children, request)
         problem = supervise(children, progress, scenario.simulation.on_agent_loss == "abort", fault,
                             recorder)
@@ -192,6 +198,8 @@ def start_children(children: Children, request: RunRequest) -> None:
     links = mesh_plan(names, request.sockets) if request.mesh else dict.fromkeys(names, [])
 
     def start(name: str, argv: list[str]) -> None:
+        if name in request.external:
+            return  # it joins by itself (`invite`)
         children.start(name, [*argv, *links[name]], secret=request.passwords[name] + users)
 
     start("leader", ["leader", *common])
@@ -199,6 +207,17 @@ def start_children(children: Children, request: RunRequest) -> None:
         start(f"agent-{i}", ["agent", *common, "--id", str(i)])
     pacing = ["--realtime", "--realtime-policy", request.realtime_policy] if request.realtime else []
     start("orchestrator", ["orchestrator", *common, *pacing])
+
+
+def invite(request: RunRequest, name: str) -> str:
+    """The line that tells an outside participant how to join (docs/WIRE.md): the endpoint, the
+    run id, its user and its password, in a file of the run's folder readable by this user only."""
+    password = request.out / f"{name}.password"
+    write_private(password, request.passwords[name] + "\n")
+    wait = request.scenario.simulation.join_timeout
+    return (f"external {name}: join run {request.run_id} at {request.endpoint} as user {name}, "
+            f"password in {password} (docs/WIRE.md); step 0 waits for it up to {wait:g} s "
+            f"(simulation.join_timeout)")
 
 
 def supervise(children: Children, progress: Progress, abort_on_loss: bool,

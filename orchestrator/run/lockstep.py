@@ -34,7 +34,6 @@ from orchestrator.run.supervision import on_hang, start_watchdog
 from orchestrator.run.timing import DurationHistogram
 from orchestrator.scenario import Scenario
 
-STARTUP_TIMEOUT_S = 60.0
 # the bench's lever only (docs/BENCHMARKS.md, "Levers"): DIR = this process hosts the run's router
 # on its endpoint, and the recorder on the router's session, recording into DIR
 HOST_ROUTER_ENV = "COSIM_BENCH_HOST_ROUTER"
@@ -140,7 +139,8 @@ class Orchestrator:
         (orchestrator/bus/handshake.py); then say go. Anything else that came meanwhile is left
         for the lockstep."""
         expected, handshake = self.expected_participants(), self.handshake
-        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        wait = self.scenario.simulation.join_timeout
+        deadline = time.monotonic() + wait
         kept = []
         while not (expected <= self.alive and handshake.ready(expected)):
             budget = min(self._wait_budget(deadline), handshake.say())
@@ -150,9 +150,10 @@ class Orchestrator:
                 continue
             if received is None:
                 if missing := ", ".join(sorted(expected - self.alive)):
-                    raise RunFault(f"startup: no sign of {missing} after {STARTUP_TIMEOUT_S:g} s")
+                    raise RunFault(f"startup: no sign of {missing} after {wait:g} s "
+                                   f"(simulation.join_timeout)")
                 raise RunFault(f"startup: the step -1 handshake did not complete after "
-                               f"{STARTUP_TIMEOUT_S:g} s; not heard: {handshake.unmatched(expected)}")
+                               f"{wait:g} s; not heard: {handshake.unmatched(expected)}")
             if received.alive is not None:
                 self._note_liveliness(received)
             elif not handshake.note(received):

@@ -69,6 +69,7 @@ class Recorder:
         self.writer = writer or TraceWriter(out / TRACE_FILE, scenario=scenario, run_id=run_id)
         self.published: dict[str, dict[str, int]] = {}
         self.participants: dict[str, Any] = {}
+        self.external: set[str] = set()  # rows of the process table marked external
         self.end_event: dict[str, Any] | None = None
         self.parked: dict[bytes, list[tuple[Received, int]]] = {}  # unknown sender -> (sample, ns)
         self.truth_bundles = 0  # received and written as the plants' truth messages
@@ -250,6 +251,8 @@ class Recorder:
                                          "rss_end_kb": rss_kb(), "cpu_s": time.process_time(),
                                          "inbox_backlog_max": self.backlog_max,
                                          "gc": collector.watch().report()}
+        for name in self.external & set(self.participants):
+            self.participants[name]["external"] = True  # --external: it joined by itself
         self.writer.metadata("participants", sorted(self.participants.values(),
                                                     key=lambda p: str(p.get("name"))))
         if self.end_event is not None:
@@ -262,8 +265,11 @@ class RecorderThread:
     """A recorder on the router's own session, in a thread of the process that hosts the router."""
 
     def __init__(self, scenario: Scenario, run_id: str, out: Path, session: zenoh.Session,
-                 writer: TraceWriter | None = None) -> None:
+                 writer: TraceWriter | None = None, external: set[str] | None = None) -> None:
+        """``external``: the participants `cosim run --external` did not start (their rows of
+        the process table say so)."""
         self.recorder = Recorder(scenario, run_id, out, session=session, writer=writer)
+        self.recorder.external = set(external or ())
         self.code: int | None = None
         self._thread = threading.Thread(target=self._run, name="cosim-recorder", daemon=True)
         self._thread.start()

@@ -23,6 +23,9 @@ DEFAULTS: dict[str, Any] = {
         "seed": 1,  # NN input layers and link models derive their seeds from it
         "on_agent_loss": "abort",  # "abort" | "hold" | "zero"
         "step_deadline": 5.0,  # [s] wall time a lockstep step may wait for a message
+        # [s] how long the orchestrator waits before step 0 for every participant's token and
+        # hello (a participant started by hand or --external: docs/WIRE.md)
+        "join_timeout": 60.0,
         # [s] the summary's sync metrics are over the last this many seconds of a run; a run
         # no longer than this is reported whole, as a transient, never as a steady state
         "metrics_window": 5.0,

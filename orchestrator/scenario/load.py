@@ -271,6 +271,9 @@ def _check_values(source: str, data: dict[str, Any], graph: Graph) -> None:
             f"{source}: simulation.duration: {duration} s is not a whole number of "
             f"{h} s periods ({periods:.6g})"
         )
+    if not 0 < sim["join_timeout"] <= 24 * 3600:  # NaN included
+        raise ScenarioError(f"{source}: simulation.join_timeout: must be > 0 and at most 86400 s, "
+                            f"got {sim['join_timeout']}")
     if not 0 < sim["step_deadline"] <= MAX_STEP_DEADLINE_S:  # NaN included
         raise ScenarioError(f"{source}: simulation.step_deadline: must be > 0 and at most "
                             f"{MAX_STEP_DEADLINE_S:g} s, got {sim['step_deadline']}")

@@ -56,6 +56,7 @@ class SimulationSettings:
     divergence_bound: float = 100.0  # [rad] on |q_i - q_0|: beyond it the run has diverged
     divergence_velocity_bound: float = 1e4  # [rad/s] on |qd_i - qd_0|
     sampling_check: str = "refuse"  # "refuse" | "warn" | "off" (docs/PROTOCOL.md §7)
+    join_timeout: float = 60.0  # [s] the orchestrator's wait for every participant before step 0
 
 
 @dataclass(frozen=True)
@@ -186,6 +187,7 @@ def build_scenario(source: str, document: dict[str, Any], graph: Graph, factory:
         simulation=SimulationSettings(
             step=float(sim["step"]), duration=sim["duration"], seed=int(sim["seed"]),
             on_agent_loss=sim["on_agent_loss"], step_deadline=float(sim["step_deadline"]),
+            join_timeout=float(sim["join_timeout"]),
             metrics_window=float(sim["metrics_window"]),
             viewer_rate=float(sim["viewer_rate"]), sampling_check=sim["sampling_check"],
             divergence_bound=float(sim["divergence_bound"]),

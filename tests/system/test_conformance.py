@@ -109,3 +109,45 @@ def test_a_foreign_leader_of_another_wire_version_is_named(tmp_path: Path) -> No
     code, output, _trace, leader = run_with_foreign_leader(tmp_path, [], ["--wire", "2"])
     assert code != 0, output
     assert "leader speaks wire version 2, the orchestrator wire version 1" in output, output
+
+
+def test_cosim_run_external_leader_waits_for_the_foreign_one_and_marks_it(tmp_path: Path,
+                                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """`cosim run --external leader` starts everyone else, says how to join, and waits: the
+    conformance leader joins from that line alone, and the run equals the reference."""
+    out = tmp_path / "run"
+    run = subprocess.Popen(_cosim("run", "default", "--external", "leader", "--duration", DURATION,
+                                  "--out", str(out)), cwd=REPO, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    try:
+        assert run.stderr is not None
+        line = ""
+        while "external leader:" not in line:  # the run's first lines come before any step
+            line = run.stderr.readline()
+            assert line, "cosim run ended without saying how to join"
+        words = line.split()
+        endpoint = words[words.index("at") + 1]
+        run_id = words[words.index("run") + 1]
+        password = words[words.index("password") + 2]
+        assert Path(password).stat().st_mode & 0o077 == 0  # readable by this user only
+        leader = subprocess.run([sys.executable, str(LEADER), "--endpoint", endpoint, "--run-id", run_id,
+                                 "--password-file", password, "--schemas", str(SCHEMAS)],
+                                cwd=REPO, capture_output=True, text=True, timeout=TIMEOUT_S)
+        assert leader.returncode == 0, leader.stderr
+        assert run.wait(timeout=TIMEOUT_S) == 0, run.stderr.read()
+    finally:
+        if run.poll() is None:
+            run.kill()
+    reference = make_trace(tmp_path / "ref", "reference", "default", "--duration", DURATION)
+    capsys.readouterr()
+    assert main(["diff", str(out / "trace.mcap"), str(reference)]) == 0
+    metadata = json.loads(cosim("inspect", "--json", str(out / "trace.mcap")).stdout)["metadata"]
+    assert metadata["recording"]["complete"]
+    assert {row["name"]: row.get("external") for row in metadata["participants"]}["leader"] is True
+
+
+def test_cosim_run_refuses_an_external_role_it_does_not_have() -> None:
+    done = cosim("run", "default", "--external", "agent-9", "--duration", DURATION, check=False)
+    assert done.returncode == 2
+    assert done.stderr.strip() == ("cosim run: --external agent-9: not a role of this run; one of "
+                                   "leader, agent-1..agent-5")
