@@ -79,6 +79,17 @@ def _signal_name(number: int) -> str:
         return f"signal {number}"
 
 
+def _stack_file() -> Any:
+    """Where faulthandler writes stacks: stderr, or the process's real stderr when stderr is
+    not a file (the command called in-process, its output captured: faulthandler needs a file
+    descriptor, and without one the work would end before it began)."""
+    try:
+        sys.stderr.fileno()
+        return sys.stderr
+    except (AttributeError, OSError, ValueError):
+        return sys.__stderr__
+
+
 def _child(work: Callable[[], Any], write_fd: int, ignore_sigint: bool) -> None:
     """Run ``work`` and send what it returned or raised; never returns."""
     status = 1
@@ -93,8 +104,9 @@ def _child(work: Callable[[], Any], write_fd: int, ignore_sigint: bool) -> None:
     try:
         signal.signal(signal.SIGTERM, once)
         signal.signal(signal.SIGINT, signal.SIG_IGN if ignore_sigint else once)  # a pool's worker
-        faulthandler.enable(file=sys.stderr, all_threads=True)
-        faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True)
+        stacks = _stack_file()
+        faulthandler.enable(file=stacks, all_threads=True)
+        faulthandler.register(signal.SIGUSR1, file=stacks, all_threads=True)
         start_watchdog()
         try:
             payload = pickle.dumps(("ok", work()))
@@ -132,8 +144,9 @@ def user_code_log(path: Path, keep_empty: bool = True) -> Iterator[IO[str]]:
     try:
         yield log
     finally:
-        faulthandler.enable(file=sys.stderr, all_threads=True)
-        faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True)
+        stacks = _stack_file()
+        faulthandler.enable(file=stacks, all_threads=True)
+        faulthandler.register(signal.SIGUSR1, file=stacks, all_threads=True)
         empty = log.tell() == 0
         log.close()
         if empty and not keep_empty:
