@@ -5,7 +5,7 @@ tracking means anything: a follower's disagreement with the leader beyond
 `simulation.divergence_bound` (|q_i − q_0|, rad) or its velocity error beyond
 `simulation.divergence_velocity_bound` (|q̇_i − q̇_0|, rad/s), or any of those
 values not finite, or a control u_i that is not finite. It is a verdict with
-its own exit code (README.md, "When things go wrong"), not something left to
+its own exit code (docs/FAILURES.md, "Diverged"), not something left to
 floating point: an unstable sampled loop grows by a constant factor per step, so
 without a bound it runs on to 1e254 rad and reports that as a result.
 

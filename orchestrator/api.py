@@ -1,6 +1,6 @@
 """The Python API: what `cosim reference`, `cosim run` and `cosim export` do, as functions.
 
-For a notebook or an optimiser's loop (README.md, "From Python")::
+For a notebook or an optimiser's loop (docs/VIEWING.md, "From Python")::
 
     from orchestrator import api
 
@@ -427,7 +427,7 @@ def launch_run(scenario: str | Path | None, overrides: list[str], duration: floa
             folder = stack.enter_context(claim_out(out, resolved.name, force))
         sockets = stack.enter_context(private_socket_folder())
         # a Unix socket in a folder only this user can enter, unless TCP was asked for: another
-        # user of the machine cannot reach it (README.md, "Who may publish what")
+        # user of the machine cannot reach it (docs/MULTIHOST.md, "Other users of the machine")
         endpoint = (f"tcp/127.0.0.1:{port}" if port is not None
                     else unix_socket_endpoint(sockets, "router"))
         arguments = child_arguments(resolved, run_id, endpoint, overrides, duration, seed, loss,

@@ -154,4 +154,4 @@ def check_endpoint(endpoint: str, tls: TlsFiles | None, insecure: bool = False,
     raise EndpointRefused(
         f"{option} {endpoint}: refusing unauthenticated {scheme}/ off loopback; use "
         f"tls/{endpoint.split('/', 1)[1]} with --tls-ca, --tls-cert and --tls-key "
-        "(README.md, Several machines), or --insecure on a network you trust")
+        "(docs/MULTIHOST.md), or --insecure on a network you trust")

@@ -68,7 +68,7 @@ def _mesh_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mesh", action="store_true",
                    help="loopback only: the run's processes as Zenoh peers with direct links to each "
                         "other (one hop instead of two through the router); the router then checks "
-                        "only what reaches it, not who publishes what on those links (README.md, "
+                        "only what reaches it, not who publishes what on those links (docs/MULTIHOST.md, "
                         "The peer mesh)")
 
 
@@ -111,7 +111,7 @@ def realtime_policy(args: argparse.Namespace) -> str:
 
 
 def _security_arguments(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("bus security (README.md, Several machines)")
+    g = p.add_argument_group("bus security (docs/MULTIHOST.md)")
     g.add_argument("--tls-ca", type=Path, default=None, metavar="PEM",
                    help="the run's CA certificate; required with a tls/ endpoint")
     g.add_argument("--tls-cert", type=Path, default=None, metavar="PEM",

@@ -111,7 +111,7 @@ def print_realtime(realtime: dict[str, Any]) -> None:
             f"p99.9 {_g(realtime.get('lateness_p999_ms'), '.3g')} "
             f"ms, max {realtime['lateness_max_ms']:.3g} ms, period {realtime['period_ms']:g} ms")
     first, rest = realtime.get("first_100"), realtime.get("after_100")
-    if first:  # the first steps after the warm-up apart from the rest (docs: "Real time")
+    if first:  # the first steps after the warm-up apart from the rest (docs/REALTIME.md)
         tail += (f"; steps 1-{first['steps']}: max {first['max_ms']:.3g} ms, {first['overruns']} "
                  f"overruns; after them: max {_g(rest and rest['max_ms'], '.3g')} ms, "
                  f"{rest['overruns'] if rest else 0} overruns; warm-up step "

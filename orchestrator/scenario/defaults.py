@@ -29,8 +29,8 @@ DEFAULTS: dict[str, Any] = {
         # [Hz of simulated time] how often the trace's 3D scene (viz/scene, viz/tf) is drawn;
         # derived from the recorded messages, nothing more on the bus. 0: no scene
         "viewer_rate": 50.0,
-        # [rad] the run has diverged (its own outcome and exit code, README "When things go
-        # wrong") at the first step where a follower's |q_i - q_0| is beyond this, or a value
+        # [rad] the run has diverged (its own outcome and exit code, docs/FAILURES.md,
+        # "Diverged") at the first step where a follower's |q_i - q_0| is beyond this, or a value
         # is not finite. 100 rad is ~280x the largest disagreement the network study measured
         # (0.36 rad at 50 steps of delay) and ~300 decades short of where doubles end
         "divergence_bound": 100.0,

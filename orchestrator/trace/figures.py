@@ -202,7 +202,7 @@ def fig4_f_vs_fhat(f: Figures) -> Any:
                 ax_s.plot([lo, hi], [lo, hi], color="grey", lw=0.8, label=r"$\hat f = f$")
             ax_t.legend(fontsize=7, loc="upper right")
             ax_s.legend(fontsize=7, loc="upper left")
-        else:  # a plant without a truth output (README, swap-in): nothing to compare f̂ with
+        else:  # a plant without a truth output (docs/PLANTS.md, "Roles"): nothing to compare f̂ with
             why = ("no truth output" if i not in f.data.truth else "no control recorded"
                    if i not in f.data.control else "no NN estimate from this protocol")
             for ax in (ax_t, ax_s):

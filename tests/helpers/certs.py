@@ -1,6 +1,6 @@
 """A throwaway certificate authority for tests, made with the openssl command line.
 
-The same commands as README.md "## Several machines": one CA, then per host a
+The same commands as docs/MULTIHOST.md, "Certificates": one CA, then per host a
 key and a certificate signed by the CA whose subjectAltName carries the host's
 IP addresses (Zenoh checks the router's name on connect, and with mutual TLS the
 router checks the client's certificate against the same CA).

@@ -20,7 +20,8 @@ RUN_ARGS = ["--duration", "0.3", "--loss", "0.2", "--seed", "3", "--set", "contr
 
 
 def readme_example() -> str:
-    text = (REPO / "README.md").read_text()
+    """The Python API's example, as printed in docs/VIEWING.md ("From Python")."""
+    text = (REPO / "docs" / "VIEWING.md").read_text()
     section = text.split("<!-- the example of tests/system/test_api.py -->", 1)[1]
     return re.findall(r"```python\n(.*?)```", section, flags=re.S)[0]
 
@@ -38,7 +39,7 @@ def in_memory(fmus: Path) -> api.Run:
 def test_the_readme_example_runs_as_written(fmus: Path, capsys: pytest.CaptureFixture[str]) -> None:
     example = readme_example()
     namespace: dict = {}
-    exec(compile(example, "README.md", "exec"), namespace)  # noqa: S102 - the README's own code
+    exec(compile(example, "docs/VIEWING.md", "exec"), namespace)  # noqa: S102 - the guide's own code
     printed = capsys.readouterr().out.splitlines()
     assert printed[0].startswith("ok ")
     run = namespace["run"]

@@ -1,7 +1,7 @@
 """A participant nobody here wrote takes its place in a run: tests/conformance/conformance_leader.py,
 written from docs/WIRE.md alone (plain zenoh-python and the wire's JSON Schemas; a ruff rule
-keeps it from importing the project), runs as the leader of a run started by hand as README
-"Several machines" says. The run equals `cosim reference` bit for bit, lossless and lossy,
+keeps it from importing the project), runs as the leader of a run started by hand as docs/MULTIHOST.md
+says. The run equals `cosim reference` bit for bit, lossless and lossy,
 and a leader that breaks the contract is named in one line."""
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ by a bridge in the hub:
     cosim-h2-PID   10.77.0.3  agents 3-5
 
 Every process is started by hand (`ip netns exec NS python -m orchestrator.cli ...`,
-as README.md "Several machines" says), with a certificate per host signed by a
+as docs/MULTIHOST.md says), with a certificate per host signed by a
 CA made for the test. The hostnames are the same in every namespace, so where
 each process ran is recorded from `ip netns pids` while the run is going.
 """
@@ -198,7 +198,7 @@ def test_tls_run_across_namespaces_equals_reference(hosts: Network, tmp_path: Pa
     logs.mkdir()
     run_id = f"mh{os.getpid()}"
     common = ["default", "--run-id", run_id, "--endpoint", ENDPOINT, "--duration", DURATION]
-    # every process logs in with its own password (README.md, "Several machines")
+    # every process logs in with its own password (docs/MULTIHOST.md, "Passwords")
     credentials = tmp_path / "credentials"
     cosim("credentials", "default", "--out", str(credentials))
     # the recorder runs in the router's process, on its session (no socket crossing per message)

@@ -1,4 +1,5 @@
-"""The README's "Your own controller" example, exactly as printed, runs and tracks the leader."""
+"""The README's controller example (its tutorial, step 5; docs/CONTROLLERS.md prints the same),
+exactly as printed, runs and tracks the leader."""
 
 from __future__ import annotations
 
@@ -8,12 +9,17 @@ from pathlib import Path
 from tests.helpers.cosim import REPO, cosim, summary
 
 
-def readme_example() -> tuple[str, str]:
-    """The Python and TOML blocks that follow the README's example marker."""
-    text = (REPO / "README.md").read_text()
+def readme_example(page: str = "README.md") -> tuple[str, str]:
+    """The Python and TOML blocks that follow the example marker of a page."""
+    text = (REPO / page).read_text()
     section = text.split("<!-- the example of tests/system/test_readme_controller.py -->", 1)[1]
     python, toml = re.findall(r"```(?:python|toml)\n(.*?)```", section, flags=re.S)[:2]
     return python, toml
+
+
+def test_the_controllers_guide_prints_the_readmes_example() -> None:
+    # the README's tutorial and docs/CONTROLLERS.md both print it: the guide's copy is this one
+    assert readme_example("docs/CONTROLLERS.md") == readme_example()
 
 
 def test_the_readme_controller_example_runs_as_written(tmp_path: Path, fmus: Path) -> None:

@@ -1,6 +1,6 @@
 """Every participant of a run started by hand runs the scenario the others run.
 
-Started as README.md ("Several machines") says, here on loopback: `cosim credentials`, then
+Started as docs/MULTIHOST.md says, here on loopback: `cosim credentials`, then
 `cosim router --users --record`, the leader, five agents and the orchestrator, each with its
 own password file and the same options, but for one process. Each resolves its scenario from
 its own command line; the step −1 handshake compares them, so a process given other options is

@@ -1,5 +1,5 @@
 """`extends` with a plant swapped for an FMU of other variables: the parent's parameters and
-map of that plant go with its FMU (README.md, the extends section)."""
+map of that plant go with its FMU (docs/RUNNING.md, the extends section)."""
 
 from __future__ import annotations
 
@@ -20,15 +20,15 @@ PY_MAP = ('map = { torque = "tau", position = { name = "phi", scale = 0.01745329
 
 
 def readme_swap() -> str:
-    """The README's example of a plant swapped with extends, as written there."""
-    text = (REPO / "README.md").read_text()
+    """docs/RUNNING.md's example of a plant swapped with extends, as written there."""
+    text = (REPO / "docs" / "RUNNING.md").read_text()
     blocks = re.findall(r"```toml\n(.*?)```", text, re.S)
     [block] = [b for b in blocks if b.startswith('extends = "default"') and "PyPendulum" in b]
     return block
 
 
 def test_the_readmes_swap_in_with_extends_validates(tmp_path: Path, fmus: Path) -> None:
-    folder = tmp_path / "scenarios"  # the README's relative path is from a file in scenarios/
+    folder = tmp_path / "scenarios"  # the example's relative path is from a file in scenarios/
     folder.mkdir()
     (tmp_path / "build").symlink_to(REPO / "build")
     path = folder / "swap.toml"
