@@ -19,7 +19,7 @@ RUN = {"duration": 0.3, "loss": 0.2, "seed": 3, "overrides": {"control.c": 200}}
 RUN_ARGS = ["--duration", "0.3", "--loss", "0.2", "--seed", "3", "--set", "control.c=200"]
 
 
-def readme_example() -> str:
+def guide_example() -> str:
     """The Python API's example, as printed in docs/VIEWING.md ("From Python")."""
     text = (REPO / "docs" / "VIEWING.md").read_text()
     section = text.split("<!-- the example of tests/system/test_api.py -->", 1)[1]
@@ -36,8 +36,8 @@ def in_memory(fmus: Path) -> api.Run:
     return api.reference("default", **RUN)
 
 
-def test_the_readme_example_runs_as_written(fmus: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    example = readme_example()
+def test_the_guides_example_runs_as_written(fmus: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    example = guide_example()
     namespace: dict = {}
     exec(compile(example, "docs/VIEWING.md", "exec"), namespace)  # noqa: S102 - the guide's own code
     printed = capsys.readouterr().out.splitlines()

@@ -19,7 +19,7 @@ PY_MAP = ('map = { torque = "tau", position = { name = "phi", scale = 0.01745329
           'velocity = { name = "omega", scale = 0.017453292519943295 } }\n')
 
 
-def readme_swap() -> str:
+def guide_swap() -> str:
     """docs/RUNNING.md's example of a plant swapped with extends, as written there."""
     text = (REPO / "docs" / "RUNNING.md").read_text()
     blocks = re.findall(r"```toml\n(.*?)```", text, re.S)
@@ -27,12 +27,12 @@ def readme_swap() -> str:
     return block
 
 
-def test_the_readmes_swap_in_with_extends_validates(tmp_path: Path, fmus: Path) -> None:
+def test_the_guides_swap_in_with_extends_validates(tmp_path: Path, fmus: Path) -> None:
     folder = tmp_path / "scenarios"  # the example's relative path is from a file in scenarios/
     folder.mkdir()
     (tmp_path / "build").symlink_to(REPO / "build")
     path = folder / "swap.toml"
-    path.write_text(readme_swap())
+    path.write_text(guide_swap())
     scenario = load(str(path))
     check_plants(scenario)  # the FMU accepts every parameter and the map: no q_start left
     swapped = scenario.plant(2)

@@ -327,7 +327,7 @@ def test_shipped_scenarios_name_the_built_fmu(name: str, fmus: Path) -> None:
 
 
 def test_own_fmu_next_to_own_scenario_validates(tmp_path: Path, fmus: Path) -> None:
-    """As the README says: MyArm.fmu next to my.toml, in the user's own folder, from anywhere."""
+    """As docs/PLANTS.md says: MyArm.fmu next to my.toml, in the user's own folder, from anywhere."""
     import shutil
 
     folder = tmp_path / "project"
