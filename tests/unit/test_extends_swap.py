@@ -1,5 +1,5 @@
 """`extends` with a plant swapped for an FMU of other variables: the parent's parameters and
-map of that plant go with its FMU (README.md, the extends section)."""
+map of that plant go with its FMU (docs/RUNNING.md, the extends section)."""
 
 from __future__ import annotations
 
@@ -19,20 +19,20 @@ PY_MAP = ('map = { torque = "tau", position = { name = "phi", scale = 0.01745329
           'velocity = { name = "omega", scale = 0.017453292519943295 } }\n')
 
 
-def readme_swap() -> str:
-    """The README's example of a plant swapped with extends, as written there."""
-    text = (REPO / "README.md").read_text()
+def guide_swap() -> str:
+    """docs/RUNNING.md's example of a plant swapped with extends, as written there."""
+    text = (REPO / "docs" / "RUNNING.md").read_text()
     blocks = re.findall(r"```toml\n(.*?)```", text, re.S)
     [block] = [b for b in blocks if b.startswith('extends = "default"') and "PyPendulum" in b]
     return block
 
 
-def test_the_readmes_swap_in_with_extends_validates(tmp_path: Path, fmus: Path) -> None:
-    folder = tmp_path / "scenarios"  # the README's relative path is from a file in scenarios/
+def test_the_guides_swap_in_with_extends_validates(tmp_path: Path, fmus: Path) -> None:
+    folder = tmp_path / "scenarios"  # the example's relative path is from a file in scenarios/
     folder.mkdir()
     (tmp_path / "build").symlink_to(REPO / "build")
     path = folder / "swap.toml"
-    path.write_text(readme_swap())
+    path.write_text(guide_swap())
     scenario = load(str(path))
     check_plants(scenario)  # the FMU accepts every parameter and the map: no q_start left
     swapped = scenario.plant(2)
