@@ -120,6 +120,23 @@ def fmi2_callbacks(owner: Any) -> fmi2CallbackFunctions:
     return callbacks
 
 
+def release_instance(fmu: Any, fatal: bool, folder: Path) -> None:
+    """Terminate (unless it failed fatally) and free an FMU instance, then remove its folder;
+    each step best effort, as after an error the next must still happen."""
+    if fmu is not None:
+        if not fatal:
+            try:
+                fmu.terminate()
+            except Exception:
+                pass  # may fail after an error; freeing must still happen
+        _drop_embedded_python_state(fmu)
+        try:
+            fmu.freeInstance()
+        except Exception:
+            pass
+    remove_instance(folder)
+
+
 def _status(status: int) -> str:
     return _STATUS[status] if 0 <= status < len(_STATUS) else f"illegal status {status}"
 
@@ -425,18 +442,7 @@ class PlantFMU:
             self._free_state(key)
         self._closed = True
         fmu, self._fmu = self._fmu, None
-        if fmu is not None:
-            if not self._fatal:
-                try:
-                    fmu.terminate()
-                except Exception:
-                    pass  # may fail after an error; freeing must still happen
-            _drop_embedded_python_state(fmu)
-            try:
-                fmu.freeInstance()
-            except Exception:
-                pass
-        remove_instance(Path(self._unzip_dir))
+        release_instance(fmu, self._fatal, Path(self._unzip_dir))
 
     def __enter__(self) -> PlantFMU:
         return self

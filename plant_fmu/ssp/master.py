@@ -32,7 +32,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Model, FMU2Slave
 from fmpy.fmi3 import FMU3Model, FMU3Slave
 
-from plant_fmu.adapter import PlantOutputs, _drop_embedded_python_state, fmi2_callbacks
+from plant_fmu.adapter import PlantOutputs, fmi2_callbacks, release_instance
 from plant_fmu.archive import instance_folder, remove_instance
 from plant_fmu.errors import FMUError, NonFiniteOutput
 from plant_fmu.exchange import ExchangeStepper, SolverSettings
@@ -178,18 +178,7 @@ class _Instance:
 
     def close(self) -> None:
         fmu, self.fmu = self.fmu, None
-        if fmu is not None:
-            if not self._fatal:
-                try:
-                    fmu.terminate()
-                except Exception:
-                    pass  # may fail after an error; freeing must still happen
-            _drop_embedded_python_state(fmu)
-            try:
-                fmu.freeInstance()
-            except Exception:
-                pass
-        remove_instance(self._folder)
+        release_instance(fmu, self._fatal, self._folder)
 
 
 class _Checkpoint:
