@@ -12,8 +12,8 @@ from pathlib import Path
 from tests.helpers.cosim import REPO
 
 FMUS = ("fmi2/Pendulum.fmu", "fmi3/Pendulum.fmu", "fmi2/FrictionPendulum.fmu", "fmi3/FrictionPendulum.fmu",
-        "fmi2/PendulumME.fmu", "fmi3/PendulumME.fmu", "pythonfmu/PyPendulum.fmu",
-        "pythonfmu3/PyStateSpace.fmu", "pythonfmu3/PyArmStop.fmu")
+        "fmi2/PendulumME.fmu", "fmi3/PendulumME.fmu", "fmi2/Gear.fmu", "fmi3/Gear.fmu",
+        "pythonfmu/PyPendulum.fmu", "pythonfmu3/PyStateSpace.fmu", "pythonfmu3/PyArmStop.fmu")
 
 
 def cosim_in(cwd: Path, *args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
@@ -43,7 +43,10 @@ def test_build_fmu_outside_the_checkout_builds_into_out_and_prints_absolute_path
 def test_build_fmu_by_default_builds_where_the_scenarios_look(tmp_path: Path, fmus: Path) -> None:
     done = cosim_in(tmp_path, "build-fmu", timeout=900)  # up to date after the fixture: nothing built
     assert done.returncode == 0, done.stderr
-    assert done.stdout.split() == [str(REPO / "build" / "fmus" / name) for name in FMUS]
+    own = [str(REPO / "build" / "fmus" / name) for name in FMUS]
+    # into the checkout, the geared arm's SSP too, packed from scenarios/ssp/ with its FMUs
+    own.insert(FMUS.index("fmi3/Gear.fmu") + 1, str(REPO / "build" / "ssp" / "GearedArm.ssp"))
+    assert done.stdout.split() == own
     assert list(tmp_path.iterdir()) == []  # nothing in the folder it was run from
 
 

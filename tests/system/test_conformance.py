@@ -111,8 +111,8 @@ def test_a_foreign_leader_of_another_wire_version_is_named(tmp_path: Path) -> No
     assert "leader speaks wire version 2, the orchestrator wire version 1" in output, output
 
 
-def test_cosim_run_external_leader_waits_for_the_foreign_one_and_marks_it(tmp_path: Path,
-                                                                          capsys: pytest.CaptureFixture[str]) -> None:
+def test_cosim_run_external_leader_waits_for_the_foreign_one_and_marks_it(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """`cosim run --external leader` starts everyone else, says how to join, and waits: the
     conformance leader joins from that line alone, and the run equals the reference."""
     out = tmp_path / "run"

@@ -189,17 +189,13 @@ def test_sampled_gains_on_a_50_follower_ring_pass_their_own_check(tmp_path: Path
 def test_the_children_of_a_run_take_the_sampled_gains_it_chose(tmp_path: Path) -> None:
     """Issue 34.7: every process searched again (52 of them, minutes each on a large ring);
     `cosim run` hands its choice to its children, which take it as it is."""
-    import argparse
-
+    from orchestrator.api import child_arguments
     from orchestrator.cli.common import sampled_gains_argument
-    from orchestrator.cli.processes import _child_arguments
     from orchestrator.scenario import load
 
     sets = ["simulation.step=0.01", "control.gains=sampled"]
     scenario = load("default", sets)
-    args = argparse.Namespace(overrides=sets, duration=None, seed=None, loss=None,
-                              metrics_window=None, mesh=False)
-    argv = _child_arguments(args, scenario, "r", "unix/x")
+    argv = child_arguments(scenario, "r", "unix/x", sets, None, None, None, None, False)
     handed = sampled_gains_argument(argv[argv.index("--sampled-gains") + 1])
     control = scenario.control
     assert handed == (control.c, control.lam, control.adaptation_gain)  # bit for bit (repr)
