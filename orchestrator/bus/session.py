@@ -41,7 +41,7 @@ SOCKET_PATH_MAX = 107  # bytes of a Unix socket's path (sun_path: 108 with its N
 # Zenoh's runtimes of a client process all handed over to one ("app"): 3 threads instead of 7,
 # measured 1.14x the lockstep's steps/s on a 2-core machine (docs/BENCHMARKS.md, "Levers").
 # Zenoh reads ZENOH_RUNTIME when a process's first session opens: `cosim orchestrator`, `agent`,
-# `leader` and `record` set it unless the user did (orchestrator/cli/processes.py). With it, a
+# `leader` and `record` set it unless the user did (orchestrator/cli/process_start.py). With it, a
 # process's last put before close was seen lost; the counts handshake
 # (`Participant.publish_counts`) now holds every process open until the recorder has them.
 # "1": every session (router, clients, peers) with Zenoh's lowlatency transport (no batching, no

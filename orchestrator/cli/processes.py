@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -18,8 +16,25 @@ from orchestrator.cli.common import (
     port_argument,
     prepare_out,
     run_id_argument,
-    run_id_of,
     scenario_arguments,
+)
+from orchestrator.cli.process_options import (
+    ROS2_ROUTER,
+    SCHED_CHOICES,
+    mesh_argument,
+    process_arguments,
+    realtime_arguments,
+    realtime_policy,
+    security_arguments,
+    use_scheduling,
+)
+from orchestrator.cli.process_start import (
+    bus_guarded,
+    load_process_scenario,
+    secure_bus,
+    start_process,
+    use_mesh,
+    users_option,
 )
 from orchestrator.cli.report import (
     print_error,
@@ -28,192 +43,12 @@ from orchestrator.cli.report import (
     print_summary,
 )
 from orchestrator.errors import (
-    EXIT_FAILED,
     TRACE_FILE,
     UsageError,
     exit_cleanly_on_sigterm,
     interrupted_exit_code,
 )
 from orchestrator.outputs import OutputRefused, make_own_folder
-from orchestrator.scenario import Scenario
-
-
-def _process_arguments(p: argparse.ArgumentParser, bare: bool = True) -> None:
-    scenario_arguments(p)
-    if bare:
-        p.add_argument("--bare", action="store_true",
-                       help="(benchmarks) the same messages without the work: no FMU, maths or MCAP")
-    loss_argument(p)
-    p.add_argument("--run-id", type=run_id_argument, default=None,
-                   help="run id: letters, digits, _ and - (default: the scenario's name)")
-    _mesh_argument(p)
-    if not bare:
-        return  # cosim run: the launcher hosts the router (--port) and gives each process its links
-    p.add_argument("--endpoint", default=DEFAULT_ENDPOINT,
-                   help=f"Zenoh endpoint to connect to (default {DEFAULT_ENDPOINT})")
-    p.add_argument("--sched", choices=SCHED_CHOICES, default=None, metavar="off|fifo|pin|fifo,pin",
-                   help="this process's scheduling, as cosim run --sched (which hands its own to "
-                        "every child on this option: the environment turns nothing on)")
-    # internal: the pid of the launcher (cosim run, cosim bench) this process dies with
-    p.add_argument("--launcher-pid", type=int, default=None, help=argparse.SUPPRESS)
-    p.add_argument("--mesh-listen", default=None, metavar="ENDPOINT",
-                   help="with --mesh: the endpoint (Unix socket or loopback) this process listens "
-                        "on for its peers")
-    p.add_argument("--mesh-peer", action="append", default=[], metavar="ENDPOINT",
-                   help="with --mesh: a peer to link to (repeat it; each pair needs one side "
-                        "to dial the other)")
-
-
-def _mesh_argument(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--mesh", action="store_true",
-                   help="loopback only: the run's processes as Zenoh peers with direct links to each "
-                        "other (one hop instead of two through the router); the router then checks "
-                        "only what reaches it, not who publishes what on those links (docs/MULTIHOST.md, "
-                        "The peer mesh)")
-
-
-def _realtime_arguments(p: argparse.ArgumentParser) -> None:
-    from orchestrator.run.pacing import POLICIES
-
-    p.add_argument("--realtime", action="store_true",
-                   help="pace step k to start at k x the control period on the wall clock (monotonic)")
-    p.add_argument("--realtime-policy", choices=POLICIES, default=None,
-                   help="with --realtime: when a step starts more than one period late: warn (keep the "
-                        "schedule and catch up), abort (stop the run), skip (move the schedule on by "
-                        "the lost time); default warn")
-
-
-SCHED_CHOICES = ("off", "fifo", "pin", "fifo,pin")
-ROS2_ROUTER = "tcp/localhost:7447"  # where rmw_zenoh's router (rmw_zenohd) listens by default
-
-
-def use_scheduling(args: argparse.Namespace) -> str | None:
-    """--sched for every process of the run, handed to each child on its command line
-    (orchestrator/run/scheduling.py); None for off. Off unless asked: at a period the machine
-    does not hold, processes at real-time priority that catch up on late steps take 95 % of
-    every core (kernel.sched_rt_runtime_us), and the user's shell, the recorder and everything
-    else share the 5 % left until the run ends. ``COSIM_SCHED`` in the environment, which
-    earlier versions read, turns nothing on: a warning says so."""
-    from orchestrator.run.scheduling import OLD_ENV
-
-    if os.environ.get(OLD_ENV):
-        print_error("run", f"warning: {OLD_ENV}={os.environ[OLD_ENV]} in the environment is ignored "
-                           "(scheduling is --sched only)")
-    return None if args.sched in (None, "off") else args.sched
-
-
-def realtime_policy(args: argparse.Namespace) -> str:
-    """--realtime-policy, refused without --realtime (it would be accepted and do nothing)."""
-    if args.realtime_policy is not None and not args.realtime:
-        raise UsageError(f"--realtime-policy {args.realtime_policy}: only with --realtime (a run "
-                         "that is not paced is never late)")
-    return args.realtime_policy or "warn"
-
-
-def _security_arguments(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("bus security (docs/MULTIHOST.md)")
-    g.add_argument("--tls-ca", type=Path, default=None, metavar="PEM",
-                   help="the run's CA certificate; required with a tls/ endpoint")
-    g.add_argument("--tls-cert", type=Path, default=None, metavar="PEM",
-                   help="this host's certificate, signed by the CA")
-    g.add_argument("--tls-key", type=Path, default=None, metavar="PEM", help="its private key")
-    g.add_argument("--insecure", action="store_true",
-                   help="allow plain tcp/ off loopback (unauthenticated; a trusted network only)")
-    g.add_argument("--password-file", type=Path, default=None, metavar="FILE",
-                   help="log in to a router that has users (cosim router --users) with the password "
-                        "in FILE (owner-only); - reads it from stdin, as cosim run hands it over")
-
-
-def _log_in(args: argparse.Namespace, name: str) -> None:
-    """This process's login, if it was given a password: its participant name is its user name."""
-    from orchestrator.bus.access import MAX_CREDENTIALS_BYTES, CredentialsError, parse_users, read_password
-    from orchestrator.bus.session import use_credentials
-
-    if args.password_file is None:
-        return
-    users = None
-    if str(args.password_file) == "-":
-        # bounded like a password file: stdin may be /dev/zero or a pipe that never ends
-        password = sys.stdin.readline(MAX_CREDENTIALS_BYTES).strip()
-        if not password:
-            raise UsageError("--password-file -: no password on stdin")
-        if not password.isprintable() or len(password) >= MAX_CREDENTIALS_BYTES - 1:
-            raise UsageError("--password-file -: what stdin holds is not one line of a password")
-        if args.mesh:  # a peer checks who connects to it: cosim run hands it the users file too
-            text = sys.stdin.read(MAX_CREDENTIALS_BYTES + 1)
-            if len(text) > MAX_CREDENTIALS_BYTES:
-                raise UsageError(f"--mesh --password-file -: more than {MAX_CREDENTIALS_BYTES} bytes of "
-                                 "users on stdin")
-            try:
-                users = parse_users(text, "--mesh --password-file -: the users after it")
-            except CredentialsError as exc:
-                raise UsageError(str(exc)) from None
-    elif args.mesh:
-        raise UsageError("--mesh with --password-file FILE: a peer of the mesh needs every "
-                         "participant's password; cosim run --mesh hands them over on stdin")
-    else:
-        try:
-            password = read_password(args.password_file)
-        except CredentialsError as exc:
-            raise UsageError(f"--password-file: {exc}") from None
-    use_credentials(name, password, users)
-
-
-
-def _secure_bus(args: argparse.Namespace, endpoint: str, option: str = "--endpoint") -> None:
-    """Apply the bus policy to ENDPOINT before anything opens; the TLS identity becomes the default."""
-    from orchestrator.bus.policy import EndpointRefused, check_endpoint, is_local, tls_files
-    from orchestrator.bus.session import use_tls
-
-    try:
-        tls = tls_files(args.tls_ca, args.tls_cert, args.tls_key)
-        check_endpoint(endpoint, tls, insecure=args.insecure, option=option)
-    except EndpointRefused as exc:
-        raise UsageError(str(exc)) from None
-    if args.insecure and tls is None and not is_local(endpoint):
-        print(f"warning: {endpoint}: unauthenticated bus (--insecure)", file=sys.stderr, flush=True)
-    use_tls(tls)
-
-
-def _use_mesh(args: argparse.Namespace, endpoint: str) -> None:
-    from orchestrator.bus.policy import is_local
-    from orchestrator.bus.session import use_mesh
-
-    if not args.mesh:
-        return
-    listen = getattr(args, "mesh_listen", None)
-    for where in [endpoint, *([listen] if listen else []), *getattr(args, "mesh_peer", [])]:
-        if not is_local(where):
-            raise UsageError(f"--mesh: {where} is neither a Unix socket nor on loopback; the peer "
-                             "mesh is for one machine only")
-    if not hasattr(args, "mesh_listen"):
-        return  # the router (cosim router --mesh): it only stops brokering between peers
-    if listen is None:
-        raise UsageError("--mesh: give this process --mesh-listen ENDPOINT, and --mesh-peer for each "
-                         "process started before it (cosim run --mesh does it)")
-    use_mesh(listen, args.mesh_peer)
-
-
-def _load(args: argparse.Namespace, check_period: bool = False) -> tuple[Scenario, str]:
-    scenario = load_scenario(args, loss=args.loss, check_period=check_period)
-    return scenario, args.run_id or run_id_of(scenario.name)
-
-
-def _start_process(args: argparse.Namespace, name: str) -> tuple[Scenario, str]:
-    """What every process of a run does first: SIGTERM as an exception, the bus policy and login,
-    the scenario."""
-    from orchestrator.run import lineage, scheduling
-
-    exit_cleanly_on_sigterm()
-    lineage.dump_stacks_on_signals()  # a crash or a hang leaves its stack in this process's log
-    if args.launcher_pid is not None:  # started by cosim run or the bench: die with it
-        lineage.die_with_launcher(name, args.launcher_pid, args.endpoint)
-    if name != "recorder":  # before the session opens: Zenoh's threads inherit it
-        scheduling.apply(name, scheduling.asked(args.sched))  # quietly nothing where the OS refuses
-    _use_mesh(args, args.endpoint)  # before anything is said, loaded or opened
-    _secure_bus(args, args.endpoint)
-    _log_in(args, name)
-    return _load(args)
 
 
 def cmd_orchestrator(args: argparse.Namespace) -> int:
@@ -221,7 +56,7 @@ def cmd_orchestrator(args: argparse.Namespace) -> int:
     from orchestrator.run.pacing import percentiles_us
 
     policy = realtime_policy(args)
-    scenario, run_id = _start_process(args, "orchestrator")
+    scenario, run_id = start_process(args, "orchestrator")
     extra: dict[str, Any] = {}
     if args.bare:
         from orchestrator.bench.bare import bare_plants
@@ -252,7 +87,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
 def _agent(args: argparse.Namespace) -> int:
     from agents.process import AgentProcess
 
-    scenario, run_id = _start_process(args, f"agent-{args.id}")
+    scenario, run_id = start_process(args, f"agent-{args.id}")
     if args.id not in scenario.followers:
         raise UsageError(f"--id {args.id}: the scenario's followers are 1..{len(scenario.followers)}")
     node = None
@@ -266,7 +101,7 @@ def _agent(args: argparse.Namespace) -> int:
 def cmd_leader(args: argparse.Namespace) -> int:
     from leader.process import run_leader
 
-    scenario, run_id = _start_process(args, "leader")
+    scenario, run_id = start_process(args, "leader")
     generator = None
     if args.bare:
         from orchestrator.bench.bare import bare_leader
@@ -278,7 +113,7 @@ def cmd_leader(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     from orchestrator.run.recorder import Recorder
 
-    scenario, run_id = _start_process(args, "recorder")
+    scenario, run_id = start_process(args, "recorder")
     prepare_out(args.out, scenario.name, force=True)
     writer = None
     if args.bare:
@@ -301,12 +136,12 @@ def cmd_router(args: argparse.Namespace) -> int:
     from orchestrator.run.recorder import RecorderThread
 
     exit_cleanly_on_sigterm()
-    _use_mesh(args, args.listen)
-    _secure_bus(args, args.listen, option="--listen")
-    users = _users(args.users)
+    use_mesh(args, args.listen)
+    secure_bus(args, args.listen, option="--listen")
+    users = users_option(args.users)
     recording = None
     if args.record is not None:
-        scenario, run_id = _load(args)
+        scenario, run_id = load_process_scenario(args)
         prepare_out(args.record, scenario.name, force=True, option="--record")
     session = open_router(args.listen, users=users, mesh=args.mesh)
     how = ("mutual TLS" if args.tls_ca else "no TLS") + (
@@ -332,17 +167,6 @@ def cmd_router(args: argparse.Namespace) -> int:
         if (trouble := close_router(session)) is not None:  # the trace is finished by now
             print_error("router", f"warning: {trouble}")
     return 0
-
-
-def _users(path: Path | None) -> dict[str, str] | None:
-    from orchestrator.bus.access import CredentialsError, read_users
-
-    if path is None:
-        return None
-    try:
-        return read_users(path)
-    except CredentialsError as exc:
-        raise UsageError(f"--users: {exc}") from None
 
 
 def _credentials_in(folder: Path) -> list[str]:
@@ -392,11 +216,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     # FMU steps are user code: first in a supervised child, under their deadline
     from orchestrator.run.supervision import run_supervised
 
-    run_supervised(lambda: _load(args, check_period=True) and None)
+    run_supervised(lambda: load_process_scenario(args, check_period=True) and None)
     run = api.launch_run(args.scenario, args.overrides, args.duration, args.seed, args.loss,
                          args.metrics_window, args.out, args.force, args.run_id, args.mesh,
                          args.realtime, realtime_policy(args), args.live_port if args.live else None,
-                         args.port, _users(args.users), ros2=args.ros2, ros2_domain=args.ros2_domain,
+                         args.port, users_option(args.users), ros2=args.ros2, ros2_domain=args.ros2_domain,
                          sched=sched, check_period=False, external=tuple(args.external))
     for warning in run.warnings:
         print_error("run", warning)
@@ -443,31 +267,11 @@ def _check_ros2_router(endpoint: str) -> None:
                          "ros2 run rmw_zenoh_cpp rmw_zenohd)") from None
 
 
-def _bus_guarded(func: Any, client: bool = True) -> Any:
-    """FUNC, with a session that cannot open (router down, TLS refused) reported in one line, exit 1.
-
-    ``client``: a client process of a run, whose Zenoh runtimes are handed over to one
-    (`CLIENT_RUNTIME`) unless ZENOH_RUNTIME says otherwise; never the router's process.
-    """
-    from orchestrator.bus.session import CLIENT_RUNTIME, BusConnectError
-
-    def guarded(args: argparse.Namespace) -> int:
-        if client:  # read by Zenoh when this process opens its first session
-            os.environ.setdefault("ZENOH_RUNTIME", CLIENT_RUNTIME)
-        try:
-            return func(args)
-        except BusConnectError as exc:
-            print_error(args.command, str(exc))
-            return EXIT_FAILED
-
-    return guarded
-
-
 def add_commands(sub: Any) -> None:
     p = sub.add_parser("run", help="the distributed co-simulation: every node its own process")
-    _process_arguments(p, bare=False)
+    process_arguments(p, bare=False)
     out_arguments(p)
-    _realtime_arguments(p)
+    realtime_arguments(p)
     p.add_argument("--sched", choices=SCHED_CHOICES, default=None, metavar="off|fifo|pin|fifo,pin",
                    help="scheduling as real-time rigs do it: fifo (SCHED_FIFO priorities: "
                         "orchestrator, router, agents and leader above everything else; the recorder "
@@ -505,30 +309,30 @@ def add_commands(sub: Any) -> None:
     p.set_defaults(func=cmd_credentials)
 
     p = sub.add_parser("orchestrator", help="the lockstep master (one process of a run)")
-    _process_arguments(p)
-    _realtime_arguments(p)
+    process_arguments(p)
+    realtime_arguments(p)
     p.add_argument("--no-recorder", action="store_true", help="(benchmarks) run without a recorder")
     p.add_argument("--stats", type=Path, default=None, help="(benchmarks) write step timings here")
-    _security_arguments(p)
-    p.set_defaults(func=_bus_guarded(cmd_orchestrator))
+    security_arguments(p)
+    p.set_defaults(func=bus_guarded(cmd_orchestrator))
 
     p = sub.add_parser("agent", help="one follower's controller (one process of a run)")
-    _process_arguments(p)
+    process_arguments(p)
     p.add_argument("--id", type=int, required=True, help="follower number 1..N")
-    _security_arguments(p)
-    p.set_defaults(func=_bus_guarded(cmd_agent))
+    security_arguments(p)
+    p.set_defaults(func=bus_guarded(cmd_agent))
 
     p = sub.add_parser("leader", help="the leader's command generator (one process of a run)")
-    _process_arguments(p)
-    _security_arguments(p)
-    p.set_defaults(func=_bus_guarded(cmd_leader))
+    process_arguments(p)
+    security_arguments(p)
+    p.set_defaults(func=bus_guarded(cmd_leader))
 
     p = sub.add_parser("record", help="the recorder as a client process of its own (a recorder on "
                        "another machine; `cosim router --record` saves a socket crossing per message)")
-    _process_arguments(p)
+    process_arguments(p)
     p.add_argument("--out", type=Path, required=True, help="folder for trace.mcap")
-    _security_arguments(p)
-    p.set_defaults(func=_bus_guarded(cmd_record))
+    security_arguments(p)
+    p.set_defaults(func=bus_guarded(cmd_record))
 
     p = sub.add_parser("router", help="a Zenoh router for runs started by hand, optionally recording one")
     p.add_argument("--listen", default=DEFAULT_ENDPOINT,
@@ -543,6 +347,6 @@ def add_commands(sub: Any) -> None:
     p.add_argument("--users", type=Path, default=None, metavar="FILE",
                    help="admit only these users (cosim credentials), each publishing only its own "
                         "keys; without it anyone who reaches the router may publish anything")
-    _mesh_argument(p)
-    _security_arguments(p)
-    p.set_defaults(func=_bus_guarded(cmd_router, client=False))
+    mesh_argument(p)
+    security_arguments(p)
+    p.set_defaults(func=bus_guarded(cmd_router, client=False))

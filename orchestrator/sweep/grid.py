@@ -16,7 +16,7 @@ from decimal import Decimal, InvalidOperation
 from typing import Any
 
 from orchestrator.errors import UsageError
-from orchestrator.scenario.load import parse_toml_value
+from orchestrator.scenario.toml_text import parse_toml_value
 
 SEED_KEY = "simulation.seed"  # set by --seeds, never varied
 # A sweep's points are each checked (a scenario load) before any runs, and each run takes

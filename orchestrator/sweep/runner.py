@@ -63,7 +63,7 @@ def check_points(request: SweepRequest, grid: list[Point]) -> tuple[str, str | N
     the scenario file, absolute, and a warning if some points are too short for their metrics
     window."""
     from orchestrator.scenario import load, resolve_path
-    from orchestrator.scenario.load import read_document
+    from orchestrator.scenario.document import read_document
     from orchestrator.scenario.plants import check_plants
     from orchestrator.scenario.sampling import check_sampling
 
