@@ -165,11 +165,11 @@ class FollowerNode:
                 continue
             if not isinstance(name, str) or name in RESERVED_SIGNALS or name.startswith("link_"):
                 raise ControllerFault(
-                    f"{where}: signal name {_shown(name)} {when}: a signal is named by a string "
+                    f"{where}: signal name {_name(name)} {when}: a signal is named by a string "
                     "other than step, t, links, node and link_*, which the trace and its export use")
             if (element := _ELEMENT_COLUMN.fullmatch(name)) and element[1] in control:
                 raise ControllerFault(
-                    f"{where}: signal name {_shown(name)} {when}: it is the export's column of "
+                    f"{where}: signal name {_name(name)} {when}: it is the export's column of "
                     f"element {element[2]} of signal {element[1]}")
         self.signal_names.update(control)
 
@@ -255,6 +255,11 @@ def exception_line(exc: BaseException) -> str:
     line = f"{type(exc).__name__}: {text.splitlines()[0]}" if text else type(exc).__name__
     frames = traceback.extract_tb(exc.__traceback__)
     return f"{line} ({frames[-1].filename}:{frames[-1].lineno})" if frames else line
+
+
+def _name(name: Any) -> str:
+    """A signal's name as a line shows it: its repr (cut); its type only when not a string."""
+    return _shown(name) if not isinstance(name, str) else _shown(name).rsplit(" (type ", 1)[0]
 
 
 def _shown(value: Any) -> str:

@@ -38,9 +38,10 @@ def _refused(command: str, scenario: Path, out: Path) -> str:
 
 
 @pytest.mark.parametrize(("signals", "said"), [
-    ('"W": 1.0', "signal W is 1.0 at step 0 (t = 0 s): the trace types W as a list of numbers"),
-    ('"e1": [1.0, 2.0]', "signal e1 is [1.0, 2.0] at step 0 (t = 0 s): the trace types e1 as one number"),
-    ('"f_hat": "x"', "signal f_hat is 'x' at step 0 (t = 0 s): not a number"),
+    ('"W": 1.0', "signal W is 1.0 (type float) at step 0 (t = 0 s): the trace types W as a list of numbers"),
+    ('"e1": [1.0, 2.0]', "signal e1 is [1.0, 2.0] (type list) at step 0 (t = 0 s): the trace types e1 as "
+                          "one number"),
+    ('"f_hat": "x"', "signal f_hat is 'x' (type str) at step 0 (t = 0 s): not a finite number"),
     ('"node": 1.0', "signal name 'node' at step 0 (t = 0 s): a signal is named by a string other than"),
     ('"link_1_fate": 1.0', "signal name 'link_1_fate' at step 0"),
     ('"x": [1.0, 2.0], "x_1": 3.0', "signal name 'x_1' at step 0 (t = 0 s): it is the export's column "
@@ -54,7 +55,7 @@ def test_a_typed_or_reserved_signal_is_refused_at_the_first_step(tmp_path: Path,
 
 def test_under_cosim_run_too(tmp_path: Path, fmus: Path) -> None:
     line = _refused("run", _scenario(tmp_path / "s", '"W": 1.0'), tmp_path / "run")
-    assert "signal W is 1.0 at step 0" in line and "a list of numbers" in line
+    assert "signal W is 1.0 (type float) at step 0" in line and "a list of numbers" in line
 
 
 def test_a_10_mib_string_signal_gives_a_short_line_and_a_small_summary(tmp_path: Path,

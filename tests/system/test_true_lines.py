@@ -152,7 +152,8 @@ def test_the_docs_give_a_nan_torque_its_exit_code() -> None:
     """34.9: docs/PROTOCOL.md said a NaN torque exits 1; it exits 5 (tests/system/test_protocols.py
     runs one)."""
     text = " ".join((REPO / "docs" / "PROTOCOL.md").read_text().split())
-    assert f"(`NumericalFault`: the run diverged, exit code {EXIT_DIVERGED})" in text
+    assert f"(`NumericalFault`, exit code {EXIT_DIVERGED}, a divergence" in text
+    assert "exit code 1); the traceback" in text  # a torque that is not a number: 1
 
 
 def test_a_sweep_of_runs_shorter_than_the_window_flags_its_table_and_heat_map(

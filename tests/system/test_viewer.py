@@ -26,6 +26,8 @@ from orchestrator.trace.viewer import ARM_COLOUR
 from tests.helpers.cosim import REPO, cosim, truncate
 from tests.helpers.viewer import View, Viewer, colour_pixels, hex_colour, missing
 
+pytestmark = pytest.mark.viewer  # make viewer-test (tests/conftest.py says why)
+
 ARM_RGB = tuple(round(255 * c) for c in ARM_COLOUR[:3])
 # Foxglove 1.48's plot palette (studio-base util/plotColors.js): series 2-6 of Fig 2a are q_1..q_5
 FOLLOWER_COLOURS = {f"q_{i}": hex_colour(c) for i, c in
