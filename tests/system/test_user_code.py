@@ -158,8 +158,8 @@ def test_a_plant_fmu_that_fails_in_do_step_under_cosim_run(folder: Path, tmp_pat
     assert done.returncode == 1, done.stderr[-2000:]
     said = PLANT_CASES[what].replace("stopped", "stopped (its stack is in its log)") \
         if what == "hang" else PLANT_CASES[what]
-    assert re.fullmatch(rf"cosim run: orchestrator (exited with code \d+|was killed by signal \d+ \(SIG\w+\)): "
-                        rf"{re.escape(said)}.*",
+    ended = r"(exited with code \d+|was killed by signal \d+ \(SIG\w+\))"  # the launcher's words
+    assert re.fullmatch(rf"cosim run: orchestrator {ended}: {re.escape(said)}.*",
                         last_line(done)), last_line(done)
     if what == "hang":  # the orchestrator ended the run itself: every message recorded
         assert summary(tmp_path / "out")["recording"]["complete"] is True
