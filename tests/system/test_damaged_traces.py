@@ -104,7 +104,9 @@ def test_64_flipped_bytes_in_a_chunk(reference: Path, tmp_path: Path,
     start, end, lost = chunk_ranges(reference)[1]
     at = start + (end - start) * 3 // 10
     bad = damaged_copy(reference, tmp_path / "bad.mcap", at, {i: 0xFF for i in range(64)})
-    with pytest.raises(zstandard.ZstdError):  # what mcap's own reader makes of it
+    # what mcap's own reader makes of it: a ZstdError, or, where the flipped bytes still
+    # decompress, records it cannot place (a KeyError on a channel id that is not there)
+    with pytest.raises((zstandard.ZstdError, KeyError)):
         with open(bad, "rb") as f:
             sum(1 for _ in make_reader(f).iter_messages())
     results = run_tools(bad, reference, tmp_path, capsys)
