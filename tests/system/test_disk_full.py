@@ -8,6 +8,7 @@ to t = 20 s recording nothing, and the launcher crashed with a traceback writing
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 from collections.abc import Iterator
@@ -54,11 +55,13 @@ def test_a_run_whose_disk_fills_up_stops_at_once_and_says_so(small_disk: Path, f
     line = one_disk_full_line(proc)
     assert f"writing {out / 'trace.mcap'}" in line and "the run was stopped" in line, line
     assert "recorder: OSError" not in proc.stderr
-    steps = int(re.search(r"^steps (\d+),", proc.stdout, re.M).group(1))  # type: ignore[union-attr]
+    steps = int(re.search(r"^(\d+) steps?,", proc.stdout, re.M).group(1))  # type: ignore[union-attr]
     assert 0 < steps < 20_000 // 2, proc.stdout  # stopped where the disk filled, not at t = 20 s
     assert "recording: FAILED (disk full" in proc.stdout
-    # no summary.json cut short: whole or none (here none: the disk is full)
-    assert not (out / "summary.json").exists() and not list(out.glob(".summary*"))
+    # no summary.json cut short: whole or none (whole where the stopped writer left room for it)
+    assert not list(out.glob(".summary*"))
+    if (out / "summary.json").exists():
+        assert json.loads((out / "summary.json").read_text())["recording"]["complete"] is False
     # what reached the disk is mended elsewhere, everything it holds kept
     fixed = cosim("repair", str(out / "trace.mcap"), "--out", str(tmp_path / "fixed.mcap"))
     assert "cut short" in fixed.stdout
