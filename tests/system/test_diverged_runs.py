@@ -105,7 +105,8 @@ def test_sweep_points_diverge_where_the_runs_do_in_both_modes(tmp_path: Path, fm
     # plot-sweep counts it as diverged and draws it
     table = cosim("plot-sweep", str(tmp_path / "ref"), "--summary").stdout.splitlines()
     assert table[2].startswith("| 0.001 | 1 | 0 |") and table[3].startswith("| 0.01 | 1 | 1 |")
-    assert table[3].endswith("| - | - | - |")  # no point left to summarise: said, not a nan
+    # no point left to summarise: said, not a nan (the transient column: 0 of 0 points)
+    assert table[3].endswith("| - | - | - | 0/0 |"), table[3]
     drawn = cosim("plot-sweep", str(tmp_path / "ref"))
     assert Path(drawn.stdout.strip()).stat().st_size > 10_000
     assert "Traceback" not in drawn.stderr and "Warning" not in drawn.stderr
