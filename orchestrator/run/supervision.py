@@ -221,15 +221,20 @@ def run_supervised(work: Callable[[], T], on_failure: Callable[[UserCodeFailed],
         except ProcessLookupError:
             pass
 
-    for signum in previous:
-        signal.signal(signum, forward)
+    # signals are forwarded from the main thread only: elsewhere (a Dask worker's thread runs a
+    # sweep point) Python may not set handlers, and the interpreter's own take the signal
+    forwarding = threading.current_thread() is threading.main_thread()
+    if forwarding:
+        for signum in previous:
+            signal.signal(signum, forward)
     try:
         payload, hung = _watch(pid, read_fd)
         _, status = os.waitpid(pid, 0)
     finally:
         os.close(read_fd)
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
+        if forwarding:
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
     if payload and usercode.done():
         answer = pickle.loads(payload)
         if answer[0] == "ok":
