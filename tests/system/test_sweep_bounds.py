@@ -206,6 +206,8 @@ def test_a_point_whose_process_dies_every_time_is_an_error_row(tmp_path: Path, f
                  "--duration", "0.2", "--jobs", "2", "--out", str(out))
     assert done.returncode == 1, done.stderr  # a point that could not run: exit 1, as documented
     assert "Traceback" not in done.stderr
-    assert "a pool process died again; running the" in done.stderr
     table = {row["plants.default.parameters.die"]: row["outcome"] for row in rows(out)}
-    assert table == {0.0: "ok", 1.0: f"error: {WORKER_DIED}", 2.0: "ok", 3.0: "ok"}
+    # the point runs in a supervised child of the pool's process (orchestrator/run/supervision.py):
+    # the child dies, named, and the pool goes on; before, the pool broke twice ({WORKER_DIED})
+    assert table[0.0] == table[2.0] == table[3.0] == "ok", table
+    assert table[1.0].startswith("error: ") and "plant of agent" in table[1.0], table
