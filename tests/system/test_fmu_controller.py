@@ -111,6 +111,6 @@ def test_a_controller_fmu_that_raises_ends_with_its_line_not_a_segfault(
     done = cosim("reference", str(fmu_scenario(tmp_path / "s", fmu)), "--duration", "0.05",
                  "--out", str(tmp_path / "out"), check=False)
     assert done.returncode == 1, (done.returncode, done.stderr)
-    assert done.stderr.strip().splitlines()[-1] == (
+    assert done.stderr.strip().splitlines()[-1].startswith(  # then the file:line and the log
         "cosim reference: agent 1: protocol fmu failed at step 5 (t = 0.005 s): FMICallException: "
         "fmi2DoStep failed with status 4 (fatal).")

@@ -21,7 +21,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from orchestrator.errors import EXIT_WRITE_FAILED
-from orchestrator.sweep.engines import WORKER_DIED, usable_cpus
+from orchestrator.sweep.engines import usable_cpus
 from orchestrator.sweep.grid import MAX_POINTS
 from tests.helpers.cosim import REPO
 from tests.helpers.disks import small_tmpfs
