@@ -52,9 +52,16 @@ def _prctl(option: int, value: int) -> bool:
 
 def dump_stacks_on_signals() -> None:
     """A stack in the log on a crash and on STACK_SIGNAL (into stderr, the child's log)."""
-    faulthandler.enable(all_threads=True)
+    # stderr, or the real one when stderr is not a file (a command called in-process with its
+    # output captured: faulthandler needs a file descriptor)
+    try:
+        sys.stderr.fileno()
+        stacks = sys.stderr
+    except (AttributeError, OSError, ValueError):
+        stacks = sys.__stderr__
+    faulthandler.enable(file=stacks, all_threads=True)
     with contextlib.suppress(RuntimeError, ValueError):
-        faulthandler.register(STACK_SIGNAL, all_threads=True, chain=False)
+        faulthandler.register(STACK_SIGNAL, file=stacks, all_threads=True, chain=False)
 
 
 def socket_folder_of(endpoint: str) -> Path | None:
