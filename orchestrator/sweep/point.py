@@ -54,7 +54,10 @@ def run_point(job: PointJob) -> dict[str, Any]:
         if job.mode == "reference":  # user code under its deadline: a hung point is an error row
             from orchestrator.run.supervision import run_supervised
 
-            metrics, outcome, timing = run_supervised(lambda: _run_reference(job))
+            done = run_supervised(lambda: _unwritten_or_run(job))
+            if isinstance(done, str):  # its trace met a full disk in the child: run again later
+                raise Unwritten(done)
+            metrics, outcome, timing = done
         else:
             metrics, outcome, timing = _run_distributed(job)
     except Unwritten as exc:
@@ -71,6 +74,17 @@ def run_point(job: PointJob) -> dict[str, Any]:
     timing["point_cpu_s"] = time.process_time() - cpu_started  # this process's: a distributed run's are not
     return {"key": job.point.key, "outcome": outcome, "metrics": metrics, "timing": timing,
             **({"unwritten": unwritten} if unwritten is not None else {})}
+
+
+def _unwritten_or_run(job: PointJob) -> tuple[Any, str, dict[str, Any]] | str:
+    """`_run_reference` in the supervised child; a full disk there comes back as the line that
+    says so (an exception's kind and errno do not all survive the way back to the parent)."""
+    try:
+        return _run_reference(job)
+    except Exception as exc:
+        if not is_disk_full(exc):
+            raise
+        return write_failure(exc, Path(job.trace_dir) / TRACE_FILE if job.trace_dir else None)
 
 
 class Unwritten(Exception):

@@ -34,8 +34,11 @@ def test_points_whose_traces_hit_a_full_disk_run_again(tmp_path: Path, fmus: Pat
         assert "Traceback" not in full.stderr
         lines = [line for line in full.stderr.splitlines() if line.startswith("cosim sweep: ")
                  and not line.startswith("cosim sweep: warning")]
-        assert len(lines) == 1 and "disk full" in lines[0] and "the same command runs them" in lines[0], \
-            full.stderr[-2000:]
+        # the disk fills while a point writes its trace (those points run again), or while the
+        # sweep writes its table (the sweep resumes): either way one line that says how to go on
+        assert len(lines) == 1 and "disk full" in lines[0] and (
+            "the same command runs them" in lines[0]
+            or "the same command resumes the sweep" in lines[0]), full.stderr[-2000:]
         recorded = journal(out) if (out / "points.jsonl").exists() else []
         assert all(not r["outcome"].startswith("error") for r in recorded), recorded  # no false rows
         assert len(recorded) < 4
