@@ -18,7 +18,9 @@ SIGTERM and SIGINT are passed on to the child, which stops as the command does i
 
 from __future__ import annotations
 
+import codecs
 import faulthandler
+import io
 import os
 import pickle
 import select
@@ -88,6 +90,47 @@ def _stack_file() -> Any:
         return sys.stderr
     except (AttributeError, OSError, ValueError):
         return sys.__stderr__
+
+
+class _Relay:
+    """A stream of this process that a caller replaced (pytest's capture, a notebook's cell
+    output, ``redirect_stdout``): the child's writes to it come back through a pipe and are
+    written to it here. Without it they would go to the child's copy of the object, and be
+    lost. A stream left as the process's own (a terminal, a file) needs none: the child
+    writes to the same file descriptor."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.read_fd, self.write_fd = os.pipe()
+        self._decoder = codecs.getincrementaldecoder("utf-8")(errors="replace")
+
+    @staticmethod
+    def needed() -> list[_Relay]:
+        return [_Relay(name) for name in ("stdout", "stderr")
+                if getattr(sys, name) is not getattr(sys, f"__{name}__")]
+
+    def attach_in_child(self) -> None:
+        os.close(self.read_fd)
+        stream = io.TextIOWrapper(os.fdopen(self.write_fd, "wb"), encoding="utf-8",
+                                  errors="backslashreplace", line_buffering=True)
+        setattr(sys, self.name, stream)
+
+    def pass_on(self, data: bytes) -> None:
+        target = getattr(sys, self.name)
+        target.write(self._decoder.decode(data, final=not data))
+        target.flush()
+
+    def drain(self) -> None:
+        """What the child left in the pipe, without waiting for an end that a grandchild
+        holding the pipe could delay for ever."""
+        os.set_blocking(self.read_fd, False)
+        try:
+            while data := os.read(self.read_fd, 1 << 16):
+                self.pass_on(data)
+        except BlockingIOError:
+            pass
+        self.pass_on(b"")
+        os.close(self.read_fd)
 
 
 def _child(work: Callable[[], Any], write_fd: int, ignore_sigint: bool) -> None:
@@ -203,13 +246,18 @@ def run_supervised(work: Callable[[], T], on_failure: Callable[[UserCodeFailed],
     sys.stdout.flush()
     sys.stderr.flush()
     read_fd, write_fd = os.pipe()
+    relays = _Relay.needed()
     started = time.perf_counter()
     previous = {signum: signal.getsignal(signum) for signum in (signal.SIGTERM, signal.SIGINT)}
     pid = os.fork()
     if pid == 0:
         os.close(read_fd)
+        for relay in relays:
+            relay.attach_in_child()
         _child(work, write_fd, ignore_sigint=previous[signal.SIGINT] is signal.SIG_IGN)
     os.close(write_fd)
+    for relay in relays:
+        os.close(relay.write_fd)
     signals: list[int] = []
 
     def forward(signum: int, _frame: Any) -> None:
@@ -228,10 +276,12 @@ def run_supervised(work: Callable[[], T], on_failure: Callable[[UserCodeFailed],
         for signum in previous:
             signal.signal(signum, forward)
     try:
-        payload, hung = _watch(pid, read_fd)
+        payload, hung = _watch(pid, read_fd, relays)
         _, status = os.waitpid(pid, 0)
     finally:
         os.close(read_fd)
+        for relay in relays:
+            relay.drain()
         if forwarding:
             for signum, handler in previous.items():
                 signal.signal(signum, handler)
@@ -252,16 +302,23 @@ def run_supervised(work: Callable[[], T], on_failure: Callable[[UserCodeFailed],
     raise failure
 
 
-def _watch(pid: int, read_fd: int) -> tuple[bytes, usercode.Call | None]:
-    """Read the child's answer until it ends; kill it if a call overruns the deadline."""
+def _watch(pid: int, read_fd: int, relays: list[_Relay]) -> tuple[bytes, usercode.Call | None]:
+    """Read the child's answer until it ends, passing on what it prints; kill it if a call
+    overruns the deadline."""
     chunks: list[bytes] = []
     last, since = 0, time.monotonic()
+    by_fd = {relay.read_fd: relay for relay in relays}
     while True:
         try:
-            ready, _, _ = select.select([read_fd], [], [], POLL_S)
+            ready, _, _ = select.select([read_fd, *by_fd], [], [], POLL_S)
         except InterruptedError:
             ready = []
-        if ready:
+        for fd in [fd for fd in ready if fd in by_fd]:
+            if data := os.read(fd, 1 << 16):
+                by_fd[fd].pass_on(data)
+            else:
+                del by_fd[fd]  # its end: the rest of the relay is drained after the child
+        if read_fd in ready:
             chunk = os.read(read_fd, 1 << 16)
             if not chunk:
                 return b"".join(chunks), None

@@ -29,6 +29,7 @@ from typing import Any
 from agents.links import LEADER
 from orchestrator.bus.topics import Topics, parse_topic, short_topic
 from orchestrator.scenario import Scenario
+from plant_fmu.plant import link_length
 
 SCENE, TRANSFORMS, LOG = "scene", "tf", "log"
 # viz/<name> -> the well-known Foxglove schema of its messages
@@ -62,9 +63,16 @@ def arm_frame(node: int) -> str:
     return "leader" if node == LEADER else f"arm_{node}"
 
 
+def _drawn_length(scenario: Scenario, i: int) -> float:
+    """The plant's own link length (an SSP system's too), 1 m for a model that has none."""
+    plant = scenario.plant(i)
+    length = link_length(plant.fmu, plant.mapping, plant.parameters)
+    return length if length is not None and math.isfinite(length) and length > 0 else 1.0
+
+
 def arm_layout(scenario: Scenario) -> dict[int, Arm]:
     """Joints on a circle wide enough that neighbouring arms never touch; the leader in the middle."""
-    lengths = {i: float(scenario.plant(i).parameters.get("l", 1.0)) for i in scenario.followers}
+    lengths = {i: _drawn_length(scenario, i) for i in scenario.followers}
     n = len(lengths)
     longest = max(lengths.values(), default=1.0)
     radius = max(2.5 * longest, 1.3 * longest * n / math.pi)

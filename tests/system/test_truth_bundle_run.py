@@ -29,4 +29,5 @@ def test_bundled_and_per_plant_truths_give_the_same_trace(
     assert "plant/truths" not in topics
     diff = cosim("diff", str(tmp_path / "per-plant" / "trace.mcap"),
                  str(tmp_path / "bundled" / "trace.mcap"))
-    assert f"compared {steps * 22} messages by topic and step\nidentical" in diff.stdout
+    frames = 2 * 15  # viz/scene and viz/tf at the default 50 Hz of simulated time, over 0.3 s
+    assert f"compared {steps * 22 + frames} messages by topic and step\nidentical" in diff.stdout

@@ -76,8 +76,8 @@ def test_a_control_not_finite_is_the_divergence_verdict_naming_agent_protocol_an
 
 
 @pytest.mark.parametrize("reply, named", [
-    ({"u": "1"}, "control u is '1' at step 0"),
-    ({"u": [1.0]}, "control u is a list at step 0"),
+    ({"u": "1"}, "control u is '1' (type str) at step 0"),
+    ({"u": [1.0]}, "control u is [1.0] (type list) at step 0"),
     ({"e1": 1.0}, "without a torque 'u' at step 0"),
     (3.0, "returned float without a torque 'u' at step 0"),
     ({"u": 1.0, "links": 1.0}, "signal name 'links' at step 0"),
@@ -97,8 +97,10 @@ def test_a_controller_that_raises_is_a_fault_in_one_line() -> None:
 
     with pytest.raises(ControllerFault) as fault:
         _node(Raises(None)).step(0, 0.0, (0.0, 0.0), _fetch)
+    # one line, ending with where in the user's file it raised
+    raised_at = Raises.step.__code__.co_firstlineno + 1
     assert str(fault.value) == ("agent 2: protocol echo failed at step 0 (t = 0 s): "
-                                "ZeroDivisionError: division by zero")
+                                f"ZeroDivisionError: division by zero ({__file__}:{raised_at})")
 
 
 def test_the_interface_check_names_what_is_missing() -> None:

@@ -3,6 +3,7 @@ with no .venv: the commands each would run from a clean clone)."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -13,8 +14,11 @@ REPO = Path(__file__).resolve().parents[2]
 def _planned(tmp_path: Path, target: str) -> str:
     for name in ("Makefile", "pyproject.toml"):
         shutil.copy(REPO / name, tmp_path / name)
-    return subprocess.run(["make", "-n", target], cwd=tmp_path, capture_output=True, text=True,
-                          check=True).stdout
+    # as a top-level make: under `make test` the inherited MAKELEVEL and MAKEFLAGS would add
+    # "Entering/Leaving directory" lines and pass on the outer make's flags
+    env = {k: v for k, v in os.environ.items() if k not in ("MAKELEVEL", "MAKEFLAGS", "MFLAGS")}
+    return subprocess.run(["make", "--no-print-directory", "-n", target], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, check=True).stdout
 
 
 def test_make_run_installs_what_running_needs_not_the_test_extras(tmp_path: Path) -> None:
