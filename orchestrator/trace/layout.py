@@ -12,12 +12,13 @@ docs/TRACES.md, "Foxglove", describes each panel.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
 from orchestrator.bus.topics import Topics
 from orchestrator.trace.reader import TraceContents, iter_messages, read_metadata
-from orchestrator.trace.viewer import FATE_COLOURS, LOG, SCENE, TRANSFORMS, WORLD
+from orchestrator.trace.viewer import FATE_COLOURS, JOINT_HEIGHT, LOG, SCENE, TRANSFORMS, WORLD
 
 PLOT_STYLE = {"showXAxisLabels": True, "showYAxisLabels": True, "showLegend": True,
               "legendDisplay": "floating", "isSynced": True, "xAxisVal": "timestamp"}
@@ -33,17 +34,24 @@ def plot(title: str, paths: list[dict[str, Any]], **extra: Any) -> dict[str, Any
     return {"title": title, "paths": paths, **PLOT_STYLE, **extra}
 
 
-def link_order(trace: Path, followers: list[int], topics: Topics) -> dict[int, list[int]]:
-    """Per agent, the sources of `links` in its control messages, in their order (from its first one)."""
+def first_messages(trace: Path, followers: list[int],
+                   topics: Topics) -> tuple[dict[int, list[int]], float]:
+    """From the start of the trace: per agent, the sources of `links` in its control messages,
+    in their order (from its first one); and how far the farthest joint of the scene is from
+    its middle [m] (from the first `viz/tf`; 0 when the trace has no scene)."""
     order: dict[int, list[int]] = {}
     wanted = {topics.agent_control(i): i for i in followers}
+    frames, extent = topics.viewer(TRANSFORMS), None
     for topic, message in iter_messages(trace, TraceContents()):
         i = wanted.pop(topic, None)
         if i is not None:
             order[i] = [link.get("from") for link in message.get("links") or []]
-        if not wanted:
+        elif topic == frames and extent is None:
+            extent = max((math.hypot(t["translation"]["x"], t["translation"]["y"])
+                          for t in message.get("transforms") or []), default=0.0)
+        if not wanted and extent is not None:
             break
-    return order
+    return order, extent or 0.0
 
 
 def figure_panels(topics: Topics, followers: list[int], neurons: int) -> dict[str, dict[str, Any]]:
@@ -73,12 +81,18 @@ def figure_panels(topics: Topics, followers: list[int], neurons: int) -> dict[st
     }
 
 
-def three_d_panel(topics: Topics) -> dict[str, Any]:
+def three_d_panel(topics: Topics, extent: float) -> dict[str, Any]:
+    """The team seen from above at an angle, the camera as far as the circle of joints needs
+    (``extent`` [m], the farthest joint from the middle) to fill the panel; the arms' frames
+    unlabelled (their names are on the arms)."""
+    distance = max(3.0, 3.2 * extent + JOINT_HEIGHT) if extent > 0 else 12.0
     return {
         "followTf": WORLD,
-        "scene": {"enableStats": False},
-        "cameraState": {"distance": 12.0, "perspective": True, "phi": 55.0, "thetaOffset": 45.0,
-                        "target": [0, 0, 1], "targetOffset": [0, 0, 0], "targetOrientation": [0, 0, 0, 1],
+        "scene": {"enableStats": False,  # no frame names nor lines between frames: the arms say it
+                  "transforms": {"showLabel": False, "axisScale": 0.5, "lineWidth": 0}},
+        "cameraState": {"distance": round(distance, 2), "perspective": True, "phi": 50.0,
+                        "thetaOffset": 45.0, "target": [0, 0, round(JOINT_HEIGHT * 0.6, 2)],
+                        "targetOffset": [0, 0, 0], "targetOrientation": [0, 0, 0, 1],
                         "fovy": 45.0, "near": 0.01, "far": 5000.0},
         "topics": {topics.viewer(SCENE): {"visible": True}, topics.viewer(TRANSFORMS): {"visible": True}},
         "transforms": {}, "layers": {"grid": {"layerId": "foxglove.Grid", "visible": True,
@@ -129,10 +143,11 @@ def make_layout(trace: Path) -> dict[str, Any]:
         neurons = 10
     followers = list(range(1, count + 1))
     panels = figure_panels(topics, followers, neurons)
-    panels["3D!scene"] = three_d_panel(topics)
+    order, extent = first_messages(trace, followers, topics)
+    panels["3D!scene"] = three_d_panel(topics, extent)
     panels["RosOut!log"] = {"topicToRender": topics.viewer(LOG), "searchTerms": [],
                             "minLogLevel": 1, "nameFilter": {}}
-    panels["StateTransitions!links"] = link_fates_panel(topics, link_order(trace, followers, topics))
+    panels["StateTransitions!links"] = link_fates_panel(topics, order)
     figures = split("column", [split("row", ["Plot!fig2q", "Plot!fig2qd", "Plot!fig2u"]),
                                split("row", ["Plot!fig3", "Plot!fig4"]),
                                split("row", ["Plot!fig5", "Plot!fig6"])])

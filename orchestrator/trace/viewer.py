@@ -115,9 +115,9 @@ def arm_entity(arm: Arm, label: str, rgba: tuple[float, float, float, float], ns
     """The link from the joint to the tip, in the arm's own frame (the transform moves it)."""
     tip = point(0.0, 0.0, -arm.length)
     return entity(arm.frame, arm.frame, ns,
-                  lines=[line([point(0.0, 0.0, 0.0), tip], rgba, 0.04)],
-                  spheres=[{"pose": pose(tip), "size": point(0.12, 0.12, 0.12), "color": colour(rgba)},
-                           {"pose": pose(point(0.0, 0.0, 0.0)), "size": point(0.06, 0.06, 0.06),
+                  lines=[line([point(0.0, 0.0, 0.0), tip], rgba, 0.07)],
+                  spheres=[{"pose": pose(tip), "size": point(0.16, 0.16, 0.16), "color": colour(rgba)},
+                           {"pose": pose(point(0.0, 0.0, 0.0)), "size": point(0.08, 0.08, 0.08),
                             "color": colour(rgba)}],
                   texts=[text(point(0.0, 0.0, 0.25), label, rgba)])
 
