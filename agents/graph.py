@@ -132,6 +132,9 @@ def strongly_connected(graph: Graph) -> bool:
     return True
 
 
+MAX_CONDITION = 1e12  # of L + B: beyond this, (L+B)⁻¹ has fewer than ~4 correct digits
+
+
 def check_spanning_tree(graph: Graph) -> None:
     """Raise GraphError naming the followers the leader cannot reach."""
     if not any(b > 0 for b in graph.pinning):
@@ -140,6 +143,15 @@ def check_spanning_tree(graph: Graph) -> None:
     if missing:
         names = ", ".join(str(i) for i in missing)
         raise GraphError(f"follower(s) {names} cannot be reached from the leader")
+    # reachable in exact arithmetic, yet L + B singular in floating point: a pinning gain so
+    # small (1e-254) that it pins nothing; Lemma 3's q and P would be infinite or NaN
+    lb = laplacian(graph.A) + np.diag(graph.pinning)
+    condition = float(np.linalg.cond(lb))
+    if not condition < MAX_CONDITION:
+        gains = ", ".join(f"b_{i}={b:g}" for i, b in enumerate(graph.pinning, 1) if b > 0)
+        raise GraphError(f"L + B is singular to working precision (condition number "
+                         f"{condition:.3g}, limit {MAX_CONDITION:g}) with pinning gains {gains}: "
+                         f"pin with a gain that is not negligible next to the edge weights")
 
 
 @dataclass(frozen=True)

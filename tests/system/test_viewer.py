@@ -71,7 +71,8 @@ def loaded(view: View) -> bool:
             and not curves_missing(view))
 
 
-def check_panels(viewer: Viewer, source: str | Path, layout: Path, shots: Path, start_line: str) -> View:
+def check_panels(viewer: Viewer, source: str | Path, layout: Path, shots: Path, start_line: str,
+                 live: bool = False) -> View:
     """Open ``source`` with ``layout``; assert what a person sees, naming the panel that fails."""
     viewer.open(source, layout)
     viewer.look(shots, "loading", loaded, shoot=("Plot!fig2q",))
@@ -82,6 +83,9 @@ def check_panels(viewer: Viewer, source: str | Path, layout: Path, shots: Path, 
     assert expected <= set(view.panels), f"panels of {layout.name} not shown: {expected - set(view.panels)}"
     assert not (missed := curves_missing(view)), (
         f"Plot panel Fig 2a ({view.panel('Plot!fig2q').shot}): no curve of {missed}")
+    if not live:  # at the start a seek shows the last line at t = 0: a person presses play
+        viewer.play()
+    view = viewer.look(shots, "log", lambda v: start_line in log_text(v), shoot=("RosOut!",))
     assert start_line in log_text(view), (
         f"Log panel ({view.panel('RosOut!').shot}): no line '{start_line}'; it shows "
         f"{log_text(view)[:400]!r}")
@@ -156,7 +160,7 @@ def test_the_live_view_in_the_viewer(viewer: Viewer, tmp_path: Path, fmus: Path,
                 url = found.group(1)
                 break
         assert url is not None, "cosim run --live printed no ws:// URL"
-        check_panels(viewer, url, shipped_layout, tmp_path, start_of("distributed", 60000))
+        check_panels(viewer, url, shipped_layout, tmp_path, start_of("distributed", 60000), live=True)
     finally:
         if run.poll() is None:
             run.send_signal(signal.SIGINT)

@@ -119,6 +119,16 @@ def test_unreachable_nodes_are_named() -> None:
     check_spanning_tree(CHAIN)  # a spanning tree suffices
 
 
+def test_a_negligible_pinning_gain_is_refused_not_a_singular_matrix() -> None:
+    """Found by the scenario property test: b_3 = 4e-254 reaches every follower, yet L + B is
+    singular in floating point and Lemma 3's solve raised LinAlgError."""
+    ring = ((1, 2, 1.0), (2, 3, 1.0), (3, 1, 1.0))
+    tiny = Graph(followers=3, edges=ring, pinning=(0.0, 0.0, 4.0687214492356634e-254))
+    with pytest.raises(GraphError, match=r"L \+ B is singular to working precision .* b_3=4.06872e-254"):
+        check_spanning_tree(tiny)
+    check_spanning_tree(Graph(followers=3, edges=ring, pinning=(0.0, 0.0, 1e-6)))  # small, not nil
+
+
 def test_strongly_connected() -> None:
     assert not strongly_connected(CHAIN)
     ring = Graph(followers=3, edges=((1, 2, 1.0), (2, 3, 1.0), (3, 1, 1.0)), pinning=(1, 0, 0))

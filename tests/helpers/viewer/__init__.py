@@ -97,6 +97,11 @@ class Viewer:
         self._call(cmd="open", url=url)
         return url
 
+    def play(self) -> None:
+        """Play the trace, as a person watching it does (the Log panel shows only the last line
+        at the playhead until it plays)."""
+        self._call(cmd="play")
+
     def observe(self, shots: Path, tag: str, shoot: tuple[str, ...] = ()) -> View:
         """What is shown; screenshots of the panels whose ids start with one of ``shoot`` (all if
         none is named: a screenshot of every panel is slow on a loaded machine)."""

@@ -5,6 +5,8 @@
 //   {"cmd": "observe", "dir": D, "tag": T, "shoot": [P, ...]}
 //       what a person sees: the problem list, the topics, each panel's id, text and (for the
 //       panels whose id starts with a P, or all) its screenshot D/T-<id>.png
+//   {"cmd": "play"}                        Space, the viewer's play/pause key: a person watching
+//                                          the run (a seek shows one message per topic)
 //   {"cmd": "quit"}
 // The page's console errors and failed requests come back with each observation.
 "use strict";
@@ -81,6 +83,7 @@ async function handle(command) {
   switch (command.cmd) {
     case "open": return open(command.url);
     case "observe": return observe(command.dir, command.tag, command.shoot ?? []);
+    case "play": await page.keyboard.press("Space"); break;
     case "quit": await browser.close(); process.exit(0); break;
     default: throw new Error(`unknown command ${command.cmd}`);
   }
