@@ -20,6 +20,7 @@ import atexit
 import json
 import mmap
 import os
+import threading
 from dataclasses import dataclass
 
 IMPORT, INIT, STEP, CLOSE, INSTANTIATE, DO_STEP, RELEASE = range(1, 8)
@@ -55,6 +56,45 @@ WORDS = memoryview(_page).cast("q")  # the hot path writes WORDS[0] itself
 WORDS[_DEADLINE_US] = int(DEFAULT_DEADLINE_S * 1e6)
 if os.environ.get(ENV_RECORD):  # a normal end leaves no file: one left behind is a death's record
     atexit.register(lambda path=os.environ[ENV_RECORD]: os.path.exists(path) and os.unlink(path))
+
+
+class Record:
+    """One page of its own, for one supervised work (`new_record`): threads of one process that
+    each supervise a child (a Dask worker's sweep points) must not read each other's calls."""
+
+    def __init__(self, page: mmap.mmap) -> None:
+        self.page = page
+        self.words = memoryview(page).cast("q")
+
+
+_local = threading.local()  # this thread's watched Record, if it watches one (`watch`)
+
+
+def new_record() -> Record:
+    """A fresh page for a child about to be forked, with the deadline in force."""
+    record = Record(mmap.mmap(-1, PAGE))
+    record.words[_DEADLINE_US] = _active()[1][_DEADLINE_US]
+    return record
+
+
+def watch(record: Record | None) -> Record | None:
+    """In this thread, read and write ``record`` instead of the process's own page (the parent
+    of a supervised child); returns the one watched before. None: the process's own again."""
+    previous = getattr(_local, "record", None)
+    _local.record = record
+    return previous
+
+
+def adopt(record: Record) -> None:
+    """In the forked child: ``record`` becomes the process's own page, for every thread."""
+    global _page, WORDS
+    _page, WORDS = record.page, record.words
+    _local.record = None
+
+
+def _active() -> tuple[mmap.mmap, memoryview]:
+    record = getattr(_local, "record", None)
+    return (record.page, record.words) if record is not None else (_page, WORDS)
 
 
 def died_in(path: str | os.PathLike[str], returncode: int | None) -> str | None:
@@ -116,6 +156,7 @@ def decode(value: int) -> Call | None:
 
 
 def enter(kind: int, node: int, call: int, step: int) -> None:
+    # the process's own page: calls of user code happen in the process that owns the record
     WORDS[_NOW] = word(kind, node, call, step)
 
 
@@ -124,59 +165,60 @@ def leave() -> None:
 
 
 def current() -> int:
-    return WORDS[_NOW]
+    return _active()[1][_NOW]
 
 
 def set_deadline(seconds: float) -> None:
-    WORDS[_DEADLINE_US] = max(1, int(seconds * 1e6))
+    _active()[1][_DEADLINE_US] = max(1, int(seconds * 1e6))
 
 
 def deadline() -> float:
-    return WORDS[_DEADLINE_US] / 1e6
+    return _active()[1][_DEADLINE_US] / 1e6
 
 
 def set_info(**info: object) -> None:
     """What a watcher needs to name a call (protocol, FMU names, h, the log): merged, as JSON."""
+    page, words = _active()
     merged = {**read_info(), **info}
     data = json.dumps(merged, default=str).encode()[: PAGE - _INFO_AT]
-    _page[_INFO_AT:_INFO_AT + len(data)] = data
-    WORDS[_INFO_LEN] = len(data)
+    page[_INFO_AT:_INFO_AT + len(data)] = data
+    words[_INFO_LEN] = len(data)
 
 
 def read_info() -> dict:
-    n = WORDS[_INFO_LEN]
+    page, words = _active()
+    n = words[_INFO_LEN]
     if not 0 < n <= PAGE - _INFO_AT:
         return {}
     try:
-        info = json.loads(bytes(_page[_INFO_AT:_INFO_AT + n]))
+        info = json.loads(bytes(page[_INFO_AT:_INFO_AT + n]))
     except ValueError:
         return {}
     return info if isinstance(info, dict) else {}
 
 
 def mark_done() -> None:
-    WORDS[_DONE] = 1
+    _active()[1][_DONE] = 1
 
 
 def done() -> bool:
-    return WORDS[_DONE] == 1
+    return _active()[1][_DONE] == 1
 
 
 def mark_hung(value: int) -> None:
     """The process's own watchdog stopped it in this call (after finishing what it could)."""
-    WORDS[_HUNG] = value
+    _active()[1][_HUNG] = value
 
 
 def hung() -> int:
-    return WORDS[_HUNG]
+    return _active()[1][_HUNG]
 
 
 def reset() -> None:
     """A fresh record for the next supervised work (its deadline kept)."""
-    WORDS[_NOW] = 0
-    WORDS[_DONE] = 0
-    WORDS[_INFO_LEN] = 0
-    WORDS[_HUNG] = 0
+    words = _active()[1]
+    for index in (_NOW, _DONE, _INFO_LEN, _HUNG):
+        words[index] = 0
 
 
 def describe(call: Call, info: dict | None = None) -> str:

@@ -44,6 +44,10 @@ DUMP_GRACE_S = 0.5  # after asking the child for its stacks, before killing it
 # what the child's watchdog runs on a hang, before it ends the child: finish the trace (the main
 # thread is inside the user's call, so the writer is idle); (line, call) -> None
 _hang_hooks: list[Callable[[str, usercode.Call], None]] = []
+# the pipe ends of every supervised child of this process (threads supervise at once): a child
+# closes those of the others, or a reader would wait for an end another child holds open
+_supervision_fds: set[int] = set()
+_fds_lock = threading.Lock()
 
 
 @contextmanager
@@ -110,7 +114,6 @@ class _Relay:
                 if getattr(sys, name) is not getattr(sys, f"__{name}__")]
 
     def attach_in_child(self) -> None:
-        os.close(self.read_fd)
         stream = io.TextIOWrapper(os.fdopen(self.write_fd, "wb"), encoding="utf-8",
                                   errors="backslashreplace", line_buffering=True)
         setattr(sys, self.name, stream)
@@ -130,7 +133,6 @@ class _Relay:
         except BlockingIOError:
             pass
         self.pass_on(b"")
-        os.close(self.read_fd)
 
 
 def _child(work: Callable[[], Any], write_fd: int, ignore_sigint: bool) -> None:
@@ -241,23 +243,45 @@ def _watchdog() -> None:
 def run_supervised(work: Callable[[], T], on_failure: Callable[[UserCodeFailed], None] | None = None) -> T:
     """``work()`` in a forked child under the user-code deadline: what it returns, or what it
     raises, raised here; UserCodeFailed if it hung or died (``on_failure`` sees it first, with
-    the record as the child left it: its out folder, its log)."""
-    usercode.reset()
+    the record as the child left it: its out folder, its log).
+
+    Threads may call it at once (a Dask worker runs sweep points in threads): each call has its
+    own record page and pipes, and each child closes the pipes of the others."""
+    record = usercode.new_record()
+    watched = usercode.watch(record)
+    try:
+        return _supervise(work, record, on_failure)
+    finally:
+        usercode.watch(watched)
+
+
+def _supervise(work: Callable[[], T], record: usercode.Record,
+               on_failure: Callable[[UserCodeFailed], None] | None) -> T:
     sys.stdout.flush()
     sys.stderr.flush()
-    read_fd, write_fd = os.pipe()
-    relays = _Relay.needed()
-    started = time.perf_counter()
-    previous = {signum: signal.getsignal(signum) for signum in (signal.SIGTERM, signal.SIGINT)}
-    pid = os.fork()
-    if pid == 0:
-        os.close(read_fd)
-        for relay in relays:
-            relay.attach_in_child()
+    with _fds_lock:
+        read_fd, write_fd = os.pipe()
+        relays = _Relay.needed()
+        own = {read_fd, write_fd, *(fd for r in relays for fd in (r.read_fd, r.write_fd))}
+        _supervision_fds.update(own)
+        started = time.perf_counter()
+        previous = {signum: signal.getsignal(signum) for signum in (signal.SIGTERM, signal.SIGINT)}
+        pid = os.fork()  # under the lock: no other thread is between its pipe() and its update
+    if pid == 0:  # the child: it never returns into the caller's code, whatever happens here
+        try:
+            usercode.adopt(record)
+            for fd in _supervision_fds - {write_fd, *(r.write_fd for r in relays)}:
+                os.close(fd)  # its own read ends, and every pipe of another thread's child
+            for relay in relays:
+                relay.attach_in_child()
+        except BaseException:  # noqa: BLE001 - the parent names the exit
+            os._exit(1)
         _child(work, write_fd, ignore_sigint=previous[signal.SIGINT] is signal.SIG_IGN)
-    os.close(write_fd)
-    for relay in relays:
-        os.close(relay.write_fd)
+    with _fds_lock:
+        _supervision_fds.difference_update({write_fd, *(r.write_fd for r in relays)})
+        os.close(write_fd)
+        for relay in relays:
+            os.close(relay.write_fd)
     signals: list[int] = []
 
     def forward(signum: int, _frame: Any) -> None:
@@ -279,9 +303,13 @@ def run_supervised(work: Callable[[], T], on_failure: Callable[[UserCodeFailed],
         payload, hung = _watch(pid, read_fd, relays)
         _, status = os.waitpid(pid, 0)
     finally:
-        os.close(read_fd)
         for relay in relays:
             relay.drain()
+        with _fds_lock:
+            _supervision_fds.difference_update({read_fd, *(r.read_fd for r in relays)})
+            os.close(read_fd)
+            for relay in relays:
+                os.close(relay.read_fd)
         if forwarding:
             for signum, handler in previous.items():
                 signal.signal(signum, handler)

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.divergence import verdict_step
-from orchestrator.errors import UsageError
+from orchestrator.errors import UsageError, signals_deferred
 from orchestrator.outputs import APPEND, OutputRefused, fresh_partial, make_own_folder, open_output
 from orchestrator.sweep.grid import Point
 from plant_fmu.bounded_files import MIB, FileRefused, open_regular, read_regular
@@ -188,7 +188,14 @@ def link_totals(links: dict[str, dict[str, Any]] | None) -> dict[str, Any]:
 
 
 def write_tables(out: Path, grid: list[Point], done: dict[str, dict[str, Any]]) -> int:
-    """results.parquet and results.csv of the finished points, in grid order; the row count."""
+    """results.parquet and results.csv of the finished points, in grid order; the row count.
+    Ctrl-C and SIGTERM wait for its end: one that landed inside pyarrow's first, lazy import of
+    pandas left pyarrow half imported, and the table that the interrupt then writes failed."""
+    with signals_deferred:
+        return _write_tables(out, grid, done)
+
+
+def _write_tables(out: Path, grid: list[Point], done: dict[str, dict[str, Any]]) -> int:
     import pyarrow as pa
     import pyarrow.csv as pacsv
     import pyarrow.parquet as pq
@@ -201,7 +208,7 @@ def write_tables(out: Path, grid: list[Point], done: dict[str, dict[str, Any]]) 
         partial = out / f".{name}.partial"
         try:
             write(table, partial)
-            partial.replace(out / name)  # never a half-written table, even if interrupted here
+            partial.replace(out / name)  # never a half-written table
         except BaseException:
             partial.unlink(missing_ok=True)  # a full disk: leave no partial table behind
             raise
