@@ -407,6 +407,9 @@ def launch_run(scenario: str | Path | None, overrides: list[str], duration: floa
     from orchestrator.run.launcher import RunRequest, launch
 
     with bad_input():  # every check of the input, before any process
+        # --external plant-N: that plant is a device's (docs/WIRE.md §8), for every process
+        overrides = [*overrides, *(f"plants.{name.removeprefix('plant-')}.device=true"
+                                   for name in external if re.fullmatch(r"plant-[1-9][0-9]*", name))]
         # check_period False: the caller ran the sampling check already (cosim run: in a
         # supervised child, as user code under its deadline)
         resolved = load_scenario(scenario, overrides=overrides, duration=duration, seed=seed,
@@ -418,11 +421,12 @@ def launch_run(scenario: str | Path | None, overrides: list[str], duration: floa
         # in TIME_WAIT after an earlier run is free for it
         if live_port is not None and port_in_use("127.0.0.1", live_port, reuse_address=True):
             raise UsageError(f"--live-port {live_port}: port already in use on 127.0.0.1")
-        names = participant_names(resolved.followers)
+        names = participant_names(resolved.followers, resolved.devices)
         for name in external:  # the roles a participant written elsewhere may take (docs/WIRE.md)
             if name not in names or name in ("orchestrator", "recorder"):
-                agents = f"agent-1..agent-{len(resolved.followers)}"
-                raise UsageError(f"--external {name}: not a role of this run; one of leader, {agents}")
+                n = len(resolved.followers)
+                raise UsageError(f"--external {name}: not a role of this run; one of leader, "
+                                 f"agent-1..agent-{n}, plant-1..plant-{n} (a device)")
         passwords = passwords or new_passwords(names)
         if missing := [n for n in names if n not in passwords]:
             raise UsageError(f"--users: no password for {', '.join(missing)}")

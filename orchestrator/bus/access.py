@@ -32,7 +32,7 @@ from orchestrator.bus.topics import ACK_ROOT, ALIVE_ROOT, HELLO_ROOT, ROOT
 from plant_fmu.bounded_files import MIB, FileRefused, open_regular
 
 MAX_CREDENTIALS_BYTES = 1 * MIB  # the users file of 1000 followers is about 45 KiB
-NAME = re.compile(r"(orchestrator|leader|recorder|agent-[1-9][0-9]*)")
+NAME = re.compile(r"(orchestrator|leader|recorder|agent-[1-9][0-9]*|plant-[1-9][0-9]*)")
 # what every logged-in user may do anywhere under the run's keys: subscribe, and be delivered to
 _LISTEN = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
 _DELIVERED = ["put", "liveliness_token", "declare_subscriber", "declare_liveliness_subscriber",
@@ -43,8 +43,11 @@ class CredentialsError(ValueError):
     """A users or password file that cannot be used (the command line makes it exit code 2)."""
 
 
-def participant_names(followers: Iterable[int]) -> list[str]:
-    return ["orchestrator", "leader", "recorder", *(f"agent-{i}" for i in followers)]
+def participant_names(followers: Iterable[int], devices: Iterable[int] = ()) -> list[str]:
+    """Every participant of a run: ``devices``, the followers whose plant a device serves
+    (`plant-<i>`, docs/WIRE.md §8)."""
+    return ["orchestrator", "leader", "recorder", *(f"agent-{i}" for i in followers),
+            *(f"plant-{i}" for i in devices)]
 
 
 def new_passwords(names: Iterable[str]) -> dict[str, str]:
@@ -62,6 +65,8 @@ def owned_keys(name: str, run_id: str = "*") -> list[str]:
         return [f"{run}/leader/**", *own]
     if name.startswith("agent-"):
         return [f"{run}/agent/{name.removeprefix('agent-')}/**", *own]
+    if name.startswith("plant-"):  # a device: its answers to the orchestrator's torques
+        return [f"{run}/device/{name.removeprefix('plant-')}/**", *own]
     if name == "recorder":
         return [f"{ACK_ROOT}/{run_id}/*", *own]  # its receipts of everyone's counts
     return own
@@ -71,6 +76,12 @@ def truth_keys(run_id: str = "*") -> list[str]:
     """Where the plants' truth values travel: the bundle, and the per-plant keys the bench
     measures it against (`orchestrator.bus.truths`)."""
     return [f"{ROOT}/{run_id}/plant/truths", f"{ROOT}/{run_id}/plant/*/truth"]
+
+
+def device_keys(run_id: str = "*") -> list[str]:
+    """Where the devices' states travel: with their truth values, so to the orchestrator and
+    the recorder alone."""
+    return [f"{ROOT}/{run_id}/device/**"]
 
 
 def access_control(names: Iterable[str], run_id: str = "*") -> dict[str, Any]:
@@ -96,6 +107,14 @@ def access_control(names: Iterable[str], run_id: str = "*") -> dict[str, Any]:
                       "messages": ["put"], "key_exprs": truth_keys(run_id)})
         subjects.append({"id": "not the recorder", "usernames": not_recorder})
         policies.append({"rules": ["truth to the recorder only"], "subjects": ["not the recorder"]})
+    # a device's state holds its plant's truth too: for the orchestrator and the recorder only
+    others = [name for name in names if name not in ("orchestrator", "recorder")]
+    if others:
+        rules.append({"id": "device states to the orchestrator only", "permission": "deny",
+                      "flows": ["egress"], "messages": ["put"], "key_exprs": device_keys(run_id)})
+        subjects.append({"id": "neither orchestrator nor recorder", "usernames": others})
+        policies.append({"rules": ["device states to the orchestrator only"],
+                         "subjects": ["neither orchestrator nor recorder"]})
     for name in names:
         rules += [{"id": f"put {name}", "permission": "allow", "flows": ["ingress"],
                    "messages": ["put"], "key_exprs": owned_keys(name, run_id)},
@@ -140,7 +159,7 @@ def parse_users(text: str, where: str) -> dict[str, str]:
         name, sep, password = line.partition(":")
         if not sep or not password or not NAME.fullmatch(name):
             raise CredentialsError(f"{where}, line {number}: not name:password with a "
-                                   "name like orchestrator, leader, recorder or agent-3")
+                                   "name like orchestrator, leader, recorder, agent-3 or plant-3")
         users[name] = password
     if not users:
         raise CredentialsError(f"{where}: no users")

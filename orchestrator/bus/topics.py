@@ -11,6 +11,9 @@ Every message of run R is published under ``cosim/R/...``:
 | ``cosim/R/leader/state``     | `leader_state`  | leader |
 | ``cosim/R/agent/<i>/state``  | `agent_state`   | agent-<i> |
 | ``cosim/R/agent/<i>/control``| `agent_control` | agent-<i> |
+| ``cosim/R/plant/<i>/torque`` | `plant_torque`  | orchestrator: to plant i's device (docs/WIRE.md §8) |
+| ``cosim/R/plant/<i>/latency``| `device_latency`| orchestrator: plant i's device, step by step |
+| ``cosim/R/device/<i>/state`` | `device_state`  | plant-<i>: the device serving plant i |
 | ``cosim/R/events/<process>`` | `event`         | <process> |
 | ``cosim/R/count/<process>``  | `count`         | <process> |
 | ``cosim/R/viz/<name>``       | none (derived)  | recorder: the trace writer makes them, never sent |
@@ -38,7 +41,9 @@ HELLO_ROOT = "cosim-hello"  # the step -1 handshake (orchestrator/bus/handshake.
 
 # (first part, last part) of a per-node key -> kind
 _NODE_KINDS = {("plant", "state"): "plant_state", ("plant", "truth"): "plant_truth",
-               ("agent", "state"): "agent_state", ("agent", "control"): "agent_control"}
+               ("agent", "state"): "agent_state", ("agent", "control"): "agent_control",
+               ("plant", "torque"): "plant_torque", ("plant", "latency"): "device_latency",
+               ("device", "state"): "device_state"}
 _RUN_KINDS = {("clock",): "clock", ("events",): "event", ("leader", "state"): "leader_state"}
 
 
@@ -104,6 +109,8 @@ def topic_owner(topic: str) -> str | None:
         return "leader"
     if rest[0] == "agent" and len(rest) > 1:
         return f"agent-{rest[1]}"
+    if rest[0] == "device" and len(rest) > 1:
+        return f"plant-{rest[1]}"
     if rest[0] in ("count", "events") and len(rest) > 1:
         return rest[1]
     if rest[0] == VIEWER:
@@ -130,6 +137,7 @@ class Topics:
         self.all_events = f"{self.prefix}/events/*"
         self.end = self.events("orchestrator")  # where the end of the run is said
         self.all_controls = f"{self.prefix}/agent/*/control"
+        self.all_device_states = f"{self.prefix}/device/*/state"
 
     def plant_state(self, i: int) -> str:
         return f"{self.prefix}/plant/{i}/state"
@@ -141,6 +149,18 @@ class Topics:
     def plant_truths(self) -> str:
         """The bundle of every plant's truth of a step (`orchestrator.bus.truths`)."""
         return f"{self.prefix}/plant/truths"
+
+    def plant_torque(self, i: int) -> str:
+        """The orchestrator's torque of a step to plant i's device (docs/WIRE.md §8)."""
+        return f"{self.prefix}/plant/{i}/torque"
+
+    def device_latency(self, i: int) -> str:
+        """The orchestrator's record of plant i's device at each step: its latency, its deadline."""
+        return f"{self.prefix}/plant/{i}/latency"
+
+    def device_state(self, i: int) -> str:
+        """The state plant i's device answers each torque with."""
+        return f"{self.prefix}/device/{i}/state"
 
     def agent_state(self, i: int) -> str:
         return f"{self.prefix}/agent/{i}/state"

@@ -110,6 +110,16 @@ def cmd_leader(args: argparse.Namespace) -> int:
     return run_leader(scenario, run_id, args.endpoint, generator=generator)
 
 
+def cmd_device(args: argparse.Namespace) -> int:
+    from orchestrator.run.device import run_device
+
+    # serving plant N makes it a device's, in this process's scenario as in the orchestrator's
+    # (`cosim run --external plant-N` sets the same key): the digests of step −1 agree
+    args.overrides = [*args.overrides, f"plants.{args.plant}.device=true"]
+    scenario, run_id = start_process(args, f"plant-{args.plant}")
+    return run_device(scenario, args.plant, run_id, args.endpoint, realtime=args.realtime)
+
+
 def cmd_record(args: argparse.Namespace) -> int:
     from orchestrator.run.recorder import Recorder
 
@@ -169,6 +179,12 @@ def cmd_router(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plant_number(text: str) -> int:
+    if not text.isdecimal() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"not a follower number (1, 2, ...): {text!r}")
+    return int(text)
+
+
 def _credentials_in(folder: Path) -> list[str]:
     """The users file and password files already in FOLDER (none if it is not a folder)."""
     if not folder.is_dir():
@@ -193,7 +209,7 @@ def cmd_credentials(args: argparse.Namespace) -> int:
         raise UsageError(f"--out {exc}") from None
     except OSError as exc:
         raise UsageError(f"--out {args.out}: cannot make this folder ({exc.strerror or exc})") from None
-    passwords = new_passwords(participant_names(scenario.followers))
+    passwords = new_passwords(participant_names(scenario.followers, scenario.devices))
     write_private(args.out / "users", users_text(passwords))
     for name, password in passwords.items():
         write_private(args.out / f"{name}.password", password + "\n")
@@ -326,6 +342,17 @@ def add_commands(sub: Any) -> None:
     process_arguments(p)
     security_arguments(p)
     p.set_defaults(func=bus_guarded(cmd_leader))
+
+    p = sub.add_parser("device", help="serve one follower's plant from its FMU as a device of its "
+                       "own (plants.N.device): a stand-in rig in its own process and clock")
+    process_arguments(p)
+    p.add_argument("--plant", type=_plant_number, required=True, metavar="N",
+                   help="the follower whose plant this device serves (1..N)")
+    p.add_argument("--realtime", action="store_true",
+                   help="answer each torque no earlier than its own clock reaches the step's end, "
+                        "(k + 1) x the control period after go, as a real arm would")
+    security_arguments(p)
+    p.set_defaults(func=bus_guarded(cmd_device))
 
     p = sub.add_parser("record", help="the recorder as a client process of its own (a recorder on "
                        "another machine; `cosim router --record` saves a socket crossing per message)")

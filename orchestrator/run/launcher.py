@@ -125,7 +125,8 @@ def _run_on(router: Any, children: Children, request: RunRequest) -> Outcome:
         if fault is not None:
             fault.tick()
         progress = Progress(router, Topics(request.run_id), scenario.steps, scenario.h,
-                            processes=len(scenario.followers) + 2 - len(set(request.external)),
+                            processes=len(scenario.followers) + len(scenario.devices) + 2
+                            - len(set(request.external)),
                             children=children)
         if request.live_port is not None:
             from orchestrator.run.live import LiveView
@@ -193,7 +194,9 @@ def start_children(children: Children, request: RunRequest) -> None:
     # a peer of the mesh checks who connects to it, so it gets everyone's password as well
     users = "\n" + users_text(request.passwords).rstrip("\n") if request.mesh else ""
 
-    names = ["leader", *(f"agent-{i}" for i in request.scenario.followers), "orchestrator"]
+    devices = request.scenario.devices  # each a process of its own (docs/WIRE.md §8)
+    names = ["leader", *(f"agent-{i}" for i in request.scenario.followers),
+             *(f"plant-{i}" for i in devices), "orchestrator"]
     # in starting order
     links = mesh_plan(names, request.sockets) if request.mesh else dict.fromkeys(names, [])
 
@@ -206,6 +209,8 @@ def start_children(children: Children, request: RunRequest) -> None:
     for i in request.scenario.followers:
         start(f"agent-{i}", ["agent", *common, "--id", str(i)])
     pacing = ["--realtime", "--realtime-policy", request.realtime_policy] if request.realtime else []
+    for i in devices:  # paced by its own clock when the run is
+        start(f"plant-{i}", ["device", *common, "--plant", str(i), *pacing[:1]])
     start("orchestrator", ["orchestrator", *common, *pacing])
 
 

@@ -27,8 +27,15 @@ from orchestrator.bus.participant import END, Participant
 from orchestrator.bus.session import open_router
 from orchestrator.bus.truths import per_plant, truth_bundle
 from orchestrator.errors import EXIT_DIVERGED
+from orchestrator.run.devices import DeviceFault, Devices
 from orchestrator.run.pacing import Pacing, RealtimeLost, percentiles_us
-from orchestrator.run.plants import PlantFault, close_plants, open_plants, plant_messages, step_plant
+from orchestrator.run.plants import (
+    PlantFault,
+    close_plants,
+    open_local_plants,
+    plant_messages,
+    step_plant,
+)
 from orchestrator.run.stalls import PROBE_TIMEOUT_S, StallLog, launcher_note, silent_router
 from orchestrator.run.supervision import on_hang, start_watchdog
 from orchestrator.run.timing import DurationHistogram
@@ -46,7 +53,7 @@ class RunFault(Exception):
 
 class Orchestrator:
     def __init__(self, scenario: Scenario, run_id: str, endpoint: str, realtime: bool = False,
-                 recorder: bool = True, plants: Callable[[Scenario], dict[int, Any]] = open_plants,
+                 recorder: bool = True, plants: Callable[[Scenario], dict[int, Any]] = open_local_plants,
                  realtime_policy: str = "warn") -> None:
         self.scenario = scenario
         hosted = os.environ.get(HOST_ROUTER_ENV)
@@ -77,12 +84,13 @@ class Orchestrator:
         self.last_torque = {i: 0.0 for i in self.followers}
         self.event_prefix = self.me.topics.events("")
         self.leader_step = -1  # the last step the leader published x_0 for
+        self.devices = Devices(self.me, scenario)  # the plants a device serves (docs/WIRE.md §8)
         self.handshake = Handshake(self.me, self.expected_participants(), scenario.leaves)
         self.handshake_s: float | None = None  # how long the step −1 handshake took
 
     def expected_participants(self) -> set[str]:
         core = {"recorder", "leader"} if self.recorder else {"leader"}
-        return core | {f"agent-{i}" for i in self.followers}
+        return core | {f"agent-{i}" for i in self.followers} | self.devices.names()
 
     def _note_liveliness(self, received: Received) -> None:
         """A token came or went. A vanished token counts only if it stays away for
@@ -111,6 +119,10 @@ class Orchestrator:
             elif name == "leader":
                 self.me.event("error", "leader_lost", "the leader process vanished", vanished=name)
                 raise RunFault("the leader process vanished")
+            elif name.startswith("plant-"):  # a device (docs/WIRE.md §8)
+                self.me.event("error", "device_lost", f"{name} vanished", vanished=name)
+                raise RunFault(f"{name} vanished: its liveliness token went away (its device "
+                               "process gone, or its session dropped)")
             elif name == "recorder":  # a thread of the launcher's, in cosim run
                 raise RunFault(f"the recorder vanished{launcher_note()}")
 
@@ -252,14 +264,7 @@ class Orchestrator:
                 self._late_agents(k, missing)
                 waiting_since = time.monotonic()
                 continue
-            if received.alive is not None:
-                self._note_liveliness(received)
-                continue
-            if received.key.startswith(self.event_prefix):
-                self._check_agent_event(received)
-                continue
-            if received.key == self.me.topics.leader_state:
-                self._note_leader(received)
+            if self._note_background(received):
                 continue
             i = self.control_key.get(received.key)
             message = control_message(received.payload)
@@ -280,12 +285,59 @@ class Orchestrator:
             torques[i] = self.last_torque[i] if self.policy == "hold" else 0.0
         return torques
 
+    def _device_report(self) -> dict[str, Any]:
+        """The end event's fields of the devices (none without a device)."""
+        report = self.devices.report()
+        fault = {"device_fault": self.devices.fault} if self.devices.fault else {}
+        return {} if report is None else {"devices": report, **fault}
+
+    def _note_background(self, received: Received) -> bool:
+        """A token, an event or the leader's state, whatever step is awaited; whether it was one."""
+        if received.alive is not None:
+            self._note_liveliness(received)
+        elif received.key.startswith(self.event_prefix):
+            self._check_agent_event(received)
+        elif received.key == self.me.topics.leader_state:
+            self._note_leader(received)
+        else:
+            return False
+        return True
+
+    def gather_device_states(self, due: int, outputs: dict[int, Any]) -> None:
+        """Every device's state of step ``due`` into ``outputs`` (docs/WIRE.md §8); what else
+        comes meanwhile (an agent's early control) is kept for `gather_controls`."""
+        devices = self.devices
+        waiting = set(devices.indices)
+        kept: list[Received] = []
+        step_deadline = time.monotonic() + self.deadline
+        try:
+            while waiting:
+                received = self.me.receive(timeout=self._wait_budget(step_deadline),
+                                           expect=self.me.topics.all_device_states)
+                self._confirm_losses()
+                if received is None and time.monotonic() < step_deadline:
+                    continue
+                if received is None:
+                    if not self.me.router_answers(PROBE_TIMEOUT_S):
+                        raise RunFault(silent_router(self.endpoint, due, self.deadline))
+                    devices.silent(due, sorted(waiting))
+                    continue
+                if self._note_background(received):
+                    continue
+                if received.key in devices.state_key:
+                    waiting.discard(devices.take(received, due, outputs))  # type: ignore[arg-type]
+                else:
+                    kept.append(received)
+        finally:
+            self.me.give_back(kept)
+
     def run(self) -> int:
         topics = self.me.topics
         me = self.me
         me.inbox.subscribe(topics.all_controls, hot=True)  # the first: the one waited on
         me.inbox.subscribe(topics.all_events)  # agents report their own numerical faults here
         me.inbox.subscribe(topics.leader_state, hot=True)  # only to tell a hung leader from hung agents
+        self.devices.subscribe()
         me.watch_peers()
         self.handshake.subscribe(everyone=True)
         me.announce()
@@ -307,6 +359,9 @@ class Orchestrator:
             self.wait_for_participants()
             me.event("info", "start", f"lockstep of {self.scenario.steps} steps", step=0, t=0.0)
             outputs = {i: plant.outputs() for i, plant in plants.items()}
+            self.devices.started()
+            self.gather_device_states(0, outputs)  # each device's state of step 0, said at go
+            outputs = {i: outputs[i] for i in self.followers}  # in the followers' order
             stepping_from = time.monotonic()
             for k in range(self.scenario.steps):
                 t = k * h
@@ -329,9 +384,12 @@ class Orchestrator:
                 published = time.perf_counter()
                 torques = self.gather_controls(k)
                 gathered = time.perf_counter()
+                self.devices.send(k, torques)  # the devices step while the FMUs here do
                 for i, plant in plants.items():
                     outputs[i] = step_plant(i, plant, torques[i], k, h)
+                for i in self.followers:
                     self.last_torque[i] = torques[i]
+                self.gather_device_states(k + 1, outputs)
                 leader.advance()
                 stepped = time.perf_counter()
                 self.step_times.add(stepped - step_started)
@@ -341,7 +399,7 @@ class Orchestrator:
             k = self.scenario.steps
             code = 0
             self.stepping = (stepping_from, time.monotonic())
-        except (RunFault, RealtimeLost) as fault:
+        except (RunFault, RealtimeLost, DeviceFault) as fault:
             if isinstance(fault, RealtimeLost):
                 me.event("error", "realtime_lost", str(fault), step=k, t=k * h)
             print(f"cosim orchestrator: {fault}", file=sys.stderr)
@@ -369,7 +427,8 @@ class Orchestrator:
                      # the handshake too
                      stepping_s=None if stepping_from is None else time.monotonic() - stepping_from,
                      lost_agents=sorted(self.lost), on_agent_loss=self.policy,
-                     step_time_us=percentiles_us(self.step_times), **verdict)
+                     step_time_us=percentiles_us(self.step_times), **verdict,
+                     **self._device_report())
             me.publish_counts()
             me.close()
             if self.hosted_recorder is not None:

@@ -22,12 +22,12 @@ class PlantFault(Exception):
         self.node = node
 
 
-def open_plants(scenario: Scenario) -> dict[int, Plant]:
-    """One plant per follower: an FMU instance through the swap-in adapter, or an SSP
-    system of several FMUs stepped by its own master (plant_fmu.plant)."""
+def open_plants(scenario: Scenario, only: list[int] | None = None) -> dict[int, Plant]:
+    """One plant per follower (or per follower of ``only``): an FMU instance through the swap-in
+    adapter, or an SSP system of several FMUs stepped by its own master (plant_fmu.plant)."""
     plants: dict[int, Plant] = {}
     try:
-        for i in scenario.followers:
+        for i in scenario.followers if only is None else only:
             config = scenario.plant(i)
             usercode.enter(usercode.PLANT, i, usercode.INSTANTIATE, usercode.BEFORE_START)
             plants[i] = open_plant(
@@ -40,6 +40,11 @@ def open_plants(scenario: Scenario) -> dict[int, Plant]:
         close_plants(plants)
         raise
     return plants
+
+
+def open_local_plants(scenario: Scenario) -> dict[int, Plant]:
+    """The plants the orchestrator steps itself: all but those a device serves (plants.N.device)."""
+    return open_plants(scenario, [i for i in scenario.followers if i not in scenario.devices])
 
 
 def close_plants(plants: dict[int, Plant]) -> None:

@@ -83,7 +83,8 @@ class Recorder:
         self.settled = False  # the garbage collector settled for stepping (at the orchestrator's go)
 
     def expected_publishers(self) -> set[str]:
-        return {"orchestrator", "leader", *(f"agent-{i}" for i in self.scenario.followers)}
+        return {"orchestrator", "leader", *(f"agent-{i}" for i in self.scenario.followers),
+                *(f"plant-{i}" for i in self.scenario.devices)}  # devices: docs/WIRE.md §8
 
     def _file(self, received: Received, arrival_ns: int) -> None:
         """Write one sample, on its topic's channel if its owner sent it, else as foreign.

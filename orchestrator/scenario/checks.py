@@ -226,6 +226,9 @@ def check_values(source: str, data: dict[str, Any], graph: Graph) -> None:
             raise ScenarioError(
                 f"{source}: plants.{name}: not a follower (use 'default' or 1..{graph.followers})"
             )
+        if "device_deadline" in entry and not 0 <= entry["device_deadline"] <= MAX_STEP_DEADLINE_S:
+            raise ScenarioError(f"{source}: plants.{name}.device_deadline: must be ≥ 0 and at most "
+                                f"{MAX_STEP_DEADLINE_S:g} s, got {entry['device_deadline']}")
         if "\0" in entry.get("fmu", ""):
             raise ScenarioError(f"{source}: plants.{name}.fmu: a path cannot hold a NUL character")
 

@@ -103,6 +103,14 @@ DEFAULTS: dict[str, Any] = {
             # absolute, or relative: to the scenario file's folder when a file writes it, to the
             # current directory when --set gives it, and (this default only) to the repository root
             "fmu": "build/fmus/fmi2/Pendulum.fmu",
+            # true: this plant is served over the bus by a device (`cosim device --plant N`, or a
+            # real arm's driver: docs/WIRE.md §8) instead of being stepped in the orchestrator;
+            # the device steps this fmu (or the arm) by its own clock
+            "device": False,
+            # [s] wall time from the torque of a step to the device's state: a state later than
+            # this is a missed deadline, recorded and counted (the run goes on; none at all within
+            # simulation.step_deadline ends it). 0: the control period, simulation.step
+            "device_deadline": 0.0,
             # role -> variable, or { name = "phi", scale = 0.0174533, offset = 0.0 } when the FMU
             # is not in SI: SI = scale * value + offset (the inverse for the torque it is given)
             "map": {"torque": "u", "position": "q", "velocity": "qd", "truth": "f"},

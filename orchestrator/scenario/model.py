@@ -40,6 +40,8 @@ class PlantConfig:
     structural_parameters: dict[str, Any]
     solver: dict[str, Any]  # model exchange only: method, relative_tolerance, max_step
     algorithm: str = "gauss-seidel"  # an SSP system's master: "gauss-seidel" | "jacobi"
+    device: bool = False  # served over the bus by a device process (docs/WIRE.md §8)
+    device_deadline: float = 0.0  # [s] a device's state later than this is a missed deadline; 0: h
 
 
 @dataclass(frozen=True)
@@ -116,6 +118,15 @@ class Scenario:
 
     def plant(self, i: int) -> PlantConfig:
         return self.plants[i]
+
+    @property
+    def devices(self) -> list[int]:
+        """The followers whose plant a device serves over the bus (plants.N.device)."""
+        return [i for i in self.followers if self.plants[i].device]
+
+    def device_deadline(self, i: int) -> float:
+        """[s] plant i's device deadline per step: its key, or the control period."""
+        return self.plants[i].device_deadline or self.h
 
     def link(self, src: int, dst: int) -> LinkSpec:
         """Model of link src -> dst (src 0: the leader), the default overridden per edge."""
@@ -216,7 +227,8 @@ def _plant_config(source: str, plants: dict[str, Any], i: int) -> PlantConfig:
         fmu = REPO_ROOT / fmu
     return PlantConfig(fmu=fmu, mapping=dict(entry["map"]), parameters=dict(entry["parameters"]),
                        structural_parameters=dict(entry["structural_parameters"]),
-                       solver=dict(entry["solver"]), algorithm=entry["algorithm"])
+                       solver=dict(entry["solver"]), algorithm=entry["algorithm"],
+                       device=bool(entry["device"]), device_deadline=float(entry["device_deadline"]))
 
 
 def _link_specs(links: dict[str, Any], graph: Graph) -> dict[tuple[int, int], LinkSpec]:

@@ -49,6 +49,9 @@ SCHEMA_NAMES = {
     "clock": "cosim.Clock",
     "event": "cosim.Event",
     "count": "cosim.PublishCount",
+    "plant_torque": "cosim.PlantTorque",  # a device-served plant's (docs/WIRE.md §8)
+    "device_state": "cosim.DeviceState",
+    "device_latency": "cosim.DeviceLatency",
 }
 SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
     kind: (name, wire_schema(kind)) for kind, name in SCHEMA_NAMES.items()}

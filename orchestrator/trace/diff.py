@@ -25,10 +25,14 @@ from orchestrator.bus.topics import is_viewer_topic, parse_topic, short_topic
 from orchestrator.trace.export import flatten
 from orchestrator.trace.reader import TraceContents, iter_records
 
-IGNORED_KINDS = ("count", "event")
+# a device's traffic (docs/WIRE.md §8) carries what plant/<i>/state and plant/<i>/truth
+# record, which are compared; its latencies are wall times, as log times are
+IGNORED_KINDS = ("count", "event", "plant_torque", "device_state", "device_latency")
 IGNORED_VIEWER = "/viz/log"
 IGNORED = ["cosim/<run>/count/* (publish counts)", "cosim/<run>/events/* (lifecycle events)",
            "cosim/<run>/viz/log (the viewer's log: the run's mode and lifecycle events)",
+           "cosim/<run>/plant/<i>/torque, plant/<i>/latency and device/<i>/state (a device's "
+           "traffic: its plant's state and truth are compared)",
            "metadata records (run, participants, versions, recording, end, ...)",
            "log and publish times"]
 
