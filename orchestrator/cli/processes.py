@@ -37,6 +37,7 @@ from orchestrator.cli.process_start import (
     users_option,
 )
 from orchestrator.cli.report import (
+    device_lines,
     print_error,
     print_realtime,
     print_recording,
@@ -245,6 +246,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         print_recording(run.summary["recording"])
         if run.summary.get("realtime"):
             print_realtime(run.summary["realtime"])
+        for line in device_lines(run.summary.get("devices")):
+            print(line)
         print(f"trace: {run.trace}" + (f"\nsummary: {run.summary_path}" if run.summary_path else ""))
     if run.problem:
         print_error("run", run.problem)

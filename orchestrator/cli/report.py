@@ -143,12 +143,32 @@ def _g(value: Any, fmt: str = ".4g") -> str:
     return "-" if value is None else format(value, fmt)
 
 
+def device_lines(devices: Any) -> list[str]:
+    """One line per device-served plant (docs/WIRE.md §8): its latency and missed deadlines, from
+    the orchestrator's end of the run (summary.json's and the trace's "devices")."""
+    out = []
+    for d in devices if isinstance(devices, list) else []:
+        if not isinstance(d, dict):
+            continue
+        latency = d.get("latency_us") or {}
+        steps = latency.get("steps", 0)
+        missed, deadline = d.get("missed", 0), d.get("deadline_s")
+        first = f" (first at step {d['missed_steps'][0]})" if d.get("missed_steps") else ""
+        timing = (f"latency p50 {_g(latency.get('p50', 0) / 1e3, '.3g')} ms, p99 "
+                  f"{_g(latency.get('p99', 0) / 1e3, '.3g')} ms, max "
+                  f"{_g(latency.get('max', 0) / 1e3, '.3g')} ms" if steps else "no step answered")
+        out.append(f"device {d.get('name')}: {timing}; {missed} of {steps} "
+                   f"{plural(steps, 'step')} missed the {_g(1e3 * deadline if deadline else None, 'g')}"
+                   f" ms deadline{first}")
+    return out
+
+
 def format_report(r: dict[str, Any]) -> str:
     """The inspect report as a compact, readable text, section by section."""
     width = max((len(t["topic"]) for t in r["topics"]), default=5)
     sections = [_header(r), _run_section(r["metadata"]), _selection(r), _topics(r, width),
                 _links(r["links"]), _foreign(r["foreign"], width), _faults(r["faults"]),
-                _sync_metrics(r)]
+                device_lines((r["metadata"].get("end") or {}).get("devices")), _sync_metrics(r)]
     return "\n".join(line for section in sections for line in section)
 
 

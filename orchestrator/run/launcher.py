@@ -288,6 +288,8 @@ def report(request: RunRequest, children: Children, problem: str | None, code: i
     outcome = Outcome(code, trace, summary, problem)
     if request.realtime and end:
         summary["realtime"] = end.get("realtime")
+    if end.get("devices"):  # the device-served plants' latency and missed deadlines (WIRE.md §8)
+        summary["devices"] = end["devices"]
     if lost:
         summary["lost_agents"] = sorted(lost)
         causes = [said for name in sorted(lost)
