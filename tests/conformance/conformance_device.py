@@ -1,0 +1,349 @@
+"""A device written from docs/WIRE.md alone: plain zenoh-python, the wire's JSON Schemas, and
+fmpy to step the plant's FMU as a stand-in rig would.
+
+It imports nothing of the project (tests/conformance/ruff.toml enforces it): it is the proof
+that the spec is enough to serve a plant (WIRE.md §8). Run it as plant-<i>, in place of
+`cosim device`:
+
+    python tests/conformance/conformance_device.py --endpoint tcp/127.0.0.1:7447 --run-id r1 \\
+        --plant 2 --password-file creds/plant-2.password --schemas orchestrator/bus/wire \\
+        --fmu build/fmus/fmi2/Pendulum.fmu
+
+What it does, in the order of WIRE.md §8.4 (and §4, the lifecycle):
+1. log in as `plant-<i>` (Zenoh usrpwd) as a client of the router;
+2. subscribe to its torque key and the orchestrator's events, watch the liveliness tokens,
+   subscribe to the orchestrator's hellos, then declare its own token with a fresh nonce;
+3. adopt the orchestrator's scenario from its hello (h, the plant's parameters and map), say
+   hello every 50 ms with that digest until the orchestrator says go;
+4. at go, put its state of step 0; at each torque of step k, step the FMU over [t_k, t_k + h]
+   (§8.4: `doStep(t, h)`, t a running sum) and put its state of step k + 1;
+5. at the end event, publish its counts and wait for the recorder's receipt.
+Every message it sends is checked against its schema first. ``--late-at K --late-s S`` and
+``--silent-at K`` make it answer step K late, or never again from step K on: the tests' way of
+checking what the orchestrator says of such a device (WIRE.md §8.5).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import queue
+import secrets
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import zenoh
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+
+WIRE_VERSION = 1
+HELLO_PERIOD_S = 0.05
+RECEIPT_TIMEOUT_S = 3.0
+RESEND_S = 0.5
+NO_ORCHESTRATOR_S = 90.0
+
+
+class Ended(Exception):
+    """The run ended without us: exit with ``code`` (WIRE.md §4.5)."""
+
+    def __init__(self, code: int, why: str) -> None:
+        super().__init__(why)
+        self.code = code
+
+
+class Schemas:
+    """The wire's JSON Schemas, one file per message kind (WIRE.md §3)."""
+
+    def __init__(self, folder: Path) -> None:
+        self._validators = {}
+        for path in sorted(folder.glob("*.schema.json")):
+            schema = json.loads(path.read_text())
+            self._validators[path.name.removesuffix(".schema.json")] = \
+                jsonschema.Draft202012Validator(schema)
+
+    def check(self, kind: str, message: dict[str, Any]) -> dict[str, Any]:
+        self._validators[kind].validate(message)
+        return message
+
+
+# ------------------------------------------------------------ the plant (WIRE.md §8.4)
+
+def plant_settings(scenario: dict[str, Any], i: int) -> tuple[dict[str, Any], dict[str, str]]:
+    """Plant i's parameters (plants.default's, overlaid by plants.<i>'s, key by key) and its
+    map (plants.<i>.map whole if given, else plants.default.map), from the scenario's keys."""
+    parameters: dict[str, Any] = {}
+    for section in ("default", str(i)):
+        prefix = f"plants.{section}.parameters."
+        parameters |= {k.removeprefix(prefix): v for k, v in scenario.items() if k.startswith(prefix)}
+    mapping: dict[str, str] = {}
+    for section in (str(i), "default"):
+        prefix = f"plants.{section}.map."
+        mapping = {k.removeprefix(prefix): v for k, v in scenario.items() if k.startswith(prefix)}
+        if mapping:
+            break
+    if any(not isinstance(name, str) for name in mapping.values()):
+        raise SystemExit("conformance device: a scaled map entry is not written here")
+    return parameters, mapping
+
+
+class Plant:
+    """An FMI 2.0 co-simulation FMU, called as WIRE.md §8.4 says."""
+
+    def __init__(self, fmu: Path, parameters: dict[str, Any], mapping: dict[str, str], i: int) -> None:
+        description = read_model_description(str(fmu))
+        self.variables = {v.name: v for v in description.modelVariables}
+        self.fmu = FMU2Slave(guid=description.guid, unzipDirectory=extract(str(fmu)),
+                             modelIdentifier=description.coSimulation.modelIdentifier,
+                             instanceName=f"plant{i}")
+        self.fmu.instantiate()
+        for name, value in parameters.items():
+            variable = self.variables[name]
+            setter = {"Real": self.fmu.setReal, "Boolean": self.fmu.setBoolean}.get(
+                variable.type, self.fmu.setInteger)
+            setter([variable.valueReference], [value])
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+        self.u = self.variables[mapping["torque"]].valueReference
+        self.outputs = [self.variables[mapping[role]].valueReference
+                        for role in ("position", "velocity", "truth") if role in mapping]
+        self.t = 0.0
+
+    def state(self) -> list[float]:
+        """q, qd and, if the map has it, f."""
+        return self.fmu.getReal(self.outputs)
+
+    def step(self, u: float, h: float) -> list[float]:
+        self.fmu.setReal([self.u], [u])
+        self.fmu.doStep(currentCommunicationPoint=self.t, communicationStepSize=h)
+        self.t = self.t + h  # a running sum, as the orchestrator's own plants keep it
+        return self.state()
+
+    def close(self) -> None:
+        self.fmu.terminate()
+        self.fmu.freeInstance()
+
+
+# ------------------------------------------------------------------- the wire
+
+def digest_of(scenario: dict[str, Any]) -> str:
+    """WIRE.md §4.2: "sha256:" and the first 16 hex digits of the SHA-256 of the scenario's
+    keys as JSON with sorted keys (Python's json.dumps separators)."""
+    text = json.dumps(scenario, sort_keys=True)
+    return "sha256:" + hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+class Device:
+    def __init__(self, args: argparse.Namespace, password: str, schemas: Schemas) -> None:
+        self.args = args
+        self.i = args.plant
+        self.name = f"plant-{self.i}"
+        self.run_id = args.run_id
+        self.schemas = schemas
+        self.nonce = secrets.token_hex(8)
+        config = zenoh.Config()
+        config.insert_json5("mode", '"client"')
+        config.insert_json5("connect/endpoints", json.dumps([args.endpoint]))
+        config.insert_json5("scouting/multicast/enabled", "false")
+        config.insert_json5("transport/auth/usrpwd", json.dumps({"user": self.name,
+                                                                  "password": password}))
+        self.session = zenoh.open(config)
+        self.opened = time.monotonic()
+        self.inbox: queue.SimpleQueue[tuple[str, str, bytes, bytes | None]] = queue.SimpleQueue()
+        self.counts: dict[str, int] = {}
+        self.publishers: dict[str, Any] = {}
+        self.peers: dict[str, set[bytes]] = {}  # name -> nonces its tokens announced
+
+    # The callbacks only queue: nothing blocks in them (WIRE.md §1, a Zenoh rule).
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        attachment = sample.attachment
+        self.inbox.put(("data", str(sample.key_expr), sample.payload.to_bytes(),
+                        attachment.to_bytes() if attachment is not None else None))
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        kind = "alive" if sample.kind == zenoh.SampleKind.PUT else "gone"
+        self.inbox.put((kind, str(sample.key_expr), b"", None))
+
+    def key(self, rest: str) -> str:
+        return f"cosim/{self.run_id}/{rest}"
+
+    def put(self, key: str, kind: str, message: dict[str, Any]) -> None:
+        self.schemas.check(kind, message)
+        publisher = self.publishers.get(key)
+        if publisher is None:
+            publisher = self.publishers[key] = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK)
+            self.counts[key] = 0
+        publisher.put(json.dumps(message, allow_nan=False), attachment=self.nonce.encode())
+        self.counts[key] += 1
+
+    def from_orchestrator(self, sender: bytes | None) -> bool:
+        return sender is not None and sender in self.peers.get("orchestrator", set())
+
+    def note_token(self, kind: str, key: str) -> str:
+        parts = key.split("/")  # cosim-alive/<run>/<name>/<nonce>
+        name = parts[2] if len(parts) > 3 else ""
+        if kind == "alive":
+            self.peers.setdefault(name, set()).add(parts[3].encode())
+        return name
+
+    def run(self) -> int:
+        subscribers = [
+            self.session.declare_subscriber(self.key(f"plant/{self.i}/torque"), self._on_sample),
+            self.session.declare_subscriber(self.key("events/orchestrator"), self._on_sample),
+            self.session.liveliness().declare_subscriber(f"cosim-alive/{self.run_id}/**",
+                                                         self._on_token, history=True),
+            self.session.declare_subscriber(f"cosim-hello/{self.run_id}/orchestrator", self._on_sample),
+        ]
+        token = self.session.liveliness().declare_token(
+            f"cosim-alive/{self.run_id}/{self.name}/{self.nonce}")
+        plant = None
+        try:
+            try:
+                scenario = self.handshake()
+            except Ended as ended:
+                print(f"conformance device: {ended}; exiting", file=sys.stderr)
+                return ended.code
+            parameters, mapping = plant_settings(scenario, self.i)
+            plant = Plant(self.args.fmu, parameters, mapping, self.i)
+            code = self.serve(plant, scenario["simulation.step"])
+            self.send_counts()
+            return code
+        finally:
+            if plant is not None:
+                plant.close()
+            token.undeclare()
+            for subscriber in subscribers:
+                subscriber.undeclare()
+            self.session.close()
+
+    def handshake(self) -> dict[str, Any]:
+        """Hello until go; the orchestrator's scenario, adopted (WIRE.md §4.2)."""
+        heard, digest, scenario = False, None, None
+        next_hello = 0.0
+        parked: list[tuple[str, str, bytes, bytes | None]] = []
+        while True:
+            now = time.monotonic()
+            # no hello before the orchestrator's scenario came: a hello's digest is never absent
+            if digest is not None and now >= next_hello:
+                hello = {"wire": WIRE_VERSION, "waiting": [] if heard else ["orchestrator"],
+                         "go": False, "digest": digest}
+                self.schemas.check("hello", hello)
+                self.session.put(f"cosim-hello/{self.run_id}/{self.name}", json.dumps(hello),
+                                 attachment=self.nonce.encode())
+                next_hello = now + HELLO_PERIOD_S
+            if "orchestrator" not in self.peers and now - self.opened > NO_ORCHESTRATOR_S:
+                raise Ended(3, f"no orchestrator after {NO_ORCHESTRATOR_S:g} s")
+            try:
+                wait = HELLO_PERIOD_S if digest is None else max(0.0, next_hello - time.monotonic())
+                item = self.inbox.get(timeout=wait)
+            except queue.Empty:
+                continue
+            kind, key, payload, sender = item
+            if kind != "data":
+                if self.note_token(kind, key) == "orchestrator" and kind == "gone":
+                    raise Ended(3, "the orchestrator vanished before step 0")
+                continue
+            if not self.from_orchestrator(sender):
+                parked.append(item)  # may be from before its token reached us
+                continue
+            if key.startswith("cosim-hello/"):
+                message = json.loads(payload)
+                heard = True
+                if isinstance(message.get("scenario"), dict) and \
+                        digest_of(message["scenario"]) == message.get("digest"):
+                    scenario, digest = message["scenario"], message["digest"]
+                if message.get("go") and scenario is not None:
+                    for early in parked:
+                        self.inbox.put(early)
+                    return scenario
+            elif key == self.key("events/orchestrator") and json.loads(payload).get("kind") == "end":
+                raise Ended(1, "the run ended before step 0")
+            else:
+                parked.append(item)
+
+    def state(self, k: int, h: float, values: list[float]) -> dict[str, Any]:
+        """WIRE.md §8.3: the state of step k, f if the plant has one."""
+        message = {"step": k, "t": k * h, "q": values[0], "qd": values[1]}
+        if len(values) > 2:
+            message["f"] = values[2]
+        return message
+
+    def serve(self, plant: Plant, h: float) -> int:
+        """WIRE.md §8.4: the state of step 0 at go, then one state per torque."""
+        state_key = self.key(f"device/{self.i}/state")
+        self.put(state_key, "device_state", self.state(0, h, plant.state()))
+        k = 0
+        while True:
+            kind, key, payload, sender = self.inbox.get()
+            if kind != "data":
+                if self.note_token(kind, key) == "orchestrator" and kind == "gone":
+                    return 3  # the orchestrator vanished without an end
+                continue
+            if not self.from_orchestrator(sender):
+                continue
+            message = json.loads(payload)
+            if key == self.key("events/orchestrator"):
+                if message.get("kind") == "end":
+                    return 0
+                continue
+            if key != self.key(f"plant/{self.i}/torque") or message.get("step") != k:
+                continue
+            self.schemas.check("plant_torque", message)
+            values = plant.step(message["u"], h)
+            if self.args.silent_at is not None and k >= self.args.silent_at:
+                k += 1
+                continue  # a device gone silent: its session and token stay
+            if k == self.args.late_at:
+                time.sleep(self.args.late_s)
+            self.put(state_key, "device_state", self.state(k + 1, h, values))
+            k += 1
+
+    def send_counts(self) -> None:
+        """WIRE.md §4.4: the counts, sent again until the recorder's receipt comes."""
+        receipts: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        receiver = self.session.declare_subscriber(
+            f"cosim-ack/{self.run_id}/{self.name}",
+            lambda s: receipts.put(s.attachment.to_bytes() if s.attachment is not None else None))
+        counts = {"process": self.name,
+                  "counts": [{"topic": k, "count": n} for k, n in self.counts.items()],
+                  "rejected": 0, "pid": os.getpid(), "argv": sys.argv[1:]}
+        recorder = self.peers.get("recorder", set())
+        try:
+            deadline = time.monotonic() + RECEIPT_TIMEOUT_S
+            while time.monotonic() < deadline:
+                self.put(self.key(f"count/{self.name}"), "count", counts)
+                try:
+                    if receipts.get(timeout=RESEND_S) in recorder:
+                        return
+                except queue.Empty:
+                    continue
+        finally:
+            receiver.undeclare()
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--endpoint", required=True)
+    parser.add_argument("--run-id", required=True)
+    parser.add_argument("--plant", type=int, required=True, help="the follower i it serves")
+    parser.add_argument("--password-file", type=Path, required=True)
+    parser.add_argument("--schemas", type=Path, required=True)
+    parser.add_argument("--fmu", type=Path, required=True, help="the plant's FMU (FMI 2.0 CS)")
+    parser.add_argument("--late-at", type=int, default=None, metavar="K",
+                        help="answer the torque of step K late (tests)")
+    parser.add_argument("--late-s", type=float, default=0.0, help="by this many seconds")
+    parser.add_argument("--silent-at", type=int, default=None, metavar="K",
+                        help="answer no torque from step K on (tests)")
+    args = parser.parse_args()
+    password = args.password_file.read_text().strip()
+    return Device(args, password, Schemas(args.schemas)).run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
