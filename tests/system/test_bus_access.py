@@ -21,13 +21,15 @@ from orchestrator.bus.session import BusConnectError, free_loopback_port, open_r
 from orchestrator.bus.topics import topic_owner
 from tests.helpers.cosim import REPO
 
-NAMES = ["orchestrator", "leader", "recorder", "agent-1", "agent-2"]
+NAMES = ["orchestrator", "leader", "recorder", "agent-1", "agent-2", "plant-2"]  # plant-2: a device
 KEYS = ["clock", "plant/1/state", "plant/2/truth", "leader/state", "agent/1/control", "agent/2/state",
         "agent/12/state", "events/orchestrator", "events/agent-1", "count/recorder", "count/agent-2",
-        "events", "foreign/key"]
+        "events", "foreign/key", "plant/2/torque", "device/2/state", "device/1/state",
+        "events/plant-2", "count/plant-1"]
 RUN = "acl"
 OWN_KEY = {"orchestrator": "clock", "leader": "leader/state", "recorder": "count/recorder",
-           "agent-1": "agent/1/control", "agent-2": "agent/2/state"}  # one key each may put on
+           "agent-1": "agent/1/control", "agent-2": "agent/2/state",
+           "plant-2": "device/2/state"}  # one key each may put on
 PROBE = b"probe"  # put until every subscriber hears it: their subscriptions have reached the router
 END = b"end"  # a marker's payload: a session's messages reach the router in order, so once its
 # marker has arrived, everything that session put before it has been let through or refused
@@ -129,6 +131,44 @@ def test_the_truth_values_reach_the_recorder_alone() -> None:
     assert sorted(heard["recorder"]) == ["clock", "plant/1/state", "plant/2/truth", "plant/truths"]
     for name in ("leader", "agent-1", "agent-2"):  # (the orchestrator hears its own puts locally)
         assert sorted(heard[name]) == ["clock", "plant/1/state"], name
+
+
+def test_a_devices_state_reaches_the_orchestrator_and_the_recorder_alone() -> None:
+    """A device's state carries its plant's truth (docs/WIRE.md §8.2): the router keeps it from
+    the agents and the leader even when they subscribe to the whole run."""
+    passwords = new_passwords(NAMES)
+    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+    router = open_router(endpoint, users=passwords, run_id=RUN)
+    heard: dict[str, list[str]] = {name: [] for name in NAMES}
+    marks: dict[str, list[bytes]] = {name: [] for name in NAMES}
+
+    def on_sample(name: str, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        (marks[name] if payload in (PROBE, END) else heard[name]).append(
+            payload if payload in (PROBE, END) else str(sample.key_expr).split("/", 2)[2])
+    sessions: dict[str, zenoh.Session] = {}
+    try:
+        for name in NAMES:
+            sessions[name] = open_session(endpoint, login=(name, passwords[name]))
+            sessions[name].declare_subscriber(f"cosim/{RUN}/**", lambda s, name=name: on_sample(name, s))
+        device, events = sessions["plant-2"], f"cosim/{RUN}/events/plant-2"
+
+        def everyone_heard(mark: bytes) -> bool:
+            return all(mark in marks[name] for name in NAMES if name != "plant-2")
+
+        wait_until(lambda: device.put(events, PROBE) or everyone_heard(PROBE),
+                   "every subscription reached the router")
+        device.put(f"cosim/{RUN}/device/2/state", b"{}")
+        device.put(events, END)  # after the state, on the same session: in order
+        wait_until(lambda: everyone_heard(END), "every session heard the end marker")
+    finally:
+        for session in sessions.values():
+            session.close()
+        router.close()
+    for name in ("orchestrator", "recorder"):
+        assert heard[name] == ["device/2/state"], name
+    for name in ("leader", "agent-1", "agent-2"):
+        assert heard[name] == [], name
 
 
 def test_a_users_file_others_can_read_is_refused_before_anything_starts(tmp_path: Path) -> None:
