@@ -150,4 +150,4 @@ def test_cosim_run_refuses_an_external_role_it_does_not_have() -> None:
     done = cosim("run", "default", "--external", "agent-9", "--duration", DURATION, check=False)
     assert done.returncode == 2
     assert done.stderr.strip() == ("cosim run: --external agent-9: not a role of this run; one of "
-                                   "leader, agent-1..agent-5")
+                                   "leader, agent-1..agent-5, plant-1..plant-5 (a device)")

@@ -26,6 +26,10 @@ GOOD: dict[str, dict[str, Any]] = {
               "name": "agent-1", "pid": 12, "host": "h", "argv": ["agent"], "started": 1.5,
               "ended": 2.5, "rss_start_kb": 10, "rss_end_kb": 11, "cpu_s": 0.1,
               "scheduler": {"policy": "normal", "priority": 0, "cpus": [0, 1]}},
+    # a device-served plant's (docs/WIRE.md §8)
+    "plant_torque": {"step": 3, "t": 0.003, "u": -2.5, "h": 0.001},
+    "device_state": {"step": 4, "t": 0.004, "q": 0.1, "qd": -0.2, "f": 1.5},
+    "device_latency": {"step": 3, "latency_s": 0.0004, "deadline_s": 0.001, "missed": False},
 }
 # values a lookalike trace holds where a field should be (1.0 as a step is left out: jsonschema
 # counts an integral float as an integer, the reader does not, and no writer of ours makes one)
