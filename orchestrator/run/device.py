@@ -67,7 +67,10 @@ def run_device(scenario: Scenario, i: int, run_id: str, endpoint: str, realtime:
         me.announce()
         handshake.until_go()
         epoch = time.monotonic()  # the device's own clock: t = 0 at go
-        if handshake.go:
+        # go, or the orchestrator's start event that follows it: on another subscription, it
+        # may come first (then until_go returns without go, and the hellos are no longer heard)
+        started = handshake.go
+        if started:
             me.outbox.put(topics.device_state(i), encode(state_message(0, h, plant.outputs())))
         while True:
             received = me.receive(timeout=5.0)
@@ -90,6 +93,9 @@ def run_device(scenario: Scenario, i: int, run_id: str, endpoint: str, realtime:
             if received.key == topics.end:
                 if me.is_end(received):
                     break
+                if not started and (decode(received.payload) or {}).get("kind") == "start":
+                    started, epoch = True, time.monotonic()
+                    me.outbox.put(topics.device_state(i), encode(state_message(0, h, plant.outputs())))
                 continue
             u = torque_of(received.payload, k)
             if u is None:

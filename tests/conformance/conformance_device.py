@@ -264,6 +264,9 @@ class Device:
                     return scenario
             elif key == self.key("events/orchestrator") and json.loads(payload).get("kind") == "end":
                 raise Ended(1, "the run ended before step 0")
+            elif key == self.key("events/orchestrator") and scenario is not None and \
+                    json.loads(payload).get("kind") == "start":
+                return scenario  # WIRE.md §8.4: the start event follows go, and may overtake it
             else:
                 parked.append(item)
 
