@@ -18,9 +18,10 @@ What it does, in the order of WIRE.md §8.4 (and §4, the lifecycle):
 4. at go, put its state of step 0; at each torque of step k, step the FMU over [t_k, t_k + h]
    (§8.4: `doStep(t, h)`, t a running sum) and put its state of step k + 1;
 5. at the end event, publish its counts and wait for the recorder's receipt.
-Every message it sends is checked against its schema first. ``--late-at K --late-s S`` and
-``--silent-at K`` make it answer step K late, or never again from step K on: the tests' way of
-checking what the orchestrator says of such a device (WIRE.md §8.5).
+Every message it sends is checked against its schema first. ``--late-at K --late-s S``,
+``--silent-at K`` and ``--wrong-step-at K`` make it answer step K late, never again from step K
+on, or with another step's state: the tests' way of checking what the orchestrator says of
+such a device (WIRE.md §8.5).
 """
 
 from __future__ import annotations
@@ -304,7 +305,8 @@ class Device:
                 continue  # a device gone silent: its session and token stay
             if k == self.args.late_at:
                 time.sleep(self.args.late_s)
-            self.put(state_key, "device_state", self.state(k + 1, h, values))
+            said = k + 2 if k == self.args.wrong_step_at else k + 1  # a step it was not asked
+            self.put(state_key, "device_state", self.state(said, h, values))
             k += 1
 
     def send_counts(self) -> None:
@@ -343,6 +345,8 @@ def main() -> int:
     parser.add_argument("--late-s", type=float, default=0.0, help="by this many seconds")
     parser.add_argument("--silent-at", type=int, default=None, metavar="K",
                         help="answer no torque from step K on (tests)")
+    parser.add_argument("--wrong-step-at", type=int, default=None, metavar="K",
+                        help="answer the torque of step K with the state of step K + 2 (tests)")
     args = parser.parse_args()
     password = args.password_file.read_text().strip()
     return Device(args, password, Schemas(args.schemas)).run()

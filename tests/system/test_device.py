@@ -165,15 +165,21 @@ def test_the_conformance_device_gives_the_reference_bit_for_bit(
         assert miss["missed"] is True and miss["latency_s"] >= 0.6
 
 
-def test_a_silent_device_is_named_in_one_line_and_the_run_ends_cleanly(tmp_path: Path) -> None:
-    """It stops answering at step 10 (its session and token stay): at the step deadline the
-    orchestrator names it, the run ends with exit 1, and the recording is complete."""
+@pytest.mark.parametrize(("option", "line"), [
+    ("--silent-at", "plant-2 sent no state for step 11 within the 1 s step deadline (silent, or hung?)"),
+    ("--wrong-step-at", "plant-2 sent the state of step 12 while step 11's was due"),
+], ids=["silent", "wrong step"])
+def test_a_silent_or_wrong_device_is_named_in_one_line_and_the_run_ends_cleanly(
+        tmp_path: Path, option: str, line: str) -> None:
+    """At step 10 it stops answering (its session and token stay), or answers with the state of
+    another step: the orchestrator names it in one line (at the step deadline, or at once), the
+    run ends with exit 1, and the recording is complete up to there."""
     out = tmp_path / "run"
     code, said, _device = run_with_external_device(
-        out, ["--set", "simulation.step_deadline=1"], conformance_device("--silent-at", "10"))
+        out, ["--set", "simulation.step_deadline=1"], conformance_device(option, "10"))
     assert code == 1, said
-    line = "plant-2 sent no state for step 11 within the 1 s step deadline (silent, or hung?)"
-    assert line in said.strip().splitlines()[-1], said
+    assert said.strip().splitlines()[-1] == (
+        f"cosim run: orchestrator exited with code 1: cosim orchestrator: {line}"), said
     summary = json.loads((out / "summary.json").read_text())
     assert summary["recording"]["complete"], summary["recording"]
     assert summary["steps"] == 11
