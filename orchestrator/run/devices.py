@@ -161,3 +161,9 @@ class Devices:
                 record["latency_us"] = latency
             records.append(record)
         return records
+
+    def end_fields(self) -> dict[str, Any]:
+        """The end event's fields of the devices (none without a device)."""
+        report = self.report()
+        fault = {"device_fault": self.fault} if self.fault else {}
+        return {} if report is None else {"devices": report, **fault}

@@ -285,12 +285,6 @@ class Orchestrator:
             torques[i] = self.last_torque[i] if self.policy == "hold" else 0.0
         return torques
 
-    def _device_report(self) -> dict[str, Any]:
-        """The end event's fields of the devices (none without a device)."""
-        report = self.devices.report()
-        fault = {"device_fault": self.devices.fault} if self.devices.fault else {}
-        return {} if report is None else {"devices": report, **fault}
-
     def _note_background(self, received: Received) -> bool:
         """A token, an event or the leader's state, whatever step is awaited; whether it was one."""
         if received.alive is not None:
@@ -428,7 +422,7 @@ class Orchestrator:
                      stepping_s=None if stepping_from is None else time.monotonic() - stepping_from,
                      lost_agents=sorted(self.lost), on_agent_loss=self.policy,
                      step_time_us=percentiles_us(self.step_times), **verdict,
-                     **self._device_report())
+                     **self.devices.end_fields())
             me.publish_counts()
             me.close()
             if self.hosted_recorder is not None:
