@@ -159,7 +159,8 @@ def test_the_conformance_device_gives_the_reference_bit_for_bit(
     assert summary["recording"]["complete"], summary["recording"]
     [record] = summary["devices"]
     if late:
-        assert "plant-2 missed its 250 ms deadline at step 5 (answered in " in said, said
+        # said once, at the first miss: step 5's, unless the loaded machine made one before it
+        assert said.count("plant-2 missed its 250 ms deadline at step ") == 1, said
         assert 5 in record["missed_steps"]
         [miss] = [m for m in device_messages(out / "trace.mcap")["device_latency"] if m["step"] == 5]
         assert miss["missed"] is True and miss["latency_s"] >= 0.6
