@@ -56,3 +56,27 @@ def wait_until_stepping(out: Path, run_id: str, timeout: float = 60.0) -> dict[s
 def finish(proc: subprocess.Popen[str], timeout: float = 60.0) -> tuple[int, str]:
     _out, err = proc.communicate(timeout=timeout)
     return proc.returncode, err
+
+
+LINE_TIMEOUT_S = 180.0  # generous: the machine is shared
+
+
+def start_logged(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
+    """A process of a run started by hand, its output (both streams) into ``log``."""
+    with log.open("wb") as out:
+        return subprocess.Popen(argv, cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL)
+
+
+def cosim_argv(*args: str) -> list[str]:
+    return [sys.executable, "-m", "orchestrator.cli", *args]
+
+
+def wait_for_line(log: Path, text: str, proc: subprocess.Popen[bytes],
+                  timeout: float = LINE_TIMEOUT_S) -> None:
+    """Wait until ``text`` is in ``log``; fail if ``proc`` ends first."""
+    deadline = time.monotonic() + timeout
+    while text not in log.read_text(errors="replace"):
+        assert proc.poll() is None, log.read_text()
+        assert time.monotonic() < deadline, f"{text!r} not in {log}"
+        time.sleep(0.1)

@@ -11,7 +11,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -19,6 +18,7 @@ import pytest
 from orchestrator.bus.session import free_loopback_port
 from orchestrator.cli import main
 from tests.helpers.cosim import REPO, cosim, make_trace
+from tests.helpers.runs import cosim_argv, start_logged, wait_for_line
 
 DURATION = "0.3"
 TIMEOUT_S = 180.0  # generous: the machine is shared
@@ -28,53 +28,38 @@ SCHEMAS = REPO / "orchestrator" / "bus" / "wire"
 pytestmark = pytest.mark.usefixtures("fmus")
 
 
-def _start(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
-    with log.open("wb") as out:
-        return subprocess.Popen(argv, cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL)
-
-
-def _cosim(*args: str) -> list[str]:
-    return [sys.executable, "-m", "orchestrator.cli", *args]
-
-
-def _wait_for_line(log: Path, text: str, proc: subprocess.Popen[bytes]) -> None:
-    deadline = time.monotonic() + TIMEOUT_S
-    while text not in log.read_text(errors="replace"):
-        assert proc.poll() is None, log.read_text()
-        assert time.monotonic() < deadline, f"{text!r} not in {log}"
-        time.sleep(0.1)
-
-
-def run_with_foreign_leader(tmp_path: Path, options: list[str],
-                            leader_options: list[str] = ()) -> tuple[int, str, Path, str]:
-    """A run by hand with the conformance leader; the orchestrator's exit code and output, the
-    trace, and the leader's output."""
+def run_with_foreign(tmp_path: Path, options: list[str], foreign: str = "leader",
+                     foreign_argv: list[str] | None = None) -> tuple[int, str, Path, str]:
+    """A run by hand (docs/MULTIHOST.md) with a conformance participant as ``foreign``; the
+    orchestrator's exit code and output, the trace, and the foreign participant's output."""
     logs, creds, out = tmp_path / "logs", tmp_path / "creds", tmp_path / "run"
     logs.mkdir(parents=True)
     cosim("credentials", "default", "--out", str(creds))
     endpoint, run_id = f"tcp/127.0.0.1:{free_loopback_port()}", f"wire{os.getpid()}"
     common = ["default", "--run-id", run_id, "--duration", DURATION, *options]
-    router = _start(_cosim("router", "--listen", endpoint, "--users", str(creds / "users"),
-                           "--record", str(out), *common), logs / "router.log")
+    router = start_logged(cosim_argv("router", "--listen", endpoint, "--users", str(creds / "users"),
+                                     "--record", str(out), *common), logs / "router.log")
     children: list[subprocess.Popen[bytes]] = []
     try:
-        _wait_for_line(logs / "router.log", "recording run", router)
-        children.append(_start([sys.executable, str(LEADER), "--endpoint", endpoint, "--run-id", run_id,
-                                "--password-file", str(creds / "leader.password"),
-                                "--schemas", str(SCHEMAS), *leader_options], logs / "leader.log"))
-        for i in range(1, 6):
-            children.append(_start(_cosim("agent", *common, "--id", str(i), "--endpoint", endpoint,
-                                          "--password-file", str(creds / f"agent-{i}.password")),
-                                   logs / f"agent-{i}.log"))
-        orchestrator = _start(_cosim("orchestrator", *common, "--endpoint", endpoint,
-                                     "--password-file", str(creds / "orchestrator.password")),
-                              logs / "orchestrator.log")
+        wait_for_line(logs / "router.log", "recording run", router)
+        join = ["--endpoint", endpoint, "--run-id", run_id, "--password-file",
+                str(creds / f"{foreign}.password"), "--schemas", str(SCHEMAS)]
+        children.append(start_logged([*(foreign_argv or [sys.executable, str(LEADER)]), *join],
+                                     logs / "foreign.log"))
+        names = ["leader", *(f"agent-{i}" for i in range(1, 6))]
+        for name in [name for name in names if name != foreign]:
+            role = ["agent", "--id", name.split("-")[1]] if name.startswith("agent-") else [name]
+            children.append(start_logged(cosim_argv(role[0], *common, *role[1:], "--endpoint", endpoint,
+                                                    "--password-file", str(creds / f"{name}.password")),
+                                         logs / f"{name}.log"))
+        orchestrator = start_logged(cosim_argv("orchestrator", *common, "--endpoint", endpoint,
+                                               "--password-file", str(creds / "orchestrator.password")),
+                                    logs / "orchestrator.log")
         code = orchestrator.wait(timeout=TIMEOUT_S)
         for child in children:
             child.wait(timeout=TIMEOUT_S)
         if code == 0:
-            _wait_for_line(logs / "router.log", "recorded:", router)  # the trace is finished
+            wait_for_line(logs / "router.log", "recorded:", router)  # the trace is finished
     finally:
         for proc in [*children, router]:
             if proc.poll() is None:
@@ -85,7 +70,57 @@ def run_with_foreign_leader(tmp_path: Path, options: list[str],
             except subprocess.TimeoutExpired:
                 proc.kill()
     return (code, (logs / "orchestrator.log").read_text(), out / "trace.mcap",
-            (logs / "leader.log").read_text())
+            (logs / "foreign.log").read_text())
+
+
+def run_with_foreign_leader(tmp_path: Path, options: list[str],
+                            leader_options: list[str] = ()) -> tuple[int, str, Path, str]:
+    return run_with_foreign(tmp_path, options, "leader", [sys.executable, str(LEADER), *leader_options])
+
+
+def join_line(run: subprocess.Popen[str], role: str) -> tuple[str, str, str]:
+    """(endpoint, run id, password file) from `cosim run --external ROLE`'s line."""
+    assert run.stderr is not None
+    line = ""
+    while f"external {role}:" not in line:  # the run's first lines come before any step
+        line = run.stderr.readline()
+        assert line, "cosim run ended without saying how to join"
+    words = line.split()
+    return words[words.index("at") + 1], words[words.index("run") + 1], words[words.index("password") + 2]
+
+
+def run_external(out: Path, role: str, participant: list[str], options: list[str] = (),
+                 ) -> tuple[int, str, subprocess.CompletedProcess[str]]:
+    """`cosim run default --external ROLE`, ``participant`` joining from its line (WIRE.md §7);
+    the run's exit code and output, and the participant's outcome."""
+    run = subprocess.Popen(cosim_argv("run", "default", "--external", role, "--duration", DURATION,
+                                      "--out", str(out), *options), cwd=REPO, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    try:
+        endpoint, run_id, password = join_line(run, role)
+        assert Path(password).stat().st_mode & 0o077 == 0  # readable by this user only
+        joined = subprocess.run([*participant, "--endpoint", endpoint, "--run-id", run_id,
+                                 "--password-file", password, "--schemas", str(SCHEMAS)],
+                                cwd=REPO, capture_output=True, text=True, timeout=TIMEOUT_S)
+        out_text, err_text = run.communicate(timeout=TIMEOUT_S)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    return run.returncode, out_text + err_text, joined
+
+
+def assert_equals_reference(tmp_path: Path, trace: Path, options: list[str], role: str,
+                            capsys: pytest.CaptureFixture[str]) -> None:
+    """The trace equals `cosim reference`'s bit for bit, its recording is complete and the
+    process table marks ``role`` external."""
+    reference = make_trace(tmp_path / "ref", "reference", "default", "--duration", DURATION, *options)
+    capsys.readouterr()
+    assert main(["diff", str(trace), str(reference)]) == 0, capsys.readouterr().out
+    assert "identical" in capsys.readouterr().out
+    metadata = json.loads(cosim("inspect", "--json", str(trace)).stdout)["metadata"]
+    assert metadata["recording"]["complete"], metadata["recording"]
+    rows = {row["name"]: row for row in metadata["participants"]}
+    assert rows[role]["external"] is True and rows[role]["process"] == role
 
 
 @pytest.mark.parametrize("options", [[], ["--loss", "0.2"]], ids=["lossless", "lossy"])
@@ -93,16 +128,7 @@ def test_a_foreign_leader_gives_the_reference_bit_for_bit(tmp_path: Path, option
                                                           capsys: pytest.CaptureFixture[str]) -> None:
     code, output, trace, leader = run_with_foreign_leader(tmp_path, options)
     assert code == 0, output + leader
-    reference = make_trace(tmp_path / "ref", "reference", "default", "--duration", DURATION, *options)
-    capsys.readouterr()
-    assert main(["diff", str(trace), str(reference)]) == 0, capsys.readouterr().out
-    assert "identical" in capsys.readouterr().out
-    # its counts reached the recorder and agree with what was recorded; the process table
-    # has its row, marked external as it said
-    metadata = json.loads(cosim("inspect", "--json", str(trace)).stdout)["metadata"]
-    assert metadata["recording"]["complete"], metadata["recording"]
-    rows = {row["name"]: row for row in metadata["participants"]}
-    assert rows["leader"]["external"] is True and rows["leader"]["process"] == "leader"
+    assert_equals_reference(tmp_path, trace, options, "leader", capsys)
 
 
 def test_a_foreign_leader_of_another_wire_version_is_named(tmp_path: Path) -> None:
@@ -115,35 +141,36 @@ def test_cosim_run_external_leader_waits_for_the_foreign_one_and_marks_it(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """`cosim run --external leader` starts everyone else, says how to join, and waits: the
     conformance leader joins from that line alone, and the run equals the reference."""
-    out = tmp_path / "run"
-    run = subprocess.Popen(_cosim("run", "default", "--external", "leader", "--duration", DURATION,
-                                  "--out", str(out)), cwd=REPO, stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
-    try:
-        assert run.stderr is not None
-        line = ""
-        while "external leader:" not in line:  # the run's first lines come before any step
-            line = run.stderr.readline()
-            assert line, "cosim run ended without saying how to join"
-        words = line.split()
-        endpoint = words[words.index("at") + 1]
-        run_id = words[words.index("run") + 1]
-        password = words[words.index("password") + 2]
-        assert Path(password).stat().st_mode & 0o077 == 0  # readable by this user only
-        leader = subprocess.run([sys.executable, str(LEADER), "--endpoint", endpoint, "--run-id", run_id,
-                                 "--password-file", password, "--schemas", str(SCHEMAS)],
-                                cwd=REPO, capture_output=True, text=True, timeout=TIMEOUT_S)
-        assert leader.returncode == 0, leader.stderr
-        assert run.wait(timeout=TIMEOUT_S) == 0, run.stderr.read()
-    finally:
-        if run.poll() is None:
-            run.kill()
-    reference = make_trace(tmp_path / "ref", "reference", "default", "--duration", DURATION)
-    capsys.readouterr()
-    assert main(["diff", str(out / "trace.mcap"), str(reference)]) == 0
-    metadata = json.loads(cosim("inspect", "--json", str(out / "trace.mcap")).stdout)["metadata"]
-    assert metadata["recording"]["complete"]
-    assert {row["name"]: row.get("external") for row in metadata["participants"]}["leader"] is True
+    code, output, leader = run_external(tmp_path / "run", "leader", [sys.executable, str(LEADER)])
+    assert leader.returncode == 0, leader.stderr
+    assert code == 0, output
+    assert_equals_reference(tmp_path, tmp_path / "run" / "trace.mcap", [], "leader", capsys)
+
+
+AGENT = REPO / "tests" / "conformance" / "conformance_agent.py"
+# lossy with jitter: the links' every draw (loss, then the jitter's bounded integers) is used
+LOSSY = ["--loss", "0.2", "--set", "links.default.jitter=2"]
+
+
+def test_a_foreign_agent_as_external_agent_3_gives_the_reference_bit_for_bit(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """tests/conformance/conformance_agent.py, written from docs/WIRE.md and docs/PROTOCOL.md
+    alone, joins `cosim run --external agent-3` from its line: the run equals the reference."""
+    code, output, agent = run_external(tmp_path / "run", "agent-3",
+                                       [sys.executable, str(AGENT), "--id", "3"])
+    assert agent.returncode == 0, agent.stderr
+    assert code == 0, output
+    assert_equals_reference(tmp_path, tmp_path / "run" / "trace.mcap", [], "agent-3", capsys)
+
+
+def test_a_foreign_agent_in_a_lossy_run_by_hand_gives_the_reference_bit_for_bit(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The same agent in a run started by hand (docs/MULTIHOST.md), its links lossy and
+    jittered: each of its draws is the reference's."""
+    code, output, trace, agent = run_with_foreign(tmp_path, LOSSY, "agent-3",
+                                                  [sys.executable, str(AGENT), "--id", "3"])
+    assert code == 0, output + agent
+    assert_equals_reference(tmp_path, trace, LOSSY, "agent-3", capsys)
 
 
 def test_cosim_run_refuses_an_external_role_it_does_not_have() -> None:

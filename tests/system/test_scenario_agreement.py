@@ -12,15 +12,14 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
 
 from orchestrator.bus.session import free_loopback_port
 from orchestrator.trace.reader import TraceContents, iter_messages
-from tests.helpers.cosim import REPO, cosim, plant_states
+from tests.helpers.cosim import cosim, plant_states
+from tests.helpers.runs import cosim_argv, start_logged, wait_for_line
 
 DURATION = "0.2"
 LOSS = ["--loss", "0.1"]
@@ -28,17 +27,7 @@ TIMEOUT_S = 180.0  # generous: the machine is shared
 
 
 def _start(argv: list[str], log: Path) -> subprocess.Popen[bytes]:
-    with log.open("wb") as out:
-        return subprocess.Popen([sys.executable, "-m", "orchestrator.cli", *argv], cwd=REPO,
-                                stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-
-
-def _wait_for_line(log: Path, text: str, proc: subprocess.Popen[bytes]) -> None:
-    deadline = time.monotonic() + TIMEOUT_S
-    while text not in log.read_text(errors="replace"):
-        assert proc.poll() is None, log.read_text()
-        assert time.monotonic() < deadline, f"{text!r} not in {log}"
-        time.sleep(0.1)
+    return start_logged(cosim_argv(*argv), log)
 
 
 def run_by_hand(tmp_path: Path, odd_one: str | None) -> tuple[int, str, Path]:
@@ -57,7 +46,7 @@ def run_by_hand(tmp_path: Path, odd_one: str | None) -> tuple[int, str, Path]:
                      str(out), *common, *options("recorder")], logs / "router.log")
     children: list[subprocess.Popen[bytes]] = []
     try:
-        _wait_for_line(logs / "router.log", "recording run", router)
+        wait_for_line(logs / "router.log", "recording run", router)
         names = ["leader", *(f"agent-{i}" for i in range(1, 6))]
         for name in names:
             role = ["agent", "--id", name.split("-")[1]] if name.startswith("agent-") else [name]
@@ -70,7 +59,7 @@ def run_by_hand(tmp_path: Path, odd_one: str | None) -> tuple[int, str, Path]:
         code = orchestrator.wait(timeout=TIMEOUT_S)
         for child in children:
             child.wait(timeout=TIMEOUT_S)
-        _wait_for_line(logs / "router.log", "recorded:", router)  # the trace is finished
+        wait_for_line(logs / "router.log", "recorded:", router)  # the trace is finished
     finally:
         for proc in [*children, router]:
             if proc.poll() is None:

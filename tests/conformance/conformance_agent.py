@@ -1,0 +1,628 @@
+"""An agent written from docs/WIRE.md and docs/PROTOCOL.md alone: zenoh-python, numpy, the
+wire's JSON Schemas.
+
+It imports nothing of the project (tests/conformance/ruff.toml enforces it): it is the proof
+that the spec is enough to write a follower's controller that takes part in a run and gives
+the reference's bits. Run it as agent-I, in place of `cosim agent --id I`:
+
+    python tests/conformance/conformance_agent.py --id 3 --endpoint tcp/127.0.0.1:7447 \\
+        --run-id r1 --password-file creds/agent-3.password --schemas orchestrator/bus/wire
+
+What it does, in the order of WIRE.md §4 (the lifecycle):
+1. log in as `agent-I` (Zenoh usrpwd) as a client of the router;
+2. subscribe to its plant's state, to every agent's state and the leader's (it learns its
+   in-neighbours only from the scenario, so it takes all and keeps its own), to the
+   orchestrator's events, watch the tokens, subscribe to the hellos, declare its token;
+3. adopt the scenario of the orchestrator's hello (WIRE.md §4.2), say hello every 50 ms
+   naming the sources not heard yet, until go;
+4. at each plant state of step k: forward it, decide every in-link's fate and hold the
+   values (WIRE.md §5.2-§5.3), compute das-lewis (§5.4), put the control;
+5. at the end event, put its counts until the recorder's receipt.
+
+`--break KIND` breaks the contract on purpose at step `--break-step` (to test that the
+orchestrator names it): `field` (a control without `u`), `step` (a control of another step),
+`late` (the control after the step deadline), `silent` (nothing more from that step on),
+`run-id` (joins another run's keys) and `wire` (says wire version 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import hashlib
+import json
+import math
+import os
+import queue
+import secrets
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import numpy as np
+import zenoh
+
+WIRE_VERSION = 1
+HELLO_PERIOD_S = 0.05
+RECEIPT_TIMEOUT_S = 3.0
+RESEND_S = 0.5
+NO_ORCHESTRATOR_S = 90.0
+END_AFTER_LOSS_S = 2.0  # a token's end can overtake the end event sent just before it
+BREAKS = ("field", "step", "late", "silent", "run-id", "wire")
+
+
+class Ended(Exception):
+    """The run ended: exit with ``code`` (WIRE.md §4.5)."""
+
+    def __init__(self, code: int, why: str) -> None:
+        super().__init__(why)
+        self.code = code
+
+
+class Schemas:
+    """The wire's JSON Schemas, one file per message kind (WIRE.md §3)."""
+
+    def __init__(self, folder: Path) -> None:
+        self._validators = {}
+        for path in sorted(folder.glob("*.schema.json")):
+            schema = json.loads(path.read_text())
+            self._validators[path.name.removesuffix(".schema.json")] = \
+                jsonschema.Draft202012Validator(schema)
+
+    def valid(self, kind: str, message: Any) -> bool:
+        return self._validators[kind].is_valid(message)
+
+    def check(self, kind: str, message: dict[str, Any]) -> dict[str, Any]:
+        self._validators[kind].validate(message)
+        return message
+
+
+# ------------------------------------------------------ the generator (WIRE.md §5.2)
+
+M32, M64, M128 = (1 << 32) - 1, (1 << 64) - 1, (1 << 128) - 1
+PCG_MULTIPLIER = 0x2360ED051FC65DA44385DF649FCCF645
+
+
+def entropy_words(seeds: list[int]) -> list[int]:
+    words: list[int] = []
+    for n in seeds:
+        words.append(n & M32)
+        n >>= 32
+        while n:
+            words.append(n & M32)
+            n >>= 32
+    return words
+
+
+def seed_state(seeds: list[int]) -> list[int]:
+    """The 4 64-bit words SeedSequence makes of ``seeds``."""
+    entropy = entropy_words(seeds)
+    h = 0x43B0D7E5
+
+    def hashmix(v: int) -> int:
+        nonlocal h
+        v = (v ^ h) & M32
+        h = (h * 0x931E8875) & M32
+        v = (v * h) & M32
+        return v ^ (v >> 16)
+
+    def mix(x: int, y: int) -> int:
+        r = (0xCA01F9DD * x - 0x4973F715 * y) & M32
+        return r ^ (r >> 16)
+
+    pool = [hashmix(entropy[d] if d < len(entropy) else 0) for d in range(4)]
+    for s in range(4):
+        for d in range(4):
+            if d != s:
+                pool[d] = mix(pool[d], hashmix(pool[s]))
+    for s in range(4, len(entropy)):
+        for d in range(4):
+            pool[d] = mix(pool[d], hashmix(entropy[s]))
+    g, words = 0x8B51F9DD, []
+    for n in range(8):
+        v = (pool[n % 4] ^ g) & M32
+        g = (g * 0x58F38DED) & M32
+        v = (v * g) & M32
+        words.append(v ^ (v >> 16))
+    return [words[2 * m] | (words[2 * m + 1] << 32) for m in range(4)]
+
+
+class Generator:
+    """PCG64 (XSL RR 128/64), seeded as WIRE.md §5.2 says."""
+
+    def __init__(self, seeds: list[int]) -> None:
+        u = seed_state(seeds)
+        self.inc = ((((u[2] << 64) | u[3]) << 1) | 1) & M128
+        self.state = 0
+        self._advance()
+        self.state = (self.state + ((u[0] << 64) | u[1])) & M128
+        self._advance()
+        self.half: int | None = None
+
+    def _advance(self) -> None:
+        self.state = (self.state * PCG_MULTIPLIER + self.inc) & M128
+
+    def next64(self) -> int:
+        self._advance()
+        x = ((self.state >> 64) ^ self.state) & M64
+        n = self.state >> 122
+        return ((x >> n) | (x << ((64 - n) & 63))) & M64
+
+    def next32(self) -> int:
+        if self.half is not None:
+            half, self.half = self.half, None
+            return half
+        v = self.next64()
+        self.half = v >> 32
+        return v & M32
+
+    def random(self) -> float:
+        return (self.next64() >> 11) * (1.0 / 9007199254740992.0)
+
+    def uniform(self, lo: float, hi: float) -> float:
+        return lo + (hi - lo) * self.random()
+
+    def integer(self, n: int) -> int:
+        """Uniform in 0..n, n ≥ 1."""
+        bound = n + 1
+        m = self.next32() * bound
+        if m & M32 < bound:
+            threshold = (M32 - n) % bound
+            while m & M32 < threshold:
+                m = self.next32() * bound
+        return m >> 32
+
+
+# -------------------------------------------------------------- links (WIRE.md §5.3)
+
+class Link:
+    """The receiver's side of one link: each step's fate, and which sent value is held."""
+
+    def __init__(self, spec: dict[str, Any], seed: int, src: int, dst: int) -> None:
+        self.spec = spec
+        self.rng = Generator([seed, src, dst, 17])
+        self.bad = False
+        self.pending: list[tuple[int, int]] = []  # (arrival step, send step)
+        self.newest: int | None = None  # the send step of the newest usable value
+
+    def fate(self, k: int) -> tuple[str, bool]:
+        """The fate of the value sent at k; whether a newer value is now usable."""
+        spec, rng = self.spec, self.rng
+        if spec["model"] == "gilbert_elliott":
+            lost = rng.random() < (spec["loss_bad"] if self.bad else spec["loss_good"])
+            if rng.random() < (spec["p_bad_good"] if self.bad else spec["p_good_bad"]):
+                self.bad = not self.bad
+        else:
+            lost = spec["p"] > 0 and rng.random() < spec["p"]
+        delay = spec["delay"]
+        if spec["jitter"] > 0:
+            delay += rng.integer(spec["jitter"])
+        if lost:
+            fate = "dropped"
+        else:
+            fate = "delivered" if delay == 0 else "delayed"
+            bisect.insort(self.pending, (k + delay, k))
+        newer = False
+        while self.pending and self.pending[0][0] <= k:
+            _arrival, sent = self.pending.pop(0)
+            if self.newest is None or sent > self.newest:
+                self.newest, newer = sent, True
+        return fate, newer
+
+
+# ------------------------------------------------------ the controller (WIRE.md §5.4)
+
+class DasLewis:
+    def __init__(self, scenario: dict[str, Any], i: int, in_edges: list[tuple[int, float]],
+                 b: float) -> None:
+        get = scenario.get
+        if get("control.protocol", "das-lewis") != "das-lewis":
+            raise SystemExit(f"conformance agent: control.protocol {get('control.protocol')!r} "
+                             "is not written here (only das-lewis)")
+        if get("control.gains", "scenario") != "scenario":
+            raise SystemExit(f"conformance agent: control.gains {get('control.gains')!r} is not "
+                             "written here (only \"scenario\")")
+        self.c, self.lam = scenario["control.c"], scenario["control.lambda"]
+        self.kappa, self.pi = scenario["control.kappa"], scenario["control.adaptation_gain"]
+        self.slope, self.h = scenario["control.slope"], scenario["simulation.step"]
+        self.b, self.d = b, 0
+        for _j, a in in_edges:
+            self.d += a
+        self.p = lyapunov_weight(scenario, i)
+        rng = Generator([scenario["simulation.seed"], i, 2885])
+        s, neurons = scenario["control.input_scale"], scenario["control.neurons"]
+        v = [(rng.uniform(-s, s), rng.uniform(-s, s)) for _ in range(neurons)]
+        self.units = [(vq, vqd, rng.uniform(-s, s)) for vq, vqd in v]
+        self.weights = [0.0] * neurons
+
+    def step(self, own: tuple[float, float], neighbours: list[tuple[float, tuple[float, float]]],
+             leader: tuple[float, float] | None) -> dict[str, Any]:
+        q, qd = own
+        e1, e2 = 0.0, 0.0
+        for a, x in neighbours:
+            e1 += a * (x[0] - q)
+        if leader is not None:
+            e1 += self.b * (leader[0] - q)
+        for a, x in neighbours:
+            e2 += a * (x[1] - qd)
+        if leader is not None:
+            e2 += self.b * (leader[1] - qd)
+        r = e2 + self.lam * e1
+        phi = []
+        for vq, vqd, beta in self.units:
+            try:
+                decay = math.exp(-self.slope * (vq * q + vqd * qd + beta))
+            except OverflowError:
+                decay = math.inf
+            phi.append(1.0 / (1.0 + decay))
+        f_hat = 0.0
+        for w, p in zip(self.weights, phi, strict=True):
+            f_hat += w * p
+        u = self.c * r - f_hat + (self.lam / (self.d + self.b)) * e2
+        used = self.weights
+        g = r * self.p * (self.d + self.b)
+        a = self.kappa * self.pi * self.h
+        if a == 0.0:
+            self.weights = [w - (self.pi * self.h) * (p * g) for w, p in zip(used, phi, strict=True)]
+        else:
+            decay, gain = math.exp(-a), -math.expm1(-a) / self.kappa
+            self.weights = [decay * w - gain * (p * g) for w, p in zip(used, phi, strict=True)]
+        return {"u": u, "e1": e1, "e2": e2, "r": r, "f_hat": f_hat, "W": used}
+
+
+def graph_of(scenario: dict[str, Any]) -> tuple[int, list[tuple[int, int, float]], list[float]]:
+    """(N, [(j, i, a_ij)], [b_1..b_N]) from the scenario's graph keys (WIRE.md §5.1)."""
+    n, edges = scenario["graph.followers"], scenario["graph.edges"]
+    if not isinstance(edges, list):
+        raise SystemExit("conformance agent: graph.edges came as a digest (a large graph): "
+                         "give this agent the scenario file")
+    weights = scenario["graph.weights"]
+    weights = weights if isinstance(weights, list) else [weights] * len(edges)
+    b = [float(scenario.get(f"graph.pinned.{i}", 0.0)) for i in range(1, n + 1)]
+    return n, [(j, i, float(w)) for (j, i), w in zip(edges, weights, strict=True)], b
+
+
+def lyapunov_weight(scenario: dict[str, Any], i: int) -> float:
+    form = scenario["control.lyapunov_weights"]
+    if form == "local":
+        return 1.0
+    n, edges, b = graph_of(scenario)
+    adjacency = np.zeros((n, n))
+    for j, dst, w in edges:
+        adjacency[dst - 1, j - 1] = w
+    m = np.diag(adjacency.sum(axis=1)) - adjacency + np.diag(np.asarray(b))
+    q = np.linalg.solve(m, np.ones(n))
+    if form == "chapter":
+        return float(1.0 / q[i - 1])
+    w = np.linalg.solve(m.T, np.ones(n))
+    return float(w[i - 1] / q[i - 1])
+
+
+def link_spec(scenario: dict[str, Any], src: int, dst: int) -> dict[str, Any]:
+    names = ("model", "p", "p_good_bad", "p_bad_good", "loss_good", "loss_bad", "delay", "jitter")
+    own = f'links."{src}->{dst}".'
+    return {name: scenario.get(own + name, scenario[f"links.default.{name}"]) for name in names}
+
+
+def digest_of(scenario: dict[str, Any]) -> str:
+    """WIRE.md §3: "sha256:" and the first 16 hex digits of the scenario as sorted JSON."""
+    return "sha256:" + hashlib.sha256(json.dumps(scenario, sort_keys=True).encode()).hexdigest()[:16]
+
+
+# ------------------------------------------------------------------- the wire
+
+class Agent:
+    def __init__(self, args: argparse.Namespace, password: str, schemas: Schemas) -> None:
+        self.i = args.id
+        self.name = f"agent-{self.i}"
+        self.brk, self.break_step = args.break_kind, args.break_step
+        # another run's id: everything it says goes to keys the orchestrator does not hear
+        self.run_id = args.run_id + ("-other" if self.brk == "run-id" else "")
+        self.wire = 2 if self.brk == "wire" else WIRE_VERSION
+        self.schemas = schemas
+        self.nonce = secrets.token_hex(8)
+        config = zenoh.Config()
+        config.insert_json5("mode", '"client"')
+        config.insert_json5("connect/endpoints", json.dumps([args.endpoint]))
+        config.insert_json5("scouting/multicast/enabled", "false")
+        config.insert_json5("transport/auth/usrpwd", json.dumps({"user": self.name,
+                                                                  "password": password}))
+        self.session = zenoh.open(config)
+        self.opened = time.monotonic()
+        self.inbox: queue.SimpleQueue[tuple[str, str, bytes, bytes | None]] = queue.SimpleQueue()
+        self.counts: dict[str, int] = {}
+        self.rejected = 0
+        self.publishers: dict[str, Any] = {}
+        self.peers: dict[str, set[bytes]] = {}  # name -> the nonces its tokens announced
+        self.unknown: list[tuple[str, str, bytes, bytes | None]] = []  # nonce not yet announced
+        self.own: dict[int, dict[str, Any]] = {}  # step -> the plant's state message
+        self.sent: dict[int, dict[int, tuple[float, float]]] = {}  # source -> step -> (q, qd)
+        self.lost: set[int] = set()
+        self.ended = False
+        self.orchestrator_gone: float | None = None
+
+    # The callbacks only queue: nothing blocks in them (WIRE.md §1).
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        attachment = sample.attachment
+        self.inbox.put(("data", str(sample.key_expr), sample.payload.to_bytes(),
+                        attachment.to_bytes() if attachment is not None else None))
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        kind = "alive" if sample.kind == zenoh.SampleKind.PUT else "gone"
+        self.inbox.put((kind, str(sample.key_expr), b"", None))
+
+    def key(self, rest: str) -> str:
+        return f"cosim/{self.run_id}/{rest}"
+
+    def put(self, key: str, kind: str, message: dict[str, Any]) -> None:
+        if self.brk != "field":  # the broken field is the point of that break
+            self.schemas.check(kind, message)
+        publisher = self.publishers.get(key)
+        if publisher is None:
+            publisher = self.publishers[key] = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK)
+            self.counts[key] = 0
+        publisher.put(json.dumps(message, allow_nan=False), attachment=self.nonce.encode())
+        self.counts[key] += 1
+
+    def owner(self, key: str) -> str | None:
+        """Who may put on ``key`` (WIRE.md §2), for the nonce check."""
+        rest = key.removeprefix(f"cosim/{self.run_id}/")
+        if key.startswith(f"cosim-hello/{self.run_id}/"):
+            return key.rsplit("/", 1)[1]
+        if rest.startswith("plant/") or rest == "events/orchestrator":
+            return "orchestrator"
+        if rest == "leader/state":
+            return "leader"
+        if rest.startswith("agent/"):
+            return f"agent-{rest.split('/')[1]}"
+        return None
+
+    def next_item(self, timeout: float | None) -> tuple[str, str, bytes, bytes | None] | None:
+        """The next message whose sender checks out (tokens filed on the way); None on timeout."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            if self.orchestrator_gone is not None and \
+                    time.monotonic() - self.orchestrator_gone > END_AFTER_LOSS_S:
+                raise Ended(3, "the orchestrator vanished without an end")
+            if "orchestrator" not in self.peers and time.monotonic() - self.opened > NO_ORCHESTRATOR_S:
+                raise Ended(3, f"no orchestrator after {NO_ORCHESTRATOR_S:g} s")
+            wait = 0.25 if deadline is None else min(0.25, deadline - time.monotonic())
+            try:
+                item = self.inbox.get(timeout=max(0.0, wait))
+            except queue.Empty:
+                if deadline is not None and time.monotonic() >= deadline:
+                    return None
+                continue
+            kind, key, _payload, sender = item
+            if kind != "data":
+                parts = key.split("/")  # cosim-alive/<run>/<name>/<nonce>
+                if len(parts) == 4 and kind == "alive":
+                    self.peers.setdefault(parts[2], set()).add(parts[3].encode())
+                    for early in self.unknown:  # kept until its sender's token came
+                        self.inbox.put(early)
+                    self.unknown.clear()
+                elif len(parts) == 4 and parts[2] == "orchestrator":
+                    self.orchestrator_gone = time.monotonic()
+                continue
+            owner = self.owner(key)
+            if owner is None:
+                continue
+            if sender not in self.peers.get(owner, set()):
+                known = any(sender in nonces for nonces in self.peers.values())
+                if known:
+                    self.rejected += 1  # another participant's nonce: not from the owner
+                else:
+                    self.unknown.append(item)
+                continue
+            return item
+
+    def file(self, key: str, payload: bytes) -> None:
+        """A data message, kept by source and step (WIRE.md §4.3: early ones are kept)."""
+        rest = key.removeprefix(f"cosim/{self.run_id}/")
+        try:
+            message = json.loads(payload)
+        except ValueError:
+            self.rejected += 1
+            return
+        if rest == "events/orchestrator":
+            if message.get("kind") == "end":
+                self.ended = True
+            elif message.get("kind") == "agent_lost" and isinstance(message.get("agent"), int):
+                self.lost.add(message["agent"])
+            return
+        if rest == f"plant/{self.i}/state":
+            if self.schemas.valid("plant_state", message):
+                self.own.setdefault(message["step"], message)
+            else:
+                self.rejected += 1
+            return
+        kind, source = ("leader_state", 0) if rest == "leader/state" else ("agent_state", None)
+        if source is None:
+            parts = rest.split("/")
+            if len(parts) != 3 or parts[0] != "agent" or parts[2] != "state":
+                return
+            source = int(parts[1])
+        if source not in self.sent:
+            return  # not one of our inputs
+        if not self.schemas.valid(kind, message):
+            self.rejected += 1
+            return
+        self.sent[source].setdefault(message["step"], (message["q"], message["qd"]))
+
+    def run(self) -> int:
+        run = self.run_id
+        session = self.session
+        subscribers = [session.declare_subscriber(self.key(rest), self._on_sample) for rest in
+                       (f"plant/{self.i}/state", "agent/*/state", "leader/state",
+                        "events/orchestrator")]
+        subscribers.append(session.liveliness().declare_subscriber(f"cosim-alive/{run}/**",
+                                                                   self._on_token, history=True))
+        subscribers.append(session.declare_subscriber(f"cosim-hello/{run}/*", self._on_sample))
+        token = session.liveliness().declare_token(f"cosim-alive/{run}/{self.name}/{self.nonce}")
+        code = 0
+        try:
+            try:
+                scenario = self.handshake()
+                self.steps(scenario)
+            except Ended as ended:
+                print(f"conformance agent {self.i}: {ended}; exiting", file=sys.stderr)
+                return ended.code
+            self.send_counts()
+            return code
+        finally:
+            token.undeclare()
+            for subscriber in subscribers:
+                subscriber.undeclare()
+            session.close()
+
+    def handshake(self) -> dict[str, Any]:
+        """Hello until go; the orchestrator's scenario, adopted (WIRE.md §4.2)."""
+        scenario: dict[str, Any] | None = None
+        digest, sources, heard = None, set(), set()
+        next_hello = 0.0
+        while True:
+            now = time.monotonic()
+            if digest is not None and now >= next_hello:  # never a hello without a digest
+                hello = {"wire": self.wire, "waiting": sorted(sources - heard), "go": False,
+                         "digest": digest}
+                session_key = f"cosim-hello/{self.run_id}/{self.name}"
+                self.session.put(session_key, json.dumps(hello), attachment=self.nonce.encode())
+                next_hello = now + HELLO_PERIOD_S
+            item = self.next_item(HELLO_PERIOD_S)
+            if item is None:
+                continue
+            _kind, key, payload, _sender = item
+            if not key.startswith("cosim-hello/"):
+                self.file(key, payload)
+                if self.ended:
+                    raise Ended(1, "the run ended before step 0")
+                continue
+            name = key.rsplit("/", 1)[1]
+            heard.add(name)
+            if name != "orchestrator":
+                continue
+            message = json.loads(payload)
+            if scenario is None and isinstance(message.get("scenario"), dict) and \
+                    digest_of(message["scenario"]) == message.get("digest"):
+                scenario, digest = message["scenario"], message["digest"]
+                sources = self.adopt(scenario)
+            if message.get("go") and scenario is not None:
+                return scenario
+
+    def adopt(self, scenario: dict[str, Any]) -> set[str]:
+        """Our in-links and controller from the scenario; the names of our sources."""
+        _n, edges, b = graph_of(scenario)
+        self.in_edges = [(j, a) for j, dst, a in edges if dst == self.i]
+        self.b = b[self.i - 1]
+        seed = scenario["simulation.seed"]
+        self.inputs = [j for j, _a in self.in_edges] + ([0] if self.b > 0 else [])
+        self.links = {j: Link(link_spec(scenario, j, self.i), seed, j, self.i) for j in self.inputs}
+        self.sent = {j: {} for j in self.inputs}
+        self.controller = DasLewis(scenario, self.i, self.in_edges, self.b)
+        self.deadline = scenario.get("simulation.step_deadline", 5.0)
+        return {"orchestrator", *(f"agent-{j}" if j else "leader" for j in self.inputs)}
+
+    def wait(self, ready: Any) -> None:
+        """File messages until ``ready()`` (or the end of the run)."""
+        while not ready():
+            item = self.next_item(None)
+            if item is not None and not item[1].startswith("cosim-hello/"):
+                self.file(item[1], item[2])
+            if self.ended:
+                raise Ended(0, "end of run")
+
+    def steps(self, scenario: dict[str, Any]) -> None:
+        """WIRE.md §4.3, agent i: forward the plant's state, hold the links' values, control."""
+        held: dict[int, tuple[float, float]] = {}
+        held_step: dict[int, int] = {}
+        a_of = dict(self.in_edges)
+        k = 0
+        try:
+            while True:
+                self.wait(lambda k=k: k in self.own)
+                plant = self.own.pop(k)
+                if self.brk == "silent" and k >= self.break_step:
+                    self.wait(lambda: False)  # says nothing more, until the end
+                state = {"step": k, "t": plant["t"], "q": plant["q"], "qd": plant["qd"]}
+                self.put(self.key(f"agent/{self.i}/state"), "agent_state", state)
+                decisions = []
+                for j in self.inputs:
+                    fate, newer = self.links[j].fate(k)
+                    if newer:
+                        sent = self.links[j].newest
+                        self.wait(lambda j=j, s=sent: s in self.sent[j] or j in self.lost)
+                        if sent in self.sent[j]:
+                            held[j], held_step[j] = self.sent[j][sent], sent
+                    decision: dict[str, Any] = {"from": j, "fate": fate}
+                    if j in held_step:
+                        decision["age"] = k - held_step[j]
+                    decisions.append(decision)
+                neighbours = [(a_of[j], held[j]) for j, _a in self.in_edges if j in held]
+                control = self.controller.step((plant["q"], plant["qd"]), neighbours, held.get(0))
+                message = {"step": k, "t": plant["t"], **control, "links": decisions}
+                self.broken(message, k)
+                self.put(self.key(f"agent/{self.i}/control"), "agent_control", message)
+                for source in self.sent.values():  # what no link can still ask for
+                    for old in [s for s in source if s < k - 1000]:
+                        del source[old]
+                k += 1
+        except Ended as ended:
+            if ended.code != 0:
+                raise
+
+    def broken(self, message: dict[str, Any], k: int) -> None:
+        """--break: the control of step --break-step, broken as asked."""
+        if k != self.break_step:
+            return
+        if self.brk == "field":
+            del message["u"]
+            message["torque"] = 0.0
+        elif self.brk == "step":
+            message["step"] = k + 7
+        elif self.brk == "late":
+            time.sleep(self.deadline + 1.0)
+
+    def send_counts(self) -> None:
+        """WIRE.md §4.4: the counts, sent again until the recorder's receipt comes."""
+        receipts: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        receiver = self.session.declare_subscriber(
+            f"cosim-ack/{self.run_id}/{self.name}",
+            lambda s: receipts.put(s.attachment.to_bytes() if s.attachment is not None else None))
+        counts = {"process": self.name,
+                  "counts": [{"topic": k, "count": n} for k, n in self.counts.items()],
+                  "rejected": self.rejected, "name": self.name, "pid": os.getpid(),
+                  "external": True, "argv": sys.argv[1:]}
+        recorder = self.peers.get("recorder", set())
+        try:
+            deadline = time.monotonic() + RECEIPT_TIMEOUT_S
+            while time.monotonic() < deadline:
+                self.put(self.key(f"count/{self.name}"), "count", counts)
+                try:
+                    if receipts.get(timeout=RESEND_S) in recorder:
+                        return
+                except queue.Empty:
+                    continue
+        finally:
+            receiver.undeclare()
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--id", type=int, required=True, help="the follower it controls")
+    parser.add_argument("--endpoint", required=True)
+    parser.add_argument("--run-id", required=True)
+    parser.add_argument("--password-file", type=Path, required=True)
+    parser.add_argument("--schemas", type=Path, required=True)
+    parser.add_argument("--break", dest="break_kind", choices=BREAKS,
+                        help="break the contract on purpose (to test that it is named)")
+    parser.add_argument("--break-step", type=int, default=5)
+    args = parser.parse_args()
+    password = args.password_file.read_text().strip()
+    return Agent(args, password, Schemas(args.schemas)).run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
