@@ -101,7 +101,10 @@ def access_control(names: Iterable[str], run_id: str = "*") -> dict[str, Any]:
                    "messages": ["put"], "key_exprs": owned_keys(name, run_id)},
                   {"id": f"token {name}", "permission": "allow", "flows": ["ingress"],
                    "messages": ["liveliness_token"],
-                   "key_exprs": [f"{ALIVE_ROOT}/{run_id}/{name}/*"]}]
+                   "key_exprs": [f"{ALIVE_ROOT}/{run_id}/{name}/*", *([] if run_id == "*" else
+                                 [f"{ALIVE_ROOT}/*/{name}/*"])]}]
+        # its token under another run id too: delivered to no one (the egress rules are the
+        # run's), the router's own session sees it and names a wrong run id (orchestrator/run/joins.py)
         subjects.append({"id": name, "usernames": [name]})
         policies.append({"rules": [f"put {name}", f"token {name}"], "subjects": [name]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,

@@ -81,3 +81,18 @@ def counts_of(message: dict[str, Any]) -> dict[str, int] | None:
             return None
         out[record["topic"]] = record["count"]
     return out
+
+
+def control_problem(payload: bytes) -> str:
+    """What makes an agent's control unusable (`control_message` refused it), in words for the
+    line that names the agent (docs/WIRE.md §3: `agent_control`)."""
+    message = decode(payload)
+    if message is None:
+        return "is not a JSON object"
+    for name, check, what in (("step", _step, "an integer ≥ 0"), ("u", _number, "a finite number")):
+        if name not in message:
+            return f"has no {name} ({what})"
+        if not check(message[name]):
+            shown = repr(message[name])
+            return f"has {name} = {shown[:40] + '...' if len(shown) > 40 else shown}, not {what}"
+    return "is not an agent_control message"

@@ -80,6 +80,9 @@ class Participant:
         self._ready: deque[Received] = deque()
         self.rejected = 0
         self.dropped_prefixes: tuple[str, ...] = ()  # keys no longer listened to (`receive` drops them)
+        # keys no user may put on (the access rules give them to no one): what comes there is the
+        # router's own session's, which has no token (orchestrator/run/joins.py)
+        self.trusted_by_key: frozenset[str] = frozenset()
         self.opened = time.monotonic()
         self._token: Any = None
         self.identity = {"name": name, "pid": os.getpid(), "host": socket.gethostname(),
@@ -139,7 +142,7 @@ class Participant:
                 return received
             if received.key.startswith(self.dropped_prefixes):
                 continue  # e.g. a handshake's last hellos, still queued after it ended
-            if received.sender in self._known:
+            if received.sender in self._known or received.key in self.trusted_by_key:
                 return received
             self._park(received)
 

@@ -11,7 +11,7 @@ from typing import Any, NoReturn
 
 from agents.graph import GraphError
 from agents.node import ControllerFault
-from orchestrator.cli import fmu, processes, sweep, traces
+from orchestrator.cli import conformance, fmu, processes, sweep, traces
 from orchestrator.cli.common import (
     load_scenario,
     loss_argument,
@@ -181,6 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     traces.add_commands(sub)
     processes.add_commands(sub)
     fmu.add_commands(sub)
+    conformance.add_commands(sub)
     sweep.add_commands(sub)
     return parser
 

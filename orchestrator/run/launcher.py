@@ -40,6 +40,7 @@ from orchestrator.errors import (
 from orchestrator.outputs import make_own_folder
 from orchestrator.run import scheduling
 from orchestrator.run.children import Children, Progress
+from orchestrator.run.joins import WrongRunWatch
 from orchestrator.run.recorder import RecorderThread
 from orchestrator.run.summary import why_incomplete, write_summary
 from orchestrator.run.verdicts import blame, startup_exit
@@ -143,6 +144,8 @@ def _run_on(router: Any, children: Children, request: RunRequest) -> Outcome:
                          f"(domain {request.ros2_domain}, rmw_zenoh's keys)")
         recorder = RecorderThread(scenario, request.run_id, out, router,
                                   external=set(request.external))
+        if request.external:  # one that joins another run is named at once
+            WrongRunWatch(router, request.run_id, set(request.external))
         for name in request.external:  # how to join, before the others start waiting for it
             progress.say(invite(request, name))
         start_children(children, request)

@@ -20,13 +20,14 @@ from typing import Any
 
 from agents import usercode
 from agents.divergence import Diverged, check_states
-from orchestrator.bus.codec import clock_message, control_message, decode, encode
+from orchestrator.bus.codec import clock_message, control_message, control_problem, decode, encode
 from orchestrator.bus.handshake import Handshake
 from orchestrator.bus.mailbox import Received
 from orchestrator.bus.participant import END, Participant
 from orchestrator.bus.session import open_router
 from orchestrator.bus.truths import per_plant, truth_bundle
 from orchestrator.errors import EXIT_DIVERGED
+from orchestrator.run.joins import ROUTER, WRONG_RUN
 from orchestrator.run.pacing import Pacing, RealtimeLost, percentiles_us
 from orchestrator.run.plants import PlantFault, close_plants, open_plants, plant_messages, step_plant
 from orchestrator.run.stalls import PROBE_TIMEOUT_S, StallLog, launcher_note, silent_router
@@ -78,6 +79,7 @@ class Orchestrator:
         self.event_prefix = self.me.topics.events("")
         self.leader_step = -1  # the last step the leader published x_0 for
         self.handshake = Handshake(self.me, self.expected_participants(), scenario.leaves)
+        self.me.trusted_by_key = frozenset({self.me.topics.events(ROUTER)})  # a wrong run id, named
         self.handshake_s: float | None = None  # how long the step −1 handshake took
 
     def expected_participants(self) -> set[str]:
@@ -156,6 +158,9 @@ class Orchestrator:
                                f"{wait:g} s; not heard: {handshake.unmatched(expected)}")
             if received.alive is not None:
                 self._note_liveliness(received)
+            elif received.key == self.me.topics.events(ROUTER):  # only the router puts there
+                if (event := decode(received.payload) or {}).get("kind") == WRONG_RUN:
+                    raise RunFault(f"startup: {event.get('message')}")
             elif not handshake.note(received):
                 kept.append(received)
             elif problem := handshake.disagreement():  # before step 0, never after
@@ -216,6 +221,13 @@ class Orchestrator:
                "here" if cycle else "hung?")
         raise RunFault(f"agents {names} lost: none sent its control for step {k} {deadline} ({why})")
 
+    def _contract_broken(self, i: int, k: int, what: str) -> None:
+        """An agent's own message (its nonce) that breaks docs/WIRE.md: the run ends, whatever
+        the loss policy (a participant that says wrong things is not merely late)."""
+        line = f"agent {i} broke the wire contract at step {k}: {what} (docs/WIRE.md §3, §4.3)"
+        self.me.event("error", "contract", line, step=k, t=k * self.scenario.h, agent=i)
+        raise RunFault(line)
+
     def _note_leader(self, received: Received) -> None:
         tick = clock_message(received.payload)  # only its step and t matter here
         if tick is None or not self.me.sent_by(received, "leader"):
@@ -262,20 +274,19 @@ class Orchestrator:
                 self._note_leader(received)
                 continue
             i = self.control_key.get(received.key)
-            message = control_message(received.payload)
-            if i is None or message is None or not self.me.sent_by(received, f"agent-{i}"):
+            if i is None or not self.me.sent_by(received, f"agent-{i}"):
                 self.me.reject(received.key, "not a control message of the agent owning this key")
                 continue
             if i in self.lost:
                 continue  # a lost agent that comes back (SIGCONT) is not listened to again
+            message = control_message(received.payload)
+            if message is None:  # from the agent itself (its nonce): it broke the contract
+                self._contract_broken(i, k, f"its control {control_problem(received.payload)}")
             step = message["step"]
-            if step == k:
-                torques.setdefault(i, message["u"])
-                self.last_control_from = i
-            elif step > k:
-                self.me.reject(received.key, f"control for step {step} while at step {k}")
-            else:
-                self.me.reject(received.key, f"stale control for step {step} at step {k}")
+            if step != k:  # one control per step, of its plant's state's step: nothing else
+                self._contract_broken(i, k, f"it sent a control for step {step}")
+            torques.setdefault(i, message["u"])
+            self.last_control_from = i
         for i in self.lost:
             torques[i] = self.last_torque[i] if self.policy == "hold" else 0.0
         return torques

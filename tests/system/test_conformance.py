@@ -90,23 +90,31 @@ def join_line(run: subprocess.Popen[str], role: str) -> tuple[str, str, str]:
 
 
 def run_external(out: Path, role: str, participant: list[str], options: list[str] = (),
-                 ) -> tuple[int, str, subprocess.CompletedProcess[str]]:
+                 broken: bool = False) -> tuple[int, str, subprocess.CompletedProcess[str] | None]:
     """`cosim run default --external ROLE`, ``participant`` joining from its line (WIRE.md §7);
-    the run's exit code and output, and the participant's outcome."""
+    the run's exit code and output, and the participant's outcome (None if ``broken``: one that
+    broke the contract is stopped once the run is over, whatever it does then)."""
     run = subprocess.Popen(cosim_argv("run", "default", "--external", role, "--duration", DURATION,
                                       "--out", str(out), *options), cwd=REPO, stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
+    joined = None
     try:
         endpoint, run_id, password = join_line(run, role)
         assert Path(password).stat().st_mode & 0o077 == 0  # readable by this user only
-        joined = subprocess.run([*participant, "--endpoint", endpoint, "--run-id", run_id,
-                                 "--password-file", password, "--schemas", str(SCHEMAS)],
-                                cwd=REPO, capture_output=True, text=True, timeout=TIMEOUT_S)
+        joined = subprocess.Popen([*participant, "--endpoint", endpoint, "--run-id", run_id,
+                                   "--password-file", password, "--schemas", str(SCHEMAS)],
+                                  cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         out_text, err_text = run.communicate(timeout=TIMEOUT_S)
+        if broken:
+            joined.kill()
+        joined_out, joined_err = joined.communicate(timeout=TIMEOUT_S)
     finally:
-        if run.poll() is None:
-            run.kill()
-    return run.returncode, out_text + err_text, joined
+        for proc in (run, joined):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+    outcome = None if broken else subprocess.CompletedProcess(joined.args, joined.returncode,
+                                                              joined_out, joined_err)
+    return run.returncode, out_text + err_text, outcome
 
 
 def assert_equals_reference(tmp_path: Path, trace: Path, options: list[str], role: str,
@@ -178,3 +186,35 @@ def test_cosim_run_refuses_an_external_role_it_does_not_have() -> None:
     assert done.returncode == 2
     assert done.stderr.strip() == ("cosim run: --external agent-9: not a role of this run; one of "
                                    "leader, agent-1..agent-5")
+
+
+# what the orchestrator's line says of each break of tests/conformance/conformance_agent.py
+# --break KIND (at step 5, the step deadline 1 s)
+BREAKS = {
+    "field": "agent 3 broke the wire contract at step 5: its control has no u (a finite number)",
+    "step": "agent 3 broke the wire contract at step 5: it sent a control for step 12",
+    "late": "agent 3 lost: no control for step 5 within the 1 s step deadline",
+    "silent": "agent 3 lost: no control for step 5 within the 1 s step deadline",
+    "run-id": "startup: agent-3 joined run default-other, not run default: its run id is wrong",
+    "wire": "startup: agent-3 speaks wire version 2, the orchestrator wire version 1",
+}
+
+
+@pytest.mark.parametrize("kind", list(BREAKS))
+def test_a_foreign_agent_that_breaks_the_contract_is_named_and_the_run_ends_cleanly(
+        tmp_path: Path, kind: str) -> None:
+    """A wrong field, a wrong step, late, silent, another run's id, another wire version: the
+    orchestrator names agent 3 and what it broke in one line, ends the run at that step (or
+    before step 0), and the trace and the summary are written."""
+    out = tmp_path / "run"
+    code, output, _ = run_external(
+        out, "agent-3", [sys.executable, str(AGENT), "--id", "3", "--break", kind, "--break-step", "5"],
+        ["--duration", "0.2", "--set", "simulation.step_deadline=1",
+         "--set", "simulation.join_timeout=30"], broken=True)
+    assert code == 1, output
+    lines = [line for line in output.splitlines() if BREAKS[kind] in line]
+    assert lines and lines[-1].startswith("cosim run: orchestrator exited with code 1: "), output
+    summary = json.loads((out / "summary.json").read_text())
+    # the run stopped at the broken step (or before step 0), not at its end
+    assert summary["steps"] == (0 if kind in ("run-id", "wire") else 6), summary
+    assert (out / "trace.mcap").is_file() and not (out / "trace.partial.mcap").exists()
