@@ -1,8 +1,9 @@
-"""A participant nobody here wrote takes its place in a run: tests/conformance/conformance_leader.py,
-written from docs/WIRE.md alone (plain zenoh-python and the wire's JSON Schemas; a ruff rule
-keeps it from importing the project), runs as the leader of a run started by hand as docs/MULTIHOST.md
-says. The run equals `cosim reference` bit for bit, lossless and lossy,
-and a leader that breaks the contract is named in one line."""
+"""Participants nobody here wrote take their place in a run: tests/conformance/conformance_leader.py
+and conformance_agent.py, written from docs/WIRE.md alone (zenoh-python, numpy and the wire's JSON
+Schemas; a ruff rule keeps them from importing the project), run as the leader and as agent-3, in
+runs started by hand (docs/MULTIHOST.md) and as `cosim run --external` (the agent's by
+`cosim conformance`). Each run equals `cosim reference` bit for bit, lossless and lossy, and a
+participant that breaks the contract is named in one line, the run ending cleanly."""
 
 from __future__ import annotations
 
@@ -160,15 +161,41 @@ AGENT = REPO / "tests" / "conformance" / "conformance_agent.py"
 LOSSY = ["--loss", "0.2", "--set", "links.default.jitter=2"]
 
 
-def test_a_foreign_agent_as_external_agent_3_gives_the_reference_bit_for_bit(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_foreign_agent_as_external_agent_3_gives_the_reference_bit_for_bit(tmp_path: Path) -> None:
     """tests/conformance/conformance_agent.py, written from docs/WIRE.md and docs/PROTOCOL.md
-    alone, joins `cosim run --external agent-3` from its line: the run equals the reference."""
-    code, output, agent = run_external(tmp_path / "run", "agent-3",
-                                       [sys.executable, str(AGENT), "--id", "3"])
-    assert agent.returncode == 0, agent.stderr
-    assert code == 0, output
-    assert_equals_reference(tmp_path, tmp_path / "run" / "trace.mcap", [], "agent-3", capsys)
+    alone, joins `cosim run --external agent-3` from its line: the run equals the reference.
+    Run by `cosim conformance`, which starts it with the line's endpoint, run id and password
+    file filled in (docs/WIRE.md §7); its verdict is checked here with `cosim diff` too."""
+    out = tmp_path / "conformance"
+    done = cosim("conformance", "agent-3", "--loss", "0", "--duration", DURATION, "--out", str(out),
+                 "--", sys.executable, str(AGENT), "--id", "3", "--endpoint", "{endpoint}",
+                 "--run-id", "{run_id}", "--password-file", "{password_file}", "--schemas", "{schemas}",
+                 check=False)
+    assert done.returncode == 0, done.stdout + done.stderr
+    lines = done.stdout.splitlines()
+    assert "PASS lossless: the trace equals cosim reference's bit for bit" in lines, done.stdout
+    assert lines[-1] == "agent-3: 5 of 5 checks passed", done.stdout
+    trace, reference = out / "lossless" / "run" / "trace.mcap", out / "lossless" / "reference" / "trace.mcap"
+    compared = cosim("diff", str(trace), str(reference), check=False)
+    assert compared.returncode == 0 and "identical" in compared.stdout, compared.stdout
+    rows = json.loads(cosim("inspect", "--json", str(trace)).stdout)["metadata"]["participants"]
+    assert {row["name"]: row.get("external") for row in rows}["agent-3"] is True
+
+
+def test_cosim_conformance_says_what_a_participant_broke(tmp_path: Path) -> None:
+    """A participant that breaks the contract fails the check it broke, named by the run's line;
+    exit 1. Bad input is one line, exit 2."""
+    done = cosim("conformance", "agent-3", "--loss", "0", "--duration", "0.2", "--out", str(tmp_path),
+                 "--", sys.executable, str(AGENT), "--id", "3", "--break", "step", check=False)
+    assert done.returncode == 1, done.stdout + done.stderr
+    lines = done.stdout.splitlines()
+    assert lines[0].startswith("FAIL lossless: agent-3 joined and kept the contract to the end of the "
+                               "run: cosim run: orchestrator exited with code 1: cosim orchestrator: agent 3 "
+                               "broke the wire contract at step 5: it sent a control for step 12"), lines
+    assert lines[-1].startswith("agent-3: 1 of 2 checks passed"), lines
+    bad = cosim("conformance", "agent-x", "--", sys.executable, check=False)
+    assert bad.returncode == 2, bad.stderr
+    assert bad.stderr == "cosim conformance: agent-x: not a role (leader, or agent-<i>)\n"
 
 
 def test_a_foreign_agent_in_a_lossy_run_by_hand_gives_the_reference_bit_for_bit(
