@@ -14,6 +14,7 @@ import argparse
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -62,6 +63,13 @@ def _lines_of(stream: Any, into: list[str]) -> threading.Thread:
     return thread
 
 
+def _wait(proc: subprocess.Popen[str], seconds: float) -> int | None:
+    try:
+        return proc.wait(timeout=seconds)
+    except subprocess.TimeoutExpired:
+        return None
+
+
 def check_case(args: argparse.Namespace, name: str, options: list[str]) -> list[tuple[bool, str]]:
     """One run with the participant external, and its checks: (passed, what) per check."""
     from orchestrator.trace.diff import diff_traces, format_diff
@@ -70,8 +78,9 @@ def check_case(args: argparse.Namespace, name: str, options: list[str]) -> list[
     folder = args.out / name
     scenario = [args.scenario, "--duration", str(args.duration), *options,
                 *(word for text in args.set for word in ("--set", text))]
+    force = ["--force"] if args.force else []
     run = subprocess.Popen(_cosim("run", *scenario, "--external", args.role, "--out",
-                                  str(folder / "run")), stdout=subprocess.DEVNULL,
+                                  str(folder / "run"), *force), stdout=subprocess.DEVNULL,
                            stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL)
     assert run.stderr is not None
     said: list[str] = []
@@ -91,8 +100,12 @@ def check_case(args: argparse.Namespace, name: str, options: list[str]) -> list[
     participant = None
     if args.participant:
         participant = _participant(args.participant, join, folder / "participant.log")
+    quit_early = None  # the participant's exit code, if it failed while the run waited for it
     try:
-        code = run.wait()
+        while (code := _wait(run, 0.2)) is None:
+            if participant is not None and participant.poll() not in (None, 0) and quit_early is None:
+                quit_early = participant.returncode  # no use waiting out join_timeout: stop the run
+                run.send_signal(signal.SIGINT)
         reader.join()
         ended = None
         if participant is not None:
@@ -109,6 +122,8 @@ def check_case(args: argparse.Namespace, name: str, options: list[str]) -> list[
     results: list[tuple[bool, str]] = []
     why = next((text.strip() for text in reversed(said) if "orchestrator exited" in text
                 or text.startswith("cosim run:")), f"exit {code}")
+    if quit_early is not None:
+        why = f"the participant exited with code {quit_early} while the run waited for it"
     results.append((code == 0, f"{name}: {args.role} joined and kept the contract to the end "
                     f"of the run" + ("" if code == 0 else f": {why}")))
     if participant is not None:
@@ -125,7 +140,7 @@ def check_case(args: argparse.Namespace, name: str, options: list[str]) -> list[
     rows = {row.get("name"): row for row in metadata.get("participants") or []}
     results.append((rows.get(args.role, {}).get("external") is True,
                     f"{name}: the trace's process table marks {args.role} external"))
-    reference = subprocess.run(_cosim("reference", *scenario, "--out", str(folder / "reference")),
+    reference = subprocess.run(_cosim("reference", *scenario, "--out", str(folder / "reference"), *force),
                                capture_output=True, text=True, stdin=subprocess.DEVNULL)
     if reference.returncode != 0:
         results.append((False, f"{name}: cosim reference failed: {reference.stderr.strip()}"))
@@ -186,4 +201,5 @@ def add_commands(sub: Any) -> None:
                    help="a scenario key for both runs and their references")
     p.add_argument("--out", type=Path, default=Path("runs/conformance"),
                    help="where the runs and their references go (runs/conformance)")
+    p.add_argument("--force", action="store_true", help="overwrite the runs of an earlier check")
     p.set_defaults(func=cmd_conformance, parser=p)
