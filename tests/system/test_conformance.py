@@ -216,12 +216,12 @@ def test_cosim_run_refuses_an_external_role_it_does_not_have() -> None:
 
 
 # what the orchestrator's line says of each break of tests/conformance/conformance_agent.py
-# --break KIND (at step 5, the step deadline 1 s)
+# --break KIND (at step 5, the step deadline 2 s: short, yet above what a loaded machine stalls)
 BREAKS = {
     "field": "agent 3 broke the wire contract at step 5: its control has no u (a finite number)",
     "step": "agent 3 broke the wire contract at step 5: it sent a control for step 12",
-    "late": "agent 3 lost: no control for step 5 within the 1 s step deadline",
-    "silent": "agent 3 lost: no control for step 5 within the 1 s step deadline",
+    "late": "agent 3 lost: no control for step 5 within the 2 s step deadline",
+    "silent": "agent 3 lost: no control for step 5 within the 2 s step deadline",
     "run-id": "startup: agent-3 joined run default-other, not run default: its run id is wrong",
     "wire": "startup: agent-3 speaks wire version 2, the orchestrator wire version 1",
 }
@@ -236,7 +236,7 @@ def test_a_foreign_agent_that_breaks_the_contract_is_named_and_the_run_ends_clea
     out = tmp_path / "run"
     code, output, _ = run_external(
         out, "agent-3", [sys.executable, str(AGENT), "--id", "3", "--break", kind, "--break-step", "5"],
-        ["--duration", "0.2", "--set", "simulation.step_deadline=1",
+        ["--duration", "0.2", "--set", "simulation.step_deadline=2",
          "--set", "simulation.join_timeout=30"], broken=True)
     assert code == 1, output
     lines = [line for line in output.splitlines() if BREAKS[kind] in line]
