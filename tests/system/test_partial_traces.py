@@ -47,10 +47,11 @@ def test_plot_and_inspect_read_a_diverged_run(tmp_path: Path, fmus: Path) -> Non
 
 
 def test_inspect_calls_a_half_trace_incomplete_never_steady_state(tmp_path: Path, fmus: Path) -> None:
-    # 6 s: longer than the 5 s window, so that the whole trace is a steady state
-    cosim("reference", "default", "--duration", "6", "--out", str(tmp_path / "run"))
+    # 0.6 s: longer than a 0.4 s window (the trace records it), so the whole trace is a steady state
+    cosim("reference", "default", "--duration", "0.6", "--metrics-window", "0.4",
+          "--out", str(tmp_path / "run"))
     whole = tmp_path / "run" / "trace.mcap"
-    assert "sync metrics (recomputed; steady state, t in [1, 6] s" in cosim("inspect", str(whole)).stdout
+    assert "sync metrics (recomputed; steady state, t in [0.2, 0.6] s" in cosim("inspect", str(whole)).stdout
     cut = truncate(whole, tmp_path / "cut.mcap", 0.7)
     mended = tmp_path / "mended.mcap"
     cosim("repair", str(cut), "--out", str(mended))
@@ -59,10 +60,10 @@ def test_inspect_calls_a_half_trace_incomplete_never_steady_state(tmp_path: Path
         assert done.returncode == 0 and "Traceback" not in done.stderr
         report = json.loads(cosim("inspect", "--json", str(trace)).stdout)
         ended = report["metrics"]["completion"]
-        assert ended["state"] == "incomplete" and ended["why"] == why and ended["of"] == 6000
-        assert 1000 < ended["steps"] < 6000
+        assert ended["state"] == "incomplete" and ended["why"] == why and ended["of"] == 600
+        assert 100 < ended["steps"] < 600
         assert report["metrics"]["steady_state"] is False
-        assert (f"sync metrics (recomputed; incomplete: {ended['steps']} of 6000 steps ({why}), "
+        assert (f"sync metrics (recomputed; incomplete: {ended['steps']} of 600 steps ({why}), "
                 "not a steady state; window t in [") in done.stdout
         assert "steady state," not in done.stdout
         _plotted(trace, tmp_path / f"figures-{trace.stem}")
