@@ -85,7 +85,8 @@ class LiveView:
         self.timeline = SimulatedTime(scenario)
         self.viewer = ViewerChannels(scenario, topics.run_id)
         # the Log panel's first line, as a trace's: which run, in which mode, for how long
-        self._log_viewer(*self.viewer.started({"run_id": topics.run_id, "mode": "distributed"}, 0))
+        for line in self.viewer.started({"run_id": topics.run_id, "mode": "distributed"}, 0):
+            self._log_viewer(*line)
 
         def on_sample(sample: zenoh.Sample) -> None:
             put((str(sample.key_expr), sample.payload.to_bytes()))

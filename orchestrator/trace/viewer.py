@@ -245,15 +245,27 @@ class ViewerChannels:
         self.last_step = -1  # the latest step of a message seen: how far the run got
         self.end: dict[str, Any] | None = None  # the orchestrator's end event, if seen
         self.first_error: str | None = None  # the first error event, "source: message"
+        self.start_line: tuple[str, dict, int] | None = None  # held until the first later time
 
-    def started(self, run: dict[str, Any], ns: int) -> tuple[str, dict, int]:
-        """The Log panel's first line: which run, in which mode, for how long."""
-        return (LOG, log_message(ns, "info", "trace",
-                                 f"start: run {run.get('run_id')} ({run.get('mode')}), "
-                                 f"{self.steps} steps of {self.h:g} s, "
-                                 f"{sum(i != LEADER for i in self.arms)} followers"), ns)
+    def started(self, run: dict[str, Any], ns: int) -> list[tuple[str, dict, int]]:
+        """The Log panel's first line: which run, in which mode, for how long. Held, and given
+        after the other lines of its time: a viewer that opens a trace at its start shows the
+        last line of that time only (Foxglove's seek gives one message per topic), and plays
+        from after it."""
+        self.start_line = (LOG, log_message(ns, "info", "trace",
+                                            f"start: run {run.get('run_id')} ({run.get('mode')}), "
+                                            f"{self.steps} steps of {self.h:g} s, "
+                                            f"{sum(i != LEADER for i in self.arms)} followers"), ns)
+        return []
 
-    def ended(self, ns: int) -> tuple[str, dict, int]:
+    def _start_line_before(self, ns: int | None) -> list[tuple[str, dict, int]]:
+        """The held start line, once a message of a later time (None: the end) comes."""
+        if self.start_line is None or (ns is not None and ns <= self.start_line[2]):
+            return []
+        line, self.start_line = self.start_line, None
+        return [line]
+
+    def ended(self, ns: int) -> list[tuple[str, dict, int]]:
         """The Log panel's last line: how far the run got and how it ended."""
         done = self.last_step + 1
         reached = f"{done} of {self.steps} steps (t = {done * self.h:g} s)"
@@ -265,13 +277,13 @@ class ViewerChannels:
             level, outcome = "warning", f"stopped at {reached}, before its end"
         else:
             level, outcome = "info", f"completed: {reached}"
-        return (LOG, log_message(ns, level, "trace", f"end: {outcome}"), ns)
+        return [*self._start_line_before(None), (LOG, log_message(ns, level, "trace", f"end: {outcome}"), ns)]
 
     def on_message(self, topic: str, message: dict[str, Any], ns: int) -> list[tuple[str, dict, int]]:
         ref = parse_topic(topic)
         if ref is None:
             return []
-        out: list[tuple[str, dict, int]] = []
+        out: list[tuple[str, dict, int]] = self._start_line_before(ns)
         step = message.get("step")
         if isinstance(step, bool):
             step = None

@@ -255,14 +255,14 @@ class TraceWriter:
         """A metadata record; values are JSON text so nested data survives."""
         self._writer.add_metadata(name, {"json": json.dumps(value, sort_keys=True)})
         if name == "run" and self.viewer is not None and isinstance(value, dict):
-            self._write_viewer([self.viewer.started(value, self._now_ns())])
+            self._write_viewer(self.viewer.started(value, self._now_ns()))
 
     def finish(self) -> None:
         if self.finished:
             return
         self.finished = True
         if self.viewer is not None:
-            self._write_viewer([*self.viewer.flush(), self.viewer.ended(self._now_ns())])
+            self._write_viewer([*self.viewer.flush(), *self.viewer.ended(self._now_ns())])
         try:
             self._writer.finish()
             self._chunk_indexes.close()

@@ -75,7 +75,9 @@ def test_viewer_channels_validate_against_foxglove_published_schemas(
     assert {topic: items[0][0] for topic, items in viewer.items()} == expected
     # issue 24 item 12: a clean reference trace had no Log channel at all
     log = [message for _name, message, _ in viewer["cosim/default/viz/log"]]
-    assert log[0]["message"].startswith(f"start: run default ({kind}), 1000 steps of 0.001 s")
+    # the trace's start line is the last line of the first time: what a viewer shows at the start
+    at_start = [m for m in log if m["timestamp"] == log[0]["timestamp"]]
+    assert at_start[-1]["message"].startswith(f"start: run default ({kind}), 1000 steps of 0.001 s")
     assert log[-1]["message"] == "end: completed: 1000 of 1000 steps (t = 1 s)"
     assert log[-1]["level"] == 2  # info
     for items in viewer.values():
@@ -106,9 +108,11 @@ def test_the_arms_move_and_the_links_show_their_fate(distributed: Path) -> None:
 
 def test_every_event_is_in_the_log_panel(distributed: Path) -> None:
     logs = [m for _, m, _ in messages(distributed)["cosim/default/viz/log"]]
-    # the orchestrator's start and end events, inside the trace's own first and last lines
-    assert logs[0]["message"].startswith("start: run default") and logs[0]["name"] == "trace"
-    assert logs[1]["message"].startswith("start: ") and logs[1]["name"] == "orchestrator"
+    # the orchestrator's start event, then the trace's own start line (the last line at t = 0:
+    # what a viewer opening the trace shows), ..., the end event and the trace's last line
+    assert logs[0]["message"].startswith("start: ") and logs[0]["name"] == "orchestrator"
+    assert logs[1]["message"].startswith("start: run default") and logs[1]["name"] == "trace"
+    assert logs[0]["timestamp"] == logs[1]["timestamp"] == {"sec": 0, "nsec": 0}
     assert logs[-2]["message"].startswith("end: run over") and logs[-2]["level"] == 2
     assert logs[-2]["timestamp"] == {"sec": 1, "nsec": 0}  # at the end of the simulated second
     assert logs[-1]["message"].startswith("end: completed") and logs[-1]["name"] == "trace"
