@@ -49,6 +49,18 @@ def test_cut_by_topic_and_time(distributed: Path, tmp_path: Path,
     assert f"{len(expected)} of " in capsys.readouterr().out
 
 
+def test_a_time_cut_keeps_the_viewer_s_messages_of_its_window(distributed: Path, tmp_path: Path) -> None:
+    """Foxglove's messages (viz/scene, viz/tf, viz/log) carry no `t`: they are selected on their
+    log time, which is simulated time; a cut once had no 3D scene and an empty Log panel."""
+    cut = tmp_path / "cut.mcap"
+    assert main(["filter", str(distributed), "--to", "0.6", "--out", str(cut)]) == 0
+    expected = [(topic, log_time, m) for topic, log_time, m in all_messages(distributed)
+                if "/viz/" in topic and log_time <= 600_000_000]
+    got = [item for item in all_messages(cut) if "/viz/" in item[0]]
+    assert {topic for topic, _, _ in got} == {f"cosim/default/viz/{n}" for n in ("scene", "tf", "log")}
+    assert got == expected and any(m.get("message", "").startswith("start: run") for _, _, m in got)
+
+
 def test_cut_keeps_everything_without_a_selection(reference: Path, tmp_path: Path) -> None:
     cut = tmp_path / "all.mcap"
     assert main(["filter", str(reference), "--out", str(cut)]) == 0
