@@ -79,7 +79,7 @@ test: lint $(FMUS) $(NODE_VALIDATOR) $(FOXGLOVE_SCHEMAS)
 	$(BIN)/python -m pytest -q
 
 # Foxglove Studio 1.48 in Debian's chromium opening every kind of trace and the live view
-# (tests/system/test_viewer.py): not yet in make test, the Log panel misses the trace's start line
+# (tests/system/test_viewer.py): not yet in make test (docs/VIEWING.md says why)
 viewer-test: $(FMUS) $(FOXGLOVE_SCHEMAS) $(CHROMIUM) $(VIEWER)
 	$(BIN)/python -m pytest -q -m viewer tests/system/test_viewer.py
 

@@ -22,8 +22,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     if config.getoption("-m"):
         return
     skip = pytest.mark.skip(reason="soak test: run with make soak")
-    # not yet passing: the viewer's Log panel misses the trace's start line and the 3D check is
-    # unproven (docs/VIEWING.md); run with make viewer-test
+    # out of make test: 8-15 minutes on this machine, and a later page's 3D panel sometimes
+    # draws the frames and not the scene (docs/VIEWING.md); run with make viewer-test
     skip_viewer = pytest.mark.skip(reason="viewer test: run with make viewer-test")
     for item in items:
         if "soak" in item.keywords:
