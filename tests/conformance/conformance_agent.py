@@ -29,86 +29,42 @@ orchestrator names it): `field` (a control without `u`), `step` (a control of an
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import queue
-import secrets
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-import jsonschema
-import zenoh
-
 from agent_law import DasLewis, Link, graph_of, link_spec  # beside this file
+from wire_kit import (  # beside this file, written from WIRE.md §1-§4 too
+    HELLO_PERIOD_S,
+    NO_ORCHESTRATOR_S,
+    RECEIPT_TIMEOUT_S,
+    RESEND_S,
+    WIRE_VERSION,
+    Ended,
+    Schemas,
+    WireClient,
+    digest_of,
+)
 
-WIRE_VERSION = 1
-HELLO_PERIOD_S = 0.05
-RECEIPT_TIMEOUT_S = 3.0
-RESEND_S = 0.5
-NO_ORCHESTRATOR_S = 90.0
 END_AFTER_LOSS_S = 2.0  # a token's end can overtake the end event sent just before it
 BREAKS = ("field", "step", "late", "silent", "run-id", "wire")
 
 
-class Ended(Exception):
-    """The run ended: exit with ``code`` (WIRE.md §4.5)."""
-
-    def __init__(self, code: int, why: str) -> None:
-        super().__init__(why)
-        self.code = code
-
-
-class Schemas:
-    """The wire's JSON Schemas, one file per message kind (WIRE.md §3)."""
-
-    def __init__(self, folder: Path) -> None:
-        self._validators = {}
-        for path in sorted(folder.glob("*.schema.json")):
-            schema = json.loads(path.read_text())
-            self._validators[path.name.removesuffix(".schema.json")] = \
-                jsonschema.Draft202012Validator(schema)
-
-    def valid(self, kind: str, message: Any) -> bool:
-        return self._validators[kind].is_valid(message)
-
-    def check(self, kind: str, message: dict[str, Any]) -> dict[str, Any]:
-        self._validators[kind].validate(message)
-        return message
-
-
-def digest_of(scenario: dict[str, Any]) -> str:
-    """WIRE.md §3: "sha256:" and the first 16 hex digits of the scenario as sorted JSON."""
-    return "sha256:" + hashlib.sha256(json.dumps(scenario, sort_keys=True).encode()).hexdigest()[:16]
-
-
 # ------------------------------------------------------------------- the wire
 
-class Agent:
+class Agent(WireClient):
     def __init__(self, args: argparse.Namespace, password: str, schemas: Schemas) -> None:
         self.i = args.id
-        self.name = f"agent-{self.i}"
         self.brk, self.break_step = args.break_kind, args.break_step
         # another run's id: everything it says goes to keys the orchestrator does not hear
-        self.run_id = args.run_id + ("-other" if self.brk == "run-id" else "")
+        run_id = args.run_id + ("-other" if self.brk == "run-id" else "")
         self.wire = 2 if self.brk == "wire" else WIRE_VERSION
-        self.schemas = schemas
-        self.nonce = secrets.token_hex(8)
-        config = zenoh.Config()
-        config.insert_json5("mode", '"client"')
-        config.insert_json5("connect/endpoints", json.dumps([args.endpoint]))
-        config.insert_json5("scouting/multicast/enabled", "false")
-        config.insert_json5("transport/auth/usrpwd", json.dumps({"user": self.name,
-                                                                  "password": password}))
-        self.session = zenoh.open(config)
-        self.opened = time.monotonic()
-        self.inbox: queue.SimpleQueue[tuple[str, str, bytes, bytes | None]] = queue.SimpleQueue()
-        self.counts: dict[str, int] = {}
+        super().__init__(args.endpoint, run_id, f"agent-{self.i}", password, schemas)
         self.rejected = 0
-        self.publishers: dict[str, Any] = {}
-        self.peers: dict[str, set[bytes]] = {}  # name -> the nonces its tokens announced
         self.unknown: list[tuple[str, str, bytes, bytes | None]] = []  # nonce not yet announced
         self.own: dict[int, dict[str, Any]] = {}  # step -> the plant's state message
         self.sent: dict[int, dict[int, tuple[float, float]]] = {}  # source -> step -> (q, qd)
@@ -116,29 +72,8 @@ class Agent:
         self.ended = False
         self.orchestrator_gone: float | None = None
 
-    # The callbacks only queue: nothing blocks in them (WIRE.md §1).
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        attachment = sample.attachment
-        self.inbox.put(("data", str(sample.key_expr), sample.payload.to_bytes(),
-                        attachment.to_bytes() if attachment is not None else None))
-
-    def _on_token(self, sample: zenoh.Sample) -> None:
-        kind = "alive" if sample.kind == zenoh.SampleKind.PUT else "gone"
-        self.inbox.put((kind, str(sample.key_expr), b"", None))
-
-    def key(self, rest: str) -> str:
-        return f"cosim/{self.run_id}/{rest}"
-
-    def put(self, key: str, kind: str, message: dict[str, Any]) -> None:
-        if self.brk != "field":  # the broken field is the point of that break
-            self.schemas.check(kind, message)
-        publisher = self.publishers.get(key)
-        if publisher is None:
-            publisher = self.publishers[key] = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK)
-            self.counts[key] = 0
-        publisher.put(json.dumps(message, allow_nan=False), attachment=self.nonce.encode())
-        self.counts[key] += 1
+    def put(self, key: str, kind: str, message: dict[str, Any], checked: bool = True) -> None:
+        super().put(key, kind, message, checked=checked and self.brk != "field")  # that break's point
 
     def owner(self, key: str) -> str | None:
         """Who may put on ``key`` (WIRE.md §2), for the nonce check."""

@@ -27,50 +27,28 @@ such a device (WIRE.md §8.5).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import queue
-import secrets
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-import jsonschema
-import zenoh
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
-WIRE_VERSION = 1
-HELLO_PERIOD_S = 0.05
-RECEIPT_TIMEOUT_S = 3.0
-RESEND_S = 0.5
-NO_ORCHESTRATOR_S = 90.0
-
-
-class Ended(Exception):
-    """The run ended without us: exit with ``code`` (WIRE.md §4.5)."""
-
-    def __init__(self, code: int, why: str) -> None:
-        super().__init__(why)
-        self.code = code
-
-
-class Schemas:
-    """The wire's JSON Schemas, one file per message kind (WIRE.md §3)."""
-
-    def __init__(self, folder: Path) -> None:
-        self._validators = {}
-        for path in sorted(folder.glob("*.schema.json")):
-            schema = json.loads(path.read_text())
-            self._validators[path.name.removesuffix(".schema.json")] = \
-                jsonschema.Draft202012Validator(schema)
-
-    def check(self, kind: str, message: dict[str, Any]) -> dict[str, Any]:
-        self._validators[kind].validate(message)
-        return message
-
+from wire_kit import (  # beside this file, written from WIRE.md §1-§4 too
+    HELLO_PERIOD_S,
+    NO_ORCHESTRATOR_S,
+    RECEIPT_TIMEOUT_S,
+    RESEND_S,
+    WIRE_VERSION,
+    Ended,
+    Schemas,
+    WireClient,
+    digest_of,
+)
 
 # ------------------------------------------------------------ the plant (WIRE.md §8.4)
 
@@ -132,66 +110,12 @@ class Plant:
 
 # ------------------------------------------------------------------- the wire
 
-def digest_of(scenario: dict[str, Any]) -> str:
-    """WIRE.md §4.2: "sha256:" and the first 16 hex digits of the SHA-256 of the scenario's
-    keys as JSON with sorted keys (Python's json.dumps separators)."""
-    text = json.dumps(scenario, sort_keys=True)
-    return "sha256:" + hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-class Device:
+class Device(WireClient):
     def __init__(self, args: argparse.Namespace, password: str, schemas: Schemas) -> None:
         self.args = args
         self.i = args.plant
         self.name = f"plant-{self.i}"
-        self.run_id = args.run_id
-        self.schemas = schemas
-        self.nonce = secrets.token_hex(8)
-        config = zenoh.Config()
-        config.insert_json5("mode", '"client"')
-        config.insert_json5("connect/endpoints", json.dumps([args.endpoint]))
-        config.insert_json5("scouting/multicast/enabled", "false")
-        config.insert_json5("transport/auth/usrpwd", json.dumps({"user": self.name,
-                                                                  "password": password}))
-        self.session = zenoh.open(config)
-        self.opened = time.monotonic()
-        self.inbox: queue.SimpleQueue[tuple[str, str, bytes, bytes | None]] = queue.SimpleQueue()
-        self.counts: dict[str, int] = {}
-        self.publishers: dict[str, Any] = {}
-        self.peers: dict[str, set[bytes]] = {}  # name -> nonces its tokens announced
-
-    # The callbacks only queue: nothing blocks in them (WIRE.md §1, a Zenoh rule).
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        attachment = sample.attachment
-        self.inbox.put(("data", str(sample.key_expr), sample.payload.to_bytes(),
-                        attachment.to_bytes() if attachment is not None else None))
-
-    def _on_token(self, sample: zenoh.Sample) -> None:
-        kind = "alive" if sample.kind == zenoh.SampleKind.PUT else "gone"
-        self.inbox.put((kind, str(sample.key_expr), b"", None))
-
-    def key(self, rest: str) -> str:
-        return f"cosim/{self.run_id}/{rest}"
-
-    def put(self, key: str, kind: str, message: dict[str, Any]) -> None:
-        self.schemas.check(kind, message)
-        publisher = self.publishers.get(key)
-        if publisher is None:
-            publisher = self.publishers[key] = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK)
-            self.counts[key] = 0
-        publisher.put(json.dumps(message, allow_nan=False), attachment=self.nonce.encode())
-        self.counts[key] += 1
-
-    def from_orchestrator(self, sender: bytes | None) -> bool:
-        return sender is not None and sender in self.peers.get("orchestrator", set())
-
-    def note_token(self, kind: str, key: str) -> str:
-        parts = key.split("/")  # cosim-alive/<run>/<name>/<nonce>
-        name = parts[2] if len(parts) > 3 else ""
-        if kind == "alive":
-            self.peers.setdefault(name, set()).add(parts[3].encode())
-        return name
+        super().__init__(args.endpoint, args.run_id, self.name, password, schemas)
 
     def run(self) -> int:
         subscribers = [

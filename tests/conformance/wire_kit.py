@@ -1,0 +1,118 @@
+"""What every participant written from docs/WIRE.md needs, whatever its role: the login, the
+queue its callbacks fill, the schemas its messages are checked against, the key prefix, the
+counted puts with its nonce, the tokens of the others.
+
+Like the participants beside it, this file imports nothing of the project (tests/conformance/
+ruff.toml enforces it): it is written from WIRE.md §1-§4 alone.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import queue
+import secrets
+import time
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import zenoh
+
+WIRE_VERSION = 1  # WIRE.md §3: every hello says it
+HELLO_PERIOD_S = 0.05  # §4.2: a hello every 50 ms until go
+RECEIPT_TIMEOUT_S = 3.0  # §4.4: how long the counts wait for the recorder's receipt
+RESEND_S = 0.5  # §4.4: the counts again, until the receipt
+NO_ORCHESTRATOR_S = 90.0  # §4.5: a participant gives up on a run that never comes
+
+
+class Ended(Exception):
+    """The run ended without us: exit with ``code`` (WIRE.md §4.5)."""
+
+    def __init__(self, code: int, why: str) -> None:
+        super().__init__(why)
+        self.code = code
+
+
+class Schemas:
+    """The wire's JSON Schemas, one file per message kind (WIRE.md §3)."""
+
+    def __init__(self, folder: Path) -> None:
+        self._validators = {}
+        for path in sorted(folder.glob("*.schema.json")):
+            schema = json.loads(path.read_text())
+            self._validators[path.name.removesuffix(".schema.json")] = \
+                jsonschema.Draft202012Validator(schema)
+
+    def valid(self, kind: str, message: Any) -> bool:
+        return self._validators[kind].is_valid(message)
+
+    def check(self, kind: str, message: dict[str, Any]) -> dict[str, Any]:
+        self._validators[kind].validate(message)
+        return message
+
+
+def digest_of(scenario: dict[str, Any]) -> str:
+    """WIRE.md §4.2: "sha256:" and the first 16 hex digits of the SHA-256 of the scenario's
+    keys as JSON with sorted keys (Python's json.dumps separators)."""
+    text = json.dumps(scenario, sort_keys=True)
+    return "sha256:" + hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+class WireClient:
+    """A client session of the run's router, logged in as ``name`` (WIRE.md §1, §2)."""
+
+    def __init__(self, endpoint: str, run_id: str, name: str, password: str,
+                 schemas: Schemas) -> None:
+        self.run_id = run_id
+        self.name = name
+        self.schemas = schemas
+        self.nonce = secrets.token_hex(8)  # §3: the attachment of every message it puts
+        config = zenoh.Config()
+        config.insert_json5("mode", '"client"')
+        config.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        config.insert_json5("scouting/multicast/enabled", "false")
+        config.insert_json5("transport/auth/usrpwd", json.dumps({"user": name, "password": password}))
+        self.session = zenoh.open(config)
+        self.opened = time.monotonic()
+        self.inbox: queue.SimpleQueue[tuple[str, str, bytes, bytes | None]] = queue.SimpleQueue()
+        self.counts: dict[str, int] = {}  # key -> messages put on it (§4.4)
+        self.publishers: dict[str, Any] = {}
+        self.peers: dict[str, set[bytes]] = {}  # name -> the nonces its tokens announced
+
+    # The callbacks only queue: nothing blocks in them (WIRE.md §1, a Zenoh rule).
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        attachment = sample.attachment
+        self.inbox.put(("data", str(sample.key_expr), sample.payload.to_bytes(),
+                        attachment.to_bytes() if attachment is not None else None))
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        kind = "alive" if sample.kind == zenoh.SampleKind.PUT else "gone"
+        self.inbox.put((kind, str(sample.key_expr), b"", None))
+
+    def key(self, rest: str) -> str:
+        return f"cosim/{self.run_id}/{rest}"
+
+    def put(self, key: str, kind: str, message: dict[str, Any], checked: bool = True) -> None:
+        """``message`` on ``key``, checked against its schema first (unless not ``checked``: a
+        participant breaking the contract on purpose), counted, with the nonce attached."""
+        if checked:
+            self.schemas.check(kind, message)
+        publisher = self.publishers.get(key)
+        if publisher is None:
+            publisher = self.publishers[key] = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK)
+            self.counts[key] = 0
+        publisher.put(json.dumps(message, allow_nan=False), attachment=self.nonce.encode())
+        self.counts[key] += 1
+
+    def from_orchestrator(self, sender: bytes | None) -> bool:
+        return sender is not None and sender in self.peers.get("orchestrator", set())
+
+    def note_token(self, kind: str, key: str) -> str:
+        """File a token's nonce under its name (cosim-alive/<run>/<name>/<nonce>); the name."""
+        parts = key.split("/")
+        name = parts[2] if len(parts) > 3 else ""
+        if kind == "alive":
+            self.peers.setdefault(name, set()).add(parts[3].encode())
+        return name
