@@ -90,7 +90,7 @@ def check_case(args: argparse.Namespace, name: str, options: list[str]) -> list[
         if not line:
             code = run.wait()
             if code == 2:  # the run refused the scenario or the role: the user's input
-                raise UsageError("".join(said).strip().splitlines()[-1].removeprefix("cosim run: "))
+                raise UsageError(_refusal("".join(said).strip().splitlines()[-1]))
             return [(False, f"{name}: the run ended before it said how to join (exit {code}): "
                      f"{''.join(said).strip()}")]
         said.append(line)
@@ -151,6 +151,17 @@ def check_case(args: argparse.Namespace, name: str, options: list[str]) -> list[
     results.append((difference.identical, f"{name}: the trace equals cosim reference's bit for "
                     f"bit{shown}"))
     return results
+
+
+def _refusal(line: str) -> str:
+    """`cosim run`'s refusal in this command's words: a role it does not have is named as
+    this command's ROLE (not as run's --external), among the roles this command checks."""
+    line = line.removeprefix("cosim run: ")
+    if not line.startswith("--external "):
+        return line
+    agents = re.search(r"agent-1\.\.agent-\d+", line)
+    roles = "leader" + (f", {agents.group(0)}" if agents else "")
+    return f"{line.removeprefix('--external ').split(';')[0]}; one of {roles}"
 
 
 def cmd_conformance(args: argparse.Namespace) -> int:

@@ -196,6 +196,11 @@ def test_cosim_conformance_says_what_a_participant_broke(tmp_path: Path) -> None
     bad = cosim("conformance", "agent-x", "--", sys.executable, check=False)
     assert bad.returncode == 2, bad.stderr
     assert bad.stderr == "cosim conformance: agent-x: not a role (leader, or agent-<i>)\n"
+    # a follower the scenario does not have: named as this command's role, among the roles it checks
+    absent = cosim("conformance", "agent-7", "--", sys.executable, check=False)
+    assert absent.returncode == 2, absent.stderr
+    assert absent.stderr == ("cosim conformance: agent-7: not a role of this run; one of leader, "
+                             "agent-1..agent-5\n")
 
 
 def test_a_foreign_agent_in_a_lossy_run_by_hand_gives_the_reference_bit_for_bit(
