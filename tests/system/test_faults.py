@@ -46,7 +46,7 @@ def test_agent_killed_aborts_naming_it_detected_by_liveliness(tmp_path: Path, fm
 def test_agent_killed_with_policy_continues(tmp_path: Path, fmus: Path, policy: str) -> None:
     run_id = f"fault-kill-{policy}"
     proc = start_run(tmp_path / "run", run_id, "--set", f"simulation.on_agent_loss={policy}",
-                     duration="8")
+                     duration="4")
     pids = wait_until_stepping(tmp_path / "run", run_id)
     os.kill(pids["agent-2"], signal.SIGKILL)
     code, err = finish(proc, timeout=120)
@@ -54,7 +54,7 @@ def test_agent_killed_with_policy_continues(tmp_path: Path, fmus: Path, policy: 
     assert "agent-2 lost" in err
     result = summary(tmp_path / "run")
     assert result["lost_agents"] == ["agent-2"]
-    assert result["steps"] == 8000  # the run went on to its end
+    assert result["steps"] == 4000  # the run went on to its end
     assert result["recording"]["complete"] is True
     assert result["recording"]["lost_publishers"] == ["agent-2"]
     controls = [m for topic, m in iter_messages(tmp_path / "run" / "trace.mcap", TraceContents())

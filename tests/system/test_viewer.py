@@ -6,7 +6,7 @@ Each test opens a trace with its `cosim layout` and checks what a person sees:
 no channel in the problem list, the arms drawn in the 3D panel (pixels of the
 arms' colour), the followers' curves in the Plot panel (pixels of each
 follower's series colour, the legend left out) and the run's start line in the
-Log panel. One browser serves the whole module; screenshots stay in tmp_path.
+Log panel. Each test has a browser of its own; screenshots stay in tmp_path.
 """
 
 from __future__ import annotations
@@ -35,8 +35,10 @@ FOLLOWER_COLOURS = {f"q_{i}": hex_colour(c) for i, c in
 MIN_PIXELS = 30  # a curve or an arm, not a stray antialiased pixel
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def viewer() -> Iterator[Viewer]:
+    """A browser of its own per test: in one browser for the module, the 3D panel of a later
+    page sometimes drew the frames and not the scene (software WebGL)."""
     why = missing()
     if why is not None:  # make test installs the viewer: a check never made must not pass
         pytest.fail(f"the viewer is not installed: {why}")

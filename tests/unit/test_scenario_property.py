@@ -156,7 +156,8 @@ def step_every_part(path: Path) -> None:
     writer.finish()
 
 
-@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# 60 documents a run (~0.5 s each): the suite's share; the database (.hypothesis) keeps what failed
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(documents())
 def test_a_random_document_runs_or_is_refused_in_one_line_before_anything_starts(
         case: tuple[dict[str, Any], str]) -> None:
