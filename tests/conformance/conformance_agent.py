@@ -41,8 +41,6 @@ from agent_law import DasLewis, Link, graph_of, link_spec  # beside this file
 from wire_kit import (  # beside this file, written from WIRE.md §1-§4 too
     HELLO_PERIOD_S,
     NO_ORCHESTRATOR_S,
-    RECEIPT_TIMEOUT_S,
-    RESEND_S,
     WIRE_VERSION,
     Ended,
     Schemas,
@@ -178,7 +176,7 @@ class Agent(WireClient):
             except Ended as ended:
                 print(f"conformance agent {self.i}: {ended}; exiting", file=sys.stderr)
                 return ended.code
-            self.send_counts()
+            self.send_counts(self.rejected, name=self.name, external=True)
             return code
         finally:
             token.undeclare()
@@ -293,28 +291,6 @@ class Agent(WireClient):
         elif self.brk == "late":
             time.sleep(self.deadline + 1.0)
 
-    def send_counts(self) -> None:
-        """WIRE.md §4.4: the counts, sent again until the recorder's receipt comes."""
-        receipts: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
-        receiver = self.session.declare_subscriber(
-            f"cosim-ack/{self.run_id}/{self.name}",
-            lambda s: receipts.put(s.attachment.to_bytes() if s.attachment is not None else None))
-        counts = {"process": self.name,
-                  "counts": [{"topic": k, "count": n} for k, n in self.counts.items()],
-                  "rejected": self.rejected, "name": self.name, "pid": os.getpid(),
-                  "external": True, "argv": sys.argv[1:]}
-        recorder = self.peers.get("recorder", set())
-        try:
-            deadline = time.monotonic() + RECEIPT_TIMEOUT_S
-            while time.monotonic() < deadline:
-                self.put(self.key(f"count/{self.name}"), "count", counts)
-                try:
-                    if receipts.get(timeout=RESEND_S) in recorder:
-                        return
-                except queue.Empty:
-                    continue
-        finally:
-            receiver.undeclare()
 
 
 def main() -> int:

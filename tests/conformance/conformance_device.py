@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import queue
 import sys
 import time
@@ -41,8 +40,6 @@ from fmpy.fmi2 import FMU2Slave
 from wire_kit import (  # beside this file, written from WIRE.md §1-§4 too
     HELLO_PERIOD_S,
     NO_ORCHESTRATOR_S,
-    RECEIPT_TIMEOUT_S,
-    RESEND_S,
     WIRE_VERSION,
     Ended,
     Schemas,
@@ -233,27 +230,6 @@ class Device(WireClient):
             self.put(state_key, "device_state", self.state(said, h, values))
             k += 1
 
-    def send_counts(self) -> None:
-        """WIRE.md §4.4: the counts, sent again until the recorder's receipt comes."""
-        receipts: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
-        receiver = self.session.declare_subscriber(
-            f"cosim-ack/{self.run_id}/{self.name}",
-            lambda s: receipts.put(s.attachment.to_bytes() if s.attachment is not None else None))
-        counts = {"process": self.name,
-                  "counts": [{"topic": k, "count": n} for k, n in self.counts.items()],
-                  "rejected": 0, "pid": os.getpid(), "argv": sys.argv[1:]}
-        recorder = self.peers.get("recorder", set())
-        try:
-            deadline = time.monotonic() + RECEIPT_TIMEOUT_S
-            while time.monotonic() < deadline:
-                self.put(self.key(f"count/{self.name}"), "count", counts)
-                try:
-                    if receipts.get(timeout=RESEND_S) in recorder:
-                        return
-                except queue.Empty:
-                    continue
-        finally:
-            receiver.undeclare()
 
 
 def main() -> int:

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import queue
 import sys
 import time
@@ -35,8 +34,6 @@ from typing import Any
 from wire_kit import (  # beside this file, written from WIRE.md §1-§4 too
     HELLO_PERIOD_S,
     NO_ORCHESTRATOR_S,
-    RECEIPT_TIMEOUT_S,
-    RESEND_S,
     WIRE_VERSION,
     Ended,
     Schemas,
@@ -101,7 +98,7 @@ class Leader(WireClient):
                 print(f"conformance leader: {ended}; exiting", file=sys.stderr)
                 return ended.code
             code = self.step(settings)
-            self.send_counts()
+            self.send_counts(name=NAME, external=True)
             return code
         finally:
             token.undeclare()
@@ -184,27 +181,6 @@ class Leader(WireClient):
             q, qd = rk4(p, t, h, q, qd)
             k += 1
 
-    def send_counts(self) -> None:
-        """WIRE.md §4.4: the counts, sent again until the recorder's receipt comes."""
-        receipts: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
-        receiver = self.session.declare_subscriber(
-            f"cosim-ack/{self.run_id}/{NAME}",
-            lambda s: receipts.put(s.attachment.to_bytes() if s.attachment is not None else None))
-        counts = {"process": NAME, "counts": [{"topic": k, "count": n} for k, n in self.counts.items()],
-                  "rejected": 0, "name": NAME, "pid": os.getpid(), "external": True,
-                  "argv": sys.argv[1:]}
-        recorder = self.peers.get("recorder", set())
-        try:
-            deadline = time.monotonic() + RECEIPT_TIMEOUT_S
-            while time.monotonic() < deadline:
-                self.put(self.key(f"count/{NAME}"), "count", counts)
-                try:
-                    if receipts.get(timeout=RESEND_S) in recorder:
-                        return
-                except queue.Empty:
-                    continue
-        finally:
-            receiver.undeclare()
 
 
 def main() -> int:

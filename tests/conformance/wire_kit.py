@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import queue
 import secrets
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -116,3 +118,26 @@ class WireClient:
         if kind == "alive":
             self.peers.setdefault(name, set()).add(parts[3].encode())
         return name
+
+    def send_counts(self, rejected: int = 0, **extra: Any) -> None:
+        """WIRE.md §4.4: the counts, sent again until the recorder's receipt comes (``extra``:
+        the fields a role adds, e.g. ``external``)."""
+        receipts: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        receiver = self.session.declare_subscriber(
+            f"cosim-ack/{self.run_id}/{self.name}",
+            lambda s: receipts.put(s.attachment.to_bytes() if s.attachment is not None else None))
+        counts = {"process": self.name,
+                  "counts": [{"topic": k, "count": n} for k, n in self.counts.items()],
+                  "rejected": rejected, **extra, "pid": os.getpid(), "argv": sys.argv[1:]}
+        recorder = self.peers.get("recorder", set())
+        try:
+            deadline = time.monotonic() + RECEIPT_TIMEOUT_S
+            while time.monotonic() < deadline:
+                self.put(self.key(f"count/{self.name}"), "count", counts)
+                try:
+                    if receipts.get(timeout=RESEND_S) in recorder:
+                        return
+                except queue.Empty:
+                    continue
+        finally:
+            receiver.undeclare()
