@@ -60,8 +60,8 @@ class Agent(WireClient):
         self.brk, self.break_step = args.break_kind, args.break_step
         # another run's id: everything it says goes to keys the orchestrator does not hear
         run_id = args.run_id + ("-other" if self.brk == "run-id" else "")
-        self.wire = 2 if self.brk == "wire" else WIRE_VERSION
         super().__init__(args.endpoint, run_id, f"agent-{self.i}", password, schemas)
+        self.wire = 2 if self.brk == "wire" else WIRE_VERSION
         self.rejected = 0
         self.unknown: list[tuple[str, str, bytes, bytes | None]] = []  # nonce not yet announced
         self.own: dict[int, dict[str, Any]] = {}  # step -> the plant's state message

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import queue
 import sys
 import time
 from pathlib import Path
@@ -38,13 +37,9 @@ from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 
 from wire_kit import (  # beside this file, written from WIRE.md §1-§4 too
-    HELLO_PERIOD_S,
-    NO_ORCHESTRATOR_S,
-    WIRE_VERSION,
     Ended,
     Schemas,
     WireClient,
-    digest_of,
 )
 
 # ------------------------------------------------------------ the plant (WIRE.md §8.4)
@@ -127,7 +122,7 @@ class Device(WireClient):
         plant = None
         try:
             try:
-                scenario = self.handshake()
+                scenario = self.handshake(start_ends_it=True)
             except Ended as ended:
                 print(f"conformance device: {ended}; exiting", file=sys.stderr)
                 return ended.code
@@ -143,54 +138,6 @@ class Device(WireClient):
             for subscriber in subscribers:
                 subscriber.undeclare()
             self.session.close()
-
-    def handshake(self) -> dict[str, Any]:
-        """Hello until go; the orchestrator's scenario, adopted (WIRE.md §4.2)."""
-        heard, digest, scenario = False, None, None
-        next_hello = 0.0
-        parked: list[tuple[str, str, bytes, bytes | None]] = []
-        while True:
-            now = time.monotonic()
-            # no hello before the orchestrator's scenario came: a hello's digest is never absent
-            if digest is not None and now >= next_hello:
-                hello = {"wire": WIRE_VERSION, "waiting": [] if heard else ["orchestrator"],
-                         "go": False, "digest": digest}
-                self.schemas.check("hello", hello)
-                self.session.put(f"cosim-hello/{self.run_id}/{self.name}", json.dumps(hello),
-                                 attachment=self.nonce.encode())
-                next_hello = now + HELLO_PERIOD_S
-            if "orchestrator" not in self.peers and now - self.opened > NO_ORCHESTRATOR_S:
-                raise Ended(3, f"no orchestrator after {NO_ORCHESTRATOR_S:g} s")
-            try:
-                wait = HELLO_PERIOD_S if digest is None else max(0.0, next_hello - time.monotonic())
-                item = self.inbox.get(timeout=wait)
-            except queue.Empty:
-                continue
-            kind, key, payload, sender = item
-            if kind != "data":
-                if self.note_token(kind, key) == "orchestrator" and kind == "gone":
-                    raise Ended(3, "the orchestrator vanished before step 0")
-                continue
-            if not self.from_orchestrator(sender):
-                parked.append(item)  # may be from before its token reached us
-                continue
-            if key.startswith("cosim-hello/"):
-                message = json.loads(payload)
-                heard = True
-                if isinstance(message.get("scenario"), dict) and \
-                        digest_of(message["scenario"]) == message.get("digest"):
-                    scenario, digest = message["scenario"], message["digest"]
-                if message.get("go") and scenario is not None:
-                    for early in parked:
-                        self.inbox.put(early)
-                    return scenario
-            elif key == self.key("events/orchestrator") and json.loads(payload).get("kind") == "end":
-                raise Ended(1, "the run ended before step 0")
-            elif key == self.key("events/orchestrator") and scenario is not None and \
-                    json.loads(payload).get("kind") == "start":
-                return scenario  # WIRE.md §8.4: the start event follows go, and may overtake it
-            else:
-                parked.append(item)
 
     def state(self, k: int, h: float, values: list[float]) -> dict[str, Any]:
         """WIRE.md §8.3: the state of step k, f if the plant has one."""

@@ -25,20 +25,15 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import queue
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 from wire_kit import (  # beside this file, written from WIRE.md §1-§4 too
-    HELLO_PERIOD_S,
-    NO_ORCHESTRATOR_S,
     WIRE_VERSION,
     Ended,
     Schemas,
     WireClient,
-    digest_of,
 )
 
 NAME = "leader"
@@ -105,51 +100,6 @@ class Leader(WireClient):
             for subscriber in subscribers:
                 subscriber.undeclare()
             self.session.close()
-
-    def handshake(self) -> dict[str, Any]:
-        """Hello until go; the orchestrator's scenario, adopted (WIRE.md §4.2)."""
-        heard, digest, scenario = False, None, None
-        next_hello = 0.0
-        parked: list[tuple[str, str, bytes, bytes | None]] = []
-        while True:
-            now = time.monotonic()
-            # no hello before the orchestrator's scenario came: a hello's digest is never absent
-            if digest is not None and now >= next_hello:
-                hello = {"wire": self.wire, "waiting": [] if heard else ["orchestrator"],
-                         "go": False, "digest": digest}
-                self.schemas.check("hello", hello)
-                self.session.put(f"cosim-hello/{self.run_id}/{NAME}", json.dumps(hello),
-                                 attachment=self.nonce.encode())
-                next_hello = now + HELLO_PERIOD_S
-            if "orchestrator" not in self.peers and time.monotonic() - self.opened > NO_ORCHESTRATOR_S:
-                raise Ended(3, f"no orchestrator after {NO_ORCHESTRATOR_S:g} s")
-            try:
-                wait = HELLO_PERIOD_S if digest is None else max(0.0, next_hello - time.monotonic())
-                item = self.inbox.get(timeout=wait)
-            except queue.Empty:
-                continue
-            kind, key, payload, sender = item
-            if kind != "data":
-                if self.note_token(kind, key) == "orchestrator" and kind == "gone":
-                    raise Ended(3, "the orchestrator vanished before step 0")
-                continue
-            if "orchestrator" not in self.peers and time.monotonic() - self.opened > NO_ORCHESTRATOR_S:
-                raise Ended(3, f"no orchestrator after {NO_ORCHESTRATOR_S:g} s")
-            if not self.from_orchestrator(sender):
-                parked.append(item)  # may be from before its token reached us
-                continue
-            if key.startswith("cosim-hello/"):
-                message = json.loads(payload)
-                heard = True
-                if isinstance(message.get("scenario"), dict) and \
-                        digest_of(message["scenario"]) == message.get("digest"):
-                    scenario, digest = message["scenario"], message["digest"]
-                if message.get("go") and scenario is not None:
-                    for early in parked:
-                        self.inbox.put(early)
-                    return scenario
-            else:
-                parked.append(item)  # a tick before go's hello: kept for the steps
 
     def step(self, scenario: dict[str, Any]) -> int:
         """WIRE.md §4.3: at tick k publish x_0(t_k), then advance to t_k + h."""

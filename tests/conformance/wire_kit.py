@@ -69,6 +69,7 @@ class WireClient:
         self.run_id = run_id
         self.name = name
         self.schemas = schemas
+        self.wire = WIRE_VERSION  # what its hellos say (another only to test the refusal)
         self.nonce = secrets.token_hex(8)  # §3: the attachment of every message it puts
         config = zenoh.Config()
         config.insert_json5("mode", '"client"')
@@ -141,3 +142,54 @@ class WireClient:
                     continue
         finally:
             receiver.undeclare()
+
+    def handshake(self, start_ends_it: bool = False) -> dict[str, Any]:
+        """Hello until go; the orchestrator's scenario, adopted (WIRE.md §4.2). A participant
+        that waits for nobody but the orchestrator (the leader, a device). With
+        ``start_ends_it`` (a device, §8.4) the start event, which follows go and may overtake
+        it, ends the handshake too, and an end event before it is the run's end."""
+        heard, digest, scenario = False, None, None
+        next_hello = 0.0
+        parked: list[tuple[str, str, bytes, bytes | None]] = []
+        events = self.key("events/orchestrator")
+        while True:
+            now = time.monotonic()
+            # no hello before the orchestrator's scenario came: a hello's digest is never absent
+            if digest is not None and now >= next_hello:
+                hello = {"wire": self.wire, "waiting": [] if heard else ["orchestrator"],
+                         "go": False, "digest": digest}
+                self.schemas.check("hello", hello)
+                self.session.put(f"cosim-hello/{self.run_id}/{self.name}", json.dumps(hello),
+                                 attachment=self.nonce.encode())
+                next_hello = now + HELLO_PERIOD_S
+            if "orchestrator" not in self.peers and now - self.opened > NO_ORCHESTRATOR_S:
+                raise Ended(3, f"no orchestrator after {NO_ORCHESTRATOR_S:g} s")
+            try:
+                wait = HELLO_PERIOD_S if digest is None else max(0.0, next_hello - time.monotonic())
+                item = self.inbox.get(timeout=wait)
+            except queue.Empty:
+                continue
+            kind, key, payload, sender = item
+            if kind != "data":
+                if self.note_token(kind, key) == "orchestrator" and kind == "gone":
+                    raise Ended(3, "the orchestrator vanished before step 0")
+                continue
+            if not self.from_orchestrator(sender):
+                parked.append(item)  # may be from before its token reached us
+                continue
+            event = json.loads(payload).get("kind") if start_ends_it and key == events else None
+            if event == "end":
+                raise Ended(1, "the run ended before step 0")
+            if key.startswith("cosim-hello/"):
+                message = json.loads(payload)
+                heard = True
+                if isinstance(message.get("scenario"), dict) and \
+                        digest_of(message["scenario"]) == message.get("digest"):
+                    scenario, digest = message["scenario"], message["digest"]
+            elif not (event == "start" and scenario is not None):
+                parked.append(item)  # a tick or torque before go's hello: kept for the steps
+                continue
+            if scenario is not None and (event == "start" or message.get("go")):
+                for early in parked:
+                    self.inbox.put(early)
+                return scenario
