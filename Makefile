@@ -75,11 +75,11 @@ lint: $(STAMP)
 	$(BIN)/lint-imports --no-cache
 
 # tests/unit (pure functions, FMUs in-process) and tests/system (processes, the bus, traces)
-test: lint $(FMUS) $(NODE_VALIDATOR) $(FOXGLOVE_SCHEMAS)
+test: lint $(FMUS) $(NODE_VALIDATOR) $(FOXGLOVE_SCHEMAS) $(CHROMIUM) $(VIEWER)
 	$(BIN)/python -m pytest -q
 
 # Foxglove Studio 1.48 in Debian's chromium opening every kind of trace and the live view
-# (tests/system/test_viewer.py): not yet in make test (docs/VIEWING.md says why)
+# (tests/system/test_viewer.py, part of make test), alone
 viewer-test: $(FMUS) $(FOXGLOVE_SCHEMAS) $(CHROMIUM) $(VIEWER)
 	$(BIN)/python -m pytest -q -m viewer tests/system/test_viewer.py
 

@@ -22,14 +22,9 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     if config.getoption("-m"):
         return
     skip = pytest.mark.skip(reason="soak test: run with make soak")
-    # out of make test: 8-15 minutes on this machine, and a later page's 3D panel sometimes
-    # draws the frames and not the scene (docs/VIEWING.md); run with make viewer-test
-    skip_viewer = pytest.mark.skip(reason="viewer test: run with make viewer-test")
     for item in items:
         if "soak" in item.keywords:
             item.add_marker(skip)
-        elif "viewer" in item.keywords:
-            item.add_marker(skip_viewer)
 
 
 @pytest.fixture(scope="session")

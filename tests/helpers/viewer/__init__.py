@@ -17,6 +17,7 @@ import json
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -68,8 +69,9 @@ def missing() -> str | None:
 class Viewer:
     def __init__(self) -> None:
         self.host = ViewerHost()
+        self.profile = tempfile.mkdtemp(prefix="cosim-viewer-profile-")  # the browser's cache
         self.driver = subprocess.Popen(
-            ["node", str(HERE / "drive.cjs"), str(MODULES), str(CHROMIUM)],
+            ["node", str(HERE / "drive.cjs"), str(MODULES), str(CHROMIUM), self.profile],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         ready = self._answer()
         self.version = ready.get("ready", "")
@@ -102,9 +104,9 @@ class Viewer:
         at the playhead until it plays)."""
         self._call(cmd="play")
 
-    def observe(self, shots: Path, tag: str, shoot: tuple[str, ...] = ()) -> View:
-        """What is shown; screenshots of the panels whose ids start with one of ``shoot`` (all if
-        none is named: a screenshot of every panel is slow on a loaded machine)."""
+    def observe(self, shots: Path, tag: str, shoot: tuple[str, ...] = ("",)) -> View:
+        """What is shown; screenshots of the panels whose ids start with one of ``shoot`` (all by
+        default; a screenshot of a page busy with a live run takes seconds: name the panels)."""
         shots.mkdir(parents=True, exist_ok=True)
         found = self._call(cmd="observe", dir=str(shots), tag=tag, shoot=list(shoot))
         panels = {p["id"]: Panel(p["id"], p["text"], Path(p["shot"]), tuple(p["size"]),
@@ -112,7 +114,7 @@ class Viewer:
         return View(found["problems"], found["topics"], panels, found["errors"])
 
     def look(self, shots: Path, tag: str, until: Callable[[View], bool],
-             bound_s: float = LOOK_BOUND_S, shoot: tuple[str, ...] = ()) -> View:
+             bound_s: float = LOOK_BOUND_S, shoot: tuple[str, ...] = ("",)) -> View:
         """Observe until ``until`` holds of what is shown, or ``bound_s`` pass; the last view."""
         deadline = time.monotonic() + bound_s
         while True:
@@ -137,6 +139,7 @@ class Viewer:
             self.driver.kill()
             self.driver.wait()
         self.host.close()
+        shutil.rmtree(self.profile, ignore_errors=True)
 
 
 def hex_colour(text: str) -> tuple[int, int, int]:

@@ -4,30 +4,46 @@
 //   {"cmd": "open", "url": U}              the page at U (the host page with a deep link)
 //   {"cmd": "observe", "dir": D, "tag": T, "shoot": [P, ...]}
 //       what a person sees: the problem list, the topics, each panel's id, text and (for the
-//       panels whose id starts with a P, or all) its screenshot D/T-<id>.png
-//   {"cmd": "play"}                        Space, the viewer's play/pause key: a person watching
-//                                          the run (a seek shows one message per topic)
+//       panels whose id starts with a P) its screenshot D/T-<id>.png
+//   {"cmd": "play"}                        the Play button: a person watching the run (a seek shows
+//                                          one message per topic)
 //   {"cmd": "quit"}
-// The page's console errors and failed requests come back with each observation.
+// The page's console errors and failed requests come back with each observation; with
+// COSIM_VIEWER_CONSOLE=FILE every console message of the page is appended to FILE (to debug).
+// A page that has the host loaded opens the next trace as a new App in itself (window.cosimOpen
+// of host.js): the 56 MB bundle is parsed once, the first page ~20 s, each next one ~5 s here.
 "use strict";
 
+const fs = require("fs");
 const path = require("path");
 const readline = require("readline");
 
-const [modules, executable] = process.argv.slice(2);
+const [modules, executable, profile] = process.argv.slice(2);
 const { chromium } = require(path.join(modules, "playwright-core"));
 
-const VIEWPORT = { width: 1600, height: 1000 };
-let browser;
+const VIEWPORT = { width: 1280, height: 800 };  // software WebGL draws every pixel on the CPU
+let context;  // one browser profile for every page: its cache keeps the bundle's compiled code
 let page;
 let consoleErrors = [];
 
 async function open(url) {
+  if (page && !page.isClosed() && (await page.evaluate(() => typeof window.cosimOpen === "function"))) {
+    // the same page, a new App: the bundle is parsed once
+    consoleErrors = [];
+    const search = new URL(url).search;
+    await page.evaluate((s) => window.cosimOpen(s), search);
+    return {};
+  }
   if (page) { await page.close(); }
   consoleErrors = [];
-  page = await browser.newPage({ viewport: VIEWPORT });
+  page = await context.newPage();
   page.setDefaultTimeout(60000);  // a click waits while the page is busy loading a trace
-  page.on("console", (m) => { if (m.type() === "error") { consoleErrors.push(m.text().slice(0, 500)); } });
+  page.on("console", (m) => {
+    if (m.type() === "error") { consoleErrors.push(m.text().slice(0, 500)); }
+    if (process.env.COSIM_VIEWER_CONSOLE) {
+      fs.appendFileSync(process.env.COSIM_VIEWER_CONSOLE, `${m.type()} ${m.text().slice(0, 800)}\n`);
+    }
+  });
   page.on("pageerror", (e) => consoleErrors.push(`page error: ${String(e).slice(0, 500)}`));
   // the 56 MB bundle takes long to parse on a loaded machine: `observe` polls for what shows
   await page.goto(url, { waitUntil: "commit", timeout: 120000 });
@@ -52,51 +68,68 @@ async function topics() {
   return [...new Set(text.match(/cosim\/[A-Za-z0-9_.\-]+\/[A-Za-z0-9_/\-]+/g) ?? [])];
 }
 
+// Each panel's id, box, text and the boxes (relative to the panel) of what is drawn over a plot
+// and is not a curve (its buttons, the legend), read in one call: a page busy with a live run
+// answers each call slowly, so one round trip, not one per element
+function panelsOnPage() {
+  const panels = [];
+  for (const panel of document.querySelectorAll('[data-testid^="panel-mouseenter-container "]')) {
+    const box = panel.getBoundingClientRect();
+    if (box.width < 2 || box.height < 2) { continue; }
+    const legends = [];
+    for (const item of panel.querySelectorAll("button, [class*='legend' i]")) {
+      const b = item.getBoundingClientRect();
+      if (b.width > 0 && b.height > 0) { legends.push([b.x - box.x, b.y - box.y, b.width, b.height]); }
+    }
+    panels.push({
+      id: panel.getAttribute("data-testid").replace("panel-mouseenter-container ", ""),
+      box: { x: box.x, y: box.y, width: box.width, height: box.height },
+      text: panel.innerText, legends,
+    });
+  }
+  return panels;
+}
+
 async function observe(dir, tag, shoot) {
   const found = { problems: await problems(), topics: await topics(), panels: [] };
-  const containers = page.locator('[data-testid^="panel-mouseenter-container "]');
-  const n = await containers.count();
-  for (let i = 0; i < n; i += 1) {
-    const panel = containers.nth(i);
-    const id = (await panel.getAttribute("data-testid")).replace("panel-mouseenter-container ", "");
-    const box = await panel.boundingBox();
-    if (!box || box.width < 2 || box.height < 2) { continue; }
+  for (const { id, box, text, legends } of await page.evaluate(panelsOnPage)) {
     const shot = path.join(dir, `${tag}-${id.replace(/[^A-Za-z0-9_-]/g, "_")}.png`);
-    if (shoot.length === 0 || shoot.some((prefix) => id.startsWith(prefix))) {
+    if (shoot.some((prefix) => id.startsWith(prefix))) {
       // the page's pixels in the panel's box: an element screenshot first waits for the element
       // to be still, which a busy page (a trace loading, a live run) may never be
       await page.screenshot({ path: shot, clip: box, timeout: 120000 });
     }
-    // boxes (relative to the panel) of what is drawn over a plot and is not a curve: the legend
-    const legends = [];
-    for (const item of await panel.locator("button, [class*='legend' i]").all()) {
-      const b = await item.boundingBox();
-      if (b) { legends.push([b.x - box.x, b.y - box.y, b.width, b.height]); }
-    }
-    found.panels.push({ id, text: await panel.innerText(), shot, size: [box.width, box.height], legends });
+    found.panels.push({ id, text, shot, size: [box.width, box.height], legends });
   }
   found.errors = consoleErrors.slice(0, 50);
   return found;
+}
+
+async function play() {
+  // the playback bar's Play button, as a person clicks it: the click waits while the button is
+  // disabled (the player not ready yet), where a key press would be lost
+  await page.locator('button[title="Play"]').first().click({ timeout: 120000 });
 }
 
 async function handle(command) {
   switch (command.cmd) {
     case "open": return open(command.url);
     case "observe": return observe(command.dir, command.tag, command.shoot ?? []);
-    case "play": await page.keyboard.press("Space"); break;
-    case "quit": await browser.close(); process.exit(0); break;
+    case "play": await play(); break;
+    case "quit": await context.close(); process.exit(0); break;
     default: throw new Error(`unknown command ${command.cmd}`);
   }
   return {};
 }
 
 async function main() {
-  browser = await chromium.launch({
+  context = await chromium.launchPersistentContext(profile, {
     executablePath: executable,
+    viewport: VIEWPORT,
     // software WebGL for the 3D panel: the machines have no GPU
     args: ["--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"],
   });
-  process.stdout.write(JSON.stringify({ ready: browser.version() }) + "\n");
+  process.stdout.write(JSON.stringify({ ready: context.browser()?.version() ?? "" }) + "\n");
   const lines = readline.createInterface({ input: process.stdin });
   for await (const line of lines) {
     let answer;
@@ -107,7 +140,7 @@ async function main() {
     }
     process.stdout.write(JSON.stringify(answer) + "\n");
   }
-  await browser.close();
+  await context.close();
 }
 
 main().catch((error) => {

@@ -50,6 +50,8 @@ class MemoryLayouts {
   }
 }
 
+let i18nReady = false;
+
 async function start() {
   const studio = window;  // the bundle's exports, put on the global object by its UMD wrapper
   const url = new URL(window.location.href);
@@ -67,7 +69,7 @@ async function start() {
     // the layout provider reads the window's own URL, the deep-link hook the one handed to App
     window.history.replaceState(null, "", url.href);
   }
-  await studio.initI18n();
+  if (!i18nReady) { await studio.initI18n(); i18nReady = true; }
   const app = React.createElement(studio.App, {
     deepLinks: [url.href],
     appConfiguration: new MemorySettings(SETTINGS),
@@ -81,7 +83,18 @@ async function start() {
   ReactDOM.render(app, document.getElementById("root"));
 }
 
-start().catch((error) => {
+function failed(error) {
   document.getElementById("root").textContent = `viewer host: ${error}`;
   console.error(error);
-});
+}
+
+// The next trace in the same page, as a new App: the 56 MB bundle is parsed once (window.cosimOpen
+// is what the tests' driver calls; `search` is a query string as the page's own URL takes it).
+window.cosimOpen = (search) => {
+  const root = document.getElementById("root");
+  ReactDOM.unmountComponentAtNode(root);
+  window.history.replaceState(null, "", `/${search}`);
+  start().catch(failed);
+};
+
+start().catch(failed);
