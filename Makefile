@@ -76,7 +76,7 @@ lint: $(STAMP)
 
 # tests/unit (pure functions, FMUs in-process) and tests/system (processes, the bus, traces)
 test: lint $(FMUS) $(NODE_VALIDATOR) $(FOXGLOVE_SCHEMAS) $(CHROMIUM) $(VIEWER)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 # Foxglove Studio 1.48 in Debian's chromium opening every kind of trace and the live view
 # (tests/system/test_viewer.py, part of make test), alone
