@@ -50,8 +50,13 @@ def test_every_child_raising_at_start_ends_the_run(tmp_path: Path, fmus: Path) -
     faults = ",".join(f"{name}:0" for name in CHILDREN)
     code, err = ends_with_nothing_left(run_with_faults(out, run_id, faults), run_id)
     assert code == 1, err[-2000:]
-    for name in CHILDREN:
-        assert "InjectedFault" in (out / "logs" / f"{name}.log").read_text(), name
+    # the first child to raise ends the run, and the launcher stops the others: a child still
+    # starting then (on a loaded machine, with both cores taken) never opened its session, and
+    # its log is empty; every child that did raise says so, and one at least did
+    logs = {name: (out / "logs" / f"{name}.log").read_text() for name in CHILDREN}
+    raised = [name for name, text in logs.items() if "InjectedFault" in text]
+    assert raised, (err[-2000:], logs)
+    assert all(text.strip() == "" for name, text in logs.items() if name not in raised), logs
 
 
 @pytest.mark.parametrize("victim", ["orchestrator", "leader", "recorder", "agent-3"])
