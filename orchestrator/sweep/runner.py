@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from orchestrator.errors import ScenarioError, UsageError, exit_cleanly_on_sigterm
+from orchestrator.errors import ScenarioError, UsageError, exit_cleanly_on_sigterm, signals_deferred
 from orchestrator.outputs import replace_file
 from orchestrator.run.supervision import run_supervised
 from orchestrator.sweep import engines
@@ -152,8 +152,11 @@ def _run(request: SweepRequest, grid: list[Point], source: str, client: Any) -> 
             outcome.unwritten.append(record["unwritten"])
             progress.point_done(record["outcome"])
             return
-        journal.append(record)
-        done[record["key"]] = record
+        # a Ctrl-C between the two left a point in the journal (the resume skips it) and not in
+        # the table the interrupt writes (found with the suite on both cores): both, or neither
+        with signals_deferred:
+            journal.append(record)
+            done[record["key"]] = record
         timings.append(record["timing"])
         outcome.ran += 1
         # the table is readable while the sweep runs, at most TABLES_EVERY_S old: rewriting it
