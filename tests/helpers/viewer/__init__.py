@@ -17,7 +17,6 @@ import json
 import shutil
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -69,9 +68,8 @@ def missing() -> str | None:
 class Viewer:
     def __init__(self) -> None:
         self.host = ViewerHost()
-        self.profile = tempfile.mkdtemp(prefix="cosim-viewer-profile-")  # the browser's cache
         self.driver = subprocess.Popen(
-            ["node", str(HERE / "drive.cjs"), str(MODULES), str(CHROMIUM), self.profile],
+            ["node", str(HERE / "drive.cjs"), str(MODULES), str(CHROMIUM)],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         ready = self._answer()
         self.version = ready.get("ready", "")
@@ -139,7 +137,6 @@ class Viewer:
             self.driver.kill()
             self.driver.wait()
         self.host.close()
-        shutil.rmtree(self.profile, ignore_errors=True)
 
 
 def hex_colour(text: str) -> tuple[int, int, int]:

@@ -18,11 +18,11 @@ const fs = require("fs");
 const path = require("path");
 const readline = require("readline");
 
-const [modules, executable, profile] = process.argv.slice(2);
+const [modules, executable] = process.argv.slice(2);
 const { chromium } = require(path.join(modules, "playwright-core"));
 
 const VIEWPORT = { width: 1280, height: 800 };  // software WebGL draws every pixel on the CPU
-let context;  // one browser profile for every page: its cache keeps the bundle's compiled code
+let browser;
 let page;
 let consoleErrors = [];
 
@@ -36,7 +36,7 @@ async function open(url) {
   }
   if (page) { await page.close(); }
   consoleErrors = [];
-  page = await context.newPage();
+  page = await browser.newPage({ viewport: VIEWPORT });
   page.setDefaultTimeout(60000);  // a click waits while the page is busy loading a trace
   page.on("console", (m) => {
     if (m.type() === "error") { consoleErrors.push(m.text().slice(0, 500)); }
@@ -116,20 +116,19 @@ async function handle(command) {
     case "open": return open(command.url);
     case "observe": return observe(command.dir, command.tag, command.shoot ?? []);
     case "play": await play(); break;
-    case "quit": await context.close(); process.exit(0); break;
+    case "quit": await browser.close(); process.exit(0); break;
     default: throw new Error(`unknown command ${command.cmd}`);
   }
   return {};
 }
 
 async function main() {
-  context = await chromium.launchPersistentContext(profile, {
+  browser = await chromium.launch({
     executablePath: executable,
-    viewport: VIEWPORT,
     // software WebGL for the 3D panel: the machines have no GPU
     args: ["--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"],
   });
-  process.stdout.write(JSON.stringify({ ready: context.browser()?.version() ?? "" }) + "\n");
+  process.stdout.write(JSON.stringify({ ready: browser.version() }) + "\n");
   const lines = readline.createInterface({ input: process.stdin });
   for await (const line of lines) {
     let answer;
@@ -140,7 +139,7 @@ async function main() {
     }
     process.stdout.write(JSON.stringify(answer) + "\n");
   }
-  await context.close();
+  await browser.close();
 }
 
 main().catch((error) => {

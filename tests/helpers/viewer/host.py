@@ -114,10 +114,7 @@ class _Handler(BaseHTTPRequestHandler):
         self.send_header("Content-Length", str(end - start + 1))
         if wanted:
             self.send_header("Content-Range", f"bytes {start}-{end}/{size}")
-        # the bundle's files never change (their names carry a hash): cached, the browser keeps
-        # their compiled code too and the next page starts in a fraction of the time
-        bundle = self.path.startswith(BUNDLE_PREFIXES)
-        self.send_header("Cache-Control", "public, max-age=86400, immutable" if bundle else "no-store")
+        self.send_header("Cache-Control", "no-store")
         self.end_headers()
         if not body:
             return
