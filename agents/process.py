@@ -57,6 +57,8 @@ class AgentProcess:
         if LEADER in self.node.inputs:
             self.source_of[topics.leader_state] = LEADER
         self.key_of = {source: key for key, source in self.source_of.items()}
+        # key -> the participant that may publish on it, for the nonce check of every sample
+        self.owner_of = {key: self._sender_of(key) for key in (self.own_key, *self.source_of)}
         self.buffer: dict[int, dict[int, State]] = {src: {} for src in self.source_of.values()}
         self.own: dict[int, tuple[float, State]] = {}
         self.lost: set[int] = set()  # in-neighbours the orchestrator declared lost
@@ -99,7 +101,7 @@ class AgentProcess:
                 raise RunOver("end of run", 0)
             return
         key = received.key
-        if not self.me.sent_by(received, self._sender_of(key)):
+        if not self.me.sent_by(received, self.owner_of.get(key) or self._sender_of(key)):
             self.me.reject(key, "not sent by the participant that owns this key")
             return
         if key == self.me.topics.end:
@@ -138,8 +140,9 @@ class AgentProcess:
 
     def _prune(self, k: int) -> None:
         for sent in self.buffer.values():
-            for step in [s for s in sent if s < k - self.horizon]:
-                del sent[step]
+            if len(sent) > self.horizon:  # only then can a step be older than the horizon
+                for step in [s for s in sent if s < k - self.horizon]:
+                    del sent[step]
 
     def run(self) -> int:
         topics = self.me.topics

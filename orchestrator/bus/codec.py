@@ -20,12 +20,17 @@ def encode(message: dict[str, Any]) -> bytes:
     return orjson.dumps(message)
 
 
+# The checks below run for every message of every step (about 40 calls a step in an agent):
+# exact types, not isinstance, since decoded JSON holds only exact ints and floats (and a bool
+# is no number here), and no generator, each a call of its own.
+
 def _number(value: Any) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    kind = type(value)
+    return (kind is float and math.isfinite(value)) or kind is int
 
 
 def _step(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+    return type(value) is int and value >= 0
 
 
 def decode(payload: bytes) -> dict[str, Any] | None:
@@ -40,9 +45,10 @@ def decode(payload: bytes) -> dict[str, Any] | None:
 def state_message(payload: bytes) -> dict[str, Any] | None:
     """A {step, t, q, qd} message with finite numbers, else None."""
     message = decode(payload)
-    if message is None or not _step(message.get("step")):
+    if message is None:
         return None
-    if not all(_number(message.get(key)) for key in ("t", "q", "qd")):
+    get = message.get
+    if not (_step(get("step")) and _number(get("t")) and _number(get("q")) and _number(get("qd"))):
         return None
     return message
 

@@ -175,15 +175,22 @@ class Inbox:
     def _try_hot(self) -> Received | None:
         hot = self._hot
         n = len(hot)
-        for turn in range(n):
+        turn = 0
+        while turn < n:
             i = (self._next + turn) % n
             sample = hot[i][1].try_recv()
-            if sample is not None:
-                self._next = (i + 1) % n
-                sender = _sender(sample)
-                if sender == self._marker:
-                    return self._try_hot()  # an old wake-up
-                return Received(str(sample.key_expr), sample.payload.to_bytes(), None, sender)
+            if sample is None:
+                turn += 1
+                continue
+            self._next = (i + 1) % n
+            attachment = sample.attachment
+            sender = attachment.to_bytes() if attachment is not None else b""
+            if sender == self._marker:
+                turn = 0  # an old wake-up: look again, from the next channel
+                continue
+            # the sample's own key, even on a one-key subscription: a put on a wildcard
+            # expression that matches it arrives with that expression as its key
+            return Received(str(sample.key_expr), sample.payload.to_bytes(), None, sender)
         return None
 
     def get(self, timeout: float | None, expect: str | None = None) -> Received | None:
@@ -192,13 +199,15 @@ class Inbox:
         to block on when nothing is there (by default the first hot one)."""
         if self.fault is not None:
             self.fault.tick()
-        deadline = None if timeout is None else time.monotonic() + timeout
+        deadline = None
         while True:
             if self._cold:
                 return self._cold.popleft()
             received = self._try_hot()
             if received is not None:
                 return received
+            if deadline is None and timeout is not None:  # found empty: the clock only now
+                deadline = time.monotonic() + timeout
             if deadline is not None and time.monotonic() >= deadline:
                 return None
             received = self._block(deadline, expect)
@@ -207,9 +216,10 @@ class Inbox:
 
     def _block(self, deadline: float | None, expect: str | None) -> Received | None:
         """Wait on one hot channel until a sample (or a wake-up) comes; with none, on the deadline."""
-        chosen = next((s for k, s in self._hot if k == expect), None) if expect is not None else None
-        if chosen is None and self._hot:
-            chosen, expect = self._hot[0][1], self._hot[0][0]
+        hot = next((h for h in self._hot if h[0] == expect), None) if expect is not None else None
+        if hot is None and self._hot:
+            hot = self._hot[0]
+        expect, chosen = hot if hot is not None else (expect, None)
         if chosen is None:  # only cold subscriptions (a test's inbox): poll them
             time.sleep(0.001 if deadline is None else max(0.0, min(0.001, deadline - time.monotonic())))
             return None

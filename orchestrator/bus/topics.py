@@ -138,17 +138,17 @@ class Topics:
         self.end = self.events("orchestrator")  # where the end of the run is said
         self.all_controls = f"{self.prefix}/agent/*/control"
         self.all_device_states = f"{self.prefix}/device/*/state"
+        # the bundle of every plant's truth of a step (`orchestrator.bus.truths`)
+        self.plant_truths = f"{self.prefix}/plant/truths"
+        # heads of keys tested on every sample the recorder takes
+        self._count_head = f"{self.prefix}/count/"
+        self._hello_head = f"{HELLO_ROOT}/{run_id}/"
 
     def plant_state(self, i: int) -> str:
         return f"{self.prefix}/plant/{i}/state"
 
     def plant_truth(self, i: int) -> str:
         return f"{self.prefix}/plant/{i}/truth"
-
-    @property
-    def plant_truths(self) -> str:
-        """The bundle of every plant's truth of a step (`orchestrator.bus.truths`)."""
-        return f"{self.prefix}/plant/truths"
 
     def plant_torque(self, i: int) -> str:
         """The orchestrator's torque of a step to plant i's device (docs/WIRE.md §8)."""
@@ -180,7 +180,7 @@ class Topics:
         return f"{self.prefix}/{VIEWER}/{name}"
 
     def is_count(self, topic: str) -> bool:
-        return topic.startswith(f"{self.prefix}/count/")
+        return topic.startswith(self._count_head)
 
     @property
     def alive_all(self) -> str:
@@ -198,7 +198,7 @@ class Topics:
 
     def hello_sender(self, key: str) -> str | None:
         """The process a handshake key is about, or None for any other key."""
-        head = f"{HELLO_ROOT}/{self.run_id}/"
+        head = self._hello_head
         return key[len(head):] if key.startswith(head) else None
 
     def alive_of(self, process: str) -> str:

@@ -79,6 +79,7 @@ class Orchestrator:
         # monotonic clock (system-wide) at step 0 and after the last step: `cosim bench`'s CPU budget
         self.stepping: tuple[float, float] | None = None
         self.control_key = {self.me.topics.agent_control(i): i for i in self.followers}
+        self.agent_name = {i: f"agent-{i}" for i in self.followers}
         self.alive: set[str] = set()
         self.vanishing: dict[str, float] = {}  # participant -> when its token went away
         self.lost: set[int] = set()
@@ -107,6 +108,8 @@ class Orchestrator:
             self.vanishing.setdefault(name, time.monotonic())
 
     def _confirm_losses(self) -> None:
+        if not self.vanishing:  # the common case, after every sample of every step
+            return
         now = time.monotonic()
         for name, since in list(self.vanishing.items()):
             if now - since < LIVELINESS_GRACE_S:
@@ -130,7 +133,8 @@ class Orchestrator:
 
     def _wait_budget(self, deadline: float) -> float:
         """Seconds to wait for the next sample: until the deadline or the next loss to confirm."""
-        until = min([deadline, *(since + LIVELINESS_GRACE_S for since in self.vanishing.values())])
+        until = deadline if not self.vanishing else min(
+            [deadline, *(since + LIVELINESS_GRACE_S for since in self.vanishing.values())])
         return max(0.0, until - time.monotonic())
 
     def _agent_lost(self, i: int, why: str, step: int | None = None, abort: bool = True,
@@ -261,8 +265,10 @@ class Orchestrator:
         torques: dict[int, float] = {}
         waiting_since = time.monotonic()
         while True:
-            missing = [i for i in self.followers if i not in torques and i not in self.lost]
-            if not missing:
+            # the exact check only once enough are in (an agent lost after its control counts
+            # twice in the sum): not a list for every sample of every step
+            if (len(torques) + len(self.lost) >= len(self.followers)
+                    and all(i in torques or i in self.lost for i in self.followers)):
                 break
             step_deadline = waiting_since + self.deadline
             received = self.me.receive(timeout=self._wait_budget(step_deadline))
@@ -270,6 +276,7 @@ class Orchestrator:
             if received is None and time.monotonic() < step_deadline:
                 continue  # woke up to confirm a loss, not at the deadline
             if received is None:
+                missing = [i for i in self.followers if i not in torques and i not in self.lost]
                 if not self.me.router_answers(PROBE_TIMEOUT_S):  # the bus, not a process, is silent
                     raise RunFault(silent_router(self.endpoint, k, self.deadline))
                 self._check_leader(k, missing)
@@ -279,7 +286,7 @@ class Orchestrator:
             if self._note_background(received):
                 continue
             i = self.control_key.get(received.key)
-            if i is None or not self.me.sent_by(received, f"agent-{i}"):
+            if i is None or not self.me.sent_by(received, self.agent_name[i]):
                 self.me.reject(received.key, "not a control message of the agent owning this key")
                 continue
             if i in self.lost:
