@@ -101,7 +101,8 @@ class AgentProcess:
                 raise RunOver("end of run", 0)
             return
         key = received.key
-        if not self.me.sent_by(received, self.owner_of.get(key) or self._sender_of(key)):
+        # `self.me.sent_by` written out: this runs for every sample of every step
+        if received.sender not in self.me.peers.get(self.owner_of.get(key) or self._sender_of(key), ()):
             self.me.reject(key, "not sent by the participant that owns this key")
             return
         if key == self.me.topics.end:
@@ -162,8 +163,9 @@ class AgentProcess:
                 control = self.node.step(k, t, own, self._fetch)
                 self.me.outbox.put(topics.agent_control(self.id), encode(control))
                 self._prune(k)
-                for stale in [s for s in self.own if s <= k]:
-                    del self.own[stale]
+                if self.own:  # a state of a step already done (it came twice): dropped
+                    for stale in [s for s in self.own if s <= k]:
+                        del self.own[stale]
                 k += 1
         except RunOver as over:
             code = over.code

@@ -94,7 +94,12 @@ class _SignalsDeferred:
     def __exit__(self, *_exc: object) -> None:
         self.depth -= 1
         if not self.depth and self.pending is not None:
-            signum, self.pending = self.pending, None
+            self.release()
+
+    def release(self) -> None:
+        """At the end of the outermost block: the signal that came inside it takes effect."""
+        signum, self.pending = self.pending, None
+        if signum is not None:
             signal.raise_signal(signum)  # the handler now runs, outside the block
 
 

@@ -10,19 +10,22 @@ foreign traffic. The trace tools decode with the same `decode`.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import orjson
 
+# A message as compact JSON bytes (NaN and infinities become null): orjson's own function, not
+# a wrapper around it, since every message of every step passes here and in a running process
+# each Python call costs about a microsecond (docs/BENCHMARKS.md, "Calls per step")
+encode: Callable[[Any], bytes] = orjson.dumps
 
-def encode(message: dict[str, Any]) -> bytes:
-    """A message as compact JSON bytes (NaN and infinities become null)."""
-    return orjson.dumps(message)
+# exact types, not isinstance: decoded JSON holds only exact ints and floats (a bool is no number)
+_NUMBERS = (int, float)
+_isfinite = math.isfinite
+_loads = orjson.loads
+_BAD_JSON = (orjson.JSONDecodeError, RecursionError)
 
-
-# The checks below run for every message of every step (about 40 calls a step in an agent):
-# exact types, not isinstance, since decoded JSON holds only exact ints and floats (and a bool
-# is no number here), and no generator, each a call of its own.
 
 def _number(value: Any) -> bool:
     kind = type(value)
@@ -42,31 +45,51 @@ def decode(payload: bytes) -> dict[str, Any] | None:
     return message if isinstance(message, dict) else None
 
 
+# The three decoders below run for every message of every step: each is one Python call, with
+# `decode`, `_step` and `_number` written out in it (the same checks).
+
 def state_message(payload: bytes) -> dict[str, Any] | None:
     """A {step, t, q, qd} message with finite numbers, else None."""
-    message = decode(payload)
-    if message is None:
+    try:
+        message = _loads(payload)
+    except _BAD_JSON:
+        return None
+    if type(message) is not dict:
         return None
     get = message.get
-    if not (_step(get("step")) and _number(get("t")) and _number(get("q")) and _number(get("qd"))):
-        return None
-    return message
+    step, t, q, qd = get("step"), get("t"), get("q"), get("qd")
+    if (type(step) is int and step >= 0 and type(t) in _NUMBERS and type(q) in _NUMBERS
+            and type(qd) in _NUMBERS and _isfinite(t) and _isfinite(q) and _isfinite(qd)):
+        return message
+    return None
 
 
 def control_message(payload: bytes) -> dict[str, Any] | None:
     """An agent's control with a finite u, else None."""
-    message = decode(payload)
-    if message is None or not _step(message.get("step")) or not _number(message.get("u")):
+    try:
+        message = _loads(payload)
+    except _BAD_JSON:
         return None
-    return message
+    if type(message) is not dict:
+        return None
+    step, u = message.get("step"), message.get("u")
+    if type(step) is int and step >= 0 and type(u) in _NUMBERS and _isfinite(u):
+        return message
+    return None
 
 
 def clock_message(payload: bytes) -> dict[str, Any] | None:
     """A clock tick {step, t}, else None."""
-    message = decode(payload)
-    if message is None or not _step(message.get("step")) or not _number(message.get("t")):
+    try:
+        message = _loads(payload)
+    except _BAD_JSON:
         return None
-    return message
+    if type(message) is not dict:
+        return None
+    step, t = message.get("step"), message.get("t")
+    if type(step) is int and step >= 0 and type(t) in _NUMBERS and _isfinite(t):
+        return message
+    return None
 
 
 def published_counts(counts: dict[str, int]) -> list[dict[str, Any]]:

@@ -172,27 +172,6 @@ class Inbox:
         depth is Zenoh's and not visible)."""
         return len(self._cold)
 
-    def _try_hot(self) -> Received | None:
-        hot = self._hot
-        n = len(hot)
-        turn = 0
-        while turn < n:
-            i = (self._next + turn) % n
-            sample = hot[i][1].try_recv()
-            if sample is None:
-                turn += 1
-                continue
-            self._next = (i + 1) % n
-            attachment = sample.attachment
-            sender = attachment.to_bytes() if attachment is not None else b""
-            if sender == self._marker:
-                turn = 0  # an old wake-up: look again, from the next channel
-                continue
-            # the sample's own key, even on a one-key subscription: a put on a wildcard
-            # expression that matches it arrives with that expression as its key
-            return Received(str(sample.key_expr), sample.payload.to_bytes(), None, sender)
-        return None
-
     def get(self, timeout: float | None, expect: str | None = None) -> Received | None:
         """The next sample or liveliness change, or None after ``timeout`` seconds; ``expect``:
         the key expression of the hot subscription whose sample the caller waits for, the one
@@ -203,9 +182,23 @@ class Inbox:
         while True:
             if self._cold:
                 return self._cold.popleft()
-            received = self._try_hot()
-            if received is not None:
-                return received
+            # the hot channels in turn, here and not in a method: this runs for every sample
+            hot = self._hot
+            n = len(hot)
+            turn = 0
+            while turn < n:
+                i = (self._next + turn) % n
+                sample = hot[i][1].try_recv()
+                if sample is None:
+                    turn += 1
+                    continue
+                self._next = (i + 1) % n
+                attachment = sample.attachment
+                sender = attachment.to_bytes() if attachment is not None else b""
+                if sender == self._marker:
+                    turn = 0  # an old wake-up: look again, from the next channel
+                    continue
+                return Received(str(sample.key_expr), sample.payload.to_bytes(), None, sender)
             if deadline is None and timeout is not None:  # found empty: the clock only now
                 deadline = time.monotonic() + timeout
             if deadline is not None and time.monotonic() >= deadline:
@@ -214,9 +207,17 @@ class Inbox:
             if received is not None:
                 return received
 
+    def _hot_of(self, key_expr: str | None) -> tuple[str, Any] | None:
+        """The first hot subscription on ``key_expr`` (a loop, not a generator: one call less)."""
+        if key_expr is not None:
+            for hot in self._hot:
+                if hot[0] == key_expr:
+                    return hot
+        return None
+
     def _block(self, deadline: float | None, expect: str | None) -> Received | None:
         """Wait on one hot channel until a sample (or a wake-up) comes; with none, on the deadline."""
-        hot = next((h for h in self._hot if h[0] == expect), None) if expect is not None else None
+        hot = self._hot_of(expect)
         if hot is None and self._hot:
             hot = self._hot[0]
         expect, chosen = hot if hot is not None else (expect, None)
@@ -316,9 +317,17 @@ class Outbox:
             )
             self._publishers[key] = publisher
             self.counts[key] = 0
-        with signals_deferred:  # a SIGTERM between the two would leave a message uncounted
+        # `with signals_deferred:` written out (two Python calls fewer for every message): a
+        # SIGTERM between the put and its count would leave a message uncounted
+        deferred = signals_deferred
+        deferred.depth += 1
+        try:
             publisher.put(payload, attachment=self.attachment)
             self.counts[key] += 1
+        finally:
+            deferred.depth -= 1
+            if not deferred.depth and deferred.pending is not None:
+                deferred.release()
 
     def close(self) -> None:
         for publisher in self._publishers.values():

@@ -82,6 +82,7 @@ def topic_kind(topic: str) -> str | None:
     return None if ref is None else ref.kind
 
 
+@lru_cache(maxsize=8192)  # asked of every sample the recorder takes: the run's keys are few
 def is_viewer_topic(topic: str) -> bool:
     parts = topic.split("/")
     return len(parts) > 3 and parts[0] == ROOT and parts[2] == VIEWER
@@ -93,6 +94,7 @@ def short_topic(topic: str) -> str:
     return parts[2] if len(parts) == 3 and parts[0] == ROOT and parts[1] else topic
 
 
+@lru_cache(maxsize=8192)  # asked of every sample the recorder takes: the run's keys are few
 def topic_owner(topic: str) -> str | None:
     """The participant that alone may publish on a topic; None where any participant may.
 

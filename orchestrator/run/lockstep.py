@@ -271,8 +271,11 @@ class Orchestrator:
                     and all(i in torques or i in self.lost for i in self.followers)):
                 break
             step_deadline = waiting_since + self.deadline
-            received = self.me.receive(timeout=self._wait_budget(step_deadline))
-            self._confirm_losses()
+            vanishing = self.vanishing  # tokens gone, their loss to confirm: seldom any
+            received = self.me.receive(timeout=self._wait_budget(step_deadline) if vanishing
+                                       else max(0.0, step_deadline - time.monotonic()))
+            if vanishing:
+                self._confirm_losses()
             if received is None and time.monotonic() < step_deadline:
                 continue  # woke up to confirm a loss, not at the deadline
             if received is None:
@@ -283,10 +286,11 @@ class Orchestrator:
                 self._late_agents(k, missing)
                 waiting_since = time.monotonic()
                 continue
-            if self._note_background(received):
+            # a control first (five of the six samples of a step), then tokens, events, the leader
+            i = self.control_key.get(received.key) if received.alive is None else None
+            if i is None and self._note_background(received):
                 continue
-            i = self.control_key.get(received.key)
-            if i is None or not self.me.sent_by(received, self.agent_name[i]):
+            if i is None or received.sender not in self.me.peers.get(self.agent_name[i], ()):
                 self.me.reject(received.key, "not a control message of the agent owning this key")
                 continue
             if i in self.lost:
@@ -374,6 +378,7 @@ class Orchestrator:
             self.devices.started()
             self.gather_device_states(0, outputs)  # each device's state of step 0, said at go
             outputs = {i: outputs[i] for i in self.followers}  # in the followers' order
+            state_keys = {i: topics.plant_state(i) for i in outputs}  # not formatted every step
             stepping_from = time.monotonic()
             for k in range(self.scenario.steps):
                 t = k * h
@@ -386,7 +391,7 @@ class Orchestrator:
                 forces: dict[int, float] = {}  # this step's truth values, for the bundle
                 for i, out in outputs.items():
                     state, truth = plant_messages(k, t, out)
-                    me.outbox.put(topics.plant_state(i), encode(state))
+                    me.outbox.put(state_keys[i], encode(state))
                     if truth is not None and truth_per_plant:
                         me.outbox.put(topics.plant_truth(i), encode(truth))
                     elif truth is not None:

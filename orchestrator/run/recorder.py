@@ -81,6 +81,7 @@ class Recorder:
         self.handshake = Handshake(self.me, self.expected_publishers(), scenario.leaves)
         self.write_error: OSError | None = None  # the trace could not be written (disk full)
         self.settled = False  # the garbage collector settled for stepping (at the orchestrator's go)
+        self.count_head = self.me.topics.count("")  # the head of every process's count key
 
     def expected_publishers(self) -> set[str]:
         return {"orchestrator", "leader", *(f"agent-{i}" for i in self.scenario.followers),
@@ -101,21 +102,25 @@ class Recorder:
         # the viewer's channels are the writer's own: nobody else's message goes on them
         foreign = (owner is not None and owner != sender) or is_viewer_topic(key)
         message = None if foreign else decode(payload)
-        if message is not None and self.me.topics.is_count(key):
-            if (counts := counts_of(message)) is not None:
-                self.published[sender] = {t: n for t, n in counts.items() if "/count/" not in t}
-                self.participants[sender] = {k: v for k, v in message.items() if k != "counts"}
-                self.me.acknowledge_counts(sender)
-        elif (event := self.me.is_end(received)) is not None:
-            self.end_event = event
-            self.end_seen = time.monotonic()
-        elif not foreign and key == self.me.topics.plant_truths:
-            records = expand_truths(self.me.topics, message)
+        topics = self.me.topics
+        if message is None:
+            pass  # foreign, or not a JSON object: filed as it came
+        elif key == topics.plant_truths:
+            records = expand_truths(topics, message)
             if records is not None:  # the trace holds each plant's truth, not the bundle
                 for truth_key, truth_payload, truth in records:
                     self.writer.write(truth_key, truth_payload, arrival_ns, message=truth)
                 self.truth_bundles += 1
                 return
+        # `topics.is_count(key)` and `me.is_end`'s key test written out: asked of every sample
+        elif key.startswith(self.count_head):
+            if (counts := counts_of(message)) is not None:
+                self.published[sender] = {t: n for t, n in counts.items() if "/count/" not in t}
+                self.participants[sender] = {k: v for k, v in message.items() if k != "counts"}
+                self.me.acknowledge_counts(sender)
+        elif key == topics.end and (event := self.me.is_end(received)) is not None:
+            self.end_event = event
+            self.end_seen = time.monotonic()
         self.writer.write(key, payload, arrival_ns, foreign=foreign, message=message)
 
     def _release(self, received: Received) -> None:
@@ -132,8 +137,12 @@ class Recorder:
             me.watch_peers()
             write_run_metadata(self.writer, self.scenario, self.run_id, mode="distributed")
             me.announce()
-            while not self._all_reported() and not self._stop.is_set():
-                received = me.inbox.get(timeout=self._wait_budget())  # every sample, foreign too
+            hello_head = me.topics.hello("")  # the step −1 handshake's keys
+            # the loop's tests for every sample: none is a call while the run steps
+            while not (self.end_event is not None and self._all_reported()) and not self._stop.is_set():
+                stepping = self.handshake.go and self.end_event is None and not self.vanished_at
+                # every sample, foreign too
+                received = me.inbox.get(timeout=1.0 if stepping else self._wait_budget())
                 if received is None:
                     if self._given_up():
                         break  # some publisher never reported; the check in finish() says who
@@ -148,7 +157,7 @@ class Recorder:
                             break
                     else:
                         self.vanished_at.setdefault(name, time.monotonic())
-                elif self.handshake.note(received):
+                elif received.key.startswith(hello_head) and self.handshake.note(received):
                     if self.handshake.go and not self.settled:
                         collector.settle()  # step 0 is on its way (orchestrator/bus/collector.py)
                         self.settled = True

@@ -283,11 +283,12 @@ class ViewerChannels:
         ref = parse_topic(topic)
         if ref is None:
             return []
-        out: list[tuple[str, dict, int]] = self._start_line_before(ns)
+        # `_start_line_before`'s first test here: this runs for every message recorded
+        out: list[tuple[str, dict, int]] = [] if self.start_line is None else self._start_line_before(ns)
         step = message.get("step")
-        if isinstance(step, bool):
+        if type(step) is not int:  # a bool is no step; decoded JSON has exact ints
             step = None
-        if isinstance(step, int) and ref.kind != "event" and step > self.last_step:
+        if step is not None and ref.kind != "event" and step > self.last_step:
             self.last_step = step
         if ref.kind == "event":
             out.append((LOG, event_log(message, ns), ns))
@@ -302,21 +303,23 @@ class ViewerChannels:
         elif ref.kind == "count" and isinstance(rejected := message.get("rejected"), int) and rejected:
             out.append((LOG, log_message(ns, "warning", str(ref.process),
                                          f"rejected: {rejected} messages it could not use"), ns))
-        elif self.every and isinstance(step, int):
+        elif self.every and step is not None:
             ticked = ref.kind == "clock" and step > self.clock
             if ticked:
                 self.clock = step
-            if self._note(ref.kind, ref.node, step, message, ns) or (ticked and self.frames):
+            # a frame step's, not too late, not further ahead of the clock than a frame waits
+            kept = (not step % self.every and self.made < step < self.steps
+                    and step <= self.clock + self.window
+                    and self._note(ref.kind, ref.node, step, message, ns))
+            if kept or (ticked and self.frames):
                 out += self._make_ready()
         return out
 
     def _note(self, kind: str, node: int | None, step: int, message: dict[str, Any], ns: int) -> bool:
         """Keep what step ``step``'s frame needs of one message (a frame step's, not too late,
         and not further ahead of the clock than a frame waits: a bogus step holds no memory);
-        whether it was kept. On the recorder's path: most messages are of no frame step."""
-        if (step % self.every or step <= self.made or step >= self.steps
-                or step > self.clock + self.window):
-            return False
+        always kept (True). On the recorder's path: most messages are of no frame step, so the
+        caller (`on_message`) makes that test before the call."""
         inputs = self.frames.get(step)
         if inputs is None:
             inputs = self.frames[step] = StepInputs(ns)

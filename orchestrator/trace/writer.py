@@ -150,8 +150,9 @@ class SimulatedTime:
         self.now_ns = 0
 
     def of(self, message: Any) -> int:
-        step = message.get("step") if isinstance(message, dict) else None
-        if isinstance(step, int) and not isinstance(step, bool) and 0 <= step <= self.last_step:
+        # exact types (decoded JSON has no others; a bool is no step): asked of every message
+        step = message.get("step") if type(message) is dict else None
+        if type(step) is int and 0 <= step <= self.last_step:
             ns = step * self.step_ns
             self.now_ns = max(self.now_ns, ns)
             return ns
@@ -236,11 +237,14 @@ class TraceWriter:
         if self.viewer is not None:
             derived = (self.viewer.on_foreign(topic, log_ns) if foreign
                        else self.viewer.on_message(topic, message, log_ns) if message else [])
-            self._write_viewer(derived)
+            if derived:  # most messages make no viewer message
+                self._write_viewer(derived)
 
     def _add(self, topic: str, foreign: bool, data: bytes, log_ns: int, publish_ns: int,
              well_known: str | None = None) -> None:
-        channel = self._channel(topic, foreign, well_known)
+        channel = self._channels.get((topic, foreign))  # `_channel`'s first test, here: every message
+        if channel is None:
+            channel = self._channel(topic, foreign, well_known)
         sequence = self._sequence[(topic, foreign)]
         self._append(channel, log_ns, data, publish_ns, sequence)
         self._sequence[(topic, foreign)] = sequence + 1
