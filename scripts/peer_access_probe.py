@@ -1,0 +1,95 @@
+"""Does a Zenoh peer hold a directly linked peer to its `access_control` rules? (docs/BENCHMARKS.md,
+"Calls per step", the peer mesh and identity)
+
+Three peers on loopback, each logged in (`transport/auth/usrpwd`): "alice" and "mallory" may each
+put only on their own keys (`k/alice/**`, `k/mallory/**`), and each puts on both. Once the
+rules are on the side that listens (the others dial it), once on a side that dials. Prints what
+the side with the rules received.
+
+    .venv/bin/python scripts/peer_access_probe.py
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from orchestrator.bus.session import free_loopback_port  # noqa: E402
+
+PASSWORDS = {"alice": "a-password", "mallory": "m-password", "listener": "l-password"}
+RULES = {
+    "enabled": True, "default_permission": "deny",
+    "rules": [
+        {"id": "alice's", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
+         "key_exprs": ["k/alice/**"]},
+        {"id": "mallory's", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
+         "key_exprs": ["k/mallory/**"]},
+        {"id": "subscribe", "permission": "allow", "flows": ["ingress", "egress"],
+         "messages": ["declare_subscriber"], "key_exprs": ["k/**"]}],
+    "subjects": [{"id": "alice", "usernames": ["alice"]}, {"id": "mallory", "usernames": ["mallory"]},
+                 {"id": "both", "usernames": ["alice", "mallory"]}],
+    "policies": [{"rules": ["alice's"], "subjects": ["alice"]},
+                 {"rules": ["mallory's"], "subjects": ["mallory"]},
+                 {"rules": ["subscribe"], "subjects": ["both"]}],
+}
+
+
+def peer(user: str, users: Path, listen: str | None = None, connect: str | None = None,
+         rules: dict[str, Any] | None = None) -> zenoh.Session:
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("scouting/gossip/enabled", "false")
+    if listen:
+        config.insert_json5("listen/endpoints", json.dumps([listen]))
+    if connect:
+        config.insert_json5("connect/endpoints", json.dumps([connect]))
+    config.insert_json5("transport/auth/usrpwd", json.dumps(
+        {"user": user, "password": PASSWORDS[user], "dictionary_file": str(users)}))
+    if rules:
+        config.insert_json5("access_control", json.dumps(rules))
+    return zenoh.open(config)
+
+
+def received(sessions: list[zenoh.Session], watcher: zenoh.Session, putters: list[tuple[str, zenoh.Session]]
+             ) -> list[str]:
+    got: list[str] = []
+    subscriber = watcher.declare_subscriber("k/**", lambda s: got.append(s.payload.to_bytes().decode()))
+    time.sleep(1.0)  # the subscription reaches the other peers
+    for who, session in putters:
+        for owner in ("alice", "mallory"):
+            session.put(f"k/{owner}/x", f"{who} on {owner}'s key")
+    time.sleep(1.0)  # a probe, not a test: what came within a second
+    subscriber.undeclare()
+    for session in sessions:
+        session.close()
+    return sorted(got)
+
+
+def main() -> int:
+    with tempfile.TemporaryDirectory() as tmp:
+        users = Path(tmp) / "users"
+        users.write_text("".join(f"{name}:{password}\n" for name, password in PASSWORDS.items()))
+        endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+        listener = peer("listener", users, listen=endpoint, rules=RULES)
+        alice, mallory = peer("alice", users, connect=endpoint), peer("mallory", users, connect=endpoint)
+        print("rules on the side that listens, received:",
+              received([alice, mallory, listener], listener, [("alice", alice), ("mallory", mallory)]))
+        endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
+        mallory = peer("mallory", users, listen=endpoint)
+        alice = peer("alice", users, connect=endpoint, rules=RULES)
+        print("rules on the side that dials, received from the listener:",
+              received([alice, mallory], alice, [("mallory", mallory)]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
