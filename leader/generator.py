@@ -148,7 +148,10 @@ def rk4_growth(p: LeaderParameters, h: float) -> float:
     growth = 0.0
     for lam in ((-a + root) / 2.0, (-a - root) / 2.0):
         z = h * lam
-        growth = max(growth, abs(1 + z + z * z / 2 + z**3 / 6 + z**4 / 24))
+        try:
+            growth = max(growth, abs(1 + z + z * z / 2 + z**3 / 6 + z**4 / 24))
+        except OverflowError:  # |hλ| beyond what a double holds to the fourth power: unstable
+            return math.inf
     return growth
 
 
@@ -171,7 +174,8 @@ def period_problem(p: LeaderParameters, h: float) -> str | None:
     if growth < 1.0:
         return None
     return (f"the leader's own integrator (RK4 of (64)-(65) with K1 = {p.K1:g}, K2 = {p.K2:g}, "
-            f"m0 = {p.m0:g}) is unstable at this period (its error grows {growth:.3g}-fold a step); "
+            f"m0 = {p.m0:g}) is unstable at this period (its error "
+            f"{'overflows in one step' if math.isinf(growth) else f'grows {growth:.3g}-fold a step'}); "
             f"it is stable up to h = {largest_rk4_period(p, h):.3g} s, or lower leader.K1 and leader.K2")
 
 

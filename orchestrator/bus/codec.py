@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import orjson
@@ -45,51 +46,35 @@ def decode(payload: bytes) -> dict[str, Any] | None:
     return message if isinstance(message, dict) else None
 
 
-# The three decoders below run for every message of every step: each is one Python call, with
-# `decode`, `_step` and `_number` written out in it (the same checks).
+def _step_and_numbers(payload: bytes, numbers: tuple[str, ...]) -> dict[str, Any] | None:
+    """A JSON object with a step (an integer ≥ 0) and each of ``numbers`` finite, else None.
 
-def state_message(payload: bytes) -> dict[str, Any] | None:
-    """A {step, t, q, qd} message with finite numbers, else None."""
+    The three decoders below are this function with their fields (`functools.partial`, whose
+    call is no Python frame of its own): they run for every message of every step, so
+    `decode`, `_step` and `_number` are written out here (the same checks).
+    """
     try:
         message = _loads(payload)
     except _BAD_JSON:
         return None
     if type(message) is not dict:
         return None
-    get = message.get
-    step, t, q, qd = get("step"), get("t"), get("q"), get("qd")
-    if (type(step) is int and step >= 0 and type(t) in _NUMBERS and type(q) in _NUMBERS
-            and type(qd) in _NUMBERS and _isfinite(t) and _isfinite(q) and _isfinite(qd)):
-        return message
-    return None
+    step = message.get("step")
+    if type(step) is not int or step < 0:
+        return None
+    for name in numbers:
+        value = message.get(name)
+        if type(value) not in _NUMBERS or not _isfinite(value):
+            return None
+    return message
 
 
-def control_message(payload: bytes) -> dict[str, Any] | None:
-    """An agent's control with a finite u, else None."""
-    try:
-        message = _loads(payload)
-    except _BAD_JSON:
-        return None
-    if type(message) is not dict:
-        return None
-    step, u = message.get("step"), message.get("u")
-    if type(step) is int and step >= 0 and type(u) in _NUMBERS and _isfinite(u):
-        return message
-    return None
-
-
-def clock_message(payload: bytes) -> dict[str, Any] | None:
-    """A clock tick {step, t}, else None."""
-    try:
-        message = _loads(payload)
-    except _BAD_JSON:
-        return None
-    if type(message) is not dict:
-        return None
-    step, t = message.get("step"), message.get("t")
-    if type(step) is int and step >= 0 and type(t) in _NUMBERS and _isfinite(t):
-        return message
-    return None
+# A {step, t, q, qd} message with finite numbers (a plant's or an agent's state), else None.
+state_message: Callable[[bytes], dict[str, Any] | None] = partial(_step_and_numbers, numbers=("t", "q", "qd"))
+# An agent's control with a finite u, else None.
+control_message: Callable[[bytes], dict[str, Any] | None] = partial(_step_and_numbers, numbers=("u",))
+# A clock tick {step, t}, else None.
+clock_message: Callable[[bytes], dict[str, Any] | None] = partial(_step_and_numbers, numbers=("t",))
 
 
 def published_counts(counts: dict[str, int]) -> list[dict[str, Any]]:

@@ -29,6 +29,7 @@ from orchestrator.bus.truths import per_plant, truth_bundle
 from orchestrator.errors import EXIT_DIVERGED
 from orchestrator.run.devices import DeviceFault, Devices
 from orchestrator.run.joins import ROUTER, WRONG_RUN
+from orchestrator.run.late_agents import abort_line, loss_reasons
 from orchestrator.run.pacing import Pacing, RealtimeLost, percentiles_us
 from orchestrator.run.plants import (
     PlantFault,
@@ -200,42 +201,15 @@ class Orchestrator:
                 raise Diverged(step, t, what)
             raise RunFault(str(event.get("message")))
 
-    def hung_agents(self, missing: list[int]) -> list[int]:
-        """Of the agents late with their control, those not merely waiting on another late one.
-
-        An agent forwards its own state before it waits for its in-neighbours',
-        so when agent j hangs, only j and its out-neighbours miss the step.
-        """
-        blocked = {i for j in missing for i in self.graph.out_neighbours(j) if i in missing}
-        roots = [i for i in missing if i not in blocked]
-        return roots or missing
-
     def _late_agents(self, k: int, missing: list[int]) -> None:
         """At the step deadline: each agent with no control is lost, unless it may only be
-        waiting on another late one. Under abort, one line names them all: when every late agent
-        also waits on another (a cycle of them), which hang is not known here, and the line says
-        so rather than blame the first (the launcher adds where each one's stack was)."""
-        hung = self.hung_agents(missing)
+        waiting on another late one (orchestrator/run/late_agents.py); under abort, one line
+        names them all and ends the run."""
         late = [f"agent-{j}" for j in missing]
-        deadline = f"within the {self.deadline:g} s step deadline"
-        for i in hung:
-            waiting = [j for j in missing if j not in hung and j in self.graph.out_neighbours(i)]
-            also = (f"; agent(s) {', '.join(map(str, waiting))} missed it too, maybe only "
-                    "waiting on it") if waiting else ""
-            self._agent_lost(i, f"no control for step {k} {deadline} (hung?){also}", step=k,
-                             abort=False, late=late)
-        if self.policy != "abort":
-            return
-        if len(hung) == 1:
-            waiting = [j for j in missing if j not in hung]
-            also = (f"; agent(s) {', '.join(map(str, waiting))} missed it too, maybe only "
-                    "waiting on it") if waiting else ""
-            raise RunFault(f"agent {hung[0]} lost: no control for step {k} {deadline} (hung?){also}")
-        names = ", ".join(map(str, hung))
-        cycle = all(any(j in missing for j, _w in self.graph.in_neighbours(i)) for i in missing)
-        why = ("each also waits on another of them, so which of them hang is not known from "
-               "here" if cycle else "hung?")
-        raise RunFault(f"agents {names} lost: none sent its control for step {k} {deadline} ({why})")
+        for i, why in loss_reasons(self.graph, k, missing, self.deadline):
+            self._agent_lost(i, why, step=k, abort=False, late=late)
+        if self.policy == "abort":
+            raise RunFault(abort_line(self.graph, k, missing, self.deadline))
 
     def _contract_broken(self, i: int, k: int, what: str) -> None:
         """An agent's own message (its nonce) that breaks docs/WIRE.md: the run ends, whatever

@@ -135,8 +135,17 @@ class _Relay:
         self.pass_on(b"")
 
 
-def _child(work: Callable[[], Any], write_fd: int, ignore_sigint: bool) -> None:
-    """Run ``work`` and send what it returned or raised; never returns."""
+def _release(held: set[signal.Signals] | None) -> None:
+    """The signal mask as it was before `_supervise` held SIGTERM and SIGINT back (None: it did not)."""
+    if held is not None:
+        signal.pthread_sigmask(signal.SIG_SETMASK, held)
+
+
+def _child(work: Callable[[], Any], write_fd: int, ignore_sigint: bool,
+           held: set[signal.Signals] | None = None) -> None:
+    """Run ``work`` and send what it returned or raised; never returns. ``held``: the signal
+    mask to go back to once its own handlers are in place (the parent held SIGTERM and SIGINT
+    back across the fork)."""
     status = 1
     raised = [False]
 
@@ -149,6 +158,7 @@ def _child(work: Callable[[], Any], write_fd: int, ignore_sigint: bool) -> None:
     try:
         signal.signal(signal.SIGTERM, once)
         signal.signal(signal.SIGINT, signal.SIG_IGN if ignore_sigint else once)  # a pool's worker
+        _release(held)
         stacks = _stack_file()
         faulthandler.enable(file=stacks, all_threads=True)
         faulthandler.register(signal.SIGUSR1, file=stacks, all_threads=True)
@@ -266,7 +276,18 @@ def _supervise(work: Callable[[], T], record: usercode.Record,
         _supervision_fds.update(own)
         started = time.perf_counter()
         previous = {signum: signal.getsignal(signum) for signum in (signal.SIGTERM, signal.SIGINT)}
-        pid = os.fork()  # under the lock: no other thread is between its pipe() and its update
+        # signals are forwarded from the main thread only: elsewhere (a Dask worker's thread runs
+        # a sweep point) Python may not set handlers, and the interpreter's own take the signal
+        forwarding = threading.current_thread() is threading.main_thread()
+        # SIGTERM and SIGINT held back from the fork until each side has its handler: one that
+        # came in between ended the parent alone and left the child stepping, holding the
+        # caller's pipes (seen once in the suite: a Ctrl-C at `cosim reference`'s step 3)
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, set(previous)) if forwarding else None
+        try:
+            pid = os.fork()  # under the lock: no other thread is between its pipe() and its update
+        except BaseException:
+            _release(held)
+            raise
     if pid == 0:  # the child: it never returns into the caller's code, whatever happens here
         try:
             usercode.adopt(record)
@@ -276,12 +297,7 @@ def _supervise(work: Callable[[], T], record: usercode.Record,
                 relay.attach_in_child()
         except BaseException:  # noqa: BLE001 - the parent names the exit
             os._exit(1)
-        _child(work, write_fd, ignore_sigint=previous[signal.SIGINT] is signal.SIG_IGN)
-    with _fds_lock:
-        _supervision_fds.difference_update({write_fd, *(r.write_fd for r in relays)})
-        os.close(write_fd)
-        for relay in relays:
-            os.close(relay.write_fd)
+        _child(work, write_fd, ignore_sigint=previous[signal.SIGINT] is signal.SIG_IGN, held=held)
     signals: list[int] = []
 
     def forward(signum: int, _frame: Any) -> None:
@@ -293,13 +309,16 @@ def _supervise(work: Callable[[], T], record: usercode.Record,
         except ProcessLookupError:
             pass
 
-    # signals are forwarded from the main thread only: elsewhere (a Dask worker's thread runs a
-    # sweep point) Python may not set handlers, and the interpreter's own take the signal
-    forwarding = threading.current_thread() is threading.main_thread()
     if forwarding:
         for signum in previous:
             signal.signal(signum, forward)
+    _release(held)  # one that came since the fork is forwarded now
     try:
+        with _fds_lock:
+            _supervision_fds.difference_update({write_fd, *(r.write_fd for r in relays)})
+            os.close(write_fd)
+            for relay in relays:
+                os.close(relay.write_fd)
         payload, hung = _watch(pid, read_fd, relays)
         _, status = os.waitpid(pid, 0)
     finally:

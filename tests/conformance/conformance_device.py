@@ -152,10 +152,11 @@ class Device(WireClient):
         self.put(state_key, "device_state", self.state(0, h, plant.state()))
         k = 0
         while True:
-            kind, key, payload, sender = self.inbox.get()
+            item = self.take()
+            if item is None:
+                return 3  # the orchestrator vanished without an end (WIRE.md §4.4)
+            kind, key, payload, sender = item
             if kind != "data":
-                if self.note_token(kind, key) == "orchestrator" and kind == "gone":
-                    return 3  # the orchestrator vanished without an end
                 continue
             if not self.from_orchestrator(sender):
                 continue

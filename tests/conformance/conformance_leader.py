@@ -109,10 +109,11 @@ class Leader(WireClient):
         rho = reference(p, 0.0)
         q, qd, k = rho[0], rho[1], 0
         while True:
-            kind, key, payload, sender = self.inbox.get()
+            item = self.take()
+            if item is None:
+                return 3  # the orchestrator vanished without an end (WIRE.md §4.4)
+            kind, key, payload, sender = item
             if kind != "data":
-                if self.note_token(kind, key) == "orchestrator" and kind == "gone":
-                    return 3  # the orchestrator vanished without an end
                 continue
             if not self.from_orchestrator(sender):
                 continue

@@ -26,6 +26,7 @@ HELLO_PERIOD_S = 0.05  # §4.2: a hello every 50 ms until go
 RECEIPT_TIMEOUT_S = 3.0  # §4.4: how long the counts wait for the recorder's receipt
 RESEND_S = 0.5  # §4.4: the counts again, until the receipt
 NO_ORCHESTRATOR_S = 90.0  # §4.5: a participant gives up on a run that never comes
+END_AFTER_LOSS_S = 2.0  # §4.4: a token's end can overtake the end event sent just before it
 
 
 class Ended(Exception):
@@ -82,6 +83,7 @@ class WireClient:
         self.counts: dict[str, int] = {}  # key -> messages put on it (§4.4)
         self.publishers: dict[str, Any] = {}
         self.peers: dict[str, set[bytes]] = {}  # name -> the nonces its tokens announced
+        self.orchestrator_gone_at: float | None = None  # when its token went (`take`)
 
     # The callbacks only queue: nothing blocks in them (WIRE.md §1, a Zenoh rule).
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -119,6 +121,22 @@ class WireClient:
         if kind == "alive":
             self.peers.setdefault(name, set()).add(parts[3].encode())
         return name
+
+    def take(self) -> tuple[str, str, bytes, bytes | None] | None:
+        """The next item of the inbox, tokens filed (`note_token`); None once the orchestrator's
+        token has been gone END_AFTER_LOSS_S with no end event after it (WIRE.md §4.4: the
+        token's end can overtake the end event the orchestrator sent just before it)."""
+        while True:
+            gone = self.orchestrator_gone_at
+            try:
+                item = self.inbox.get(timeout=None if gone is None else
+                                      max(0.0, gone + END_AFTER_LOSS_S - time.monotonic()))
+            except queue.Empty:
+                return None
+            kind, key = item[0], item[1]
+            if kind != "data" and self.note_token(kind, key) == "orchestrator" and kind == "gone":
+                self.orchestrator_gone_at = time.monotonic()
+            return item
 
     def send_counts(self, rejected: int = 0, **extra: Any) -> None:
         """WIRE.md §4.4: the counts, sent again until the recorder's receipt comes (``extra``:

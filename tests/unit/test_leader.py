@@ -16,7 +16,9 @@ from leader.generator import (
     build_leader,
     leader_acceleration,
     leader_input,
+    period_problem,
     reference_from_settings,
+    rk4_growth,
     sine_reference,
     smooth_square_reference,
     step_reference,
@@ -113,3 +115,12 @@ def test_built_from_the_scenario_table() -> None:
         reference_from_settings(replace(settings, signal=signal))(0.3)
     with pytest.raises(ValueError, match="unknown leader signal"):
         reference_from_settings(replace(settings, signal="chirp"))
+
+
+def test_a_period_too_large_for_a_double_is_refused_in_words() -> None:
+    """h = 1.16e76 s (a random scenario's): (hλ)^4 overflows; the period is refused, no traceback."""
+    p = LeaderParameters()
+    assert rk4_growth(p, 1.157920892373162e76) == math.inf
+    problem = period_problem(p, 1.157920892373162e76)
+    assert problem is not None and "overflows in one step" in problem and "stable up to h = 0.27" in problem
+    assert period_problem(p, 0.001) is None
