@@ -29,6 +29,7 @@ from orchestrator.errors import (
     EXIT_WRITE_FAILED,
     DamagedSelection,
     UsageError,
+    exit_cleanly_on_sigterm,
     interrupted_exit_code,
     is_disk_full,
     write_failure,
@@ -197,6 +198,11 @@ def _run(argv: list[str] | None) -> int:
     ends_descendants = argv is None and args.command in ENDS_ITS_DESCENDANTS
     if ends_descendants:
         lineage.adopt_orphans()
+    if argv is None and args.command == "reference":
+        # Ctrl-C and SIGTERM taken as `cosim run` and `cosim sweep` take them, whatever this
+        # process inherited: started with SIGINT ignored (a shell script's background job, a
+        # test runner's worker) it ignored Ctrl-C, and its supervised child with it
+        exit_cleanly_on_sigterm()
     try:
         return int(args.func(args) or 0)
     except (UsageError, GraphError, FMUError) as exc:  # ScenarioError is a UsageError

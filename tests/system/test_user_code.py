@@ -17,6 +17,7 @@ import signal
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 from mcap.reader import make_reader
@@ -207,16 +208,23 @@ def test_a_hung_sweep_point_is_a_failed_row_and_a_resume_does_not_hang(folder: P
     assert again.returncode == 1 and "0 run now" in again.stdout + again.stderr
 
 
-@pytest.mark.parametrize(("signum", "code", "said"), [(signal.SIGTERM, 143, "SIGTERM"),
-                                                      (signal.SIGINT, 130, "Ctrl-C")])
-def test_a_signal_to_cosim_reference_finishes_it_as_cosim_run_does(folder: Path, tmp_path: Path,
-                                                                  signum: int, code: int, said: str) -> None:
+@pytest.mark.parametrize(("signum", "code", "said", "inherited"), [
+    (signal.SIGTERM, 143, "SIGTERM", signal.SIG_DFL), (signal.SIGINT, 130, "Ctrl-C", signal.SIG_DFL),
+    # started with SIGINT ignored (a script's background job; once, a test runner's worker):
+    # Ctrl-C still reaches it, as it reaches `cosim run`
+    (signal.SIGINT, 130, "Ctrl-C", signal.SIG_IGN)])
+def test_a_signal_to_cosim_reference_finishes_it_as_cosim_run_does(
+        folder: Path, tmp_path: Path, signum: int, code: int, said: str, inherited: Any) -> None:
     out, mark = tmp_path / "out", tmp_path / "stepping"
-    proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "reference",
-                             str(folder / "plugin.toml"), "--duration", "600",
-                             "--set", 'control.options.do="mark"',
-                             "--set", f'control.options.mark="{mark}"', "--out", str(out)],
-                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    ours = signal.signal(signal.SIGINT, inherited)  # what the command starts with
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "reference",
+                                 str(folder / "plugin.toml"), "--duration", "600",
+                                 "--set", 'control.options.do="mark"',
+                                 "--set", f'control.options.mark="{mark}"', "--out", str(out)],
+                                cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    finally:
+        signal.signal(signal.SIGINT, ours)
     try:
         while not mark.exists():  # the plug-in's step 3 has run
             assert proc.poll() is None, proc.communicate()
