@@ -142,9 +142,9 @@ class Topics:
         self.all_device_states = f"{self.prefix}/device/*/state"
         # the bundle of every plant's truth of a step (`orchestrator.bus.truths`)
         self.plant_truths = f"{self.prefix}/plant/truths"
-        # heads of keys tested on every sample the recorder takes
-        self._count_head = f"{self.prefix}/count/"
-        self._hello_head = f"{HELLO_ROOT}/{run_id}/"
+        # heads of keys tested on every sample the recorder takes (count and hello keys)
+        self.count_head = f"{self.prefix}/count/"
+        self.hello_head = f"{HELLO_ROOT}/{run_id}/"
 
     def plant_state(self, i: int) -> str:
         return f"{self.prefix}/plant/{i}/state"
@@ -182,7 +182,7 @@ class Topics:
         return f"{self.prefix}/{VIEWER}/{name}"
 
     def is_count(self, topic: str) -> bool:
-        return topic.startswith(self._count_head)
+        return topic.startswith(self.count_head)
 
     @property
     def alive_all(self) -> str:
@@ -200,7 +200,7 @@ class Topics:
 
     def hello_sender(self, key: str) -> str | None:
         """The process a handshake key is about, or None for any other key."""
-        head = self._hello_head
+        head = self.hello_head
         return key[len(head):] if key.startswith(head) else None
 
     def alive_of(self, process: str) -> str:

@@ -81,7 +81,6 @@ class Recorder:
         self.handshake = Handshake(self.me, self.expected_publishers(), scenario.leaves)
         self.write_error: OSError | None = None  # the trace could not be written (disk full)
         self.settled = False  # the garbage collector settled for stepping (at the orchestrator's go)
-        self.count_head = self.me.topics.count("")  # the head of every process's count key
 
     def expected_publishers(self) -> set[str]:
         return {"orchestrator", "leader", *(f"agent-{i}" for i in self.scenario.followers),
@@ -113,7 +112,7 @@ class Recorder:
                 self.truth_bundles += 1
                 return
         # `topics.is_count(key)` and `me.is_end`'s key test written out: asked of every sample
-        elif key.startswith(self.count_head):
+        elif key.startswith(topics.count_head):
             if (counts := counts_of(message)) is not None:
                 self.published[sender] = {t: n for t, n in counts.items() if "/count/" not in t}
                 self.participants[sender] = {k: v for k, v in message.items() if k != "counts"}
@@ -137,7 +136,7 @@ class Recorder:
             me.watch_peers()
             write_run_metadata(self.writer, self.scenario, self.run_id, mode="distributed")
             me.announce()
-            hello_head = me.topics.hello("")  # the step −1 handshake's keys
+            hello_head = me.topics.hello_head  # the step −1 handshake's keys
             # the loop's tests for every sample: none is a call while the run steps
             while not (self.end_event is not None and self._all_reported()) and not self._stop.is_set():
                 stepping = self.handshake.go and self.end_event is None and not self.vanished_at
