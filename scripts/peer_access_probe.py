@@ -4,7 +4,9 @@
 Three peers on loopback, each logged in (`transport/auth/usrpwd`): "alice" and "mallory" may each
 put only on their own keys (`k/alice/**`, `k/mallory/**`), and each puts on both. Once the
 rules are on the side that listens (the others dial it), once on a side that dials. Prints what
-the side with the rules received.
+the side with the rules received. Then the same two cases over mutual TLS, each peer with a
+certificate of its own name (a throwaway CA, the openssl command line) and the rules' subjects
+by `cert_common_names` instead of `usernames`.
 
     .venv/bin/python scripts/peer_access_probe.py
 """
@@ -22,7 +24,9 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from orchestrator.bus.session import free_loopback_port  # noqa: E402
+from orchestrator.bus.policy import TlsFiles  # noqa: E402
+from orchestrator.bus.session import free_loopback_port, tls_config  # noqa: E402
+from tests.helpers.certs import make_ca, make_host_cert  # noqa: E402
 
 PASSWORDS = {"alice": "a-password", "mallory": "m-password", "listener": "l-password"}
 RULES = {
@@ -42,8 +46,14 @@ RULES = {
 }
 
 
+def by_certificate(rules: dict[str, Any]) -> dict[str, Any]:
+    """The same rules, their subjects named by the certificate's common name."""
+    return {**rules, "subjects": [{"id": s["id"], "cert_common_names": s["usernames"]}
+                                  for s in rules["subjects"]]}
+
+
 def peer(user: str, users: Path, listen: str | None = None, connect: str | None = None,
-         rules: dict[str, Any] | None = None) -> zenoh.Session:
+         rules: dict[str, Any] | None = None, certs: Path | None = None) -> zenoh.Session:
     config = zenoh.Config()
     config.insert_json5("mode", '"peer"')
     config.insert_json5("scouting/multicast/enabled", "false")
@@ -52,8 +62,12 @@ def peer(user: str, users: Path, listen: str | None = None, connect: str | None 
         config.insert_json5("listen/endpoints", json.dumps([listen]))
     if connect:
         config.insert_json5("connect/endpoints", json.dumps([connect]))
-    config.insert_json5("transport/auth/usrpwd", json.dumps(
-        {"user": user, "password": PASSWORDS[user], "dictionary_file": str(users)}))
+    if certs is not None:
+        config.insert_json5("transport/link/tls", json.dumps(tls_config(TlsFiles(
+            ca=certs / "ca.pem", cert=certs / f"{user}.pem", key=certs / f"{user}.key"))))
+    else:
+        config.insert_json5("transport/auth/usrpwd", json.dumps(
+            {"user": user, "password": PASSWORDS[user], "dictionary_file": str(users)}))
     if rules:
         config.insert_json5("access_control", json.dumps(rules))
     return zenoh.open(config)
@@ -78,16 +92,23 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         users = Path(tmp) / "users"
         users.write_text("".join(f"{name}:{password}\n" for name, password in PASSWORDS.items()))
-        endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-        listener = peer("listener", users, listen=endpoint, rules=RULES)
-        alice, mallory = peer("alice", users, connect=endpoint), peer("mallory", users, connect=endpoint)
-        print("rules on the side that listens, received:",
-              received([alice, mallory, listener], listener, [("alice", alice), ("mallory", mallory)]))
-        endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
-        mallory = peer("mallory", users, listen=endpoint)
-        alice = peer("alice", users, connect=endpoint, rules=RULES)
-        print("rules on the side that dials, received from the listener:",
-              received([alice, mallory], alice, [("mallory", mallory)]))
+        certs = Path(tmp) / "certs"
+        ca = make_ca(certs)
+        for name in PASSWORDS:
+            make_host_cert(ca, certs, name, ["127.0.0.1"], ["localhost"])
+        for scheme, tls, rules in (("tcp", None, RULES), ("tls", certs, by_certificate(RULES))):
+            how = "mutual TLS, subjects by certificate" if tls else "usrpwd, subjects by user name"
+            endpoint = f"{scheme}/127.0.0.1:{free_loopback_port()}"
+            listener = peer("listener", users, listen=endpoint, rules=rules, certs=tls)
+            alice = peer("alice", users, connect=endpoint, certs=tls)
+            mallory = peer("mallory", users, connect=endpoint, certs=tls)
+            print(f"{how}; rules on the side that listens, received:",
+                  received([alice, mallory, listener], listener, [("alice", alice), ("mallory", mallory)]))
+            endpoint = f"{scheme}/127.0.0.1:{free_loopback_port()}"
+            mallory = peer("mallory", users, listen=endpoint, certs=tls)
+            alice = peer("alice", users, connect=endpoint, rules=rules, certs=tls)
+            print(f"{how}; rules on the side that dials, received from the listener:",
+                  received([alice, mallory], alice, [("mallory", mallory)]))
     return 0
 
 

@@ -57,10 +57,13 @@ def run_with_foreign(tmp_path: Path, options: list[str], foreign: str = "leader"
                                                "--password-file", str(creds / "orchestrator.password")),
                                     logs / "orchestrator.log")
         code = orchestrator.wait(timeout=TIMEOUT_S)
-        for child in children:
-            child.wait(timeout=TIMEOUT_S)
-        if code == 0:
+        if code == 0:  # a run that ended: everyone finishes on its own
+            for child in children:
+                child.wait(timeout=TIMEOUT_S)
             wait_for_line(logs / "router.log", "recorded:", router)  # the trace is finished
+        # else the orchestrator ended at its start: a participant that joined the bus after it
+        # had gone never saw it and waits its whole start timeout (95 s; seen under load), so
+        # the rest are stopped below instead of waited for
     finally:
         for proc in [*children, router]:
             if proc.poll() is None:
