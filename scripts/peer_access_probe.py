@@ -6,7 +6,9 @@ put only on their own keys (`k/alice/**`, `k/mallory/**`), and each puts on both
 rules are on the side that listens (the others dial it), once on a side that dials. Prints what
 the side with the rules received. Then the same two cases over mutual TLS, each peer with a
 certificate of its own name (a throwaway CA, the openssl command line) and the rules' subjects
-by `cert_common_names` instead of `usernames`.
+by `cert_common_names` instead of `usernames`. Last, whether peers that also log in with a
+password (as a run's processes do to its router) still link to each other when those that
+listen hold no users' dictionary.
 
     .venv/bin/python scripts/peer_access_probe.py
 """
@@ -52,8 +54,9 @@ def by_certificate(rules: dict[str, Any]) -> dict[str, Any]:
                                   for s in rules["subjects"]]}
 
 
-def peer(user: str, users: Path, listen: str | None = None, connect: str | None = None,
-         rules: dict[str, Any] | None = None, certs: Path | None = None) -> zenoh.Session:
+def peer(user: str, users: Path | None, listen: str | None = None, connect: str | None = None,
+         rules: dict[str, Any] | None = None, certs: Path | None = None,
+         login: bool = False) -> zenoh.Session:
     config = zenoh.Config()
     config.insert_json5("mode", '"peer"')
     config.insert_json5("scouting/multicast/enabled", "false")
@@ -65,7 +68,9 @@ def peer(user: str, users: Path, listen: str | None = None, connect: str | None 
     if certs is not None:
         config.insert_json5("transport/link/tls", json.dumps(tls_config(TlsFiles(
             ca=certs / "ca.pem", cert=certs / f"{user}.pem", key=certs / f"{user}.key"))))
-    else:
+    if login:  # a password to show, no dictionary to check others' with
+        config.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": PASSWORDS[user]}))
+    elif certs is None:
         config.insert_json5("transport/auth/usrpwd", json.dumps(
             {"user": user, "password": PASSWORDS[user], "dictionary_file": str(users)}))
     if rules:
@@ -109,6 +114,14 @@ def main() -> int:
             alice = peer("alice", users, connect=endpoint, rules=rules, certs=tls)
             print(f"{how}; rules on the side that dials, received from the listener:",
                   received([alice, mallory], alice, [("mallory", mallory)]))
+        endpoint = f"tls/127.0.0.1:{free_loopback_port()}"
+        mallory = peer("mallory", None, listen=endpoint, certs=certs, login=True)
+        alice = peer("alice", None, connect=endpoint, certs=certs, login=True)
+        time.sleep(1.0)  # the link, if any, is up
+        print("mutual TLS and a password each, no dictionary: alice's links to peers:",
+              len(list(alice.info.peers_zid())))
+        for session in (alice, mallory):
+            session.close()
     return 0
 
 
