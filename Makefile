@@ -1,5 +1,5 @@
 # Quick start: `make run` and `make test`. Both create .venv and build the FMUs when they are
-# missing; `make run` installs what running needs (the core, plot and live), `make test` adds
+# missing; `make run` installs what running needs (the core, plot, live and mesh), `make test` adds
 # the test extras (pytest, dask, scipy, pythonfmu ...) and the plants those build.
 PYTHON ?= python3
 VENV := .venv
@@ -19,7 +19,7 @@ FMUS := $(OWN_FMUS) $(EXTERNAL_FMUS)
 $(RUN_STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[plot,live]'
+	$(BIN)/pip install --quiet -e '.[plot,live,mesh]'
 	touch $(RUN_STAMP)
 
 $(STAMP): $(RUN_STAMP)

@@ -402,7 +402,12 @@ def launch_run(scenario: str | Path | None, overrides: list[str], duration: floa
     """`distributed` and `cosim run`: the checks of the input, then the run (``out`` None:
     the command's default folder, runs/<name>)."""
     from orchestrator.bus.access import new_passwords, participant_names
-    from orchestrator.bus.session import port_in_use, private_socket_folder, unix_socket_endpoint
+    from orchestrator.bus.session import (
+        free_loopback_port,
+        port_in_use,
+        private_socket_folder,
+        unix_socket_endpoint,
+    )
     from orchestrator.cli.common import claim_out
     from orchestrator.run.launcher import RunRequest, launch
 
@@ -427,6 +432,10 @@ def launch_run(scenario: str | Path | None, overrides: list[str], duration: floa
                 n = len(resolved.followers)
                 raise UsageError(f"--external {name}: not a role of this run; one of leader, "
                                  f"agent-1..agent-{n}, plant-1..plant-{n} (a device)")
+        if mesh:
+            from orchestrator.bus.certs import check_installed
+
+            check_installed()
         passwords = passwords or new_passwords(names)
         if missing := [n for n in names if n not in passwords]:
             raise UsageError(f"--users: no password for {', '.join(missing)}")
@@ -438,11 +447,15 @@ def launch_run(scenario: str | Path | None, overrides: list[str], duration: floa
         # user of the machine cannot reach it (docs/MULTIHOST.md, "Other users of the machine")
         endpoint = (f"tcp/127.0.0.1:{port}" if port is not None
                     else unix_socket_endpoint(sockets, "router"))
-        arguments = child_arguments(resolved, run_id, endpoint, overrides, duration, seed, loss,
-                                    metrics_window, mesh, sched)
+        # the mesh's peers link to the router by mutual TLS as to each other (docs/MULTIHOST.md,
+        # "The peer mesh"); participants that join by themselves, at `endpoint`
+        peers_endpoint = f"tls/127.0.0.1:{free_loopback_port()}" if mesh else None
+        arguments = child_arguments(resolved, run_id, peers_endpoint or endpoint, overrides, duration,
+                                    seed, loss, metrics_window, mesh, sched)
         outcome = launch(RunRequest(resolved, run_id, folder, endpoint, arguments, passwords,
                                     realtime=realtime, realtime_policy=policy,
-                                    live_port=live_port, mesh=mesh, sockets=sockets, ros2=ros2,
+                                    live_port=live_port, mesh=mesh, peers_endpoint=peers_endpoint,
+                                    sockets=sockets, ros2=ros2,
                                     ros2_domain=ros2_domain, sched=sched,
                                     external=tuple(dict.fromkeys(external))))
     return Run(outcome.summary or {}, outcome.code,

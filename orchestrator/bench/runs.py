@@ -149,6 +149,11 @@ def lockstep(scenario: Path, steps: int, work: Path, recorder: str | None = "rou
         names = [*(["recorder"] if recorder == "process" else []), "leader",
                  *(f"agent-{i}" for i in range(1, followers + 1)), "orchestrator"]
         links = mesh_plan(names) if mesh else dict.fromkeys(names, [])  # in starting order
+        if mesh:  # each peer with a certificate of its name, as `cosim run --mesh` gives
+            from orchestrator.bus.certs import run_certificates
+
+            for name, identity in run_certificates(out, names).items():
+                links[name] = [*links[name], *identity.options()]
         stats = out / "stats.json"
         orchestrator = [*common, *links["orchestrator"], "--stats", str(stats),
                         *([] if recorder else ["--no-recorder"]),

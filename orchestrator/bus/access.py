@@ -84,35 +84,45 @@ def device_keys(run_id: str = "*") -> list[str]:
     return [f"{ROOT}/{run_id}/device/**"]
 
 
-def access_control(names: Iterable[str], run_id: str = "*") -> dict[str, Any]:
+def _everywhere(run_id: str) -> list[str]:
+    """Every key of the run: its messages, tokens, receipts and step −1 hellos."""
+    return [f"{ROOT}/{run_id}/**", f"{ALIVE_ROOT}/{run_id}/**", f"{ACK_ROOT}/{run_id}/**",
+            f"{HELLO_ROOT}/{run_id}/**"]
+
+
+def access_control(names: Iterable[str], run_id: str = "*", by: str = "usernames",
+                   certified: Iterable[str] = ()) -> dict[str, Any]:
     """The router's ``access_control`` section: everything denied but what is listed.
 
-    ``run_id`` "*" lets one router serve any run (``cosim router`` by hand).
+    ``run_id`` "*" lets one router serve any run (``cosim router`` by hand). ``by``: how a
+    remote's participant name is known, its login (``usernames``) or, on the peer mesh's mutual
+    TLS links, its certificate (``cert_common_names``; `peer_access_control`). ``certified``:
+    the names that may put and declare their token only with the certificate of their name
+    besides their login (the mesh's peers: each holds the others' passwords, never their keys).
     """
-    names = list(names)
-    everywhere = [f"{ROOT}/{run_id}/**", f"{ALIVE_ROOT}/{run_id}/**", f"{ACK_ROOT}/{run_id}/**",
-                  f"{HELLO_ROOT}/{run_id}/**"]
+    names, certified = list(names), set(certified)
+    everywhere = _everywhere(run_id)
     rules: list[dict[str, Any]] = [
         {"id": "listen", "permission": "allow", "flows": ["ingress"], "messages": _LISTEN,
          "key_exprs": everywhere},
         {"id": "delivered", "permission": "allow", "flows": ["egress"], "messages": _DELIVERED,
          "key_exprs": everywhere},
     ]
-    subjects: list[dict[str, Any]] = [{"id": "participants", "usernames": names}]
+    subjects: list[dict[str, Any]] = [{"id": "participants", by: names}]
     policies: list[dict[str, Any]] = [{"rules": ["listen", "delivered"], "subjects": ["participants"]}]
     # a deny overrides the allows above: the truth values reach no one but the recorder
     not_recorder = [name for name in names if name != "recorder"]
     if not_recorder:
         rules.append({"id": "truth to the recorder only", "permission": "deny", "flows": ["egress"],
                       "messages": ["put"], "key_exprs": truth_keys(run_id)})
-        subjects.append({"id": "not the recorder", "usernames": not_recorder})
+        subjects.append({"id": "not the recorder", by: not_recorder})
         policies.append({"rules": ["truth to the recorder only"], "subjects": ["not the recorder"]})
     # a device's state holds its plant's truth too: for the orchestrator and the recorder only
     others = [name for name in names if name not in ("orchestrator", "recorder")]
     if others:
         rules.append({"id": "device states to the orchestrator only", "permission": "deny",
                       "flows": ["egress"], "messages": ["put"], "key_exprs": device_keys(run_id)})
-        subjects.append({"id": "neither orchestrator nor recorder", "usernames": others})
+        subjects.append({"id": "neither orchestrator nor recorder", by: others})
         policies.append({"rules": ["device states to the orchestrator only"],
                          "subjects": ["neither orchestrator nor recorder"]})
     for name in names:
@@ -124,10 +134,37 @@ def access_control(names: Iterable[str], run_id: str = "*") -> dict[str, Any]:
                                  [f"{ALIVE_ROOT}/*/{name}/*"])]}]
         # its token under another run id too: delivered to no one (the egress rules are the
         # run's), the router's own session sees it and names a wrong run id (orchestrator/run/joins.py)
-        subjects.append({"id": name, "usernames": [name]})
+        identity: dict[str, Any] = {"id": name, by: [name]}
+        if name in certified:  # both must match (Zenoh: a subject's attributes are all required)
+            identity["cert_common_names"] = [name]
+        subjects.append(identity)
         policies.append({"rules": [f"put {name}", f"token {name}"], "subjects": [name]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
+
+
+ROUTER_NAME = "router"  # the common name of the router's certificate in the mesh
+
+
+def peer_access_control(names: Iterable[str], run_id: str, router_link: str) -> dict[str, Any]:
+    """A peer's ``access_control`` in the mesh: the router's rules, applied by this peer to what
+    its direct links carry, each remote known by its certificate (orchestrator/bus/certs.py), so
+    that a peer puts nothing on another's keys into this one, whichever side dialled.
+
+    The link to the router carries what the router let through under its own rules, from the
+    router's session (the recorder's receipts) and from participants that joined as its clients
+    (``--external``): it is let through whole. ``router_link``: the router's link protocol; on
+    ``tls`` the router is known by its certificate (`ROUTER_NAME`, `cosim run --mesh`), else
+    by the protocol (a Unix socket or TCP: the peers' own links are all TLS; `cosim bench`).
+    """
+    rules = access_control(names, run_id, by="cert_common_names")
+    rules["rules"].append({"id": "the router's", "permission": "allow", "flows": ["ingress", "egress"],
+                           "messages": sorted({*_DELIVERED, *_LISTEN}), "key_exprs": _everywhere(run_id)})
+    known_by = ({"cert_common_names": [ROUTER_NAME]} if router_link == "tls"
+                else {"link_protocols": [router_link]})
+    rules["subjects"].append({"id": "the router", **known_by})
+    rules["policies"].append({"rules": ["the router's"], "subjects": ["the router"]})
+    return rules
 
 
 def _private_text(path: Path, what: str) -> str:

@@ -38,6 +38,10 @@ class TlsFiles:
     cert: Path  # this process's certificate (signed by the CA; SAN = the host's names/IPs)
     key: Path   # its private key
 
+    def options(self) -> list[str]:
+        """The command-line options of a cosim process with this identity."""
+        return ["--tls-ca", str(self.ca), "--tls-cert", str(self.cert), "--tls-key", str(self.key)]
+
 
 def scheme_and_host(endpoint: str) -> tuple[str, str]:
     """('tcp', '10.0.0.1') for 'tcp/10.0.0.1:7447', ('tcp', '::1') for 'tcp/[::1]:7447';
@@ -130,12 +134,14 @@ def check_tls_files(tls: TlsFiles) -> None:
 
 
 def check_endpoint(endpoint: str, tls: TlsFiles | None, insecure: bool = False,
-                   option: str = "--endpoint") -> None:
+                   option: str = "--endpoint", mesh: bool = False) -> None:
     """The bus policy, applied before any session opens; raises EndpointRefused with one line.
 
     - ``tls/...``: needs the three TLS files, readable and matching;
     - plain ``tcp/`` (or any other unencrypted link) on loopback: allowed;
-    - plain off loopback: refused unless ``insecure``.
+    - plain off loopback: refused unless ``insecure``;
+    - ``mesh``: the TLS files are the peer's identity on its links to other peers, whatever
+      the router's endpoint is.
     """
     scheme, host = scheme_and_host(endpoint)
     if not scheme or not host:
@@ -146,7 +152,9 @@ def check_endpoint(endpoint: str, tls: TlsFiles | None, insecure: bool = False,
                                   "and --tls-key")
         check_tls_files(tls)
         return
-    if tls is not None:
+    if tls is not None and mesh:
+        check_tls_files(tls)
+    elif tls is not None:
         raise EndpointRefused(f"{option} {endpoint}: --tls-ca/--tls-cert/--tls-key given but the endpoint "
                               f"is {scheme}/, not tls/")
     if is_local(endpoint) or insecure:

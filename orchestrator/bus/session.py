@@ -22,7 +22,7 @@ from typing import Any
 
 import zenoh
 
-from orchestrator.bus.access import access_control, users_text, write_private
+from orchestrator.bus.access import access_control, peer_access_control, users_text, write_private
 from orchestrator.bus.policy import TlsFiles, is_local, scheme_and_host
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -118,6 +118,7 @@ class BusConnectError(zenoh.ZError, ConnectionError):
 
 _process_tls: TlsFiles | None = None  # this process's identity, set once by its command line
 _process_mesh: tuple[str, list[str]] | None = None  # (listen, connect) in the run's peer mesh
+_process_peer_rules: dict[str, Any] | None = None  # a mesh peer's access_control (use_peer_rules)
 _process_login: dict[str, str] | None = None  # {"user", "password"} of this process, if any
 _process_users: dict[str, str] | None = None  # every participant's password: a mesh peer's only
 
@@ -145,22 +146,27 @@ def use_mesh(listen: str, peers: list[str]) -> None:
     _process_mesh = (listen, peers)
 
 
-def mesh_plan(names: list[str], sockets: Path | None = None) -> dict[str, list[str]]:
-    """The mesh's links, fixed before anyone starts: each process listens on a Unix socket of
-    its own in ``sockets`` (`private_socket_folder`; a loopback port if None) and connects to
-    every process before it in ``names`` (the order they are started in), so that every pair has
-    one link, dialled by one side. Peers do not find each other by
+def use_peer_rules(names: list[str], run_id: str, router: str) -> None:
+    """The rules this process, a peer of the mesh, holds its direct links to: the router's, by
+    certificate (`orchestrator.bus.access.peer_access_control`; ``router``: the router's
+    endpoint, whose link it lets through). Set once the scenario says who takes part."""
+    global _process_peer_rules
+    _process_peer_rules = peer_access_control(names, run_id, scheme_and_host(router)[0])
+
+
+def mesh_plan(names: list[str]) -> dict[str, list[str]]:
+    """The mesh's links, fixed before anyone starts: each process listens on a loopback port of
+    its own, mutual TLS (each with a certificate of its name: orchestrator/bus/certs.py), and
+    connects to every process before it in ``names`` (the order they are started in), so that
+    every pair has one link, dialled by one side. Peers do not find each other by
     gossip: with it, in 1 of 5 starts seen here the orchestrator never saw three agents'
     tokens (a missing link is the likely cause, not proven; two sides dialling each other at
     once is one candidate). Returns each name's command-line arguments (``--mesh-listen``,
     ``--mesh-peer``)."""
-    if sockets is not None:
-        endpoints = [unix_socket_endpoint(sockets, name) for name in names]
-    else:
-        ports: set[int] = set()
-        while len(ports) < len(names):  # distinct, and free when asked
-            ports.add(free_loopback_port())
-        endpoints = [f"tcp/127.0.0.1:{port}" for port in sorted(ports)]
+    ports: set[int] = set()
+    while len(ports) < len(names):  # distinct, and free when asked
+        ports.add(free_loopback_port())
+    endpoints = [f"tls/127.0.0.1:{port}" for port in sorted(ports)]
     return {name: ["--mesh-listen", endpoints[i],
                    *(arg for earlier in endpoints[:i] for arg in ("--mesh-peer", earlier))]
             for i, name in enumerate(names)}
@@ -238,6 +244,8 @@ def open_session(endpoint: str, tls: TlsFiles | None = None, login: tuple[str, s
         if not all(map(is_local, [endpoint, listen, *peers])):
             raise ValueError(f"{endpoint}: the peer mesh is for runs on one machine only")
         config = session_config(connect=[endpoint, *peers], listen=[listen], mode="peer")
+        if _process_peer_rules is not None:
+            config.insert_json5("access_control", json.dumps(_process_peer_rules))
     else:
         config = session_config(connect=[endpoint], mode="client")
     user = {"user": login[0], "password": login[1]} if login else _process_login
@@ -290,7 +298,8 @@ def close_router(router: zenoh.Session) -> str | None:
 
 
 def open_router(listen: str, tls: TlsFiles | None = None, users: dict[str, str] | None = None,
-                run_id: str = "*", mesh: bool = False) -> zenoh.Session:
+                run_id: str = "*", mesh: bool = False, peers_listen: str | None = None,
+                certified: list[str] | None = None) -> zenoh.Session:
     """The run's listening endpoint: a session in router mode (mutual TLS when given ``tls``).
 
     ``mesh``: the run's processes are peers linked to each other directly, and the router never
@@ -299,13 +308,19 @@ def open_router(listen: str, tls: TlsFiles | None = None, users: dict[str, str] 
 
     With ``users`` (name -> password) it admits only them, with the rights of
     `orchestrator.bus.access.access_control` on run ``run_id``.
+
+    ``peers_listen``: with ``mesh``, a second endpoint, mutual TLS (``tls`` is the router's
+    certificate), where the mesh's peers link to it; each of ``certified`` may then put only
+    with the certificate of its name as well as its password (`cosim run --mesh`).
     """
-    config = _with_tls(session_config(listen=[listen], mode="router"), tls or _process_tls)
-    if scheme_and_host(listen)[0] != UNIX_SOCKET:
+    endpoints = [listen, *([peers_listen] if peers_listen else [])]
+    config = _with_tls(session_config(listen=endpoints, mode="router"), tls or _process_tls)
+    if any(scheme_and_host(endpoint)[0] != UNIX_SOCKET for endpoint in endpoints):
         _room_for_pending_links()
     if mesh:
         config.insert_json5("routing/router/peers_failover_brokering", "false")
     if users is None:
         return _open(config, listen)
-    config.insert_json5("access_control", json.dumps(access_control(users, run_id)))
+    rules = access_control(users, run_id, certified=certified or ())
+    config.insert_json5("access_control", json.dumps(rules))
     return _open_with_users(config, users, listen)

@@ -57,7 +57,8 @@ def secure_bus(args: argparse.Namespace, endpoint: str, option: str = "--endpoin
 
     try:
         tls = tls_files(args.tls_ca, args.tls_cert, args.tls_key)
-        check_endpoint(endpoint, tls, insecure=args.insecure, option=option)
+        check_endpoint(endpoint, tls, insecure=args.insecure, option=option,
+                       mesh=getattr(args, "mesh_listen", None) is not None)
     except EndpointRefused as exc:
         raise UsageError(str(exc)) from None
     if args.insecure and tls is None and not is_local(endpoint):
@@ -66,7 +67,7 @@ def secure_bus(args: argparse.Namespace, endpoint: str, option: str = "--endpoin
 
 
 def use_mesh(args: argparse.Namespace, endpoint: str) -> None:
-    from orchestrator.bus.policy import is_local
+    from orchestrator.bus.policy import is_local, scheme_and_host
     from orchestrator.bus.session import use_mesh
 
     if not args.mesh:
@@ -81,6 +82,12 @@ def use_mesh(args: argparse.Namespace, endpoint: str) -> None:
     if listen is None:
         raise UsageError("--mesh: give this process --mesh-listen ENDPOINT, and --mesh-peer for each "
                          "process started before it (cosim run --mesh does it)")
+    if not all(scheme_and_host(where)[0] == "tls" for where in [listen, *args.mesh_peer]):
+        raise UsageError("--mesh: the peers' links are mutual TLS: tls/127.0.0.1:PORT for --mesh-listen "
+                         "and every --mesh-peer")
+    if None in (args.tls_ca, args.tls_cert, args.tls_key):
+        raise UsageError("--mesh: a peer of the mesh shows its certificate on every link: give "
+                         "--tls-ca, --tls-cert and --tls-key (cosim run --mesh makes one per process)")
     use_mesh(listen, args.mesh_peer)
 
 
@@ -97,13 +104,20 @@ def start_process(args: argparse.Namespace, name: str) -> tuple[Scenario, str]:
     exit_cleanly_on_sigterm()
     lineage.dump_stacks_on_signals()  # a crash or a hang leaves its stack in this process's log
     if args.launcher_pid is not None:  # started by cosim run or the bench: die with it
-        lineage.die_with_launcher(name, args.launcher_pid, args.endpoint)
+        # the run's private folder: its router's socket, or with --mesh the folder of its keys
+        lineage.die_with_launcher(name, args.launcher_pid, args.endpoint, args.tls_key)
     if name != "recorder":  # before the session opens: Zenoh's threads inherit it
         scheduling.apply(name, scheduling.asked(args.sched))  # quietly nothing where the OS refuses
     use_mesh(args, args.endpoint)  # before anything is said, loaded or opened
     secure_bus(args, args.endpoint)
     log_in(args, name)
-    return load_process_scenario(args)
+    scenario, run_id = load_process_scenario(args)
+    if getattr(args, "mesh_listen", None) is not None:  # a peer: the run's rules on its links
+        from orchestrator.bus.access import participant_names
+        from orchestrator.bus.session import use_peer_rules
+
+        use_peer_rules(participant_names(scenario.followers, scenario.devices), run_id, args.endpoint)
+    return scenario, run_id
 
 def users_option(path: Path | None) -> dict[str, str] | None:
     from orchestrator.bus.access import CredentialsError, read_users

@@ -26,8 +26,9 @@ from pathlib import Path
 from typing import Any
 
 from agents.divergence import outcome_of
-from orchestrator.bus.access import users_text, write_private
+from orchestrator.bus.access import ROUTER_NAME, users_text, write_private
 from orchestrator.bus.faults import FaultPlan, fault_plan
+from orchestrator.bus.policy import TlsFiles
 from orchestrator.bus.session import close_router, mesh_plan, open_router
 from orchestrator.bus.topics import Topics
 from orchestrator.errors import (
@@ -69,7 +70,8 @@ class RunRequest:
     realtime_policy: str = "warn"
     live_port: int | None = None  # serve --live on this port
     mesh: bool = False  # the children are peers linked to each other (--mesh, in child_arguments too)
-    sockets: Path | None = None  # a private folder for the mesh's Unix sockets (else loopback ports)
+    peers_endpoint: str | None = None  # with mesh: where the peers link to the router (mutual TLS)
+    sockets: Path | None = None  # the run's private folder: the router's socket, the mesh's certificates
     ros2: str | None = None  # --ros2: the Zenoh router of ROS 2 (rmw_zenohd) to publish JointStates to
     ros2_domain: int = 0  # its ROS_DOMAIN_ID
     sched: str | None = None  # --sched for the router's threads and every child (None: off)
@@ -93,8 +95,15 @@ def launch(request: RunRequest) -> Outcome:
     for stale in ("summary.json", "recording.json"):
         (request.out / stale).unlink(missing_ok=True)
     make_own_folder(request.out / "logs")  # a real folder of ours, not a link another user left
-    router = open_router(request.endpoint, users=request.passwords, run_id=request.run_id,
-                         mesh=request.mesh)
+    peers = [name for name in _starting_order(request.scenario) if name not in request.external]
+    identities: dict[str, TlsFiles] = {}
+    if request.mesh:  # a certificate for each peer and the router (docs/MULTIHOST.md, "The peer mesh")
+        from orchestrator.bus.certs import run_certificates
+
+        identities = run_certificates(request.sockets or request.out, [*peers, ROUTER_NAME])
+    router = open_router(request.endpoint, tls=identities.get(ROUTER_NAME), users=request.passwords,
+                         run_id=request.run_id, mesh=request.mesh, peers_listen=request.peers_endpoint,
+                         certified=peers if request.mesh else None)
     # the router's threads as --sched asks; this thread, the recorder's and the live view's
     # (started from it below) stay under the normal scheduler
     scheduling.apply_to_router(scheduling.asked(request.sched), keep_normal=[threading.get_native_id()])
@@ -102,7 +111,7 @@ def launch(request: RunRequest) -> Outcome:
     previous = children.take_signals()
     outcome: Outcome | None = None
     try:
-        outcome = _run_on(router, children, request)
+        outcome = _run_on(router, children, request, identities)
         return outcome
     finally:
         # last: the summary is on disk and the recording closed, whatever the close does (a
@@ -115,7 +124,8 @@ def launch(request: RunRequest) -> Outcome:
         children.give_back_signals(previous)
 
 
-def _run_on(router: Any, children: Children, request: RunRequest) -> Outcome:
+def _run_on(router: Any, children: Children, request: RunRequest,
+            identities: dict[str, TlsFiles]) -> Outcome:
     """The run on the router's session, up to its summary.json written."""
     scenario, out = request.scenario, request.out
     progress = live = recorder = ros2 = None
@@ -149,7 +159,7 @@ def _run_on(router: Any, children: Children, request: RunRequest) -> Outcome:
             WrongRunWatch(router, request.run_id, set(request.external))
         for name in request.external:  # how to join, before the others start waiting for it
             progress.say(invite(request, name))
-        start_children(children, request)
+        start_children(children, request, identities)
         problem = supervise(children, progress, scenario.simulation.on_agent_loss == "abort", fault,
                             recorder)
         if not progress.said:  # how each process lost on the way was lost, before any is stopped
@@ -189,24 +199,34 @@ def _run_on(router: Any, children: Children, request: RunRequest) -> Outcome:
     return outcome
 
 
-def start_children(children: Children, request: RunRequest) -> None:
+def _starting_order(scenario: Scenario) -> list[str]:
+    """The children's names in the order they start: the orchestrator last, once every other
+    process it waits for is on its way."""
+    return ["leader", *(f"agent-{i}" for i in scenario.followers),
+            *(f"plant-{i}" for i in scenario.devices), "orchestrator"]
+
+
+def start_children(children: Children, request: RunRequest, identities: dict[str, TlsFiles]) -> None:
     """Each child gets its password on its stdin (``--password-file -``): not on its command
     line, which every user of the machine can read, nor in a file or its environment. With
-    ``--mesh``, everyone's passwords follow it (see `orchestrator.bus.session.use_credentials`)."""
+    ``--mesh``, each peer also gets the certificate of its name (``identities``, in the run's
+    private folder: orchestrator/bus/certs.py), and the other peers' passwords after its own
+    (see `orchestrator.bus.session.use_credentials`)."""
     common = [*request.child_arguments, "--password-file", "-"]
-    # a peer of the mesh checks who connects to it, so it gets everyone's password as well
-    users = "\n" + users_text(request.passwords).rstrip("\n") if request.mesh else ""
-
     devices = request.scenario.devices  # each a process of its own (docs/WIRE.md §8)
-    names = ["leader", *(f"agent-{i}" for i in request.scenario.followers),
-             *(f"plant-{i}" for i in devices), "orchestrator"]
-    # in starting order
-    links = mesh_plan(names, request.sockets) if request.mesh else dict.fromkeys(names, [])
+    peers = [name for name in _starting_order(request.scenario) if name not in request.external]
+    users, links = "", dict.fromkeys(_starting_order(request.scenario), [])
+    if request.mesh:
+        # Zenoh's password check on a link between peers needs the passwords of those that
+        # dial on the side that listens; who is who on those links is the certificate's word
+        users = "\n" + users_text({name: request.passwords[name] for name in peers}).rstrip("\n")
+        links = mesh_plan(peers)
 
     def start(name: str, argv: list[str]) -> None:
         if name in request.external:
             return  # it joins by itself (`invite`)
-        children.start(name, [*argv, *links[name]], secret=request.passwords[name] + users)
+        identity = identities[name].options() if name in identities else []
+        children.start(name, [*argv, *links[name], *identity], secret=request.passwords[name] + users)
 
     start("leader", ["leader", *common])
     for i in request.scenario.followers:

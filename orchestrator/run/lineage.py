@@ -64,13 +64,16 @@ def dump_stacks_on_signals() -> None:
         faulthandler.register(STACK_SIGNAL, file=stacks, all_threads=True, chain=False)
 
 
-def socket_folder_of(endpoint: str) -> Path | None:
-    """The private folder of a run's Unix sockets (bus/session.py `private_socket_folder`), if
-    ``endpoint`` is a socket in one."""
+def socket_folder_of(endpoint: str, key: Path | None = None) -> Path | None:
+    """The run's private folder (bus/session.py `private_socket_folder`), if ``endpoint`` is a
+    Unix socket in one, or else the peer's TLS ``key`` is (`cosim run --mesh`)."""
     scheme, _, where = endpoint.partition("/")
-    if scheme != "unixsock-stream" or not where:
+    if scheme == "unixsock-stream" and where:
+        folder = Path(where).parent
+    elif key is not None:
+        folder = Path(key).parent
+    else:
         return None
-    folder = Path(where).parent
     try:
         mine = folder.stat().st_uid == os.getuid()
     except OSError:
@@ -78,7 +81,7 @@ def socket_folder_of(endpoint: str) -> Path | None:
     return folder if folder.name.startswith("cosim-") and mine else None
 
 
-def die_with_launcher(name: str, launcher_pid: int, endpoint: str) -> None:
+def die_with_launcher(name: str, launcher_pid: int, endpoint: str, key: Path | None = None) -> None:
     """Child side: when the launcher ``launcher_pid`` dies, say so in one line, remove the run's
     socket folder and end this process's group (this process included)."""
     gone = threading.Lock()
@@ -88,7 +91,7 @@ def die_with_launcher(name: str, launcher_pid: int, endpoint: str) -> None:
             return  # the signal and the watching thread: once is enough
         print(f"{name}: the launcher of this run (pid {launcher_pid}) is gone (killed?); "
               "exiting, with this process's own children", file=sys.stderr, flush=True)
-        if (folder := socket_folder_of(endpoint)) is not None:
+        if (folder := socket_folder_of(endpoint, key)) is not None:
             shutil.rmtree(folder, ignore_errors=True)
         if os.getpgrp() == os.getpid():
             os.killpg(os.getpgrp(), signal.SIGKILL)

@@ -1,16 +1,18 @@
 """Another user of the machine, without a password, cannot stop or spoil a run.
 
 `cosim run` on one machine listens on a Unix socket in a folder only its user may enter: no
-other user can connect to it at all. With `--port` it listens on loopback TCP, which every
-user can reach: there connections that never log in (a flood of random bytes at the start,
-idle ones all through the run and its end) may cost it time, never its result. Real sockets,
-real runs.
+other user can connect to it at all. With `--mesh` the peers also listen on loopback TCP,
+mutual TLS: a connection without a certificate of the run's own CA gets nothing. With
+`--port` it listens on loopback TCP, which every user can reach: there connections that never
+log in (a flood of random bytes at the start, idle ones all through the run and its end) may
+cost it time, never its result. Real sockets, real runs.
 """
 
 from __future__ import annotations
 
 import os
 import socket
+import ssl
 import stat
 import subprocess
 import sys
@@ -58,13 +60,14 @@ def test_a_flood_and_idle_connections_on_the_tcp_port_leave_the_run_whole(tmp_pa
     _assert_complete(out, 2000)
 
 
-def _endpoint_of(pid: int) -> str:
+def _option_of(pid: int, option: str = "--endpoint") -> str:
     argv = Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
-    return argv[argv.index("--endpoint") + 1]
+    return argv[argv.index(option) + 1]
 
 
-def _tcp_listeners_of(pid: int) -> list[int]:
-    """The TCP ports process ``pid`` listens on (matching its sockets' inodes in /proc/net)."""
+def _tcp_listeners_of(pid: int, addresses: bool = False) -> list[int] | list[tuple[str, int]]:
+    """The TCP ports process ``pid`` listens on (matching its sockets' inodes in /proc/net);
+    ``addresses``: (address as /proc/net writes it, port) pairs."""
     inodes = set()
     for fd in Path(f"/proc/{pid}/fd").iterdir():
         try:
@@ -78,8 +81,25 @@ def _tcp_listeners_of(pid: int) -> list[int]:
         for line in Path(table).read_text().splitlines()[1:]:
             fields = line.split()
             if fields[3] == "0A" and fields[9] in inodes:
-                ports.append(int(fields[1].rsplit(":", 1)[1], 16))
-    return ports
+                address, port = fields[1].rsplit(":", 1)
+                ports.append((address, int(port, 16)) if addresses else int(port, 16))
+    return ports  # type: ignore[return-value]
+
+
+def _tls_without_a_certificate(port: int) -> str:
+    """What an outsider gets that connects to a loopback port and shows no certificate (as
+    anyone could; a certificate of the run's CA it cannot have): the handshake's error."""
+    context = ssl.create_default_context()
+    context.check_hostname = False
+    context.verify_mode = ssl.CERT_NONE  # an outsider takes whatever it is shown
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=30) as raw, \
+                context.wrap_socket(raw, server_hostname="localhost") as tls:
+            tls.sendall(b"hello")
+            answer = tls.recv(1)  # a TLS 1.3 server refuses a missing certificate after the handshake
+            return "answered" if answer else "closed"
+    except (ssl.SSLError, ConnectionError, TimeoutError) as exc:
+        return type(exc).__name__
 
 
 def _runnable_by_others(program: Path) -> bool:
@@ -116,21 +136,36 @@ def test_a_run_on_one_machine_listens_where_no_other_user_can_connect(
     proc = start_run(out, run_id, *(["--mesh"] if mesh else []), duration="2")
     try:
         pids = wait_until_stepping(out, run_id, timeout=120)
-        endpoint = _endpoint_of(pids["orchestrator"])
-        scheme, path = endpoint.split("/", 1)
-        assert scheme == "unixsock-stream", endpoint
-        folder = Path(path).parent
+        endpoint = _option_of(pids["orchestrator"])
+        scheme = endpoint.split("/", 1)[0]
+        if mesh:  # the peers link to the router by TLS too; its socket is in their keys' folder
+            assert scheme == "tls", endpoint
+            folder = Path(_option_of(pids["orchestrator"], "--tls-key")).parent
+        else:
+            assert scheme == "unixsock-stream", endpoint
+            folder = Path(endpoint.split("/", 1)[1]).parent
+        path = str(folder / "router.sock")
         info = folder.stat()
         assert stat.S_IMODE(info.st_mode) == 0o700 and info.st_uid == os.getuid()
-        sockets = sorted(p.name for p in folder.iterdir())
-        assert "router.sock" in sockets
-        if mesh:  # each peer listens on a socket of its own in the same folder
-            assert {"orchestrator.sock", "leader.sock", "agent-1.sock"} <= set(sockets), sockets
-        # no process of the run, the launcher ("run") included, listens on a TCP port: `ss -ltn`
-        # shows an outsider nothing
+        files = sorted(p.name for p in folder.iterdir())
+        assert "router.sock" in files
         assert "run" in pids
-        for name, pid in pids.items():
-            assert _tcp_listeners_of(pid) == [], name
+        if mesh:
+            # each peer and the router (in the launcher, "run") listen on a loopback port of their
+            # own, mutual TLS: the run's CA, whose key no file holds, signed a certificate for
+            # each, kept in the same folder
+            assert {"ca.pem", "router.pem", "orchestrator.key", "agent-1.key"} <= set(files), files
+            assert stat.S_IMODE((folder / "agent-1.key").stat().st_mode) == 0o600
+            for name, pid in pids.items():
+                listening = _tcp_listeners_of(pid, addresses=True)
+                assert len(listening) == 1, (name, listening)
+                for address, port in listening:  # type: ignore[misc]
+                    assert address == "0100007F", (name, address)  # 127.0.0.1
+                    assert _tls_without_a_certificate(port) != "answered", name
+        else:  # no process of the run, the launcher ("run") included, listens on a TCP port:
+            # `ss -ltn` shows an outsider nothing
+            for name, pid in pids.items():
+                assert _tcp_listeners_of(pid) == [], name
         python = _interpreter_for_others()
         if os.getuid() == 0 and python is not None:  # another user cannot even connect
             assert _connect_as(NOBODY, path, python) == "PermissionError"

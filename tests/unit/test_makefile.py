@@ -23,7 +23,7 @@ def _planned(tmp_path: Path, target: str) -> str:
 
 def test_make_run_installs_what_running_needs_not_the_test_extras(tmp_path: Path) -> None:
     planned = _planned(tmp_path, "run")
-    assert "pip install --quiet -e '.[plot,live]'" in planned
+    assert "pip install --quiet -e '.[plot,live,mesh]'" in planned
     assert "[test]" not in planned and "build-fmu --own" in planned
     assert "cosim run default" in planned.splitlines()[-1]
 
