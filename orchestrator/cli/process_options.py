@@ -32,8 +32,8 @@ def process_arguments(p: argparse.ArgumentParser, bare: bool = True) -> None:
     # internal: the pid of the launcher (cosim run, cosim bench) this process dies with
     p.add_argument("--launcher-pid", type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--mesh-listen", default=None, metavar="ENDPOINT",
-                   help="with --mesh: the endpoint (Unix socket or loopback) this process listens "
-                        "on for its peers")
+                   help="with --mesh: the endpoint (tls/127.0.0.1:PORT, mutual TLS with this "
+                        "process's --tls-* identity) this process listens on for its peers")
     p.add_argument("--mesh-peer", action="append", default=[], metavar="ENDPOINT",
                    help="with --mesh: a peer to link to (repeat it; each pair needs one side "
                         "to dial the other)")
@@ -42,9 +42,9 @@ def process_arguments(p: argparse.ArgumentParser, bare: bool = True) -> None:
 def mesh_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mesh", action="store_true",
                    help="loopback only: the run's processes as Zenoh peers with direct links to each "
-                        "other (one hop instead of two through the router); the router then checks "
-                        "only what reaches it, not who publishes what on those links (docs/MULTIHOST.md, "
-                        "The peer mesh)")
+                        "other (one hop instead of two through the router), mutual TLS with a "
+                        "certificate per process, each peer holding its links to the router's rules "
+                        "(docs/MULTIHOST.md, The peer mesh)")
 
 
 def realtime_arguments(p: argparse.ArgumentParser) -> None:

@@ -95,7 +95,7 @@ def launch(request: RunRequest) -> Outcome:
     for stale in ("summary.json", "recording.json"):
         (request.out / stale).unlink(missing_ok=True)
     make_own_folder(request.out / "logs")  # a real folder of ours, not a link another user left
-    peers = [name for name in _starting_order(request.scenario) if name not in request.external]
+    peers = _peers(request)
     identities: dict[str, TlsFiles] = {}
     if request.mesh:  # a certificate for each peer and the router (docs/MULTIHOST.md, "The peer mesh")
         from orchestrator.bus.certs import run_certificates
@@ -206,6 +206,11 @@ def _starting_order(scenario: Scenario) -> list[str]:
             *(f"plant-{i}" for i in scenario.devices), "orchestrator"]
 
 
+def _peers(request: RunRequest) -> list[str]:
+    """The children this run starts, in starting order: with ``--mesh``, the mesh's peers."""
+    return [name for name in _starting_order(request.scenario) if name not in request.external]
+
+
 def start_children(children: Children, request: RunRequest, identities: dict[str, TlsFiles]) -> None:
     """Each child gets its password on its stdin (``--password-file -``): not on its command
     line, which every user of the machine can read, nor in a file or its environment. With
@@ -214,7 +219,7 @@ def start_children(children: Children, request: RunRequest, identities: dict[str
     (see `orchestrator.bus.session.use_credentials`)."""
     common = [*request.child_arguments, "--password-file", "-"]
     devices = request.scenario.devices  # each a process of its own (docs/WIRE.md §8)
-    peers = [name for name in _starting_order(request.scenario) if name not in request.external]
+    peers = _peers(request)
     users, links = "", dict.fromkeys(_starting_order(request.scenario), [])
     if request.mesh:
         # Zenoh's password check on a link between peers needs the passwords of those that
