@@ -322,14 +322,15 @@ def run_id_of(name: str) -> str:
 def distributed(scenario: str | Path | None = "default", *, overrides: Overrides | None = None,
                 duration: float | None = None, seed: int | None = None, loss: float | None = None,
                 metrics_window: float | None = None, out: str | Path | None = None,
-                force: bool = False, run_id: str | None = None, mesh: bool = False,
+                force: bool = False, run_id: str | None = None, mesh: bool | None = None,
                 realtime: bool = False, realtime_policy: str | None = None, sched: str | None = None,
                 live_port: int | None = None, port: int | None = None,
                 passwords: dict[str, str] | None = None) -> Run:
     """`cosim run`: every node its own process, this process the router and the recorder.
 
     Its trace and summary go to ``out`` (default: a temporary folder, removed once the
-    tables are read). The other options are `cosim run`'s: ``run_id`` (--run-id), ``mesh``,
+    tables are read). The other options are `cosim run`'s: ``run_id`` (--run-id), ``mesh``
+    (None: the peer mesh with ``realtime``, else the router; `resolve_mesh`),
     ``realtime`` and ``realtime_policy``, ``sched`` (off, fifo, pin or fifo,pin), ``live_port``
     (--live on that port), ``port`` (loopback TCP instead of a private Unix socket) and
     ``passwords`` (--users: participant -> password; default fresh ones)."""
@@ -393,9 +394,27 @@ def child_arguments(scenario: Scenario, run_id: str, endpoint: str, overrides: l
     return common + ["--launcher-pid", str(os.getpid())]
 
 
+def resolve_mesh(mesh: bool | None, realtime: bool) -> tuple[bool, str | None]:
+    """Whether a run's processes are a peer mesh, and a warning if the default could not be had.
+
+    Asked for (True, False), it is what was asked. Left to the default (None), a run paced in
+    real time is a mesh: one hop instead of two is what holds shorter periods (docs/REALTIME.md,
+    "The peer mesh"), and the mesh keeps identity by certificate (docs/MULTIHOST.md). Where the
+    certificates cannot be made (no `cryptography`), it runs through the router and says so."""
+    if mesh is not None or not realtime:
+        return bool(mesh), None
+    from orchestrator.bus.certs import check_installed
+
+    try:
+        check_installed()
+    except UsageError as exc:
+        return False, f"warning: {exc}; --realtime runs through the router instead"
+    return True, None
+
+
 def launch_run(scenario: str | Path | None, overrides: list[str], duration: float | None,
                seed: int | None, loss: float | None, metrics_window: float | None, out: Path | None,
-               force: bool, run_id: str | None, mesh: bool, realtime: bool, policy: str,
+               force: bool, run_id: str | None, mesh: bool | None, realtime: bool, policy: str,
                live_port: int | None, port: int | None, passwords: dict[str, str] | None,
                ros2: str | None = None, ros2_domain: int = 0, sched: str | None = None,
                check_period: bool = True, external: tuple[str, ...] = ()) -> Run:
@@ -432,6 +451,7 @@ def launch_run(scenario: str | Path | None, overrides: list[str], duration: floa
                 n = len(resolved.followers)
                 raise UsageError(f"--external {name}: not a role of this run; one of leader, "
                                  f"agent-1..agent-{n}, plant-1..plant-{n} (a device)")
+        mesh, fallback = resolve_mesh(mesh, realtime)
         if mesh:
             from orchestrator.bus.certs import check_installed
 
@@ -460,4 +480,4 @@ def launch_run(scenario: str | Path | None, overrides: list[str], duration: floa
                                     external=tuple(dict.fromkeys(external))))
     return Run(outcome.summary or {}, outcome.code,
                outcome.trace if outcome.trace.exists() else None, outcome.problem,
-               list(outcome.warnings), outcome.summary_path)
+               [*([fallback] if fallback else []), *outcome.warnings], outcome.summary_path)

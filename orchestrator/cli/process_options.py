@@ -40,11 +40,12 @@ def process_arguments(p: argparse.ArgumentParser, bare: bool = True) -> None:
 
 
 def mesh_argument(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--mesh", action="store_true",
+    p.add_argument("--mesh", action=argparse.BooleanOptionalAction, default=None,
                    help="loopback only: the run's processes as Zenoh peers with direct links to each "
                         "other (one hop instead of two through the router), mutual TLS with a "
                         "certificate per process, each peer holding its links to the router's rules "
-                        "(docs/MULTIHOST.md, The peer mesh)")
+                        "(docs/MULTIHOST.md, The peer mesh); cosim run: the default with --realtime, "
+                        "--no-mesh to run through the router")
 
 
 def realtime_arguments(p: argparse.ArgumentParser) -> None:

@@ -154,7 +154,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     if args.record is not None:
         scenario, run_id = load_process_scenario(args)
         prepare_out(args.record, scenario.name, force=True, option="--record")
-    session = open_router(args.listen, users=users, mesh=args.mesh)
+    session = open_router(args.listen, users=users, mesh=bool(args.mesh))
     how = ("mutual TLS" if args.tls_ca else "no TLS") + (
         f", {len(users)} users with their own keys" if users else ", no users: anyone may publish")
     print(f"zenoh router listening on {args.listen} ({how}); Ctrl-C to stop", flush=True)

@@ -157,6 +157,9 @@ def _run_on(router: Any, children: Children, request: RunRequest,
                                   external=set(request.external))
         if request.external:  # one that joins another run is named at once
             WrongRunWatch(router, request.run_id, set(request.external))
+        if request.mesh:
+            progress.say("the processes are a peer mesh: direct links, mutual TLS (--no-mesh: "
+                         "through the router)")
         for name in request.external:  # how to join, before the others start waiting for it
             progress.say(invite(request, name))
         start_children(children, request, identities)

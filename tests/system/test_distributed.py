@@ -95,8 +95,17 @@ def test_two_lossy_runs_with_one_seed_are_identical_and_run_at_once(tmp_path: Pa
         assert recording["recorded"] == recording["published"]
 
 
+def _peer_links(trace: Path) -> dict[str, int | None]:
+    """Each process's direct links to other peers at step 0 (0: a client of the router)."""
+    return {p["name"]: p.get("peer_links_at_step0") for p in read_metadata(trace)["participants"]
+            if p["name"] != "recorder"}
+
+
 def test_realtime_mode_is_paced_and_reports_lateness(tmp_path: Path, fmus: Path) -> None:
-    cosim("run", "default", "--duration", "0.5", "--realtime", "--out", str(tmp_path / "rt"))
+    """--realtime also makes the processes a peer mesh by default (docs/REALTIME.md)."""
+    done = cosim("run", "default", "--duration", "0.5", "--realtime", "--out", str(tmp_path / "rt"))
+    assert "the processes are a peer mesh" in done.stderr, done.stderr
+    assert set(_peer_links(tmp_path / "rt" / "trace.mcap").values()) == {6}  # 7 processes, all linked
     realtime = summary(tmp_path / "rt")["realtime"]
     assert set(realtime) == {"kept", "policy", "period_ms", "rtf", "overruns", "deadline_misses",
                              "first_overrun_step", "first_overrun_late_ms", "skipped_ms",
@@ -107,6 +116,14 @@ def test_realtime_mode_is_paced_and_reports_lateness(tmp_path: Path, fmus: Path)
     # paced to the wall clock: never faster than real time
     assert 0 < realtime["rtf"] <= 1.01
     assert realtime["lateness_p50_ms"] <= realtime["lateness_p99_ms"] <= realtime["lateness_max_ms"]
+
+
+def test_a_realtime_run_through_the_router_with_no_mesh(tmp_path: Path, fmus: Path) -> None:
+    done = cosim("run", "default", "--duration", "0.2", "--realtime", "--no-mesh",
+                 "--out", str(tmp_path / "rt"))
+    assert "peer mesh" not in done.stderr, done.stderr
+    assert set(_peer_links(tmp_path / "rt" / "trace.mcap").values()) == {0}
+    assert summary(tmp_path / "rt")["realtime"]["period_ms"] == 1.0
 
 
 # 20 kHz: no machine keeps that over a bus whose round trip alone is hundreds of microseconds
