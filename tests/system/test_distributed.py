@@ -105,7 +105,10 @@ def test_realtime_mode_is_paced_and_reports_lateness(tmp_path: Path, fmus: Path)
     """--realtime also makes the processes a peer mesh by default (docs/REALTIME.md)."""
     done = cosim("run", "default", "--duration", "0.5", "--realtime", "--out", str(tmp_path / "rt"))
     assert "the processes are a peer mesh" in done.stderr, done.stderr
-    assert set(_peer_links(tmp_path / "rt" / "trace.mcap").values()) == {6}  # 7 processes, all linked
+    links = _peer_links(tmp_path / "rt" / "trace.mcap")
+    # at step 0 the orchestrator, whose sources are everyone, was linked to the 6 others, and
+    # everyone to at least it (tests/system/test_mesh.py)
+    assert links["orchestrator"] == 6 and min(links.values()) >= 1, links
     realtime = summary(tmp_path / "rt")["realtime"]
     assert set(realtime) == {"kept", "policy", "period_ms", "rtf", "overruns", "deadline_misses",
                              "first_overrun_step", "first_overrun_late_ms", "skipped_ms",
