@@ -397,17 +397,20 @@ def child_arguments(scenario: Scenario, run_id: str, endpoint: str, overrides: l
 def resolve_mesh(mesh: bool | None, realtime: bool) -> tuple[bool, str | None]:
     """Whether a run's processes are a peer mesh, and a warning if the default could not be had.
 
-    Asked for (True, False), it is what was asked. Left to the default (None), a run paced in
+    Asked for (True, False), it is what was asked (True refused in one line where the
+    certificates cannot be made). Left to the default (None), a run paced in
     real time is a mesh: one hop instead of two is what holds shorter periods (docs/REALTIME.md,
     "The peer mesh"), and the mesh keeps identity by certificate (docs/MULTIHOST.md). Where the
     certificates cannot be made (no `cryptography`), it runs through the router and says so."""
-    if mesh is not None or not realtime:
-        return bool(mesh), None
+    if mesh is False or (mesh is None and not realtime):
+        return False, None
     from orchestrator.bus.certs import check_installed
 
     try:
         check_installed()
     except UsageError as exc:
+        if mesh:  # asked for: refused in one line, before anything starts
+            raise
         return False, f"warning: {exc}; --realtime runs through the router instead"
     return True, None
 
@@ -452,10 +455,6 @@ def launch_run(scenario: str | Path | None, overrides: list[str], duration: floa
                 raise UsageError(f"--external {name}: not a role of this run; one of leader, "
                                  f"agent-1..agent-{n}, plant-1..plant-{n} (a device)")
         mesh, fallback = resolve_mesh(mesh, realtime)
-        if mesh:
-            from orchestrator.bus.certs import check_installed
-
-            check_installed()
         passwords = passwords or new_passwords(names)
         if missing := [n for n in names if n not in passwords]:
             raise UsageError(f"--users: no password for {', '.join(missing)}")

@@ -35,7 +35,7 @@ def _crypto():  # type: ignore[no-untyped-def]
         from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
     except ImportError:
         raise UsageError("--mesh makes a certificate for each process with the "
-                                    "cryptography package: pip install 'cosim[mesh]'") from None
+                         "cryptography package: pip install 'cosim[mesh]'") from None
     return x509, hashes, serialization, ec, ExtendedKeyUsageOID, NameOID
 
 

@@ -120,13 +120,14 @@ _process_tls: TlsFiles | None = None  # this process's identity, set once by its
 _process_mesh: tuple[str, list[str]] | None = None  # (listen, connect) in the run's peer mesh
 _process_peer_rules: dict[str, Any] | None = None  # a mesh peer's access_control (use_peer_rules)
 _process_login: dict[str, str] | None = None  # {"user", "password"} of this process, if any
-_process_users: dict[str, str] | None = None  # every participant's password: a mesh peer's only
+_process_users: dict[str, str] | None = None  # a mesh peer's: the other peers' passwords
 
 
 def use_credentials(user: str, password: str, users: dict[str, str] | None = None) -> None:
     """Log every later `open_session` of this process in as ``user``. ``users`` (name ->
-    password, everyone's): a peer of the mesh checks with them who connects to it, as the
-    router does; which means each peer then holds every participant's password."""
+    password, the mesh's other peers'): Zenoh's password check on a link between peers needs
+    them on the side that listens. They prove nothing of who is who: on those links the
+    certificate does, and the router asks a peer for both (docs/MULTIHOST.md, "The peer mesh")."""
     global _process_login, _process_users
     _process_login = {"user": user, "password": password}
     _process_users = users

@@ -30,7 +30,7 @@ def log_in(args: argparse.Namespace, name: str) -> None:
             raise UsageError("--password-file -: no password on stdin")
         if not password.isprintable() or len(password) >= MAX_CREDENTIALS_BYTES - 1:
             raise UsageError("--password-file -: what stdin holds is not one line of a password")
-        if args.mesh:  # a peer checks who connects to it: cosim run hands it the users file too
+        if args.mesh:  # Zenoh checks a dialling peer's password: cosim run hands over the other peers' too
             text = sys.stdin.read(MAX_CREDENTIALS_BYTES + 1)
             if len(text) > MAX_CREDENTIALS_BYTES:
                 raise UsageError(f"--mesh --password-file -: more than {MAX_CREDENTIALS_BYTES} bytes of "
@@ -40,8 +40,8 @@ def log_in(args: argparse.Namespace, name: str) -> None:
             except CredentialsError as exc:
                 raise UsageError(str(exc)) from None
     elif args.mesh:
-        raise UsageError("--mesh with --password-file FILE: a peer of the mesh needs every "
-                         "participant's password; cosim run --mesh hands them over on stdin")
+        raise UsageError("--mesh with --password-file FILE: a peer of the mesh needs the other "
+                         "peers' passwords too; cosim run --mesh hands them over on stdin")
     else:
         try:
             password = read_password(args.password_file)
@@ -57,13 +57,18 @@ def secure_bus(args: argparse.Namespace, endpoint: str, option: str = "--endpoin
 
     try:
         tls = tls_files(args.tls_ca, args.tls_cert, args.tls_key)
-        check_endpoint(endpoint, tls, insecure=args.insecure, option=option,
-                       mesh=getattr(args, "mesh_listen", None) is not None)
+        check_endpoint(endpoint, tls, insecure=args.insecure, option=option, mesh=is_mesh_peer(args))
     except EndpointRefused as exc:
         raise UsageError(str(exc)) from None
     if args.insecure and tls is None and not is_local(endpoint):
         print(f"warning: {endpoint}: unauthenticated bus (--insecure)", file=sys.stderr, flush=True)
     use_tls(tls)
+
+
+def is_mesh_peer(args: argparse.Namespace) -> bool:
+    """Whether this process is a peer of the mesh (a run's process given --mesh-listen; the
+    router, `cosim router --mesh`, is none)."""
+    return getattr(args, "mesh_listen", None) is not None
 
 
 def use_mesh(args: argparse.Namespace, endpoint: str) -> None:
@@ -112,7 +117,7 @@ def start_process(args: argparse.Namespace, name: str) -> tuple[Scenario, str]:
     secure_bus(args, args.endpoint)
     log_in(args, name)
     scenario, run_id = load_process_scenario(args)
-    if getattr(args, "mesh_listen", None) is not None:  # a peer: the run's rules on its links
+    if is_mesh_peer(args):  # the run's rules on its links
         from orchestrator.bus.access import participant_names
         from orchestrator.bus.session import use_peer_rules
 
