@@ -126,8 +126,8 @@ def check_panels(viewer: Viewer, source: str | Path, layout: Path, shots: Path, 
     return view
 
 
-def start_of(mode: str, steps: int) -> str:
-    return f"start: run default ({mode}), {steps} steps of 0.001 s, 5 followers"
+def start_of(mode: str, steps: int, step: str = "0.001") -> str:
+    return f"start: run default ({mode}), {steps} steps of {step} s, 5 followers"
 
 
 @pytest.fixture(scope="module")
@@ -174,14 +174,17 @@ def test_a_diverged_run_and_a_sweep_s_kept_trace(viewer: Viewer, tmp_path: Path,
 
 def test_the_live_view_in_the_viewer(viewer: Viewer, tmp_path: Path, fmus: Path,
                                      shipped_layout: Path) -> None:
-    """`cosim run --live`, opened by the URL the command prints, with the checked panels of the
-    layout of `default`. The run is long enough to be watched and is ended by Ctrl-C once the
-    panels showed it."""
+    """`cosim run --live --realtime`, opened by the URL the command prints, with the checked panels
+    of the layout of `default`. The run is long enough to be watched and is ended by Ctrl-C once
+    the panels showed it. Paced, as a person watching it runs it: a free-running run takes both
+    cores from the browser, whose software WebGL then drew no frame for a screenshot in 120 s
+    on CI's loaded machine (stop 38); at 5 ms the run takes about half of them."""
     layout = checked_panels(shipped_layout, tmp_path / "live.json")
     port = free_loopback_port()
     run = subprocess.Popen(
         [sys.executable, "-m", "orchestrator.cli", "run", "default", "--duration", "60", "--live",
-         "--live-port", str(port), "--out", str(tmp_path / "run")],
+         "--live-port", str(port), "--realtime", "--set", "simulation.step=0.005", "--set",
+         "control.gains=sampled", "--out", str(tmp_path / "run")],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, stdin=subprocess.DEVNULL)
     try:
         assert run.stdout is not None
@@ -191,7 +194,8 @@ def test_the_live_view_in_the_viewer(viewer: Viewer, tmp_path: Path, fmus: Path,
                 url = found.group(1)
                 break
         assert url is not None, "cosim run --live printed no ws:// URL"
-        check_panels(viewer, url, layout, tmp_path, start_of("distributed", 60000), live=True)
+        check_panels(viewer, url, layout, tmp_path, start_of("distributed", 12000, "0.005"),
+                     live=True)
     finally:
         if run.poll() is None:
             run.send_signal(signal.SIGINT)

@@ -115,11 +115,15 @@ class Viewer:
              bound_s: float = LOOK_BOUND_S, shoot: tuple[str, ...] = ("",)) -> View:
         """Observe until ``until`` holds of what is shown, or ``bound_s`` pass; the last view."""
         deadline = time.monotonic() + bound_s
+        failed = 0
         while True:
             try:
                 view = self.observe(shots, tag, shoot)
-            except AssertionError:  # the page was too busy to answer a click: look again
-                if time.monotonic() > deadline:
+            except AssertionError:
+                # the page was too busy to answer a click or to draw a frame for a screenshot
+                # (once in CI, stop 38): look again, at least once past the bound
+                failed += 1
+                if time.monotonic() > deadline and failed > 1:
                     raise
                 continue
             if until(view) or time.monotonic() > deadline:

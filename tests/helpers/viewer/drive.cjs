@@ -97,7 +97,7 @@ async function observe(dir, tag, shoot) {
     if (shoot.some((prefix) => id.startsWith(prefix))) {
       // the page's pixels in the panel's box: an element screenshot first waits for the element
       // to be still, which a busy page (a trace loading, a live run) may never be
-      await page.screenshot({ path: shot, clip: box, timeout: 120000 });
+      await page.screenshot({ path: shot, clip: box, timeout: 60000 });  // tried again by look()
     }
     found.panels.push({ id, text, shot, size: [box.width, box.height], legends });
   }
