@@ -16,6 +16,7 @@ import ssl
 import stat
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -23,7 +24,7 @@ import pytest
 from orchestrator.bus.session import free_loopback_port
 from orchestrator.trace.reader import read_metadata
 from tests.helpers.cosim import REPO, summary
-from tests.helpers.runs import finish, start_run, wait_until_stepping
+from tests.helpers.runs import finish, pids_of, start_run, wait_until_stepping
 
 NOBODY = 65534  # a user other than the run's
 
@@ -176,3 +177,35 @@ def test_a_run_on_one_machine_listens_where_no_other_user_can_connect(
     assert code == 0, err
     _assert_complete(out, 2000)
     assert not folder.exists()  # removed with the run
+
+
+def test_idle_connections_at_the_mesh_s_ports_from_their_first_moment_leave_the_run_whole(
+        tmp_path: Path, fmus: Path) -> None:
+    """An outsider who connects to each peer's TLS port as soon as it listens, and then says
+    nothing (no TLS handshake, ever): the peers' own links are dialled beside those idle
+    connections, and the run starts and ends whole."""
+    out, run_id = tmp_path / "run", f"idlemesh{os.getpid()}"
+    proc = start_run(out, run_id, "--mesh", duration="1")
+    held: dict[int, socket.socket] = {}
+    try:
+        while proc.poll() is None:  # every listener of every process of the run, as it appears
+            for pid in pids_of(run_id).values():
+                try:
+                    ports = _tcp_listeners_of(pid)
+                except OSError:  # the process ended meanwhile
+                    continue
+                for port in ports:
+                    if port not in held:  # type: ignore[operator]
+                        held[port] = socket.create_connection(("127.0.0.1", port))  # type: ignore[index]
+            time.sleep(0.01)  # looking again soon, not spinning: the run needs the cores
+        code, err = finish(proc, timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for connection in held.values():
+            connection.close()
+    # the attack happened: the seven processes' ports and the router's (in the launcher)
+    assert len(held) == 8, sorted(held)
+    assert code == 0, err
+    assert "Traceback" not in err
+    _assert_complete(out, 1000)
