@@ -23,6 +23,9 @@ EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
 EXIT_TERMINATED = 143  # SIGTERM (128 + SIGTERM)
 EXIT_BROKEN_PIPE = 141  # stdout closed by its reader (`| head`), as a SIGPIPE death (128 + 13)
 
+# a process whose Zenoh session did not close in time says so after its verdict, in a line that
+# starts so: never the last word the launcher quotes (orchestrator/run/lineage.py `last_words`)
+UNCLEAN_CLOSE = "its Zenoh session did not close cleanly "
 TRACE_FILE = "trace.mcap"  # the name of a run's trace in its output folder
 
 

@@ -61,6 +61,13 @@ LEVERS: list[tuple[str, dict[str, Any], dict[str, Any], str]] = [
      {"recorder": "router", "realtime": True}, {"recorder": "router", "realtime": True,
                                                  "env": {GC_ENV: "default"}},
      "Python's collector as it comes (COSIM_GC=default)"),
+    ("lowlatency transport in the peer mesh (its default)", {"recorder": "router", "mesh": True},
+     {"recorder": "router", "mesh": True, "env": {LOWLATENCY_ENV: "0"}},
+     "the mesh on Zenoh's default transport (COSIM_LOWLATENCY=0)"),
+    ("lowlatency transport in the peer mesh under --realtime",
+     {"recorder": "router", "realtime": True, "mesh": True},
+     {"recorder": "router", "realtime": True, "mesh": True, "env": {LOWLATENCY_ENV: "0"}},
+     "the mesh on Zenoh's default transport (COSIM_LOWLATENCY=0)"),
     ("loopback peer mesh under --realtime (--mesh)", {"recorder": "router", "realtime": True, "mesh": True},
      {"recorder": "router", "realtime": True}, "clients of the router"),
     # real-time rigs' scheduling, under --realtime at the period the bench found held at N = 5 and

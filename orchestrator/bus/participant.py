@@ -16,7 +16,7 @@ from orchestrator.bus.codec import decode, encode, published_counts
 from orchestrator.bus.collector import watch
 from orchestrator.bus.faults import fault_plan
 from orchestrator.bus.mailbox import Inbox, Outbox, Received
-from orchestrator.bus.session import open_session
+from orchestrator.bus.session import close_session, open_session
 from orchestrator.bus.topics import Topics, participant_of_token
 
 END = "end"  # event kind that tells every process the run is over
@@ -275,4 +275,4 @@ class Participant:
             self._token = None
         self.outbox.close()
         if self._owns_session:
-            self.session.close()
+            close_session(self.session)

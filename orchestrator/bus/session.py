@@ -15,6 +15,7 @@ import os
 import resource
 import shutil
 import socket
+import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -24,6 +25,7 @@ import zenoh
 
 from orchestrator.bus.access import access_control, peer_access_control, users_text, write_private
 from orchestrator.bus.policy import TlsFiles, is_local, scheme_and_host
+from orchestrator.errors import UNCLEAN_CLOSE
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 HANDSHAKE_TIMEOUT_MS = 60_000  # for a session's opening handshake (Zenoh's default: 10 s)
@@ -45,7 +47,9 @@ SOCKET_PATH_MAX = 107  # bytes of a Unix socket's path (sun_path: 108 with its N
 # process's last put before close was seen lost; the counts handshake
 # (`Participant.publish_counts`) now holds every process open until the recorder has them.
 # "1": every session (router, clients, peers) with Zenoh's lowlatency transport (no batching, no
-# QoS priorities); read when a session opens, so it must be set in every process of a run alike
+# QoS priorities), the bench's lever for runs through the router; a peer mesh has it unless "0"
+# (`session_config`). Zenoh uses it on a link only when both ends ask for it: a session without
+# it still links to one with it, on the default transport (scripts/lowlatency_mix.py)
 LOWLATENCY_ENV = "COSIM_LOWLATENCY"
 CLIENT_RUNTIME = "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app))"
 
@@ -70,7 +74,10 @@ def port_in_use(host: str, port: int, reuse_address: bool = False) -> bool:
 
 
 def session_config(connect: list[str] | None = None, listen: list[str] | None = None,
-                   mode: str = "client") -> zenoh.Config:
+                   mode: str = "client", lowlatency: bool = False) -> zenoh.Config:
+    """``lowlatency``: Zenoh's lowlatency transport, no batching and no QoS priorities (the peer
+    mesh's sessions: in 60 s runs under --realtime at 3 ms it took 15 % less CPU and kept up
+    where the default transport fell behind; docs/BENCHMARKS.md, "Lowlatency in the mesh")."""
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
@@ -86,7 +93,9 @@ def session_config(connect: list[str] | None = None, listen: list[str] | None = 
     config.insert_json5("transport/unicast/accept_timeout",
                         str(REACHABLE_ACCEPT_TIMEOUT_MS if reachable else HANDSHAKE_TIMEOUT_MS))
     config.insert_json5("transport/unicast/accept_pending", str(MAX_PENDING_LINKS))
-    if os.environ.get(LOWLATENCY_ENV) == "1":  # the bench's lever only; every side of a link alike
+    if os.environ.get(LOWLATENCY_ENV) in ("0", "1"):  # the bench's levers: on or off everywhere
+        lowlatency = os.environ[LOWLATENCY_ENV] == "1"
+    if lowlatency:
         config.insert_json5("transport/unicast/lowlatency", "true")
         config.insert_json5("transport/unicast/qos/enabled", "false")  # lowlatency requires it
     return config
@@ -173,7 +182,7 @@ def mesh_plan(names: list[str]) -> dict[str, list[str]]:
             for i, name in enumerate(names)}
 
 
-def tls_config(tls: TlsFiles) -> dict[str, Any]:
+def tls_config(tls: TlsFiles, close_on_expiration: bool = True) -> dict[str, Any]:
     """The ``transport/link/tls`` part of a Zenoh 1.x config: mutual TLS, one identity both ways.
 
     The same certificate serves when this session listens (``listen_*``) and
@@ -181,18 +190,23 @@ def tls_config(tls: TlsFiles) -> dict[str, Any]:
     the other side's certificate and check it against ``root_ca_certificate``;
     ``verify_name_on_connect`` makes a connecting side check that the
     listener's certificate names the host it dialled (SAN IP or DNS entry).
+    ``close_on_expiration``: a link ends when the other side's certificate expires. Off on
+    lowlatency links: there zenoh 1.10.2 closes a TLS link twice when it ends, and the second
+    close panics in its expiry watch ("handle should be set"; the orchestrator exited 1 at the
+    end of a 60 s run); the mesh's certificates are the run's own, valid for 30 days.
     """
     key, cert, ca = str(tls.key.resolve()), str(tls.cert.resolve()), str(tls.ca.resolve())
     return {"root_ca_certificate": ca,
             "listen_private_key": key, "listen_certificate": cert,
             "connect_private_key": key, "connect_certificate": cert,
             "enable_mtls": True, "verify_name_on_connect": True,
-            "close_link_on_expiration": True}
+            "close_link_on_expiration": close_on_expiration}
 
 
 def _with_tls(config: zenoh.Config, tls: TlsFiles | None) -> zenoh.Config:
     if tls is not None:
-        config.insert_json5("transport/link/tls", json.dumps(tls_config(tls)))
+        lowlatency = json.loads(config.get_json("transport/unicast/lowlatency")) is True
+        config.insert_json5("transport/link/tls", json.dumps(tls_config(tls, not lowlatency)))
     return config
 
 
@@ -210,7 +224,18 @@ def close_all_sessions() -> None:
     while _opened:
         session = _opened.pop()
         if not session.is_closed():
-            session.close()
+            close_session(session)
+
+
+def close_session(session: zenoh.Session) -> None:
+    """Close ``session``; if Zenoh's close times out, say so in one line (stderr, the process's
+    log) and go on: what the process sent and recorded stands. A link to a peer that is stopped
+    (SIGSTOP) held it in a mesh run, and the process ended on a traceback instead of its verdict."""
+    try:
+        session.close()
+    except zenoh.ZError as exc:
+        print(f"{UNCLEAN_CLOSE}({str(exc).split(' at ')[0]}): a link to a stopped or hung process "
+              "may have held it", file=sys.stderr, flush=True)
 
 
 def _open(config: zenoh.Config, endpoint: str, login: str | None = None) -> zenoh.Session:
@@ -244,7 +269,8 @@ def open_session(endpoint: str, tls: TlsFiles | None = None, login: tuple[str, s
         listen, peers = mesh
         if not all(map(is_local, [endpoint, listen, *peers])):
             raise ValueError(f"{endpoint}: the peer mesh is for runs on one machine only")
-        config = session_config(connect=[endpoint, *peers], listen=[listen], mode="peer")
+        config = session_config(connect=[endpoint, *peers], listen=[listen], mode="peer",
+                                lowlatency=True)
         if _process_peer_rules is not None:
             config.insert_json5("access_control", json.dumps(_process_peer_rules))
     else:

@@ -274,7 +274,7 @@ class Progress:
             except subprocess.TimeoutExpired:
                 state = STATES.get(process_state(proc.pid) or "", "running")
                 return (f"{label} lost {when}: its liveliness token vanished while its process "
-                        f"(pid {proc.pid}) was still there, {state}: the router dropped its "
+                        f"(pid {proc.pid}) was still there, {state}: the bus dropped its "
                         "session (Zenoh's lease ran out: a process stopped, or starved of CPU, "
                         "for longer than that)")
         cause = children.cause(name)

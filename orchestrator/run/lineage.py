@@ -33,6 +33,8 @@ import threading
 import time
 from pathlib import Path
 
+from orchestrator.errors import UNCLEAN_CLOSE
+
 PR_SET_PDEATHSIG = 1
 PR_SET_CHILD_SUBREAPER = 36
 LAUNCHER_GONE = signal.SIGHUP  # the kernel's word to a child whose launcher died
@@ -236,4 +238,6 @@ def last_words(log: Path) -> str:
         frames = _main_thread_block(text[fatal:])
         return f"{said}, {where(innermost(frames))}" if frames else said
     lines = [line for line in text.splitlines() if line.strip()]
-    return lines[-1].strip() if lines else "(no output)"
+    # a session that did not close cleanly is said after the process's verdict: not its cause
+    said = [line for line in lines if not line.startswith(UNCLEAN_CLOSE)] or lines
+    return said[-1].strip() if said else "(no output)"

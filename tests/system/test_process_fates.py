@@ -116,7 +116,7 @@ def test_a_token_that_vanishes_while_its_process_lives_is_not_a_process_gone(
     last = err.strip().splitlines()[-1]
     assert last.startswith("cosim run: agent 3 lost at step "), last
     assert (f"its liveliness token vanished while its process (pid {pids['agent-3']}) was still "
-            "there, stopped (SIGSTOP?): the router dropped its session") in last, last
+            "there, stopped (SIGSTOP?): the bus dropped its session") in last, last
 
 
 def _socket_folder(pid: int) -> Path:
