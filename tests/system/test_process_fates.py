@@ -101,14 +101,17 @@ def test_hung_agents_are_all_named_with_where_each_hung(tmp_path: Path, fmus: Pa
     assert "complete)" in recording or "INCOMPLETE: no counts from" in recording, recording
 
 
+@pytest.mark.parametrize("mesh", [False, True], ids=["router", "mesh"])
 def test_a_token_that_vanishes_while_its_process_lives_is_not_a_process_gone(
-        tmp_path: Path, fmus: Path) -> None:
+        tmp_path: Path, fmus: Path, mesh: bool) -> None:
     """A 100-follower ring under load failed "agent 9 lost: its liveliness token vanished
     (process gone)" before step 0, with an empty log: the process was alive, and the router had
     dropped its session. A stopped agent, with a step deadline longer than the session's lease,
-    is the same, and is said as it is."""
-    run_id = "fates-lease"
-    proc = start_run(tmp_path / "run", run_id, "--set", "simulation.step_deadline=300")
+    is the same, and is said as it is. In a mesh, the orchestrator's link to the stopped agent
+    held its session's close past Zenoh's timeout, and the run ended on that traceback."""
+    run_id = f"fates-lease-{int(mesh)}"
+    proc = start_run(tmp_path / "run", run_id, "--set", "simulation.step_deadline=300",
+                     *(["--mesh"] if mesh else []))
     pids = wait_until_stepping(tmp_path / "run", run_id)
     os.kill(pids["agent-3"], signal.SIGSTOP)
     code, err = finish(proc, timeout=BOUND_S)
@@ -117,6 +120,7 @@ def test_a_token_that_vanishes_while_its_process_lives_is_not_a_process_gone(
     assert last.startswith("cosim run: agent 3 lost at step "), last
     assert (f"its liveliness token vanished while its process (pid {pids['agent-3']}) was still "
             "there, stopped (SIGSTOP?): the bus dropped its session") in last, last
+    assert "Traceback" not in (tmp_path / "run" / "logs" / "orchestrator.log").read_text()
 
 
 def _socket_folder(pid: int) -> Path:
