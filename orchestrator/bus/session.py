@@ -75,9 +75,10 @@ def port_in_use(host: str, port: int, reuse_address: bool = False) -> bool:
 
 def session_config(connect: list[str] | None = None, listen: list[str] | None = None,
                    mode: str = "client", lowlatency: bool = False) -> zenoh.Config:
-    """``lowlatency``: Zenoh's lowlatency transport, no batching and no QoS priorities (the peer
-    mesh's sessions: in 60 s runs under --realtime at 3 ms it took 15 % less CPU and kept up
-    where the default transport fell behind; docs/BENCHMARKS.md, "Lowlatency in the mesh")."""
+    """``lowlatency``: Zenoh's lowlatency transport, no batching and no QoS priorities: the peer
+    mesh's links between peers (in 60 s runs under --realtime at 3 ms they fell behind 4 to 15
+    times less than on the default transport, for 3-8 % less CPU; docs/BENCHMARKS.md,
+    "Lowlatency in the mesh"). The router asks for none: its links to the peers stay batched."""
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
