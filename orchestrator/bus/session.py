@@ -46,10 +46,12 @@ SOCKET_PATH_MAX = 107  # bytes of a Unix socket's path (sun_path: 108 with its N
 # `leader` and `record` set it unless the user did (orchestrator/cli/process_start.py). With it, a
 # process's last put before close was seen lost; the counts handshake
 # (`Participant.publish_counts`) now holds every process open until the recorder has them.
-# "1": every session (router, clients, peers) with Zenoh's lowlatency transport (no batching, no
-# QoS priorities), the bench's lever for runs through the router; a peer mesh has it unless "0"
-# (`session_config`). Zenoh uses it on a link only when both ends ask for it: a session without
-# it still links to one with it, on the default transport (scripts/lowlatency_mix.py)
+# The bench's levers, read when a session opens, so set alike in every process of a run: "1":
+# every session (router, clients, peers) on Zenoh's lowlatency transport (no batching, no QoS
+# priorities); "peers": only a peer mesh's links between peers. Neither is the default: in a
+# mesh it made a 3 ms run fall behind less and a 5 ms run, which the mesh holds, hold less
+# (docs/BENCHMARKS.md, "Lowlatency in the mesh"). Zenoh uses it on a link only when both ends
+# ask for it: a session without it still links to one with it (scripts/lowlatency_mix.py)
 LOWLATENCY_ENV = "COSIM_LOWLATENCY"
 CLIENT_RUNTIME = "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app))"
 
@@ -74,11 +76,7 @@ def port_in_use(host: str, port: int, reuse_address: bool = False) -> bool:
 
 
 def session_config(connect: list[str] | None = None, listen: list[str] | None = None,
-                   mode: str = "client", lowlatency: bool = False) -> zenoh.Config:
-    """``lowlatency``: Zenoh's lowlatency transport, no batching and no QoS priorities: the peer
-    mesh's links between peers (in 60 s runs under --realtime at 3 ms they fell behind 4 to 15
-    times less than on the default transport, for 3-8 % less CPU; docs/BENCHMARKS.md,
-    "Lowlatency in the mesh"). The router asks for none: its links to the peers stay batched."""
+                   mode: str = "client") -> zenoh.Config:
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
@@ -94,9 +92,8 @@ def session_config(connect: list[str] | None = None, listen: list[str] | None = 
     config.insert_json5("transport/unicast/accept_timeout",
                         str(REACHABLE_ACCEPT_TIMEOUT_MS if reachable else HANDSHAKE_TIMEOUT_MS))
     config.insert_json5("transport/unicast/accept_pending", str(MAX_PENDING_LINKS))
-    if os.environ.get(LOWLATENCY_ENV) in ("0", "1"):  # the bench's levers: on or off everywhere
-        lowlatency = os.environ[LOWLATENCY_ENV] == "1"
-    if lowlatency:
+    lowlatency = os.environ.get(LOWLATENCY_ENV)
+    if lowlatency == "1" or (lowlatency == "peers" and mode == "peer"):
         config.insert_json5("transport/unicast/lowlatency", "true")
         config.insert_json5("transport/unicast/qos/enabled", "false")  # lowlatency requires it
     return config
@@ -270,8 +267,7 @@ def open_session(endpoint: str, tls: TlsFiles | None = None, login: tuple[str, s
         listen, peers = mesh
         if not all(map(is_local, [endpoint, listen, *peers])):
             raise ValueError(f"{endpoint}: the peer mesh is for runs on one machine only")
-        config = session_config(connect=[endpoint, *peers], listen=[listen], mode="peer",
-                                lowlatency=True)
+        config = session_config(connect=[endpoint, *peers], listen=[listen], mode="peer")
         if _process_peer_rules is not None:
             config.insert_json5("access_control", json.dumps(_process_peer_rules))
     else:
