@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import atexit
 import os
 import signal
 import sys
@@ -256,7 +257,20 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if argv is None:  # this process is the command: what is left is its exit
             _ignore_signals_from_now_on()
+    if argv is None and "pyarrow" in sys.modules:
+        _exit_past_pyarrow(code)
     return code
+
+
+def _exit_past_pyarrow(code: int) -> None:
+    """End a command that loaded pyarrow with its own code: pyarrow's C++ side sometimes aborts
+    a process at exit, after the command is done ("terminate called without an active
+    exception", SIGABRT instead of `cosim plot-sweep`'s exit 2 once in a CI run of stop 39).
+    Python's exit handlers run as at a normal exit; the C++ static destructors do not."""
+    atexit._run_exitfuncs()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def _ignore_signals_from_now_on() -> None:
