@@ -229,11 +229,18 @@ def close_session(session: zenoh.Session) -> None:
     """Close ``session``; if Zenoh's close times out, say so in one line (stderr, the process's
     log) and go on: what the process sent and recorded stands. A link to a peer that is stopped
     (SIGSTOP) held it in a mesh run, and the process ended on a traceback instead of its verdict."""
+    if (failure := _close_failure(session)) is not None:
+        print(f"{UNCLEAN_CLOSE}({failure}): a link to a stopped or hung process may have held it",
+              file=sys.stderr, flush=True)
+
+
+def _close_failure(session: zenoh.Session) -> str | None:
+    """Close ``session``; Zenoh's error without its source location if the close timed out."""
     try:
         session.close()
     except zenoh.ZError as exc:
-        print(f"{UNCLEAN_CLOSE}({str(exc).split(' at ')[0]}): a link to a stopped or hung process "
-              "may have held it", file=sys.stderr, flush=True)
+        return str(exc).split(" at ")[0]
+    return None
 
 
 def _open(config: zenoh.Config, endpoint: str, login: str | None = None) -> zenoh.Session:
@@ -313,12 +320,10 @@ def close_router(router: zenoh.Session) -> str | None:
 
     Zenoh's close waits (10 s at most) for links still in their handshake, which a connection
     that never logs in holds open: what the run recorded stands whatever happens here."""
-    try:
-        router.close()
-    except zenoh.ZError as exc:
-        return (f"the router's session did not close cleanly ({str(exc).split(' at ')[0]}); a "
-                "connection that never logged in may have held it; the run's result stands")
-    return None
+    if (failure := _close_failure(router)) is None:
+        return None
+    return (f"the router's session did not close cleanly ({failure}); a connection that never "
+            "logged in may have held it; the run's result stands")
 
 
 def open_router(listen: str, tls: TlsFiles | None = None, users: dict[str, str] | None = None,
