@@ -101,8 +101,18 @@ class Scenario:
 
     @functools.cached_property
     def leaves(self) -> dict[str, Any]:
-        """The resolved scenario key by key, as the step −1 hellos carry it (`fingerprint`)."""
-        return scenario_leaves(self.document, REPO_ROOT)
+        """The resolved scenario key by key, as the step −1 hellos carry it (`fingerprint`).
+
+        With control.gains "theorem" or "sampled", the gains in force are not the file's keys:
+        they are added as ``control.resolved.*`` (docs/WIRE.md §5.1), so that a participant that
+        adopts the orchestrator's scenario uses the run's gains without searching for them
+        (the sampled search is this code's, to 1e-4: another one would not give the same bits)."""
+        leaves = scenario_leaves(self.document, REPO_ROOT)
+        if self.control.gains != "scenario":
+            lam, c = self.gains()
+            leaves |= {"control.resolved.c": c, "control.resolved.lambda": lam,
+                       "control.resolved.adaptation_gain": self.control.adaptation_gain}
+        return leaves
 
     @property
     def steps(self) -> int:

@@ -155,11 +155,13 @@ class DasLewis:
         if get("control.protocol", "das-lewis") != "das-lewis":
             raise SystemExit(f"conformance agent: control.protocol {get('control.protocol')!r} "
                              "is not written here (only das-lewis)")
-        if get("control.gains", "scenario") != "scenario":
-            raise SystemExit(f"conformance agent: control.gains {get('control.gains')!r} is not "
-                             "written here (only \"scenario\")")
-        self.c, self.lam = scenario["control.c"], scenario["control.lambda"]
-        self.kappa, self.pi = scenario["control.kappa"], scenario["control.adaptation_gain"]
+        # the gains in force: the file's, or with "theorem" and "sampled" the run's (§5.1)
+        gains = "control." if get("control.gains", "scenario") == "scenario" else "control.resolved."
+        if gains + "c" not in scenario:
+            raise SystemExit(f"conformance agent: control.gains {get('control.gains')!r} and no "
+                             "control.resolved.c in the orchestrator's scenario")
+        self.c, self.lam = scenario[gains + "c"], scenario[gains + "lambda"]
+        self.kappa, self.pi = scenario["control.kappa"], scenario[gains + "adaptation_gain"]
         self.slope, self.h = scenario["control.slope"], scenario["simulation.step"]
         self.b, self.d = b, 0
         for _j, a in in_edges:

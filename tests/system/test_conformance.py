@@ -185,6 +185,22 @@ def test_a_foreign_agent_as_external_agent_3_gives_the_reference_bit_for_bit(tmp
     assert {row["name"]: row.get("external") for row in rows}["agent-3"] is True
 
 
+def test_a_foreign_agent_in_a_run_of_sampled_gains_gives_the_reference_bit_for_bit(tmp_path: Path) -> None:
+    """control.gains = "sampled": the run's c, λ and Π come from a search the foreign agent does
+    not do; it takes them from the orchestrator's scenario (control.resolved.*, docs/WIRE.md
+    §5.1) and the run still equals the reference. Before they were there, it had to refuse."""
+    out = tmp_path / "conformance"
+    done = cosim("conformance", "agent-3", "--loss", "0", "--duration", "0.5", "--out", str(out),
+                 "--set", "control.gains=sampled", "--set", "simulation.step=0.005",
+                 "--", sys.executable, str(AGENT), "--id", "3", "--endpoint", "{endpoint}",
+                 "--run-id", "{run_id}", "--password-file", "{password_file}", "--schemas", "{schemas}",
+                 check=False)
+    assert done.returncode == 0, done.stdout + done.stderr
+    lines = done.stdout.splitlines()
+    assert "PASS lossless: the trace equals cosim reference's bit for bit" in lines, done.stdout
+    assert lines[-1] == "agent-3: 5 of 5 checks passed", done.stdout
+
+
 def test_cosim_conformance_says_what_a_participant_broke(tmp_path: Path) -> None:
     """A participant that breaks the contract fails the check it broke, named by the run's line;
     exit 1. Bad input is one line, exit 2."""

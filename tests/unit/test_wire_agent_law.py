@@ -69,14 +69,22 @@ def test_each_links_fates_and_held_values_are_the_projects() -> None:
             assert ours.newest == project.used_step
 
 
-@pytest.mark.parametrize("weights", ["corrected", "chapter", "local"])
-def test_the_controller_computes_the_projects_bits(weights: str) -> None:
-    """§5.4 on the orchestrator's scenario (its hello's keys) against agents/controller.py."""
+@pytest.mark.parametrize(("weights", "gains"), [("corrected", "scenario"), ("chapter", "scenario"),
+                                               ("local", "scenario"), ("corrected", "theorem"),
+                                               ("corrected", "sampled")])
+def test_the_controller_computes_the_projects_bits(weights: str, gains: str) -> None:
+    """§5.4 on the orchestrator's scenario (its hello's keys) against agents/controller.py; with
+    gains "theorem" and "sampled" from the hello's control.resolved.* alone (not the file's)."""
     from agents.controller import DasLewis
     from agents.interface import Held, Observation
     from orchestrator.scenario.load import load
 
-    scenario = load("default", [f"control.lyapunov_weights={weights}", "control.kappa=0.5"])
+    period = ["simulation.step=0.005"] if gains == "sampled" else []  # where the file's c is unstable
+    scenario = load("default", [f"control.lyapunov_weights={weights}", "control.kappa=0.5",
+                                f"control.gains={gains}", *period])
+    if gains != "scenario":  # the file's keys are not what the run uses: the hello must say it
+        assert (scenario.leaves["control.resolved.c"], scenario.leaves["control.resolved.lambda"]) \
+            != (scenario.leaves["control.c"], scenario.leaves["control.lambda"])
     leaves = scenario.leaves
     draws = random.Random(3)
     for i in (1, 3):  # 3 is pinned
