@@ -164,17 +164,24 @@ AGENT = REPO / "tests" / "conformance" / "conformance_agent.py"
 LOSSY = ["--loss", "0.2", "--set", "links.default.jitter=2"]
 
 
+def conform_agent_3(out: Path, *options: str) -> subprocess.CompletedProcess[str]:
+    """`cosim conformance agent-3` (lossless only) of the foreign agent, its line's endpoint, run
+    id, password file and schemas filled in (docs/WIRE.md §7); it must have passed (exit 0)."""
+    done = cosim("conformance", "agent-3", "--loss", "0", *options, "--out", str(out),
+                 "--", sys.executable, str(AGENT), "--id", "3", "--endpoint", "{endpoint}",
+                 "--run-id", "{run_id}", "--password-file", "{password_file}", "--schemas", "{schemas}",
+                 check=False)
+    assert done.returncode == 0, done.stdout + done.stderr
+    return done
+
+
 def test_a_foreign_agent_as_external_agent_3_gives_the_reference_bit_for_bit(tmp_path: Path) -> None:
     """tests/conformance/conformance_agent.py, written from docs/WIRE.md and docs/PROTOCOL.md
     alone, joins `cosim run --external agent-3` from its line: the run equals the reference.
     Run by `cosim conformance`, which starts it with the line's endpoint, run id and password
     file filled in (docs/WIRE.md §7); its verdict is checked here with `cosim diff` too."""
     out = tmp_path / "conformance"
-    done = cosim("conformance", "agent-3", "--loss", "0", "--duration", DURATION, "--out", str(out),
-                 "--", sys.executable, str(AGENT), "--id", "3", "--endpoint", "{endpoint}",
-                 "--run-id", "{run_id}", "--password-file", "{password_file}", "--schemas", "{schemas}",
-                 check=False)
-    assert done.returncode == 0, done.stdout + done.stderr
+    done = conform_agent_3(out, "--duration", DURATION)
     lines = done.stdout.splitlines()
     assert "PASS lossless: the trace equals cosim reference's bit for bit" in lines, done.stdout
     assert lines[-1] == "agent-3: 5 of 5 checks passed", done.stdout
@@ -189,13 +196,8 @@ def test_a_foreign_agent_in_a_run_of_sampled_gains_gives_the_reference_bit_for_b
     """control.gains = "sampled": the run's c, λ and Π come from a search the foreign agent does
     not do; it takes them from the orchestrator's scenario (control.resolved.*, docs/WIRE.md
     §5.1) and the run still equals the reference. Before they were there, it had to refuse."""
-    out = tmp_path / "conformance"
-    done = cosim("conformance", "agent-3", "--loss", "0", "--duration", "0.5", "--out", str(out),
-                 "--set", "control.gains=sampled", "--set", "simulation.step=0.005",
-                 "--", sys.executable, str(AGENT), "--id", "3", "--endpoint", "{endpoint}",
-                 "--run-id", "{run_id}", "--password-file", "{password_file}", "--schemas", "{schemas}",
-                 check=False)
-    assert done.returncode == 0, done.stdout + done.stderr
+    done = conform_agent_3(tmp_path / "conformance", "--duration", "0.5",
+                           "--set", "control.gains=sampled", "--set", "simulation.step=0.005")
     lines = done.stdout.splitlines()
     assert "PASS lossless: the trace equals cosim reference's bit for bit" in lines, done.stdout
     assert lines[-1] == "agent-3: 5 of 5 checks passed", done.stdout
