@@ -237,6 +237,9 @@ def lever_lines(levers: list[dict[str, Any]]) -> list[str]:
             ratio = (f"p99 lateness {lever['with_lateness_p99_ms']:.3g} against "
                      f"{lever['without_lateness_p99_ms']:.3g} ms: {lever['ratio']:.3f} ({ratios}); "
                      f"overruns {lever['with_overruns']} against {lever['without_overruns']}")
+            if min(lever["with_lateness_p99_ms"], lever["without_lateness_p99_ms"]) > 1e3 * lever["period_s"]:
+                # lateness that accumulates is a lag: its p99 says how far behind, not how steady
+                ratio += "; both arms fell behind (p99 over the period): a ratio of lags, not of jitter"
         else:
             name, ratio = lever["lever"], f"{lever['ratio']:.3f} ({ratios})"
         lines.append(f"| {name} | {lever['against']} | {lever['with_steps_per_s']:.0f} | "

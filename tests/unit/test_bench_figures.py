@@ -116,6 +116,12 @@ def test_a_realtime_lever_is_the_ratio_of_its_lateness_and_says_its_overruns() -
     assert free["with_cpu_us_per_step"] == 2500.0
     rows = lever_lines([lever, free])
     assert "SCHED_FIFO, --realtime at 5 ms" in rows[-2] and "overruns [0, 3, 0] against [0, 0, 7]" in rows[-2]
+    assert "fell behind" not in rows[-2]  # the p99 of one arm is under the period: jitter
+    behind = lever_result("mesh", "router", 0.003, {"with": [_arm(330, 586.0, overruns=5992)],
+                                                    "without": [_arm(331, 209.0, overruns=2958)]})
+    assert lever_lines([behind])[-1].endswith(
+        "overruns [5992] against [2958]; both arms fell behind (p99 over the period): a ratio of lags, "
+        "not of jitter |")
     assert rows[-1].startswith("| mesh | router | 400 | 200 | 2500 / 5000 | 2.000 (2.00) |")
 
 
