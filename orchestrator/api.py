@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from orchestrator.bus.certs import resolve_mesh
 from orchestrator.errors import EXIT_DIVERGED, EXIT_FAILED, TRACE_FILE, UsageError
 from orchestrator.scenario import Scenario
 from orchestrator.trace.export import read_into
@@ -301,27 +302,6 @@ def child_arguments(scenario: Scenario, run_id: str, endpoint: str, overrides: l
     if sched is not None:
         common += ["--sched", sched]
     return common + ["--launcher-pid", str(os.getpid())]
-
-
-def resolve_mesh(mesh: bool | None, realtime: bool) -> tuple[bool, str | None]:
-    """Whether a run's processes are a peer mesh, and a warning if the default could not be had.
-
-    Asked for (True, False), it is what was asked (True refused in one line where the
-    certificates cannot be made). Left to the default (None), a run paced in
-    real time is a mesh: one hop instead of two is what holds shorter periods (docs/REALTIME.md,
-    "The peer mesh"), and the mesh keeps identity by certificate (docs/MULTIHOST.md). Where the
-    certificates cannot be made (no `cryptography`), it runs through the router and says so."""
-    if mesh is False or (mesh is None and not realtime):
-        return False, None
-    from orchestrator.bus.certs import check_installed
-
-    try:
-        check_installed()
-    except UsageError as exc:
-        if mesh:  # asked for: refused in one line, before anything starts
-            raise
-        return False, f"warning: {exc}; --realtime runs through the router instead"
-    return True, None
 
 
 def launch_run(scenario: str | Path | None, overrides: list[str], duration: float | None,

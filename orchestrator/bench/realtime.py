@@ -7,11 +7,14 @@ from pathlib import Path
 from typing import Any
 
 from orchestrator.bench.runs import lockstep
+from orchestrator.bus.certs import resolve_mesh
 
 # the --realtime periods tried, fastest first [s]
 PERIODS = (0.0005, 0.00075, 0.001, 0.0015, 0.002, 0.003, 0.004, 0.005, 0.0075, 0.01, 0.015, 0.02,
            0.03, 0.05, 0.075, 0.1)
 REALTIME_LATENESS_FRACTION = 0.2  # sustainable: p99 lateness under 20 % of the period
+# the processes as `cosim run --realtime` links them: the peer mesh, where its certificates can be made
+REALTIME_MESH = resolve_mesh(None, realtime=True)[0]
 
 
 def sustainable_period(scenario: Path, steps_per_s: float, seconds: float, work: Path,
@@ -29,7 +32,8 @@ def sustainable_period(scenario: Path, steps_per_s: float, seconds: float, work:
 
     def probe(i: int) -> bool:
         period = PERIODS[i]
-        run = lockstep(scenario, max(50, round(seconds / period)), work, "router", period=period)
+        run = lockstep(scenario, max(50, round(seconds / period)), work, "router", period=period,
+                       mesh=REALTIME_MESH)
         rt = run["realtime"] or {}
         held = rt.get("lateness_p99_ms", float("inf")) < REALTIME_LATENESS_FRACTION * 1e3 * period
         probes.append({"period_s": period, "held": held, "overruns": rt.get("overruns"),
@@ -85,10 +89,11 @@ def fixed_probes(scenario: Path, seconds: float, work: Path) -> list[dict[str, A
     for period in FIXED_PERIODS:
         for sched in SCHEDULERS:
             run = lockstep(scenario, round(seconds / period), work, "router", period=period,
-                           sched=None if sched == "off" else sched)
+                           mesh=REALTIME_MESH, sched=None if sched == "off" else sched)
             rt = run["realtime"] or {}
             held = (rt.get("lateness_p99_ms") or float("inf")) < REALTIME_LATENESS_FRACTION * 1e3 * period
             probes.append({"period_s": period, "sched": sched, "seconds": seconds, "held": held,
+                           "mesh": REALTIME_MESH,
                            "steps": run["steps"], "cpu_us_per_step": run["cpu_us_per_step"],
                            **{key: rt.get(key) for key in (
                                "rtf", "overruns", "lateness_p50_ms", "lateness_p99_ms",

@@ -44,6 +44,27 @@ def check_installed() -> None:
     _crypto()
 
 
+def resolve_mesh(mesh: bool | None, realtime: bool) -> tuple[bool, str | None]:
+    """Whether a run's processes are a peer mesh, and a warning if the default could not be had.
+
+    Asked for (True, False), it is what was asked (True refused in one line where the
+    certificates cannot be made). Left to the default (None), a run paced in real time is a
+    mesh: one hop instead of two is what holds shorter periods (docs/REALTIME.md, "The peer
+    mesh"), and the mesh keeps identity by certificate (docs/MULTIHOST.md). Where the
+    certificates cannot be made (no `cryptography`), it runs through the router and says so.
+    `cosim run` and the bench's real-time probes both ask it, so the bench paces what the
+    command would."""
+    if mesh is False or (mesh is None and not realtime):
+        return False, None
+    try:
+        check_installed()
+    except UsageError as exc:
+        if mesh:  # asked for: refused in one line, before anything starts
+            raise
+        return False, f"warning: {exc}; --realtime runs through the router instead"
+    return True, None
+
+
 def run_certificates(folder: Path, names: list[str]) -> dict[str, TlsFiles]:
     """A CA for this run and, for each of ``names``, a key and a certificate whose common name
     is the participant's name, valid for loopback (127.0.0.1, localhost): name -> its files."""
