@@ -13,8 +13,12 @@ from orchestrator.bus.certs import resolve_mesh
 PERIODS = (0.0005, 0.00075, 0.001, 0.0015, 0.002, 0.003, 0.004, 0.005, 0.0075, 0.01, 0.015, 0.02,
            0.03, 0.05, 0.075, 0.1)
 REALTIME_LATENESS_FRACTION = 0.2  # sustainable: p99 lateness under 20 % of the period
-# the processes as `cosim run --realtime` links them: the peer mesh, where its certificates can be made
-REALTIME_MESH = resolve_mesh(None, realtime=True)[0]
+
+
+def realtime_mesh() -> bool:
+    """Whether the probes' processes are a peer mesh: as `cosim run --realtime` links them (the
+    mesh, where its certificates can be made), asked when a probe runs, not at import."""
+    return resolve_mesh(None, realtime=True)[0]
 
 
 def sustainable_period(scenario: Path, steps_per_s: float, seconds: float, work: Path,
@@ -33,7 +37,7 @@ def sustainable_period(scenario: Path, steps_per_s: float, seconds: float, work:
     def probe(i: int) -> bool:
         period = PERIODS[i]
         run = lockstep(scenario, max(50, round(seconds / period)), work, "router", period=period,
-                       mesh=REALTIME_MESH)
+                       mesh=realtime_mesh())
         rt = run["realtime"] or {}
         held = rt.get("lateness_p99_ms", float("inf")) < REALTIME_LATENESS_FRACTION * 1e3 * period
         probes.append({"period_s": period, "held": held, "overruns": rt.get("overruns"),
@@ -86,14 +90,15 @@ def fixed_probes(scenario: Path, seconds: float, work: Path) -> list[dict[str, A
     (--sched, orchestrator/run/scheduling.py), in turn: lateness percentiles, the first 100
     steps apart (the warm-up, orchestrator/run/pacing.py), stalls by cause, CPU per step."""
     probes = []
+    mesh = realtime_mesh()
     for period in FIXED_PERIODS:
         for sched in SCHEDULERS:
             run = lockstep(scenario, round(seconds / period), work, "router", period=period,
-                           mesh=REALTIME_MESH, sched=None if sched == "off" else sched)
+                           mesh=mesh, sched=None if sched == "off" else sched)
             rt = run["realtime"] or {}
             held = (rt.get("lateness_p99_ms") or float("inf")) < REALTIME_LATENESS_FRACTION * 1e3 * period
             probes.append({"period_s": period, "sched": sched, "seconds": seconds, "held": held,
-                           "mesh": REALTIME_MESH,
+                           "mesh": mesh,
                            "steps": run["steps"], "cpu_us_per_step": run["cpu_us_per_step"],
                            **{key: rt.get(key) for key in (
                                "rtf", "overruns", "lateness_p50_ms", "lateness_p99_ms",

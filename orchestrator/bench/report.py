@@ -151,9 +151,9 @@ def probe_lines(probes: list[dict[str, Any]]) -> list[str]:
     """The real-time probes of `default` at 2, 3 and 5 ms, with and without SCHED_FIFO."""
     if not probes:
         return []
-    links = {True: "the peer mesh", False: "through the router"}.get(probes[0].get("mesh"), "")
-    lines = ["", f"Real-time probes: `default` (N = 5, recorded, `control.gains = \"sampled\"`"
-                 f"{', ' + links if links else ''}), "
+    mesh = probes[0].get("mesh")  # absent from a report made before the probes said it
+    links = "" if mesh is None else ", the peer mesh" if mesh else ", through the router"
+    lines = ["", f"Real-time probes: `default` (N = 5, recorded, `control.gains = \"sampled\"`{links}), "
                  f"{probes[0]['seconds']:g} s each; step 0 is the unpaced warm-up; stalls: steps over "
                  "10 ms, by the part of the step they were spent in:", "",
              "| period | scheduler | held | rtf | p50 / p99 / p99.9 / max lateness [ms] | overruns | "
